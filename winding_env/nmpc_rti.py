@@ -23,12 +23,15 @@ Implementation:
   changes (``qp_max_iter``) and on CPU time (``max_solve_time``);
 * data, QP and check form one CasADi function evaluated through ``Function.buffer`` on
   preallocated NumPy arrays (no per-call allocation);
-* a solve is accepted when the returned point satisfies the QP's KKT conditions (stationarity,
+* a QP solve is accepted when the returned point satisfies the QP's KKT conditions (stationarity,
   primal feasibility and complementarity, relative tolerance ``kkt_tol``); otherwise, or when the
   answer is not finite, the controller falls back on the shifted previous plan like the IPOPT path;
-* most samples of a well-tuned repetition have no active constraint: the QP data function also
-  returns the unconstrained minimiser (unrolled Cholesky, compiled) and qpOASES is called only
-  when that point violates a constraint (then the QP's solution differs from it);
+* most samples of a well-tuned repetition have no active constraint: every Gauss-Newton step
+  first computes the unconstrained minimiser of the QP's model in position coordinates, where
+  the Hessian is banded (:mod:`winding_env.nmpc_gn`, compiled). When that point satisfies every
+  constraint it is the QP's solution and is taken as it is (accepted by its own solve residual);
+  only otherwise are the dense QP data built and qpOASES called. A sample with no active
+  constraint thus costs about a fifth of the dense QP data alone (``python scripts/bench.py``);
 * qpOASES hot-starts from its own previous active set. To make a repetition depend only on its
   weights, :meth:`RtiBackend.reset` instantiates a fresh QP solver and cold-starts it on a fixed
   dummy problem (a few milliseconds, outside the timed solves; it also silences qpOASES' banner).
@@ -53,6 +56,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from winding_env.nmpc_codegen import compiled_function, source_fingerprint
+from winding_env.nmpc_gn import UNCONSTRAINED_STEP, unconstrained_step_function
 from winding_env.nmpc_problem import Formulation, build_formulation
 
 if TYPE_CHECKING:
@@ -81,36 +85,8 @@ def _quiet_stdout() -> Iterator[None]:
 class _RtiFunctions:
     qp_data: ca.Function
     kkt: ca.Function
+    unconstrained: ca.Function
     form: Formulation
-
-
-def _cholesky_solve(h: ca.SX, rhs: ca.SX) -> ca.SX:
-    """``h^-1 rhs`` for a dense symmetric positive definite ``h`` by an unrolled Cholesky factorisation."""
-    n = h.shape[0]
-    low: list[list[ca.SX]] = [[ca.SX(0)] * n for _ in range(n)]
-    for j in range(n):
-        acc = h[j, j]
-        for k in range(j):
-            acc = acc - low[j][k] * low[j][k]
-        low[j][j] = ca.sqrt(acc)
-        for i in range(j + 1, n):
-            acc = h[i, j]
-            for k in range(j):
-                acc = acc - low[i][k] * low[j][k]
-            low[i][j] = acc / low[j][j]
-    y: list[ca.SX] = [ca.SX(0)] * n
-    for i in range(n):
-        acc = rhs[i]
-        for k in range(i):
-            acc = acc - low[i][k] * y[k]
-        y[i] = acc / low[i][i]
-    x: list[ca.SX] = [ca.SX(0)] * n
-    for i in reversed(range(n)):
-        acc = y[i]
-        for k in range(i + 1, n):
-            acc = acc - low[k][i] * x[k]
-        x[i] = acc / low[i][i]
-    return ca.vertcat(*x)
 
 
 def _kkt_expr(form: Formulation, n_x: int, n_a: int, a_sparsity: ca.Sparsity) -> ca.Function:
@@ -146,7 +122,7 @@ def _kkt_expr(form: Formulation, n_x: int, n_a: int, a_sparsity: ca.Sparsity) ->
     return ca.Function(_KKT, [x, lam_x, lam_a, h, g, a, lba, uba], [metric])
 
 
-def _qp_functions(form: Formulation) -> list[ca.Function]:
+def _qp_functions(form: Formulation, dt: float, tcp_offset: tuple[float, float, float]) -> list[ca.Function]:
     """The SX functions compiled by :func:`build_rti_functions`."""
     u, p = form.u, form.p
     u_lin = ca.SX.sym("u_lin", u.numel())
@@ -158,21 +134,11 @@ def _qp_functions(form: Formulation) -> list[ca.Function]:
     g0 = ca.substitute(form.g, u, ca.DM.zeros(u.numel()))
     lba = ca.DM(form.lbg) - g0
     uba = ca.DM(form.ubg) - g0
-    # Unconstrained minimiser of the QP; when it satisfies every constraint it is the QP's solution.
-    x_unc = _cholesky_solve(hess, -grad)
-    ax = a_mat @ x_unc
-    inside = ca.logic_and(
-        ca.logic_and(ca.mmin(ax - lba) >= 0, ca.mmin(uba - ax) >= 0),
-        ca.logic_and(ca.mmin(x_unc - ca.DM(form.lbx)) >= 0, ca.mmin(ca.DM(form.ubx) - x_unc) >= 0),
-    )
-    residual = ca.mmax(ca.fabs(hess @ x_unc + grad)) / (1.0 + ca.mmax(ca.fabs(grad)))
-    use_qp = ca.logic_not(ca.logic_and(inside, residual <= 1e-9))
     qp_data = ca.Function(
-        _QP_DATA, [u_lin, p], [hess, grad, a_mat, lba, uba, x_unc, use_qp],
-        ["u_lin", "p"], ["H", "g", "A", "lba", "uba", "x_unc", "use_qp"],
+        _QP_DATA, [u_lin, p], [hess, grad, a_mat, lba, uba], ["u_lin", "p"], ["H", "g", "A", "lba", "uba"]
     )
     kkt = _kkt_expr(form, u.numel(), form.lbg.size, a_mat.sparsity())
-    return [qp_data, kkt]
+    return [qp_data, kkt, unconstrained_step_function(form, dt, tcp_offset)]
 
 
 _QP_DATA = "tracking_nmpc_qp_data"
@@ -180,10 +146,10 @@ _KKT = "tracking_nmpc_kkt"
 
 
 def _fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, float]) -> bytes:
-    from winding_env import nmpc_problem, robot
+    from winding_env import nmpc_gn, nmpc_problem, robot
     from winding_env.robot import model, symbolic
 
-    files = [Path(m.__file__) for m in (nmpc_problem, sys.modules[__name__], model, symbolic)]  # type: ignore[arg-type]
+    files = [Path(m.__file__) for m in (nmpc_problem, nmpc_gn, sys.modules[__name__], model, symbolic)]  # type: ignore[arg-type]
     return source_fingerprint(
         repr((horizon, float(dt), tuple(float(v) for v in tcp_offset))),
         robot.URDF_PATH.read_bytes(),
@@ -196,11 +162,15 @@ def build_rti_functions(horizon: int, dt: float, tcp_offset: tuple[float, float,
     """Compiled QP data and KKT check (built once per structure and process, cached on disk)."""
     form = build_formulation(horizon, dt, tcp_offset)
     compiled = compiled_function(
-        lambda: _qp_functions(form), [_QP_DATA, _KKT], f"tracking_nmpc_rti_n{horizon}",
+        lambda: _qp_functions(form, dt, tcp_offset),
+        [_QP_DATA, _KKT, UNCONSTRAINED_STEP],
+        f"tracking_nmpc_rti_n{horizon}",
         _fingerprint(horizon, dt, tcp_offset),
     )
     logger.debug("loaded RTI tracking NMPC data (N=%d)", horizon)
-    return _RtiFunctions(qp_data=compiled[_QP_DATA], kkt=compiled[_KKT], form=form)
+    return _RtiFunctions(
+        qp_data=compiled[_QP_DATA], kkt=compiled[_KKT], unconstrained=compiled[UNCONSTRAINED_STEP], form=form
+    )
 
 
 def _step_function(funcs: _RtiFunctions, config: ControllerConfig) -> ca.Function:
@@ -219,28 +189,27 @@ def _step_function(funcs: _RtiFunctions, config: ControllerConfig) -> ca.Functio
     with _quiet_stdout():
         qp = ca.conic("tracking_nmpc_qp", "qpoases", {"h": h_sp, "a": a_sp}, opts)
     # Two branches with one signature: 0 takes the unconstrained minimiser, 1 solves the QP.
-    b_in = [
-        ca.MX.sym("H", h_sp), ca.MX.sym("g", n_x), ca.MX.sym("A", a_sp), ca.MX.sym("lba", n_a),
-        ca.MX.sym("uba", n_a), ca.MX.sym("x0", n_x), ca.MX.sym("lam_x0", n_x), ca.MX.sym("lam_a0", n_a),
-        ca.MX.sym("x_unc", n_x),
-    ]
-    bh, bg, ba, blba, buba, bx0, blx, bla, bxu = b_in
-    sol = qp(h=bh, g=bg, a=ba, lba=blba, uba=buba, lbx=form.lbx, ubx=form.ubx, x0=bx0, lam_x0=blx, lam_a0=bla)
-    qp_branch = ca.Function("qp_branch", b_in, [sol["x"], sol["lam_x"], sol["lam_a"]])
-    unc_branch = ca.Function("unconstrained_branch", b_in, [bxu, ca.MX.zeros(n_x), ca.MX.zeros(n_a)])
-    branch = ca.Function.conditional("qp_or_unconstrained", [unc_branch], qp_branch)
-
-    # One Gauss-Newton step, and a pass-through with the same signature for skipped iterations.
     u0 = ca.MX.sym("u0", n_x)
     p = ca.MX.sym("p", form.layout.size)
     lam_x = ca.MX.sym("lam_x0", n_x)
     lam_a = ca.MX.sym("lam_a0", n_a)
+    x_unc = ca.MX.sym("x_unc", n_x)
+    residual = ca.MX.sym("residual")
+    b_in = [u0, p, lam_x, lam_a, x_unc, residual]
+    h, g, a, lba, uba = funcs.qp_data(u0, p)
+    sol = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=form.lbx, ubx=form.ubx, x0=u0, lam_x0=lam_x, lam_a0=lam_a)
+    metric = funcs.kkt(sol["x"], sol["lam_x"], sol["lam_a"], h, g, a, lba, uba)
+    qp_branch = ca.Function("qp_branch", b_in, [sol["x"], sol["lam_x"], sol["lam_a"], metric])
+    unc_branch = ca.Function("unconstrained_branch", b_in, [x_unc, ca.MX.zeros(n_x), ca.MX.zeros(n_a), residual])
+    branch = ca.Function.conditional("qp_or_unconstrained", [unc_branch], qp_branch)
+
+    # One Gauss-Newton step, and a pass-through with the same signature for skipped iterations.
     force_qp = ca.MX.sym("force_qp")
     metric_in = ca.MX.sym("metric_in")
     step_in = [u0, p, lam_x, lam_a, force_qp, metric_in]
-    h, g, a, lba, uba, x_unc, use_qp = funcs.qp_data(u0, p)
-    x, lx, la = branch(ca.fmax(use_qp, force_qp), h, g, a, lba, uba, u0, lam_x, lam_a, x_unc)
-    metric = funcs.kkt(x, lx, la, h, g, a, lba, uba)
+    x_min, inside, res = funcs.unconstrained(u0, p)
+    use_qp = ca.fmax(1 - inside, force_qp)
+    x, lx, la, metric = branch(use_qp, u0, p, lam_x, lam_a, x_min, res)
     gn_step = ca.Function("gn_step", step_in, [x, lx, la, metric, ca.mmax(ca.fabs(x - u0))])
     gn_skip = ca.Function("gn_skip", step_in, [u0, lam_x, lam_a, metric_in, ca.MX(0)])
     gn_maybe = ca.Function.conditional("gn_step_if_needed", [gn_skip], gn_step)
