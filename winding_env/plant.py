@@ -25,7 +25,9 @@ measured joint speed reached its limit, or when the command itself sits at a joi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import ge
 
 import numpy as np
 import pinocchio
@@ -128,15 +130,13 @@ class PybulletPlant:
         self._q = np.zeros(6)
         self._qd = np.zeros(6)
         self._tcp: FloatArray | None = None
-        # Workspaces of the servo loop (see step).
+        # Pinocchio workspace of the gravity feed-forward, and the limits as Python floats (see step).
         self._pin_model = _pinocchio_model()
         self._pin_data = self._pin_model.createData()
-        self._err = np.zeros(6)
-        self._step_int = np.zeros(6)
-        self._tau_raw = np.zeros(6)
-        self._tmp = np.zeros(6)
-        self._neg_tau_max = -np.array(self.limits.tau_max)
-        self._qd_sat = 0.999 * self.limits.qd_max
+        self._tau_max: list[float] = self.limits.tau_max.tolist()
+        self._neg_tau_max: list[float] = (-np.array(self.limits.tau_max)).tolist()
+        self._qd_max: list[float] = self.limits.qd_max.tolist()
+        self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
 
     @property
     def client_id(self) -> int | None:
@@ -194,50 +194,60 @@ class PybulletPlant:
     def step(self, u_cmd: FloatArray) -> PlantStep:
         """Apply the joint-velocity command ``u_cmd`` for one control period.
 
-        The arithmetic is the servo law of the module docstring evaluated in the same order as
-        written there, on preallocated arrays; gravity comes from pinocchio's
-        ``computeGeneralizedGravity`` on a workspace owned by the plant (the same algorithm as
-        :func:`winding_env.robot.gravity_torques`).
+        The arithmetic is the servo law of the module docstring evaluated joint by joint on
+        Python floats, in the same order as written there (IEEE-identical to the elementwise
+        numpy form); gravity comes from pinocchio's ``computeGeneralizedGravity`` on a workspace
+        owned by the plant (the same algorithm as :func:`winding_env.robot.gravity_torques`).
         """
         cid = self._require_client()
-        u_cmd = np.asarray(u_cmd, dtype=float).reshape(6)
-        lim = self.limits
+        u = np.asarray(u_cmd, dtype=float).reshape(6).tolist()
         dt = self.config.physics_dt
-        saturated = bool((np.abs(u_cmd) >= self._qd_sat).any())
+        saturated = any(map(ge, map(abs, u), self._qd_sat))
         payload = self.config.payload_mass
         # The payload's lever arm moves < 2 mm per control period: evaluate its point once per step.
         payload_point = self.tcp_position().tolist() if payload > 0.0 else None
         force = (0.0, 0.0, -payload * GRAVITY)
         body, joints, flange = self._body, self._joints, self._flange_link
-        err, step_int, tau_raw, tmp = self._err, self._step_int, self._tau_raw, self._tmp
-        tau = np.zeros(6)
-        model, data = self._pin_model, self._pin_data
-        integral, kp, ki = self._integral, self._kp, self._ki
+        gravity_of, model, data, q_now = pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data, self._q
+        set_torques, apply_force, step_sim, joint_states = (
+            pb.setJointMotorControlArray, pb.applyExternalForce, pb.stepSimulation, pb.getJointStates
+        )
+        torque_control, world_frame = pb.TORQUE_CONTROL, pb.WORLD_FRAME
+        kp, ki, integral = self._kp.tolist(), self._ki.tolist(), self._integral.tolist()
+        neg_tau_max, tau_max, qd_max = self._neg_tau_max, self._tau_max, self._qd_max
+        qd: Sequence[float] = self._qd.tolist()
+        tau: list[float] = []
         for _ in range(self.config.substeps):
-            np.subtract(u_cmd, self._qd, out=err)
-            np.multiply(err, dt, out=step_int)
-            integral += step_int
-            gravity = pinocchio.computeGeneralizedGravity(model, data, self._q)
-            np.multiply(kp, err, out=tmp)
-            np.add(gravity, tmp, out=tau_raw)
-            np.multiply(ki, integral, out=tmp)
-            tau_raw += tmp
-            tau = np.minimum(np.maximum(tau_raw, self._neg_tau_max), lim.tau_max)  # = np.clip, 2x faster
-            if (tau != tau_raw).any():
+            gravity = gravity_of(model, data, q_now).tolist()
+            new_integral, tau, clipped = [], [], False
+            for ui, vi, ii, gi, kpi, kii, lo, hi in zip(
+                u, qd, integral, gravity, kp, ki, neg_tau_max, tau_max, strict=False
+            ):
+                ei = ui - vi
+                ii += ei * dt
+                raw = gi + kpi * ei + kii * ii
+                # = np.minimum(np.maximum(raw, -tau_max), tau_max): a NaN passes through and counts as clipped.
+                ti = hi if raw > hi else lo if raw < lo else raw
+                if ti != raw:
+                    clipped = True
+                new_integral.append(ii)
+                tau.append(ti)
+            integral = new_integral
+            if clipped:
                 saturated = True
                 # Anti-windup: do not integrate while the output is clipped.
-                np.multiply(err, dt, out=step_int)
-                integral -= step_int
-            pb.setJointMotorControlArray(body, joints, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
+                integral = [ii - (ui - vi) * dt for ii, ui, vi in zip(integral, u, qd, strict=False)]
+            set_torques(body, joints, torque_control, forces=tau, physicsClientId=cid)
             if payload_point is not None:
-                pb.applyExternalForce(
-                    body, flange, forceObj=force, posObj=payload_point, flags=pb.WORLD_FRAME, physicsClientId=cid
-                )
-            pb.stepSimulation(physicsClientId=cid)
-            self._read_state()
-            if not saturated and (np.abs(self._qd, out=tmp) >= lim.qd_max).any():
+                apply_force(body, flange, force, payload_point, world_frame, cid)
+            step_sim(cid)
+            q, qd, _, _ = zip(*joint_states(body, joints, cid), strict=False)
+            q_now = np.array(q)
+            if not saturated and any(map(ge, map(abs, qd), qd_max)):
                 saturated = True
-        return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=tau, saturated=saturated)
+        self._integral = np.array(integral)
+        self._q, self._qd, self._tcp = q_now, np.array(qd), None
+        return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
