@@ -163,7 +163,13 @@ class TrackingNMPC:
         # Own pinocchio workspace: same algorithms as robot.mass_matrix / nonlinear_effects, no re-allocation.
         self._pin_model = _pinocchio_model()
         self._pin_data = self._pin_model.createData()
-        self._lower = np.tril_indices(robot.NQ, -1)
+        self._strictly_lower = np.tri(robot.NQ, k=-1, dtype=bool)
+        # Views of the parameter vector written by every solve (M as a 6 x 6 row-major view: vec(M) is
+        # column-major, the same numbers for the symmetric M).
+        self._p_q0, self._p_u_prev, self._p_ref, self._p_h = (
+            self._params[self._slices[name]] for name in ("q0", "u_prev", "p_ref", "h")
+        )
+        self._p_m = self._params[self._slices["M"]].reshape(robot.NQ, robot.NQ)
         self._qd_max = np.array(robot.joint_limits().qd_max)
         self._w_q = np.ones(3)
         self._w_r = np.ones(robot.NQ)
@@ -216,26 +222,26 @@ class TrackingNMPC:
         n = self.config.horizon
         q0 = np.asarray(q0, dtype=float)
         qd0 = np.asarray(qd0, dtype=float)
-        s, params = self._slices, self._params
+        m_vec = self._p_m
         if math.isfinite(q0.sum() + qd0.sum()):
-            # crba fills the upper triangle; mirror it (the same values as np.triu(M) + np.triu(M, 1).T).
-            m_mat = np.array(pinocchio.crba(self._pin_model, self._pin_data, q0))
-            m_mat[self._lower] = m_mat.T[self._lower]
-            bias = pinocchio.nonLinearEffects(self._pin_model, self._pin_data, q0, qd0)
+            # crba fills the upper triangle; mirror it (the same values as np.triu(M) + np.triu(M, 1).T),
+            # straight into the parameter vector.
+            m_mat = pinocchio.crba(self._pin_model, self._pin_data, q0)
+            np.copyto(m_vec, m_mat)
+            np.copyto(m_vec, m_mat.T, where=self._strictly_lower)
+            self._p_h[:] = pinocchio.nonLinearEffects(self._pin_model, self._pin_data, q0, qd0)
         else:  # let the solver fail and the fallback act, as with IPOPT on a non-finite state
-            m_mat = np.full((robot.NQ, robot.NQ), np.nan)
-            bias = np.full(robot.NQ, np.nan)
-        params[s["q0"]] = q0
-        params[s["u_prev"]] = u_prev
-        params[s["p_ref"]] = np.asarray(p_ref, dtype=float).reshape(-1)
-        params[s["M"]] = m_mat.T.reshape(-1)
-        params[s["h"]] = bias
+            m_vec.fill(np.nan)
+            self._p_h.fill(np.nan)
+        self._p_q0[:] = q0
+        self._p_u_prev[:] = u_prev
+        self._p_ref[:] = np.asarray(p_ref, dtype=float).reshape(-1)
         # Shifted previous plan, the last input held.
         x0 = self._x0.reshape(n, robot.NQ)
         i = self._plan_index
         x0[: n - i - 1] = self._plan[i + 1 :]
         x0[n - i - 1 :] = self._plan[-1]
-        ok, x, elapsed, status = self._backend.solve(self._x0, params)
+        ok, x, elapsed, status = self._backend.solve(self._x0, self._params)
         if ok:
             self._plan = x.reshape(n, robot.NQ)
             self._plan_index = 0
