@@ -52,6 +52,15 @@ Choices made here (all are :class:`ILCConfig` fields):
   targets are met (``stop_on_targets``), when ``||r|| <= eps`` (``r`` the residual of the mode),
   or after ``l_max`` such repetitions (initial + updates; the sensitivity runs are counted and
   reported separately); the weights are then held (:meth:`ILCTuner.final_weights`).
+
+  ``stop_on_targets=True`` (the default, the paper's rule, used by ``make demo``) holds the first
+  weights that meet the targets; they meet them with whatever margin that repetition happened to
+  have (on the default task the max error is then 1.94 mm against its 2 mm target).
+  ``stop_on_targets=False`` ("refine", ``scripts/tune.py --refine``; ``scripts/compare.py`` runs
+  both) keeps applying the law after the targets are met, for the rest of the ``l_max``
+  repetitions, so that the hinge law converges to its aim ``e = -margin`` instead of stopping on
+  the boundary of the target set; the first repetition that met the targets is still reported
+  (``converged_at_evaluation``).
 """
 
 from __future__ import annotations
@@ -207,7 +216,8 @@ class ILCConfig:
         refresh: ``"secant"``, ``"perturb"`` or ``"none"``.
         l_max: Maximum repetitions with the law's weights (initial + updates).
         eps: Stop when ``||r||_2 <= eps`` (r: the mode's residual).
-        stop_on_targets: Stop as soon as every target is met.
+        stop_on_targets: Stop as soon as every target is met (the paper's rule); False: refine
+            toward the mode's aim for the rest of ``l_max`` (see the module docstring).
         max_step: Trust radius (not in the paper): a step whose infinity norm exceeds it is scaled
             down to it (None: off). 1.5 decades never binds in the measured runs from identity with a
             measured ``S`` (largest step 1.33) but stops a stale or stored ``S`` from throwing the
@@ -322,11 +332,26 @@ class ILCTuner(Tuner):
         return ev.purpose != "sensitivity"
 
     def final_weights(self) -> dict[str, list[float]] | None:
-        """The held weights: those the last repetition with the law's weights actually used."""
+        """The held weights: those the last repetition with the law's weights actually used.
+
+        When that repetition missed a target that an earlier law repetition met (possible only with
+        ``stop_on_targets=False``, e.g. the signed law wandering after meeting the targets), the
+        weights of the target-meeting law repetition with the smallest residual ``||r||_alpha`` are
+        held instead: the law never ends on weights worse than ones it has already run.
+        """
         if not self.history:
             return None
-        w = self.history[-1]["weights"]
+        held = self.history[-1]
+        met = [h for h in self.history if h["targets_met"]]
+        if met and not held["targets_met"]:
+            held = min(met, key=self._residual_cost)
+        w = held["weights"]
         return {"Q": [float(x) for x in w["Q"]], "R": [float(x) for x in w["R"]]}
+
+    def _residual_cost(self, entry: dict[str, Any]) -> float:
+        e = np.asarray(entry["e"], dtype=np.float64)
+        r, _ = self._residual(e, np.zeros((e.shape[0], 1)))
+        return float(np.sum(np.asarray(self.config.alpha) * r**2))
 
     def summary(self) -> dict[str, Any]:
         """Counts of sensitivity and update runs, the stop reason, the final S and the per-repetition log."""

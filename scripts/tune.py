@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     ilc.add_argument("--margin", type=float, default=None, help="hinge margin")
     ilc.add_argument("--refresh", choices=["secant", "perturb", "none"], default="secant")
     ilc.add_argument("--l-max", type=int, default=10, help="max repetitions with the law's weights")
+    ilc.add_argument("--refine", action="store_true",
+                     help="keep applying the law after the targets are met (stop_on_targets=False)")
     ilc.add_argument("--sensitivity", type=Path, default=None, help="reuse a stored S (.npy/.json)")
     ilc.add_argument("--save-sensitivity", type=Path, default=None, help="store the final S (.npy/.json)")
     bo = p.add_argument_group("BO")
@@ -81,7 +83,8 @@ def _ilc(args: argparse.Namespace, env: gym.Env[Any, Any]) -> tuple[TuningResult
     from agents.ilc import ILCConfig, ILCTuner, save_sensitivity
 
     kw: dict[str, Any] = {"param": args.param or "tied", "mode": args.mode, "scale": args.scale,
-                          "differences": args.differences, "refresh": args.refresh, "l_max": args.l_max}
+                          "differences": args.differences, "refresh": args.refresh, "l_max": args.l_max,
+                          "stop_on_targets": not args.refine}
     for name in ("delta", "beta", "margin"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)

@@ -159,6 +159,24 @@ def test_ilc_on_the_stand_in_counts_every_run_and_holds_the_weights():
     assert len(set(q)) == 1 and len(set(r)) == 1  # tied
 
 
+def test_ilc_refine_keeps_updating_after_the_targets_and_never_holds_worse_weights():
+    l_max = 10
+    env = gym.wrappers.TimeLimit(FakeWindingEnv(), 20)
+    res = ILCTuner(ILCConfig(stop_on_targets=False, l_max=l_max)).run(env, seed=0)
+    law = [ev for ev in res.evaluations if ev.purpose != "sensitivity"]
+    assert len(law) == l_max and res.summary["stop_reason"] == "l_max"
+    first_met = res.converged_at_evaluation
+    assert first_met is not None and first_met < law[-1].index  # met early, went on refining
+    rmse = [ev.kpi["rmse_mm"] for ev in law if ev.index >= first_met]
+    assert rmse[-1] < rmse[0]  # toward the margin's aim, inside the targets
+    assert res.final_weights == law[-1].weights
+    # the same run with the last repetition degraded: the best target-meeting weights are held
+    env = gym.wrappers.TimeLimit(FakeWindingEnv(fail_at=res.evaluations[-1].index), 20)
+    res2 = ILCTuner(ILCConfig(stop_on_targets=False, l_max=l_max)).run(env, seed=0)
+    assert not res2.evaluations[-1].targets_met
+    assert res2.final_weights == law[-2].weights
+
+
 def test_ilc_signed_mode_pulls_better_than_target_kpis_back():
     # e_rmse < 0 with a sensitivity of -1: the signed law steps so as to raise RMSE toward its target,
     # the hinge law (margin 0) does not move for it
