@@ -1,15 +1,18 @@
 #!/usr/bin/env python
 """Compare the tuners as in the paper's results section: Tables 1-3, Figures 1-3 and a convergence plot.
 
-Runs the iterative law (ILC, up to 10 repetitions with its own weights, sensitivity runs counted
-on top) and Bayesian optimisation (100 evaluations by default) on the default task, plus a
-trained RL policy if ``--rl-model`` is given, and writes to ``--out``:
+Runs the iterative law twice, with the paper's stop rule (``ILC``: hold the first weights that
+meet the targets) and refining (``ILC refined``: keep applying the law for all of its 10
+repetitions, ``stop_on_targets=False``), sensitivity runs counted on top, and Bayesian
+optimisation (100 evaluations by default) on the default task, plus a trained RL policy if
+``--rl-model`` is given, and writes to ``--out``:
 
 * ``table1_performance.md/.csv``: convergence, RMSE, max and mean error, control effort, RMS
   control (``rms_du``, the quantity of the paper's 0.025 rad/s target), NMPC computation time
-  (mean per control step) and the change ``100 (ILC - BO) / BO`` in %;
+  (mean per control step) and the change ``100 (ILC - BO) / BO`` in % for each ILC run;
 * ``table2_q.md/.csv`` and ``table3_r.md/.csv``: diag Q and diag R of BO's fixed weights and of
-  every ILC repetition (initial + updates; sensitivity probes listed separately), with control effort;
+  every repetition of the refined ILC run with the law's weights (the stop-rule run is its prefix
+  up to the repetition marked "met"), with control effort;
 * ``fig1_ee_tracking.png`` (TCP x/y/z of each controller against the reference),
   ``fig2_joint_positions.png``, ``fig3_joint_velocities.png``;
 * ``convergence.png``: the cost ``-reward`` of every evaluation of every tuner (all purposes,
@@ -61,16 +64,19 @@ class _Keeper:
 
     def __init__(self, desc: str, total: int | None, keep: str) -> None:
         self.bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
-        self.keep = keep  # "last_candidate" (ILC) or "best" (BO)
+        self.keep = keep  # "last_candidate" (RL), "candidates" (ILC: every law repetition) or "best" (BO)
         self.trajectory: dict[str, Any] | None = None
+        self.by_index: dict[int, dict[str, Any]] = {}
         self._best: tuple[int, float] | None = None
 
     def __call__(self, ev: Evaluation, info: dict[str, Any]) -> bool:
         self.bar.update(1)
         self.bar.set_postfix(purpose=ev.purpose, rmse=f"{ev.kpi['rmse_mm']:.3g}", cost=f"{ev.cost:.3g}")
-        if self.keep == "last_candidate":
+        if self.keep in ("last_candidate", "candidates"):
             if ev.purpose != "sensitivity":
                 self.trajectory = info["trajectory"]
+                if self.keep == "candidates":
+                    self.by_index[ev.index] = info["trajectory"]
         else:
             key = (0 if ev.targets_met else 1, ev.cost)
             if self._best is None or key < self._best:
@@ -96,36 +102,52 @@ def _write_table(out: Path, stem: str, header: list[str], rows: list[list[str]])
         w.writerows(rows)
 
 
-def table1(ilc: TuningResult, bo: TuningResult, rl: TuningResult | None) -> tuple[list[str], list[list[str]]]:
-    """The paper's Table 1: BO's best (Ctrl. 1) vs ILC's held weights (Ctrl. 2) (and RL)."""
-    ilc_final = [ev for ev in ilc.evaluations if ev.purpose != "sensitivity"][-1]
+def _ilc_convergence(res: TuningResult) -> str:
+    s = res.summary
+    if s["converged_at_update"] is None:
+        return f"not met in {s['n_update_repetitions']} updates (+{s['n_sensitivity_runs']} sensitivity runs)"
+    return (f"targets met after {s['converged_at_update']} updates (+{s['n_sensitivity_runs']} sensitivity runs; "
+            f"evaluation {res.converged_at_evaluation}); {len(res.evaluations)} evaluations in all")
+
+
+def _held(res: TuningResult) -> Evaluation:
+    """The law repetition whose weights the ILC run holds."""
+    law = [ev for ev in res.evaluations if ev.purpose != "sensitivity"]
+    return next((ev for ev in reversed(law) if ev.weights == res.final_weights), law[-1])
+
+
+def table1(
+    ilcs: dict[str, TuningResult], bo: TuningResult, rl: TuningResult | None
+) -> tuple[list[str], list[list[str]]]:
+    """The paper's Table 1: BO's best (Ctrl. 1) against the held weights of each ILC run (Ctrl. 2), and RL."""
     bo_best = bo.best
     assert bo_best is not None
-    cols: list[tuple[str, Evaluation]] = [("BO (Ctrl. 1)", bo_best), ("ILC (Ctrl. 2)", ilc_final)]
+    cols: list[tuple[str, Evaluation]] = [("BO (Ctrl. 1)", bo_best)]
+    cols += [(f"{name} (Ctrl. 2)", _held(res)) for name, res in ilcs.items()]
     if rl is not None:
         cols.append(("RL", rl.evaluations[-1]))
-    header = ["KPI", *[c[0] for c in cols], "Change ILC vs BO [%]"]
-    s = ilc.summary
-    conv_ilc = (f"{s['converged_at_update']} updates (+{s['n_sensitivity_runs']} sensitivity runs; "
-                f"evaluation {ilc.converged_at_evaluation})" if s["converged_at_update"] is not None
-                else f"not met in {s['n_update_repetitions']} updates (+{s['n_sensitivity_runs']} sensitivity runs)")
-    conv_bo = f"offline ({len(bo.evaluations)} evaluations; targets first met at {bo.converged_at_evaluation})"
-    conv = [conv_bo, conv_ilc]
+    n_ilc = len(ilcs)
+    header = ["KPI", *[c[0] for c in cols], *[f"Change {name} vs BO [%]" for name in ilcs]]
+    conv = [f"offline ({len(bo.evaluations)} evaluations; targets first met at {bo.converged_at_evaluation})"]
+    conv += [_ilc_convergence(res) for res in ilcs.values()]
     if rl is not None:
         met = next((ev.index - 1 for ev in rl.evaluations if ev.targets_met), None)
         conv.append(f"{met} policy repetitions" if met is not None else "not met")
     n_bo = len(bo.evaluations)
-    n_ilc = len(ilc.evaluations) if ilc.converged_at_evaluation is None else ilc.converged_at_evaluation
-    rows = [["Convergence (repetitions)", *conv, f"{100 * (n_ilc - n_bo) / n_bo:+.2f} (evaluations)"]]
+    changes = []
+    for res in ilcs.values():
+        n = len(res.evaluations) if res.converged_at_evaluation is None else res.converged_at_evaluation
+        changes.append(f"{100 * (n - n_bo) / n_bo:+.2f} (evaluations to meet the targets)")
+    rows = [["Convergence (repetitions)", *conv, *changes]]
     for label, key in [
         ("RMSE [mm]", "rmse_mm"), ("Max error [mm]", "max_error_mm"), ("Mean error [mm]", "mean_error_mm"),
         ("Control effort [rad/s]", "control_effort"), ("RMS control (rms du) [rad/s]", "rms_du"),
         ("Saturation ratio", "sat_ratio"), ("Computation time [ms/step]", "solve_time_ms_mean"),
     ]:
         vals = [float(ev.kpi.get(key, float("nan"))) for _, ev in cols]
-        change = 100 * (vals[1] - vals[0]) / vals[0] if vals[0] else float("nan")
-        rows.append([label, *[_fmt(v) for v in vals], f"{change:+.2f}"])
-    rows.append(["Targets met", *[str(ev.targets_met) for _, ev in cols], ""])
+        ch = [f"{100 * (v - vals[0]) / vals[0]:+.2f}" if vals[0] else "n/a" for v in vals[1 : 1 + n_ilc]]
+        rows.append([label, *[_fmt(v) for v in vals], *ch])
+    rows.append(["Targets met", *[str(ev.targets_met) for _, ev in cols], *[""] * n_ilc])
     return header, rows
 
 
@@ -137,7 +159,8 @@ def tables23(ilc: TuningResult, bo: TuningResult) -> tuple[Table, Table]:
     assert bo.best is not None
     reps = [ev for ev in ilc.evaluations if ev.purpose != "sensitivity"]
     header = ["Weight", "BO (fixed)"]
-    header += [f"ILC rep {i + 1} ({ev.purpose}, eval {ev.index})" for i, ev in enumerate(reps)]
+    header += [f"ILC rep {i + 1} ({ev.purpose}, eval {ev.index}{', met' if ev.targets_met else ''})"
+               for i, ev in enumerate(reps)]
     best = bo.best
 
     def rows(key: str, n: int) -> list[list[str]]:
@@ -160,7 +183,7 @@ def figures(out: Path, trajs: dict[str, dict[str, Any]]) -> list[Path]:
     paths = []
     first = next(iter(trajs.values()))
     t = np.asarray(first["t"])
-    styles = {"BO": "-", "ILC": "--", "RL": ":"}
+    styles = {"BO": "-", "ILC": "--", "ILC refined": "-.", "RL": ":"}
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     for i, ax in enumerate(axes):
         ax.plot(t, 1e3 * np.asarray(first["p_ref"])[:, i], "k-", lw=2.5, alpha=0.35, label="reference")
@@ -247,10 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, TuningResult] = {}
     trajs: dict[str, dict[str, Any]] = {}
     try:
-        k = _Keeper("ILC", None, "last_candidate")
-        results["ILC"] = ILCTuner(ILCConfig(l_max=args.ilc_reps)).run(env, callback=k, seed=args.seed)
-        k.bar.close()
-        trajs["ILC"] = k.trajectory or {}
+        for name, stop in (("ILC", True), ("ILC refined", False)):
+            k = _Keeper(name, None, "candidates")
+            cfg = ILCConfig(l_max=args.ilc_reps, stop_on_targets=stop)
+            results[name] = ILCTuner(cfg).run(env, callback=k, seed=args.seed)
+            k.bar.close()
+            trajs[name] = k.by_index.get(_held(results[name]).index, {})
         k = _Keeper("BO", args.bo_budget, "best")
         bo_tuner = BOTuner(BOConfig(param=args.bo_param))
         results["BO"] = bo_tuner.run(env, budget=args.bo_budget, callback=k, seed=args.seed)
@@ -268,13 +293,13 @@ def main(argv: list[str] | None = None) -> int:
             trajs["RL"] = k.trajectory or {}
     finally:
         env.close()
-    ilc, bo = results["ILC"], results["BO"]
-    h, rows = table1(ilc, bo, rl_res)
+    bo = results["BO"]
+    h, rows = table1({"ILC": results["ILC"], "ILC refined": results["ILC refined"]}, bo, rl_res)
     _write_table(out, "table1_performance", h, rows)
-    (q_tab, r_tab) = tables23(ilc, bo)
+    (q_tab, r_tab) = tables23(results["ILC refined"], bo)
     _write_table(out, "table2_q", *q_tab)
     _write_table(out, "table3_r", *r_tab)
-    figs = figures(out, {"BO": trajs["BO"], "ILC": trajs["ILC"], **({"RL": trajs["RL"]} if "RL" in trajs else {})})
+    figs = figures(out, {name: trajs[name] for name in ("BO", "ILC", "ILC refined", "RL") if name in trajs})
     conv = convergence_plot(out, results)
     write_json(out / "compare.json", {
         "env": {"layers": args.layers, "edges": args.edges}, "seed": args.seed,
