@@ -64,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--edges", type=int, default=None, help="keep only the first N edges")
     parser.add_argument("--setting", type=parse_setting, action="append", help="Q,R (repeatable)")
     parser.add_argument("--solver", default=None, help="NMPC backend (default: the env's)")
+    parser.add_argument("--payload-mass", type=float, default=None, help="TCP payload, kg (env default 1)")
+    parser.add_argument("--servo-bandwidth", type=float, default=None, help="servo bandwidth, rad/s (env default 250)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/landscape"))
     args = parser.parse_args(argv)
@@ -71,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     kwargs = {"layers": args.layers, "edges": args.edges}
     if args.solver:
         kwargs["solver"] = args.solver
+    for name in ("payload_mass", "servo_bandwidth"):
+        if getattr(args, name) is not None:
+            kwargs[name] = getattr(args, name)
     env = gym.make("TetraWinding-v0", **kwargs)
     rows = [evaluate(env, q, r, args.seed) for q, r in tqdm(settings, desc="repetitions", unit="rep")]
     env.close()
