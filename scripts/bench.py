@@ -9,7 +9,8 @@ run on a shared machine):
 * IPOPT against itself with a 100x tighter tolerance at the aggressive setting, which measures
   how much the chaotic closed loop amplifies solver round-off (the floor of any agreement claim);
 * a profile of the default backend's repetition (NMPC solve, NMPC glue, plant, rollout glue);
-* the throughput of :class:`winding_env.parallel.WeightEvaluator` with 1 and 2 workers.
+* the throughput of :class:`winding_env.parallel.WeightEvaluator` with 1 and 2 workers, in
+  alternating rounds (the median of the per-round ratios).
 
 Usage::
 
@@ -122,37 +123,47 @@ def _profile(env: Any, q: float, r: float) -> dict[str, float]:
     }
 
 
-def _parallel(layers: int, batch: int, progress: Any) -> dict[str, Any]:
+def _parallel(layers: int, batch: int, rounds: int, progress: Any) -> dict[str, Any]:
+    """Throughput of 1 and 2 workers, alternating rounds so that drifts of the machine's speed hit both."""
     rng = np.random.default_rng(0)
     weights = [(10 ** rng.uniform(1.0, 3.0, 3), 10 ** rng.uniform(-3.0, -1.0, 6)) for _ in range(batch)]
-    out: dict[str, Any] = {"batch": batch, "layers": layers}
-    results = {}
-    for workers in (1, 2):
-        with WeightEvaluator({"layers": layers, "wall_clock_kpis": False}, workers=workers) as pool:
-            pool.evaluate(weights[:workers])  # warm-up: start-up is paid once per pool
-            start = time.perf_counter()
-            results[workers] = pool.evaluate(weights)
-            wall = time.perf_counter() - start
-        out[f"throughput_{workers}_workers_per_s"] = batch / wall
-        progress.update(1)
-    out["speedup"] = out["throughput_2_workers_per_s"] / out["throughput_1_workers_per_s"]
-    out["same_kpis_as_serial"] = all(
-        a[1]["kpi"] == b[1]["kpi"] for a, b in zip(results[1], results[2], strict=True)
-    )
-    return out
+    env_kwargs = {"layers": layers, "wall_clock_kpis": False}
+    throughput: dict[int, list[float]] = {1: [], 2: []}
+    results: dict[int, Any] = {}
+    with WeightEvaluator(env_kwargs, workers=1) as serial, WeightEvaluator(env_kwargs, workers=2) as pool:
+        pools = {1: serial, 2: pool}
+        pool.evaluate(weights[:4])  # warm-up: both workers have built their environment
+        for _ in range(rounds):
+            for workers, evaluator in pools.items():
+                start = time.perf_counter()
+                results[workers] = evaluator.evaluate(weights)
+                throughput[workers].append(batch / (time.perf_counter() - start))
+            progress.update(1)
+    ratios = [b / a for a, b in zip(throughput[1], throughput[2], strict=True)]
+    return {
+        "batch": batch,
+        "layers": layers,
+        "rounds": rounds,
+        "throughput_1_workers_per_s": float(np.median(throughput[1])),
+        "throughput_2_workers_per_s": float(np.median(throughput[2])),
+        "speedup_per_round": ratios,
+        "speedup": float(np.median(ratios)),
+        "same_kpis_as_serial": all(a[1]["kpi"] == b[1]["kpi"] for a, b in zip(results[1], results[2], strict=True)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--layers", type=int, default=4, help="winding layers of the task (default 4)")
     parser.add_argument("--batch", type=int, default=8, help="weight settings in the parallel throughput test")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating 1-/2-worker rounds of that test")
     parser.add_argument("--json", action="store_true", help="print only the JSON object")
     args = parser.parse_args(argv)
 
     load_start = os.getloadavg()
     default = ControllerConfig().solver
     backends = ["ipopt", default]
-    steps = len(backends) * len(SETTINGS) + 1 + 1 + 2
+    steps = len(backends) * len(SETTINGS) + 1 + 1 + args.rounds
     progress = tqdm(total=steps, disable=args.json, desc="bench", file=sys.stderr)
     envs = {b: gym.make("TetraWinding-v0", layers=args.layers, solver=b) for b in backends}
     per_setting: dict[str, dict[str, Any]] = {name: {} for name in SETTINGS}
@@ -171,10 +182,10 @@ def main(argv: list[str] | None = None) -> int:
 
     profile = _profile(envs[default], *SETTINGS["good"])
     progress.update(1)
-    parallel = _parallel(args.layers, args.batch, progress)
-    progress.close()
     for env in envs.values():
         env.close()
+    parallel = _parallel(args.layers, args.batch, args.rounds, progress)
+    progress.close()
 
     def rel_diff(names: tuple[str, ...]) -> dict[str, float]:
         return {
