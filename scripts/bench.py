@@ -93,14 +93,18 @@ def _profile(env: Any, q: float, r: float) -> dict[str, float]:
     inner = env.unwrapped
     ctrl, plant = inner._controller, inner._plant
     acc = {"controller": 0.0, "plant": 0.0}
+    depth = {"controller": 0, "plant": 0}  # plant.step calls tcp_position: count nested calls once
 
     def timed(fn: Any, key: str) -> Any:
         def wrapper(*args: Any) -> Any:
+            depth[key] += 1
             t0 = time.perf_counter()
             try:
                 return fn(*args)
             finally:
-                acc[key] += time.perf_counter() - t0
+                depth[key] -= 1
+                if depth[key] == 0:
+                    acc[key] += time.perf_counter() - t0
 
         return wrapper
 
@@ -231,7 +235,28 @@ def main(argv: list[str] | None = None) -> int:
         },
     }
     print(json.dumps(result, indent=None if args.json else 2))
+    if not args.json:
+        print("\n" + markdown_table(result))
     return 0
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    """The per-setting results as the Markdown table of the README's Performance section."""
+    lines = [
+        "| setting (Q, R) | backend | solve ms median / p99 / max | repetition s | real-time factor "
+        "| RMSE mm | max mm | RMS du rad/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, entry in result["settings"].items():
+        for backend in ("ipopt", result["default_backend"]):
+            b = entry[backend]
+            k = b["kpi"]
+            lines.append(
+                f"| {name} ({entry['Q']:g}, {entry['R']:g}) | {backend} | {b['solve_ms_median']:.3f} / "
+                f"{b['solve_ms_p99']:.3f} / {b['solve_ms_max']:.2f} | {b['repetition_s']:.2f} | {b['rtf']:.1f} "
+                f"| {k['rmse_mm']:.4f} | {k['max_error_mm']:.4f} | {k['rms_du']:.5f} |"
+            )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
