@@ -30,8 +30,8 @@ Implementation:
   first computes the unconstrained minimiser of the QP's model in position coordinates, where
   the Hessian is banded (:mod:`winding_env.nmpc_gn`, compiled). When that point satisfies every
   constraint it is the QP's solution and is taken as it is (accepted by its own solve residual);
-  only otherwise are the dense QP data built and qpOASES called. A sample with no active
-  constraint thus costs about a fifth of the dense QP data alone (``python scripts/bench.py``);
+  only otherwise are the dense QP data built and qpOASES called (the banded step compiles to
+  about 17k instructions, the dense QP data to 84k: ``Function.n_instructions``);
 * qpOASES hot-starts from its own previous active set. To make a repetition depend only on its
   weights, :meth:`RtiBackend.reset` instantiates a fresh QP solver and cold-starts it on a fixed
   dummy problem (a few milliseconds, outside the timed solves; it also silences qpOASES' banner).
