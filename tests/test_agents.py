@@ -310,3 +310,26 @@ def test_ilc_meets_the_targets_on_the_default_task_within_4_updates():
     assert s["converged_at_update"] is not None and s["converged_at_update"] <= 4, s["history"]
     assert s["n_sensitivity_runs"] == 2
     assert res.converged_at_evaluation == 1 + s["n_sensitivity_runs"] + s["converged_at_update"]
+
+
+def test_compare_end_to_end_writes_the_tables_and_both_ilc_runs(tmp_path):
+    compare = _script("compare")
+    out = tmp_path / "cmp"
+    argv = ["--layers", "1", "--edges", "2", "--bo-budget", "5", "--ilc-reps", "4", "--out", str(out)]
+    assert compare.main(argv) == 0
+    for name in ("table1_performance", "table2_q", "table3_r"):
+        assert (out / f"{name}.md").is_file() and (out / f"{name}.csv").is_file()
+    for name in ("fig1_ee_tracking", "fig2_joint_positions", "fig3_joint_velocities", "convergence"):
+        assert (out / f"{name}.png").stat().st_size > 10_000
+    header = (out / "table1_performance.md").read_text().splitlines()[0]
+    assert "BO (Ctrl. 1)" in header and "ILC (Ctrl. 2)" in header and "ILC refined" in header
+    results = json.loads((out / "compare.json").read_text())["results"]
+    assert set(results) == {"ILC", "ILC refined", "BO"}
+    assert len(results["BO"]["evaluations"]) == 5
+    stop, refined = results["ILC"], results["ILC refined"]
+    # the stop-rule run is a prefix of the refined one (same seed, deterministic env)
+    n = len(stop["evaluations"])
+    rmse = [[ev["kpi"]["rmse_mm"] for ev in res["evaluations"]] for res in (stop, refined)]
+    assert rmse[1][:n] == rmse[0]
+    law = [ev for ev in refined["evaluations"] if ev["purpose"] != "sensitivity"]
+    assert len(law) <= 4 and refined["summary"]["stop_reason"] in ("l_max", "eps")
