@@ -7,7 +7,8 @@ every closed-loop repetition — whatever it was run for — as an :class:`agent
 (``purpose`` in ``initial / sensitivity / update / bo / rl``) in a :class:`agents.base.TuningResult`.
 
 * :mod:`agents.ilc` — the paper's norm-optimal iterative law (eq:ilc:closedform), empirical
-  sensitivity by perturbation, secant (Broyden) refresh, signed / hinge error modes.
+  sensitivity by perturbation, secant (Broyden) refresh, signed / hinge error modes; the law's
+  pure functions live in :mod:`agents.ilc_law`.
 * :mod:`agents.bo` — Bayesian optimisation (scikit-optimize, ARD Matern 5/2 GP, EI with
   bayesopt's overexploitation rule), the paper's Controller 1.
 * :mod:`agents.rl` — an RL baseline (stable-baselines3 SAC / TD3 / PPO) on a tuning-session

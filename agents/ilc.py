@@ -76,6 +76,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Evaluation, Tuner
+from agents.ilc_law import norm_optimal_update, secant_update
 from agents.space import WeightSpace
 
 FloatArray = NDArray[np.float64]
@@ -84,99 +85,6 @@ logger = logging.getLogger(__name__)
 MODES = ("signed", "hinge")
 REFRESH = ("secant", "perturb", "none")
 DIFFERENCES = ("forward", "central")
-
-
-# ---------------------------------------------------------------------------------------------- the law
-def _as_matrix(m: ArrayLike, n: int, name: str) -> FloatArray:
-    a = np.asarray(m, dtype=np.float64)
-    if a.ndim == 0:
-        a = np.full(n, float(a))
-    if a.ndim == 1:
-        if a.shape != (n,):
-            raise ValueError(f"{name} as a diagonal must have {n} elements, got {a.shape}")
-        a = np.diag(a)
-    if a.shape != (n, n):
-        raise ValueError(f"{name} must be ({n}, {n}) or a diagonal of {n}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} has non-finite elements")
-    return a
-
-
-def norm_optimal_update(e: ArrayLike, S: ArrayLike, alpha: ArrayLike, beta: ArrayLike) -> FloatArray:
-    """The closed-form norm-optimal step ``dW = -(S^T alpha S + beta)^{-1} S^T alpha e``.
-
-    It minimises ``||e + S dW||_alpha^2 + ||dW||_beta^2`` (eq:ilc:cost). Solved with a linear
-    solve, never an explicit inverse.
-
-    Args:
-        e: KPI errors, shape ``(n_e,)``.
-        S: Sensitivity ``de/dW``, shape ``(n_e, n_w)``.
-        alpha: KPI weighting, ``(n_e, n_e)`` or its diagonal ``(n_e,)`` (or a scalar).
-        beta: Step regularisation, ``(n_w, n_w)`` or its diagonal ``(n_w,)`` (or a scalar).
-
-    Returns:
-        ``dW``, shape ``(n_w,)``.
-
-    Raises:
-        ValueError: On inconsistent shapes, non-finite inputs, or a singular system
-            (``S^T alpha S + beta`` must be positive definite: take ``beta > 0``).
-    """
-    e_ = np.asarray(e, dtype=np.float64).reshape(-1)
-    S_ = np.asarray(S, dtype=np.float64)
-    if S_.ndim != 2 or S_.shape[0] != e_.shape[0]:
-        raise ValueError(f"S must be (n_e, n_w) with n_e = len(e) = {e_.shape[0]}, got {S_.shape}")
-    if not (np.all(np.isfinite(e_)) and np.all(np.isfinite(S_))):
-        raise ValueError("e and S must be finite")
-    n_e, n_w = S_.shape
-    A = _as_matrix(alpha, n_e, "alpha")
-    B = _as_matrix(beta, n_w, "beta")
-    H = S_.T @ A @ S_ + B
-    g = S_.T @ A @ e_
-    try:
-        return np.asarray(-np.linalg.solve(H, g), dtype=np.float64)
-    except np.linalg.LinAlgError as exc:
-        raise ValueError("S^T alpha S + beta is singular; use a positive definite beta") from exc
-
-
-def secant_update(
-    S: ArrayLike, dw: ArrayLike, de: ArrayLike, previous_steps: ArrayLike | None = None, tol: float = 0.1
-) -> FloatArray:
-    """Rank-one secant correction of ``S`` after a step ``dw`` changed the errors by ``de``.
-
-    The new matrix satisfies the secant condition ``S_new dw = de``. With ``previous_steps``
-    (rows: earlier steps), the correction direction is ``dw`` made orthogonal to them (the
-    projected Broyden update of Gay & Schnabel), so the secant conditions of those steps are
-    kept as well: after ``n_w`` linearly independent steps on a linear map ``e = A w + b``,
-    ``S_new == A`` exactly. When ``dw`` is (nearly) in the span of the previous steps (its
-    orthogonal part is below ``tol * ||dw||``) the plain Broyden update
-    ``S + (de - S dw) dw^T / (dw^T dw)`` is used instead.
-
-    Args:
-        S: Current sensitivity, ``(n_e, n_w)``.
-        dw: The step, ``(n_w,)``.
-        de: ``e_after - e_before``, ``(n_e,)``.
-        previous_steps: Earlier steps whose secant conditions to keep, ``(k, n_w)``, or None.
-        tol: Relative size below which the orthogonal part is considered zero.
-
-    Returns:
-        The corrected sensitivity (a new array).
-    """
-    S_ = np.array(S, dtype=np.float64)
-    s = np.asarray(dw, dtype=np.float64).reshape(-1)
-    y = np.asarray(de, dtype=np.float64).reshape(-1)
-    if S_.shape != (y.shape[0], s.shape[0]):
-        raise ValueError(f"S must be (len(de), len(dw)) = ({y.shape[0]}, {s.shape[0]}), got {S_.shape}")
-    ss = float(s @ s)
-    if ss == 0.0:
-        return S_
-    u = s.copy()
-    P = None if previous_steps is None else np.asarray(previous_steps, dtype=np.float64).reshape(-1, s.shape[0])
-    if P is not None and P.shape[0] > 0:
-        q, _ = np.linalg.qr(P.T)  # orthonormal basis of the previous steps
-        u = s - q @ (q.T @ s)
-        if np.linalg.norm(u) < tol * np.sqrt(ss):
-            u = s.copy()
-    return S_ + np.outer(y - S_ @ s, u) / float(u @ s)
 
 
 # ---------------------------------------------------------------------------------------------- storage
@@ -503,3 +411,9 @@ class ILCTuner(Tuner):
             "targets_met": met,
             "cost": -reward,
         })
+
+
+__all__ = [
+    "DIFFERENCES", "MODES", "REFRESH", "ILCConfig", "ILCTuner", "load_sensitivity", "norm_optimal_update",
+    "save_sensitivity", "secant_update",
+]
