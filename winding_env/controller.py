@@ -25,8 +25,9 @@ and keeps the solvers' tolerances meaningful across the six decades of the weigh
 **Backends** (``ControllerConfig.solver``, see :data:`BACKENDS`), one problem
 (:mod:`winding_env.nmpc_problem`):
 
-* ``"rti"`` (default): Gauss-Newton SQP real-time iteration, a dense qpOASES QP per sample and
-  compiled C for the QP data (:mod:`winding_env.nmpc_rti`).
+* ``"rti"`` (default): Gauss-Newton SQP real-time iteration: per step the banded unconstrained
+  minimiser (:mod:`winding_env.nmpc_gn`), or a dense qpOASES QP when that violates a constraint;
+  compiled C for both (:mod:`winding_env.nmpc_rti`).
 * ``"ipopt"``: the paper's solver, a full interior-point NLP solve per sample
   (:mod:`winding_env.nmpc_ipopt`).
 
