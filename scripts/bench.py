@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers the id)
-from winding_env.controller import ControllerConfig, TrackingNMPC  # noqa: E402
+from winding_env.nmpc import ControllerConfig, TrackingNMPC  # noqa: E402
 from winding_env.parallel import WeightEvaluator  # noqa: E402
 
 SETTINGS: dict[str, tuple[float, float]] = {

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import winding_env  # noqa: F401
-from winding_env import nmpc_codegen
 from winding_env.cache_paths import CACHE_ENV_VAR
-from winding_env.controller import ControllerConfig, TrackingNMPC
 from winding_env.kpi import WALL_CLOCK_KPIS, compute_kpis
+from winding_env.nmpc import ControllerConfig, TrackingNMPC
+from winding_env.nmpc import codegen as nmpc_codegen
 from winding_env.parallel import evaluate_weights
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
@@ -155,7 +155,7 @@ def test_compiled_artefact_cache_reuses_and_detects_corruption(tmp_path, monkeyp
     bad.write_bytes(b"not a shared object")
     os.replace(bad, libs[0])
     nmpc_codegen.clear_memo()
-    with caplog.at_level(logging.WARNING, logger="winding_env.nmpc_codegen"):
+    with caplog.at_level(logging.WARNING, logger="winding_env.nmpc.codegen"):
         f2 = nmpc_codegen.compiled_function(_tiny_build(calls), ["tw_test_tiny"], "tiny", fingerprint)["tw_test_tiny"]
     assert calls == [1, 1]
     assert "corrupted" in caplog.text

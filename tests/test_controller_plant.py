@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from winding_env import robot
-from winding_env.controller import ControllerConfig, TrackingNMPC
 from winding_env.kpi import compute_kpis
+from winding_env.nmpc import ControllerConfig, TrackingNMPC
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
 from winding_env.rollout import horizon_reference, run_repetition

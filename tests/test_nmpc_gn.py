@@ -6,10 +6,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from winding_env.controller import ControllerConfig
-from winding_env.nmpc_gn import banded_cholesky_solve, increment_coefficients, unconstrained_step_function
-from winding_env.nmpc_problem import build_formulation, tcp_position_expr
-from winding_env.nmpc_rti import _qp_functions
+from winding_env.nmpc import ControllerConfig
+from winding_env.nmpc.gn import banded_cholesky_solve, increment_coefficients, unconstrained_step_function
+from winding_env.nmpc.problem import build_formulation, tcp_position_expr
+from winding_env.nmpc.rti import _qp_functions
 
 
 def test_banded_cholesky_solves_a_banded_spd_system():

@@ -35,7 +35,6 @@ import pybullet as pb
 from numpy.typing import NDArray
 
 from winding_env import robot
-from winding_env.robot.model import _model as _pinocchio_model
 
 FloatArray = NDArray[np.float64]
 
@@ -131,7 +130,7 @@ class PybulletPlant:
         self._qd = np.zeros(6)
         self._tcp: FloatArray | None = None
         # Pinocchio workspace of the gravity feed-forward, and the limits as Python floats (see step).
-        self._pin_model = _pinocchio_model()
+        self._pin_model = robot.pinocchio_model()
         self._pin_data = self._pin_model.createData()
         self._tau_max: list[float] = self.limits.tau_max.tolist()
         self._neg_tau_max: list[float] = (-np.array(self.limits.tau_max)).tolist()

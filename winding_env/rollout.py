@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from winding_env.controller import TrackingNMPC
+from winding_env.nmpc import TrackingNMPC
 from winding_env.plant import PybulletPlant
 from winding_env.reference import Reference
 from winding_env.trajectory import RepetitionLog

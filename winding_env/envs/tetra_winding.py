@@ -11,7 +11,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from winding_env import geometry
-from winding_env.controller import ControllerConfig, TrackingNMPC
 from winding_env.envs import weights as wmap
 from winding_env.kpi import (
     ERROR_NAMES,
@@ -22,6 +21,7 @@ from winding_env.kpi import (
     targets_met,
     weighted_cost,
 )
+from winding_env.nmpc import ControllerConfig, TrackingNMPC
 from winding_env.planner import PlannerConfig, plan_reference
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import Reference, TaskConfig, build_reference

@@ -1,29 +1,31 @@
-"""UR10e robot model: URDF, joint limits, pinocchio dynamics, CasADi forward kinematics, analytic IK."""
+"""UR10e robot model: URDF and joint limits (urdf), pinocchio dynamics (model), CasADi FK (symbolic), analytic IK.
+
+Layering inside the package: ``urdf`` at the bottom; ``model``, ``symbolic`` and ``dh`` read it;
+``ik`` reads ``dh``. None imports another sideways."""
 
 from __future__ import annotations
 
 from winding_env.robot.ik import ik_closest, inverse_kinematics, select_ik_solution
 from winding_env.robot.model import (
-    FLANGE_FRAME,
     GRAVITY,
+    flange_jacobian,
+    flange_pose,
+    gravity_torques,
+    link_positions,
+    mass_matrix,
+    nonlinear_effects,
+    pinocchio_model,
+    rnea,
+)
+from winding_env.robot.symbolic import casadi_flange_pose, flange_position_function, numpy_flange_pose
+from winding_env.robot.urdf import (
+    FLANGE_FRAME,
     JOINT_NAMES,
     NQ,
     URDF_PATH,
     JointLimits,
-    flange_jacobian,
-    flange_pose,
-    gravity_torques,
-    joint_limits,
-    link_positions,
-    mass_matrix,
-    nonlinear_effects,
-    rnea,
-)
-from winding_env.robot.symbolic import (
     JointRecord,
-    casadi_flange_pose,
-    flange_position_function,
-    numpy_flange_pose,
+    joint_limits,
     urdf_chain,
 )
 
@@ -47,6 +49,7 @@ __all__ = [
     "mass_matrix",
     "nonlinear_effects",
     "numpy_flange_pose",
+    "pinocchio_model",
     "rnea",
     "select_ik_solution",
     "urdf_chain",

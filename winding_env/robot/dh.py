@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from winding_env.robot.model import URDF_PATH
-from winding_env.robot.symbolic import urdf_chain
+from winding_env.robot.urdf import URDF_PATH, urdf_chain
 
 FloatArray = NDArray[np.float64]
 

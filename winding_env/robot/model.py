@@ -1,4 +1,4 @@
-"""Numerical UR10e model: the URDF, its joint limits and pinocchio kinematics/dynamics.
+"""Numerical UR10e model: pinocchio kinematics and dynamics of the shipped URDF.
 
 Everything here is derived from ``ur10e.urdf`` (shipped next to this module). The pinocchio
 model is built once per process and never mutated; each call allocates its own
@@ -12,89 +12,26 @@ gravity (0, 0, -9.81) m/s^2, SI units throughout (m, rad, rad/s, N m).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio
 
+from winding_env.robot.urdf import FLANGE_FRAME, JOINT_NAMES, NQ, URDF_PATH
+
 _LOG = logging.getLogger(__name__)
-
-#: The UR10e URDF (DH-consistent frames, cylinder shapes, no meshes).
-URDF_PATH: Path = Path(__file__).resolve().parent / "ur10e.urdf"
-
-#: Actuated joints in chain order.
-JOINT_NAMES: tuple[str, ...] = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-)
-
-#: Number of joints (configuration and velocity dimension).
-NQ = 6
-
-#: Name of the flange frame.
-FLANGE_FRAME = "tool0"
 
 #: Gravity used by the dynamics, m/s^2 (pinocchio's default).
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
-@dataclass(frozen=True)
-class JointLimits:
-    """Joint limits of the arm, in :data:`JOINT_NAMES` order, each of shape (6,).
-
-    Attributes:
-        q_min: Lower position limits, rad.
-        q_max: Upper position limits, rad.
-        qd_max: Velocity limits (symmetric), rad/s.
-        tau_max: Effort limits (symmetric), N m.
-    """
-
-    q_min: np.ndarray
-    q_max: np.ndarray
-    qd_max: np.ndarray
-    tau_max: np.ndarray
-
-
 @lru_cache(maxsize=1)
-def joint_limits() -> JointLimits:
-    """Joint limits parsed from :data:`URDF_PATH` (cached; arrays are read-only).
+def pinocchio_model() -> pinocchio.Model:
+    """The pinocchio model of :data:`URDF_PATH` (built once per process; never mutate it).
 
-    Returns:
-        The limits of the six actuated joints.
-
-    Raises:
-        ValueError: If the URDF's actuated joints are not :data:`JOINT_NAMES`.
+    Callers that evaluate it in a loop keep their own ``model.createData()`` workspace.
     """
-    # Imported here because symbolic.py imports this module.
-    from winding_env.robot.symbolic import urdf_chain
-
-    joints = [record for record in urdf_chain(URDF_PATH, FLANGE_FRAME) if record.is_actuated]
-    names = tuple(record.name for record in joints)
-    if names != JOINT_NAMES:
-        raise ValueError(f"URDF joints {names} differ from JOINT_NAMES {JOINT_NAMES}")
-
-    def _arr(values: list[float]) -> np.ndarray:
-        out = np.array(values, dtype=float)
-        out.setflags(write=False)
-        return out
-
-    return JointLimits(
-        q_min=_arr([r.lower for r in joints]),
-        q_max=_arr([r.upper for r in joints]),
-        qd_max=_arr([r.velocity for r in joints]),
-        tau_max=_arr([r.effort for r in joints]),
-    )
-
-
-@lru_cache(maxsize=1)
-def _model() -> pinocchio.Model:
     model = pinocchio.buildModelFromUrdf(str(URDF_PATH))
     if model.nq != NQ or model.nv != NQ:
         raise ValueError(f"{URDF_PATH} has nq={model.nq}, nv={model.nv}; expected {NQ}")
@@ -109,7 +46,7 @@ def _model() -> pinocchio.Model:
 @lru_cache(maxsize=1)
 def _frame_ids() -> tuple[int, tuple[int, ...]]:
     """Frame ids of tool0 and of the seven skeleton points base_link, joints 1-5, tool0."""
-    model = _model()
+    model = pinocchio_model()
     flange = model.getFrameId(FLANGE_FRAME)
     if flange >= model.nframes:
         raise ValueError(f"frame {FLANGE_FRAME!r} not found in {URDF_PATH}")
@@ -133,7 +70,7 @@ def _check_vector(x: npt.ArrayLike, name: str) -> np.ndarray:
 
 def _placed_frames(q: npt.ArrayLike) -> pinocchio.Data:
     """A fresh pinocchio Data with every frame placed at the checked joint angles ``q``."""
-    model = _model()
+    model = pinocchio_model()
     data = model.createData()
     pinocchio.framesForwardKinematics(model, data, _check_vector(q, "q"))
     return data
@@ -192,7 +129,7 @@ def flange_jacobian(q: npt.ArrayLike) -> np.ndarray:
         ValueError: If ``q`` is not a finite array of shape (6,).
     """
     q = _check_vector(q, "q")
-    model = _model()
+    model = pinocchio_model()
     data = model.createData()
     flange, _ = _frame_ids()
     jac = pinocchio.computeFrameJacobian(
@@ -214,7 +151,7 @@ def mass_matrix(q: npt.ArrayLike) -> np.ndarray:
         ValueError: If ``q`` is not a finite array of shape (6,).
     """
     q = _check_vector(q, "q")
-    model = _model()
+    model = pinocchio_model()
     data = model.createData()
     upper = np.array(pinocchio.crba(model, data, q))
     return np.triu(upper) + np.triu(upper, 1).T
@@ -233,7 +170,7 @@ def gravity_torques(q: npt.ArrayLike) -> np.ndarray:
         ValueError: If ``q`` is not a finite array of shape (6,).
     """
     q = _check_vector(q, "q")
-    model = _model()
+    model = pinocchio_model()
     data = model.createData()
     return np.array(pinocchio.computeGeneralizedGravity(model, data, q))
 
@@ -253,7 +190,7 @@ def nonlinear_effects(q: npt.ArrayLike, qd: npt.ArrayLike) -> np.ndarray:
     """
     q = _check_vector(q, "q")
     qd = _check_vector(qd, "qd")
-    model = _model()
+    model = pinocchio_model()
     data = model.createData()
     return np.array(pinocchio.nonLinearEffects(model, data, q, qd))
 
@@ -275,6 +212,6 @@ def rnea(q: npt.ArrayLike, qd: npt.ArrayLike, qdd: npt.ArrayLike) -> np.ndarray:
     q = _check_vector(q, "q")
     qd = _check_vector(qd, "qd")
     qdd = _check_vector(qdd, "qdd")
-    model = _model()
+    model = pinocchio_model()
     data = model.createData()
     return np.array(pinocchio.rnea(model, data, q, qd, qdd))

@@ -1,4 +1,4 @@
-"""Closed-loop tracking NMPC of eq:tc:nmpc (CasADi; IPOPT reference or fast Gauss-Newton RTI).
+"""The tracking-NMPC facade :class:`TrackingNMPC` (eq:tc:nmpc; IPOPT reference or fast Gauss-Newton RTI).
 
 At every control instant, with measured joint positions ``q0`` and the previous command
 ``u_{-1}``, it solves over the horizon ``N`` (default 10, ``Ts`` = 8 ms)::
@@ -23,13 +23,13 @@ The objective is divided by ``mean(Q) 1e-6 + mean(R) 1e-4`` (the cost of a 1 mm 
 and keeps the solvers' tolerances meaningful across the six decades of the weight bounds.
 
 **Backends** (``ControllerConfig.solver``, see :data:`BACKENDS`), one problem
-(:mod:`winding_env.nmpc_problem`):
+(:mod:`winding_env.nmpc.problem`):
 
 * ``"rti"`` (default): Gauss-Newton SQP real-time iteration: per step the banded unconstrained
-  minimiser (:mod:`winding_env.nmpc_gn`), or a dense qpOASES QP when that violates a constraint;
-  compiled C for both (:mod:`winding_env.nmpc_rti`).
+  minimiser (:mod:`winding_env.nmpc.gn`), or a dense qpOASES QP when that violates a constraint;
+  compiled C for both (:mod:`winding_env.nmpc.rti`).
 * ``"ipopt"``: the paper's solver, a full interior-point NLP solve per sample
-  (:mod:`winding_env.nmpc_ipopt`).
+  (:mod:`winding_env.nmpc.ipopt`).
 
 ``python scripts/bench.py`` measures both on the same repetitions (README, Performance).
 
@@ -53,15 +53,15 @@ import pinocchio
 from numpy.typing import NDArray
 
 from winding_env import robot
-from winding_env.nmpc_ipopt import IpoptBackend
-from winding_env.nmpc_problem import ParameterLayout, tcp_position_expr
-from winding_env.nmpc_rti import RtiBackend
-from winding_env.robot.model import _model as _pinocchio_model
+from winding_env.nmpc.config import SOLVERS, ControllerConfig
+from winding_env.nmpc.ipopt import IpoptBackend
+from winding_env.nmpc.problem import ParameterLayout
+from winding_env.nmpc.rti import RtiBackend
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
-__all__ = ["BACKENDS", "ControllerConfig", "SolveResult", "TrackingNMPC", "tcp_position_expr"]
+__all__ = ["BACKENDS", "Backend", "SolveResult", "TrackingNMPC"]
 
 
 class Backend(Protocol):
@@ -83,59 +83,10 @@ class Backend(Protocol):
         ...
 
 
-#: Backend name -> class.
+#: Backend name -> class (the names of :data:`~winding_env.nmpc.config.SOLVERS`).
 BACKENDS: dict[str, type] = {"rti": RtiBackend, "ipopt": IpoptBackend}
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Structure of the tracking NMPC (everything but the weights).
-
-    Attributes:
-        horizon: Prediction horizon N.
-        dt: Sampling time Ts, s.
-        tcp_offset: TCP position in the flange frame, m.
-        solver: Backend name, a key of :data:`BACKENDS`: ``"rti"`` (fast, default) or
-            ``"ipopt"`` (the paper's).
-        max_iter: IPOPT iteration cap per solve.
-        tol: IPOPT convergence tolerance (on the scaled problem).
-        gn_iterations: ``rti``: most Gauss-Newton SQP steps per sample.
-        gn_step_tol: ``rti``: a further step is taken only while the last one changed some input
-            by more than this, rad/s.
-        qp_max_iter: ``rti``: cap on qpOASES working-set changes per QP.
-        max_solve_time: ``rti``: cap on qpOASES CPU time per QP, s.
-        kkt_tol: ``rti``: largest relative KKT residual of an accepted QP answer.
-    """
-
-    horizon: int = 10
-    dt: float = 0.008
-    tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.10)
-    solver: str = "rti"
-    max_iter: int = 100
-    tol: float = 1e-8
-    gn_iterations: int = 2
-    gn_step_tol: float = 1e-4
-    qp_max_iter: int = 500
-    max_solve_time: float = 0.005
-    kkt_tol: float = 1e-6
-
-    def __post_init__(self) -> None:
-        if int(self.horizon) != self.horizon or self.horizon < 1:
-            raise ValueError(f"horizon must be a positive integer, got {self.horizon}")
-        if not (np.isfinite(self.dt) and self.dt > 0.0):
-            raise ValueError(f"dt must be positive, got {self.dt}")
-        if self.solver not in BACKENDS:
-            raise ValueError(f"unknown NMPC solver {self.solver!r}; available: {', '.join(map(repr, BACKENDS))}")
-        for name in ("max_iter", "gn_iterations", "qp_max_iter"):
-            value = getattr(self, name)
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value}")
-        if not (np.isfinite(self.max_solve_time) and self.max_solve_time > 0.0):
-            raise ValueError(f"max_solve_time must be positive, got {self.max_solve_time}")
-        if not (np.isfinite(self.gn_step_tol) and self.gn_step_tol >= 0.0):
-            raise ValueError(f"gn_step_tol must be >= 0, got {self.gn_step_tol}")
-        if not (np.isfinite(self.kkt_tol) and self.kkt_tol > 0.0):
-            raise ValueError(f"kkt_tol must be positive, got {self.kkt_tol}")
+if tuple(BACKENDS) != SOLVERS:  # pragma: no cover - a programming error
+    raise AssertionError("BACKENDS and config.SOLVERS disagree")
 
 
 @dataclass(frozen=True)
@@ -162,7 +113,7 @@ class TrackingNMPC:
         self._params = np.zeros(self._layout.size)
         self._x0 = np.zeros(config.horizon * robot.NQ)
         # Own pinocchio workspace: same algorithms as robot.mass_matrix / nonlinear_effects, no re-allocation.
-        self._pin_model = _pinocchio_model()
+        self._pin_model = robot.pinocchio_model()
         self._pin_data = self._pin_model.createData()
         self._strictly_lower = np.tri(robot.NQ, k=-1, dtype=bool)
         # Views of the parameter vector written by every solve (M as a 6 x 6 row-major view: vec(M) is

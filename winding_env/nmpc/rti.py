@@ -18,7 +18,7 @@ step is already within the tolerance of the reference solver on non-chaotic clos
 Implementation:
 
 * the QP data ``(H, g, A, lba, uba)`` and a KKT check are CasADi SX functions compiled to C
-  (:mod:`winding_env.nmpc_codegen`, cached on disk);
+  (:mod:`winding_env.nmpc.codegen`, cached on disk);
 * the QP is solved by qpOASES (dense, ``hessian_type="posdef"``) with a cap on working-set
   changes (``qp_max_iter``) and on CPU time (``max_solve_time``);
 * data, QP and check form one CasADi function evaluated through ``Function.buffer`` on
@@ -28,7 +28,7 @@ Implementation:
   answer is not finite, the controller falls back on the shifted previous plan like the IPOPT path;
 * most samples of a well-tuned repetition have no active constraint: every Gauss-Newton step
   first computes the unconstrained minimiser of the QP's model in position coordinates, where
-  the Hessian is banded (:mod:`winding_env.nmpc_gn`, compiled). When that point satisfies every
+  the Hessian is banded (:mod:`winding_env.nmpc.gn`, compiled). When that point satisfies every
   constraint it is the QP's solution and is taken as it is (accepted by its own solve residual);
   only otherwise are the dense QP data built and qpOASES called (the banded step compiles to
   about 17k instructions, the dense QP data to 84k: ``Function.n_instructions``);
@@ -49,18 +49,16 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from winding_env.nmpc_codegen import compiled_function, source_fingerprint
-from winding_env.nmpc_gn import UNCONSTRAINED_STEP, unconstrained_step_function
-from winding_env.nmpc_problem import Formulation, build_formulation
-
-if TYPE_CHECKING:
-    from winding_env.controller import ControllerConfig
+from winding_env.nmpc.codegen import compiled_function, source_fingerprint
+from winding_env.nmpc.config import ControllerConfig
+from winding_env.nmpc.gn import UNCONSTRAINED_STEP, unconstrained_step_function
+from winding_env.nmpc.problem import Formulation, build_formulation
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -146,10 +144,11 @@ _KKT = "tracking_nmpc_kkt"
 
 
 def _fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, float]) -> bytes:
-    from winding_env import nmpc_gn, nmpc_problem, robot
-    from winding_env.robot import model, symbolic
+    from winding_env import robot
+    from winding_env.nmpc import gn, problem
+    from winding_env.robot import symbolic, urdf
 
-    files = [Path(m.__file__) for m in (nmpc_problem, nmpc_gn, sys.modules[__name__], model, symbolic)]  # type: ignore[arg-type]
+    files = [Path(m.__file__) for m in (problem, gn, sys.modules[__name__], urdf, symbolic)]  # type: ignore[arg-type]
     return source_fingerprint(
         repr((horizon, float(dt), tuple(float(v) for v in tcp_offset))),
         robot.URDF_PATH.read_bytes(),

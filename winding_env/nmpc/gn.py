@@ -1,6 +1,6 @@
 """The unconstrained Gauss-Newton step of eq:tc:nmpc, written in position coordinates (banded).
 
-The RTI backend (:mod:`winding_env.nmpc_rti`) linearises the residual of the tracking NMPC at the
+The RTI backend (:mod:`winding_env.nmpc.rti`) linearises the residual of the tracking NMPC at the
 shifted previous plan and solves the resulting QP. On most samples of a repetition no constraint
 is active, and the QP's solution is the minimiser of its quadratic model alone. This module
 builds that minimiser cheaply by exploiting the structure of the problem.
@@ -31,7 +31,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from winding_env.nmpc_problem import Formulation, tcp_position_expr
+from winding_env.nmpc.problem import Formulation, tcp_position_expr
 
 #: Name of the compiled function.
 UNCONSTRAINED_STEP = "tracking_nmpc_gn_unconstrained"

@@ -5,16 +5,14 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from winding_env.nmpc_problem import build_formulation
-
-if TYPE_CHECKING:
-    from winding_env.controller import ControllerConfig
+from winding_env.nmpc.config import ControllerConfig
+from winding_env.nmpc.problem import build_formulation
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
