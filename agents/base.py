@@ -6,7 +6,7 @@ learns from the repetition they produced (``tell(action, obs, reward, info)``). 
 
 * the first repetition is ``env.reset(seed=seed, options=...)`` (purpose ``"initial"``, the
   env's initial weights unless the tuner asks for others), later ones are ``env.step(action)``;
-* when an episode ends (``terminated`` or the registered ``TimeLimit`` truncates it) the next
+* when an episode ends (``terminated``, or ``truncated`` after the env's ``episode_length``) the next
   proposal is run with ``env.reset(options={"Q": ..., "R": ...})`` so that the env is never
   stepped past the end of an episode; that repetition is an evaluation like any other;
 * every repetition, whatever it was for, is an :class:`Evaluation` with a 1-based ``index``

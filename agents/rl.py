@@ -2,7 +2,7 @@
 
 An RL episode is a tuning session: ``reset`` runs the initial repetition (identity weights),
 then each step runs one repetition with the weights the policy outputs, until all targets are
-met (``terminated``) or ``l_max`` repetitions (the env's ``TimeLimit``). The plain env stays as
+met (``terminated``) or ``l_max`` repetitions (the env's ``episode_length``: ``truncated``). The plain env stays as
 it is; :class:`TuningSessionWrapper` adapts it:
 
 * **Observation** (``4 + n_a``): ``sign(e) * log1p(|e|)`` (the errors span ``-1 .. 1e4``; the
@@ -78,7 +78,7 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
     """The tuning-session MDP seen by the policy (see the module docstring).
 
     Args:
-        env: A ``TetraWinding-v0`` env (with its ``TimeLimit``).
+        env: A ``TetraWinding-v0`` env.
         param: ``"tied"`` or ``"diag"``.
         recorder: Where every repetition is recorded (None: a new one, :attr:`recorder`).
     """
@@ -272,7 +272,11 @@ class RLTuner(Tuner):
             raise RuntimeError("RLTuner.run needs a trained model: call learn() or load() first")
         self._obs, self._done, self._n_steps = None, False, 0
         spec = getattr(env, "spec", None)
-        self._max_steps = int(spec.max_episode_steps) if spec is not None and spec.max_episode_steps else 10
+        length = getattr(env.unwrapped, "episode_length", None)
+        if spec is not None and spec.max_episode_steps:
+            self._max_steps = int(spec.max_episode_steps)
+        else:
+            self._max_steps = int(length) if length else 10
 
     @property
     def done(self) -> bool:

@@ -86,7 +86,8 @@ def short_task():
 def test_qp_iteration_cap_failures_fall_back_and_are_counted(short_task):
     task, ref, plant = short_task
     ctrl = TrackingNMPC(ControllerConfig(tcp_offset=task.tcp_offset, solver="rti", qp_max_iter=1))
-    log = run_repetition(ref, ctrl, plant, np.full(3, 1e3), np.full(6, 1e-2))
+    log, abort = run_repetition(ref, ctrl, plant, np.full(3, 1e3), np.full(6, 1e-2))
+    assert abort is None
     kpi = compute_kpis(log)
     assert kpi["n_steps"] == ref.n_samples - 1
     assert kpi["solver_failures"] > 0

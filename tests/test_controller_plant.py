@@ -97,7 +97,8 @@ def test_closed_plant_refuses_work_and_close_is_idempotent(reference):
 def test_failed_solves_fall_back_and_are_counted(reference, plant):
     """With one IPOPT iteration per step every solve fails; the repetition still completes."""
     ctrl = TrackingNMPC(ControllerConfig(tcp_offset=TASK.tcp_offset, solver="ipopt", max_iter=1))
-    log = run_repetition(reference, ctrl, plant, np.full(3, 1e4), np.full(6, 1e-4))
+    log, abort = run_repetition(reference, ctrl, plant, np.full(3, 1e4), np.full(6, 1e-4))
+    assert abort is None
     kpi = compute_kpis(log)
     assert kpi["n_steps"] == reference.n_samples - 1
     assert kpi["solver_failures"] > 0.5 * kpi["n_steps"]

@@ -28,8 +28,8 @@ def env():
 
 
 def test_gymnasium_check_env_with_warnings_as_errors():
-    # check_env compares infos of repeated steps; wall-clock solve times are left out of them.
-    e = gym.make("TetraWinding-v0", wall_clock_kpis=False, **CHECK)
+    # check_env compares the infos of repeated steps: the defaults keep wall-clock solve times out of them.
+    e = gym.make("TetraWinding-v0", **CHECK)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(e.unwrapped, skip_render_check=True)
@@ -39,7 +39,7 @@ def test_gymnasium_check_env_with_warnings_as_errors():
 def test_stable_baselines3_check_env():
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    e = gym.make("TetraWinding-v0", wall_clock_kpis=False, **CHECK)
+    e = gym.make("TetraWinding-v0", **CHECK)
     sb3_check_env(e.unwrapped, warn=True)
     e.close()
 
@@ -65,8 +65,13 @@ def test_reset_runs_a_real_repetition_with_identity_weights(env):
     assert info["weights"] == {"Q": [1.0] * 3, "R": [1.0] * 6}
     kpi = info["kpi"]
     for key in ("rmse_mm", "max_error_mm", "mean_error_mm", "rms_du", "sat_ratio", "control_effort",
-                "solve_time_ms_mean", "solve_time_ms_p99", "solver_failures"):
+                "solver_failures", "tilt_rms_deg", "tilt_max_deg", "alignment_rms_deg", "alignment_max_deg"):
         assert key in kpi
+    # wall-clock figures are kept out of info (not a function of seed and actions), in last_timing
+    assert not set(kpi) & TIMING_KPIS
+    timing = env.unwrapped.last_timing
+    assert set(timing) == TIMING_KPIS and 0.0 < timing["solve_time_ms_mean"] <= timing["solve_time_ms_max"]
+    assert info["aborted"] is None and info["conditions"]["payload_mass"] == 1.0 and info["product"] == "tetra80"
     np.testing.assert_allclose(obs[0], (kpi["rmse_mm"] - 1.0) / 1.0, rtol=1e-6)
     np.testing.assert_allclose(obs[3], (kpi["max_error_mm"] - 2.0) / 2.0, rtol=1e-6)
     traj = info["trajectory"]

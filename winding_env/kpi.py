@@ -94,6 +94,67 @@ def compute_kpis(log: RepetitionLog) -> dict[str, float]:
     }
 
 
+#: The winding KPIs of :func:`winding_kpis` (reported in ``info["kpi"]``; not in e unless asked).
+WINDING_KPIS: tuple[str, ...] = ("tilt_rms_deg", "tilt_max_deg", "alignment_rms_deg", "alignment_max_deg")
+
+
+def _angle_deg(sin: NDArray[np.float64], cos: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.degrees(np.arctan2(sin, cos))
+
+
+#: Shortest free thread span over which the alignment angle is measured, m: nearer its anchor the
+#: span is dominated by the 15 mm thread-contact offset around the vertex, and its angle to the
+#: groove says nothing about the winding (it is 70-90 degrees on the planned path itself).
+MIN_ALIGNMENT_SPAN = 0.03
+
+
+def winding_kpis(
+    log: RepetitionLog,
+    tool_axis_ref: NDArray[np.float64],
+    anchor: NDArray[np.float64],
+    tangent: NDArray[np.float64],
+    alignment_weight: NDArray[np.float64],
+    min_span: float = MIN_ALIGNMENT_SPAN,
+) -> dict[str, float]:
+    """What a winding engineer asks beyond tracking: nozzle tilt and thread alignment, degrees.
+
+    * tilt: the angle between the measured nozzle axis (``log.tool_axis``) and the reference's
+      (``tool_axis_ref``, the axis of the reference joint positions), at every sample:
+      ``tilt_rms_deg`` and ``tilt_max_deg`` (the tracking NMPC controls the TCP position only, so
+      the orientation is free to drift within the arm's redundancy);
+    * alignment: the angle between the free thread span (TCP minus the anchor vertex the thread is
+      wrapped around) and the groove line of the current edge (``tangent``), the quantity the
+      planner's ``Psi_thread`` penalises: ``alignment_rms_deg`` and ``alignment_max_deg`` over the
+      samples away from the vertices (``alignment_weight > 0``) whose span is at least
+      ``min_span`` long.
+
+    The reference arrays have one row per reference sample; a log cut short (an aborted
+    repetition) uses their first rows.
+
+    Raises:
+        ValueError: If the log has no ``tool_axis`` or the arrays are too short.
+    """
+    if log.tool_axis is None:
+        raise ValueError("the log has no measured tool axis")
+    n = log.p_meas.shape[0]
+    for name, arr in (("tool_axis_ref", tool_axis_ref), ("anchor", anchor), ("tangent", tangent),
+                      ("alignment_weight", alignment_weight)):
+        if np.shape(arr)[0] < n:
+            raise ValueError(f"{name} has {np.shape(arr)[0]} rows, the log {n} samples")
+    a, b = log.tool_axis, np.asarray(tool_axis_ref)[:n]
+    tilt = _angle_deg(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
+    d = log.p_meas - np.asarray(anchor)[:n]
+    t = np.asarray(tangent)[:n]
+    align = _angle_deg(np.linalg.norm(np.cross(d, t), axis=1), np.abs(np.sum(d * t, axis=1)))
+    used = (np.asarray(alignment_weight)[:n] > 0.0) & (np.linalg.norm(d, axis=1) >= min_span)
+    return {
+        "tilt_rms_deg": float(np.sqrt(np.mean(tilt**2))),
+        "tilt_max_deg": float(np.max(tilt)),
+        "alignment_rms_deg": float(np.sqrt(np.mean(align[used] ** 2))) if np.any(used) else 0.0,
+        "alignment_max_deg": float(np.max(align[used])) if np.any(used) else 0.0,
+    }
+
+
 def error_vector(kpi: dict[str, float], targets: KpiTargets) -> NDArray[np.float64]:
     """Normalised error vector ``e = (KPI - target) / target`` of eq:ek:definition.
 

@@ -13,10 +13,24 @@ so the plant differs from the prediction model in three ways that make the NMPC 
   period. This puts the stability limit of the closed loop inside the weight box (``python
   scripts/landscape.py`` prints the KPIs against the ratio Q/R). ``g_hat`` is the gravity of the nominal model (no
   payload). Off-diagonal inertia couples the joints.
-* **Unmodelled load.** A payload (the thread-guide nozzle and spool feed, 1.0 kg by default)
-  hangs at the TCP as a vertical external force; the servo's integral action has to carry it.
+* **Unmodelled loads.** A payload (the thread-guide nozzle and spool feed, 1.0 kg by default)
+  hangs at the TCP as a vertical external force, and the thread tension pulls the TCP toward the
+  core vertex the thread is wrapped around (the anchor of the current edge, given per control
+  step); the servo's integral action has to carry both.
+* **Joint friction.** Viscous friction ``-b qd`` is subtracted from the servo torque at every
+  physics step; Coulomb friction ``|tau| <= F_c`` is PyBullet's velocity motor with target 0 and
+  maximum force ``F_c`` (solved implicitly by the simulator, so it sticks without chattering).
 * **Torque saturation.** The servo torque is clipped to the UR10e limits before it is applied,
   so aggressive commands cannot be followed.
+
+Payload, tension, friction and servo bandwidth are the repetition's
+:class:`~winding_env.conditions.Conditions`, given to :meth:`PybulletPlant.reset`; with the
+nominal conditions (1 kg, no tension, no friction, 250 rad/s) the plant is the one of
+``TetraWinding-v0``. The controller never sees them.
+
+If the PyBullet client dies (it is a separate physics server), :meth:`PybulletPlant.reset` starts a
+new one and reloads the robot (logged as a warning); a failure to do so raises one
+:class:`PlantError`.
 
 A control step is *saturated* when, in any of its substeps, a servo torque was clipped or a
 measured joint speed reached its limit, or when the command itself sits at a joint-velocity limit
@@ -25,6 +39,8 @@ measured joint speed reached its limit, or when the command itself sits at a joi
 
 from __future__ import annotations
 
+import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import ge
@@ -35,42 +51,35 @@ import pybullet as pb
 from numpy.typing import NDArray
 
 from winding_env import robot
+from winding_env.conditions import NOMINAL, Conditions
 
 FloatArray = NDArray[np.float64]
+logger = logging.getLogger(__name__)
 
 GRAVITY = 9.81
 
 
+class PlantError(RuntimeError):
+    """The physics server failed and could not be restarted."""
+
+
 @dataclass(frozen=True)
 class PlantConfig:
-    """Plant and servo parameters.
+    """The simulator's fixed parameters (what varies between repetitions is :class:`Conditions`).
 
     Attributes:
         physics_dt: PyBullet time step, s.
         substeps: Physics steps per control period.
-        servo_bandwidth: Velocity-loop bandwidth omega_v, rad/s.
-        payload_mass: Unmodelled mass at the TCP, kg.
-        joint_noise_std: Standard deviation of the joint-position measurement noise, rad
-            (0 by default; drawn from the environment's seeded generator when positive).
     """
 
     physics_dt: float = 1e-3
     substeps: int = 8
-    servo_bandwidth: float = 250.0
-    payload_mass: float = 1.0
-    joint_noise_std: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.physics_dt) and self.physics_dt > 0.0):
-            raise ValueError(f"physics_dt must be positive, got {self.physics_dt}")
-        if int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {self.substeps}")
-        if not (np.isfinite(self.servo_bandwidth) and self.servo_bandwidth > 0.0):
-            raise ValueError(f"servo_bandwidth must be positive, got {self.servo_bandwidth}")
-        if not (np.isfinite(self.payload_mass) and self.payload_mass >= 0.0):
-            raise ValueError(f"payload_mass must be >= 0, got {self.payload_mass}")
-        if not (np.isfinite(self.joint_noise_std) and self.joint_noise_std >= 0.0):
-            raise ValueError(f"joint_noise_std must be >= 0, got {self.joint_noise_std}")
+        if not (np.isfinite(self.physics_dt) and 0.0 < self.physics_dt <= 0.01):
+            raise ValueError(f"physics_dt must lie in (0, 0.01] s, got {self.physics_dt}")
+        if int(self.substeps) != self.substeps or not 1 <= self.substeps <= 100:
+            raise ValueError(f"substeps must be an integer in [1, 100], got {self.substeps}")
 
     @property
     def control_dt(self) -> float:
@@ -92,7 +101,7 @@ class PybulletPlant:
     """The UR10e in its own PyBullet DIRECT client.
 
     Args:
-        config: Plant parameters.
+        config: Simulator parameters.
         tcp_offset: TCP position in the flange frame, m.
     """
 
@@ -100,10 +109,32 @@ class PybulletPlant:
         self.config = config
         self.tcp_offset = np.asarray(tcp_offset, dtype=float).reshape(3)
         self.limits = robot.joint_limits()
-        self._client: int | None = pb.connect(pb.DIRECT)
-        cid = self._client
+        self._client: int | None = None
+        self._connect()
+        self._conditions = NOMINAL
+        self._kp = np.zeros(6)
+        self._ki = np.zeros(6)
+        self._integral = np.zeros(6)
+        self._q = np.zeros(6)
+        self._qd = np.zeros(6)
+        self._tcp: FloatArray | None = None
+        self._axis: FloatArray | None = None
+        # Pinocchio workspace of the gravity feed-forward, and the limits as Python floats (see step).
+        self._pin_model = robot.pinocchio_model()
+        self._pin_data = self._pin_model.createData()
+        self._tau_max: list[float] = self.limits.tau_max.tolist()
+        self._neg_tau_max: list[float] = (-np.array(self.limits.tau_max)).tolist()
+        self._qd_max: list[float] = self.limits.qd_max.tolist()
+        self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
+
+    def _connect(self) -> None:
+        """Start a physics server and load the robot (frames, damping off, default motors off)."""
+        cid = pb.connect(pb.DIRECT)
+        if cid < 0:
+            raise PlantError("could not start a PyBullet DIRECT physics server")
+        self._client = cid
         pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=cid)
-        pb.setTimeStep(config.physics_dt, physicsClientId=cid)
+        pb.setTimeStep(self.config.physics_dt, physicsClientId=cid)
         self._body = pb.loadURDF(
             str(robot.URDF_PATH),
             useFixedBase=True,
@@ -119,42 +150,63 @@ class PybulletPlant:
         self._flange_link = names["link:tool0"]
         for link in range(-1, pb.getNumJoints(self._body, physicsClientId=cid)):
             pb.changeDynamics(self._body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
-        # Disable the default velocity motors so that the servo torques are the only actuation.
+        self._set_coulomb((0.0,) * 6)
+
+    def _set_coulomb(self, coulomb: Sequence[float]) -> None:
+        # The velocity motors, target speed 0: with force 0 they are off (the servo torques are the only
+        # actuation); with force F_c they are Coulomb friction.
         pb.setJointMotorControlArray(
-            self._body, self._joints, pb.VELOCITY_CONTROL, forces=[0.0] * 6, physicsClientId=cid
+            self._body, self._joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 6, forces=list(coulomb),
+            physicsClientId=self._client,
         )
-        self._kp = np.zeros(6)
-        self._ki = np.zeros(6)
-        self._integral = np.zeros(6)
-        self._q = np.zeros(6)
-        self._qd = np.zeros(6)
-        self._tcp: FloatArray | None = None
-        # Pinocchio workspace of the gravity feed-forward, and the limits as Python floats (see step).
-        self._pin_model = robot.pinocchio_model()
-        self._pin_data = self._pin_model.createData()
-        self._tau_max: list[float] = self.limits.tau_max.tolist()
-        self._neg_tau_max: list[float] = (-np.array(self.limits.tau_max)).tolist()
-        self._qd_max: list[float] = self.limits.qd_max.tolist()
-        self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
 
     @property
     def client_id(self) -> int | None:
         """PyBullet client id, or None once closed."""
         return self._client
 
+    @property
+    def conditions(self) -> Conditions:
+        """The conditions of the current repetition."""
+        return self._conditions
+
     def _require_client(self) -> int:
         if self._client is None:
             raise RuntimeError("the plant is closed")
         return self._client
 
-    def reset(self, q0: FloatArray) -> None:
-        """Put the robot at rest at ``q0`` and reset the servo (gains from M(q0))."""
+    def ensure_connected(self) -> bool:
+        """Restart the physics server if it died; True when it had to (logged as a warning).
+
+        Raises:
+            RuntimeError: If the plant was closed.
+            PlantError: If no new server could be started.
+        """
+        cid = self._require_client()
+        if pb.isConnected(physicsClientId=cid):
+            return False
+        logger.warning("PyBullet client %d is disconnected: starting a new physics server", cid)
+        try:
+            self._connect()
+        except pb.error as exc:
+            raise PlantError(f"the PyBullet physics server died and could not be restarted: {exc}") from exc
+        return True
+
+    def reset(self, q0: FloatArray, conditions: Conditions = NOMINAL) -> None:
+        """Put the robot at rest at ``q0`` under ``conditions``; reset the servo (gains from M(q0)).
+
+        Restarts the physics server first if it died (see :meth:`ensure_connected`).
+        """
+        self.ensure_connected()
         cid = self._require_client()
         q0 = np.asarray(q0, dtype=float).reshape(6)
         for j, qj in zip(self._joints, q0, strict=True):
             pb.resetJointState(self._body, j, float(qj), 0.0, physicsClientId=cid)
+        if conditions.coulomb_friction != self._conditions.coulomb_friction:
+            self._set_coulomb(conditions.coulomb_friction)
+        self._conditions = conditions
         m_diag = np.diag(robot.mass_matrix(q0))
-        w = self.config.servo_bandwidth
+        w = np.array(conditions.servo_bandwidth)
         self._kp = w * m_diag
         self._ki = 0.25 * w**2 * m_diag
         self._integral = np.zeros(6)
@@ -176,36 +228,62 @@ class PybulletPlant:
         """Joint velocities, rad/s (a copy)."""
         return self._qd.copy()
 
+    def _link_state(self) -> None:
+        state = pb.getLinkState(self._body, self._flange_link, computeForwardKinematics=True,
+                                physicsClientId=self._require_client())
+        pos = np.array(state[4])
+        rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        self._tcp = pos + rot @ self.tcp_offset
+        self._axis = rot[:, 2].copy()
+
     def tcp_position(self) -> FloatArray:
         """TCP position in the base frame from the simulator's own link state, m (a copy).
 
-        Computed once per simulator state (the rollout's log and the next step's payload point
+        Computed once per simulator state (the rollout's log and the next step's load point
         share it).
         """
-        cid = self._require_client()
         if self._tcp is None:
-            state = pb.getLinkState(self._body, self._flange_link, computeForwardKinematics=True, physicsClientId=cid)
-            pos = np.array(state[4])
-            rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-            self._tcp = pos + rot @ self.tcp_offset
+            self._link_state()
+        assert self._tcp is not None
         return self._tcp.copy()
 
-    def step(self, u_cmd: FloatArray) -> PlantStep:
+    def tool_axis(self) -> FloatArray:
+        """Unit nozzle axis (the flange z axis) in the base frame at the current state (a copy)."""
+        if self._tcp is None:
+            self._link_state()
+        assert self._axis is not None
+        return self._axis.copy()
+
+    def step(self, u_cmd: FloatArray, anchor: FloatArray | None = None) -> PlantStep:
         """Apply the joint-velocity command ``u_cmd`` for one control period.
 
         The arithmetic is the servo law of the module docstring evaluated joint by joint on
         Python floats, in the same order as written there (IEEE-identical to the elementwise
         numpy form); gravity comes from pinocchio's ``computeGeneralizedGravity`` on a workspace
         owned by the plant (the same algorithm as :func:`winding_env.robot.gravity_torques`).
+
+        Args:
+            u_cmd: Joint-velocity command, rad/s.
+            anchor: The point the thread runs to (the vertex it is wrapped around), m; the
+                thread tension of the conditions pulls the TCP toward it. None: no tension.
         """
         cid = self._require_client()
         u = np.asarray(u_cmd, dtype=float).reshape(6).tolist()
         dt = self.config.physics_dt
         saturated = any(map(ge, map(abs, u), self._qd_sat))
-        payload = self.config.payload_mass
-        # The payload's lever arm moves < 2 mm per control period: evaluate its point once per step.
-        payload_point = self.tcp_position().tolist() if payload > 0.0 else None
-        force = (0.0, 0.0, -payload * GRAVITY)
+        cond = self._conditions
+        payload = cond.payload_mass
+        tension = cond.thread_tension if anchor is not None else 0.0
+        # The load's lever arm moves < 2 mm per control period: evaluate its point and direction once per step.
+        load_point = self.tcp_position().tolist() if payload > 0.0 or tension > 0.0 else None
+        force: tuple[float, float, float] = (0.0, 0.0, -payload * GRAVITY)
+        if tension > 0.0 and load_point is not None:
+            span = np.asarray(anchor, dtype=float) - np.array(load_point)
+            length = float(np.linalg.norm(span))
+            if length > 1e-9:
+                fx, fy, fz = (tension / length * span).tolist()
+                force = (fx, fy, fz - payload * GRAVITY)
+        viscous = list(cond.viscous_friction) if any(cond.viscous_friction) else None
         body, joints, flange = self._body, self._joints, self._flange_link
         gravity_of, model, data, q_now = pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data, self._q
         set_torques, apply_force, step_sim, joint_states = (
@@ -236,9 +314,11 @@ class PybulletPlant:
                 saturated = True
                 # Anti-windup: do not integrate while the output is clipped.
                 integral = [ii - (ui - vi) * dt for ii, ui, vi in zip(integral, u, qd, strict=False)]
-            set_torques(body, joints, torque_control, forces=tau, physicsClientId=cid)
-            if payload_point is not None:
-                apply_force(body, flange, force, payload_point, world_frame, cid)
+            # The joint receives the drive's torque less its viscous friction (Coulomb: the velocity motors).
+            applied = tau if viscous is None else [ti - bi * vi for ti, bi, vi in zip(tau, viscous, qd, strict=True)]
+            set_torques(body, joints, torque_control, forces=applied, physicsClientId=cid)
+            if load_point is not None:
+                apply_force(body, flange, force, load_point, world_frame, cid)
             step_sim(cid)
             q, qd, _, _ = zip(*joint_states(body, joints, cid), strict=False)
             q_now = np.array(q)
@@ -248,8 +328,13 @@ class PybulletPlant:
         self._q, self._qd, self._tcp = q_now, np.array(qd), None
         return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
+    def state_is_finite(self) -> bool:
+        """Whether the measured joint state is finite (a diverged simulation is not)."""
+        return math.isfinite(float(self._q.sum() + self._qd.sum()))
+
     def close(self) -> None:
-        """Disconnect the PyBullet client (idempotent)."""
+        """Disconnect the PyBullet client (idempotent; a client that already died is fine)."""
         if self._client is not None:
-            pb.disconnect(physicsClientId=self._client)
+            if pb.isConnected(physicsClientId=self._client):
+                pb.disconnect(physicsClientId=self._client)
             self._client = None

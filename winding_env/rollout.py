@@ -2,15 +2,40 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
+from winding_env.conditions import NOMINAL, Conditions
 from winding_env.nmpc import TrackingNMPC
 from winding_env.plant import PybulletPlant
 from winding_env.reference import Reference
 from winding_env.trajectory import RepetitionLog
 
 FloatArray = NDArray[np.float64]
+
+#: Default bound on the TCP error beyond which a repetition is aborted, m. The identity weights
+#: (the paper's starting point) lag the default task by up to 100 mm and every product by less than
+#: 250 mm (README, Reliability); past 500 mm the arm has left the core's neighbourhood: nothing the
+#: rest of such a repetition could tell a tuner.
+ABORT_ERROR = 0.5
+
+
+@dataclass(frozen=True)
+class Abort:
+    """Why and where a repetition stopped early.
+
+    Attributes:
+        reason: ``"tcp_error"`` (the TCP left the bound) or ``"non_finite_state"``.
+        step: Control step after which it stopped (0-based).
+        value: The TCP error at that step, m (nan for a non-finite state).
+    """
+
+    reason: str
+    step: int
+    value: float
 
 
 def horizon_reference(p: FloatArray, k: int, horizon: int) -> FloatArray:
@@ -26,13 +51,19 @@ def run_repetition(
     q_diag: FloatArray,
     r_diag: FloatArray,
     rng: np.random.Generator | None = None,
-    joint_noise_std: float = 0.0,
-) -> RepetitionLog:
+    joint_noise_std: float | None = None,
+    conditions: Conditions = NOMINAL,
+    anchors: FloatArray | None = None,
+    abort_error: float = ABORT_ERROR,
+) -> tuple[RepetitionLog, Abort | None]:
     """Execute the whole reference once with the weights ``(diag Q, diag R)``.
 
     The robot starts at rest on the first reference sample; the controller's warm start and the
-    servo state are reset, so a repetition depends only on the weights (and, with measurement
-    noise, on ``rng``).
+    servo state are reset, so a repetition depends only on the weights and the conditions (and,
+    with measurement noise, on ``rng``).
+
+    The repetition stops early, and the log is cut after the last step run, when the TCP error
+    exceeds ``abort_error`` or the simulated state becomes non-finite.
 
     Args:
         reference: The task reference (K samples, K - 1 control steps).
@@ -40,22 +71,33 @@ def run_repetition(
         plant: The simulated robot.
         q_diag: diag(Q), 3 values.
         r_diag: diag(R), 6 values.
-        rng: Generator for the measurement noise (required when ``joint_noise_std > 0``).
-        joint_noise_std: Standard deviation of the joint-position noise seen by the NMPC, rad.
+        rng: Generator for the measurement noise (required when the noise is positive).
+        joint_noise_std: Standard deviation of the joint-position noise seen by the NMPC, rad;
+            None: that of ``conditions``.
+        conditions: The plant conditions of the repetition.
+        anchors: (K, 3) the point the thread runs to at each sample (the vertex it is wrapped
+            around), for the thread tension; None: no tension is applied.
+        abort_error: Bound on the TCP error, m.
 
     Returns:
-        The repetition log.
+        The repetition log, and the reason it stopped early (None when it ran to the end).
     """
-    if joint_noise_std > 0.0 and rng is None:
+    noise = conditions.joint_noise_std if joint_noise_std is None else joint_noise_std
+    if noise > 0.0 and rng is None:
         raise ValueError("a random generator is needed when joint_noise_std > 0")
+    if not (math.isfinite(abort_error) and abort_error > 0.0):
+        raise ValueError(f"abort_error must be a positive length in m, got {abort_error}")
+    if anchors is not None and np.shape(anchors) != (reference.n_samples, 3):
+        raise ValueError(f"anchors must have shape ({reference.n_samples}, 3), got {np.shape(anchors)}")
     controller.set_weights(q_diag, r_diag)
     controller.reset()
-    plant.reset(reference.q[0])
+    plant.reset(reference.q[0], conditions)
     n_steps = reference.n_samples - 1
     horizon = controller.config.horizon
     nq = reference.q.shape[1]
 
     p_meas = np.empty((n_steps + 1, 3))
+    axis = np.empty((n_steps + 1, 3))
     q_log = np.empty((n_steps + 1, nq))
     qd_log = np.empty((n_steps + 1, nq))
     u_log = np.empty((n_steps, nq))
@@ -66,23 +108,36 @@ def run_repetition(
 
     # The reference padded with its last sample: rows k+1 .. k+N are horizon_reference(p, k, N).
     p_padded = np.concatenate([reference.p, np.repeat(reference.p[-1:], horizon, axis=0)])
-    noisy = joint_noise_std > 0.0 and rng is not None
+    p_ref = reference.p
+    noisy = noise > 0.0 and rng is not None
+    tension = conditions.thread_tension > 0.0 and anchors is not None
     u_initial = np.zeros(nq)
     u_prev = u_initial
     q, qd = plant.q, plant.qd
-    p_meas[0], q_log[0], qd_log[0] = plant.tcp_position(), q, qd
+    p_meas[0], axis[0], q_log[0], qd_log[0] = plant.tcp_position(), plant.tool_axis(), q, qd
+    abort: Abort | None = None
+    done = n_steps
     for k in range(n_steps):
-        q_seen = q + rng.normal(0.0, joint_noise_std, nq) if noisy else q  # type: ignore[union-attr]
+        q_seen = q + rng.normal(0.0, noise, nq) if noisy else q  # type: ignore[union-attr]
         result = controller.solve(q_seen, qd, u_prev, p_padded[k + 1 : k + 1 + horizon])
-        step = plant.step(result.u)
+        step = plant.step(result.u, anchors[k] if tension else None)  # type: ignore[index]
         q, qd = step.q, step.qd
         u_log[k], tau_log[k] = result.u, step.tau
         saturated[k], solve_time[k], failed[k] = step.saturated, result.solve_time_s, result.failed
-        p_meas[k + 1], q_log[k + 1], qd_log[k + 1] = plant.tcp_position(), q, qd
+        p_meas[k + 1], axis[k + 1], q_log[k + 1], qd_log[k + 1] = plant.tcp_position(), plant.tool_axis(), q, qd
         u_prev = result.u
+        if not plant.state_is_finite():
+            abort, done = Abort("non_finite_state", k, math.nan), k + 1
+            break
+        error = float(np.linalg.norm(p_meas[k + 1] - p_ref[k + 1]))
+        if not error <= abort_error:  # also catches a NaN position
+            abort, done = Abort("tcp_error", k, error), k + 1
+            break
 
-    return RepetitionLog(
-        t=np.array(reference.t), p_ref=np.array(reference.p), p_meas=p_meas, q_ref=np.array(reference.q),
-        q=q_log, qd=qd_log, u=u_log, u_initial=u_initial, tau=tau_log, saturated=saturated,
-        solve_time_s=solve_time, solver_failed=failed,
+    log = RepetitionLog(
+        t=np.array(reference.t[: done + 1]), p_ref=np.array(reference.p[: done + 1]), p_meas=p_meas[: done + 1],
+        q_ref=np.array(reference.q[: done + 1]), q=q_log[: done + 1], qd=qd_log[: done + 1], u=u_log[:done],
+        u_initial=u_initial, tau=tau_log[:done], saturated=saturated[:done], solve_time_s=solve_time[:done],
+        solver_failed=failed[:done], tool_axis=axis[: done + 1],
     )
+    return log, abort

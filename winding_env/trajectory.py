@@ -30,6 +30,8 @@ class RepetitionLog:
         saturated: (K,) True where any joint hit a velocity or torque limit during the step.
         solve_time_s: (K,) NMPC wall time per step, s.
         solver_failed: (K,) True where the solve failed and the fallback plan was applied.
+        tool_axis: (K+1, 3) measured unit nozzle axis (flange z) at each sample, or None if not
+            recorded.
     """
 
     t: FloatArray
@@ -44,6 +46,7 @@ class RepetitionLog:
     saturated: NDArray[np.bool_]
     solve_time_s: FloatArray
     solver_failed: NDArray[np.bool_]
+    tool_axis: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = self.u.shape[0]
@@ -60,12 +63,16 @@ class RepetitionLog:
             "saturated": (n,),
             "solve_time_s": (n,),
             "solver_failed": (n,),
+            "tool_axis": (n + 1, 3),
         }
         for name, shape in expected.items():
+            if getattr(self, name) is None:
+                continue
             actual = np.shape(getattr(self, name))
             if actual != shape:
                 raise ValueError(f"RepetitionLog.{name} has shape {actual}, expected {shape}")
 
     def as_dict(self) -> dict[str, FloatArray]:
         """The arrays by name (copies), e.g. for ``info["trajectory"]`` or saving with numpy."""
-        return {name: np.array(getattr(self, name)) for name in self.__dataclass_fields__}
+        return {name: np.array(getattr(self, name)) for name in self.__dataclass_fields__
+                if getattr(self, name) is not None}

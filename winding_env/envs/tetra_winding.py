@@ -3,94 +3,62 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
 
 from winding_env import geometry
+from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
+from winding_env.envs.config import EnvConfig, config_from_kwargs
+from winding_env.envs.task import TaskData, task_data
 from winding_env.kpi import (
     ERROR_NAMES,
     WALL_CLOCK_KPIS,
-    KpiTargets,
     compute_kpis,
     error_vector,
     targets_met,
     weighted_cost,
+    winding_kpis,
 )
-from winding_env.nmpc import ControllerConfig, TrackingNMPC
-from winding_env.planner import PlannerConfig, plan_reference
-from winding_env.plant import PlantConfig, PybulletPlant
-from winding_env.reference import Reference, TaskConfig, build_reference
-from winding_env.rollout import run_repetition
+from winding_env.nmpc import TrackingNMPC
+from winding_env.plant import PlantError, PybulletPlant
+from winding_env.products import get_product
+from winding_env.reference import Reference
+from winding_env.rollout import Abort, run_repetition
 from winding_env.trajectory import RepetitionLog
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
+#: Names of the two optional winding components of e (``winding_errors=True``).
+WINDING_ERROR_NAMES: tuple[str, str] = ("e_tilt", "e_align")
 
-@dataclass(frozen=True)
-class EnvConfig:
-    """The complete, immutable configuration of a :class:`TetraWindingEnv`.
-
-    Attributes:
-        task: Core, pattern and reference parameters.
-        reference: ``"planned"`` (the open-loop NMPC planner of eq:pp:nmpc, cached on disk) or
-            ``"interpolated"`` (the geometric path solved by IK, the planner's input).
-        planner: Planner weights and constraints (used when ``reference == "planned"``).
-        controller: Tracking-NMPC structure (horizon, sampling time, solver).
-        plant: Simulator and servo parameters.
-        targets: KPI targets of the error vector.
-        initial_q: diag(Q) of the repetition run by ``reset`` (paper: identity).
-        initial_r: diag(R) of the repetition run by ``reset`` (paper: identity).
-        reward_weights: ``w`` of the reward ``-sum_i w_i e_i^2``, in the order of e.
-        wall_clock_kpis: Put the NMPC wall-time KPIs (``solve_time_ms_*``) in ``info["kpi"]``.
-            They are the only output that is not a deterministic function of the seed and the
-            actions; switch them off to compare infos bit for bit.
-    """
-
-    task: TaskConfig = field(default_factory=TaskConfig)
-    reference: str = "planned"
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    plant: PlantConfig = field(default_factory=PlantConfig)
-    targets: KpiTargets = field(default_factory=KpiTargets)
-    initial_q: tuple[float, ...] = (1.0, 1.0, 1.0)
-    initial_r: tuple[float, ...] = (1.0,) * 6
-    reward_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
-    wall_clock_kpis: bool = True
-
-    def __post_init__(self) -> None:
-        if self.reference not in ("planned", "interpolated"):
-            raise ValueError(f"reference must be 'planned' or 'interpolated', got {self.reference!r}")
-        wmap.weights_to_action(self.initial_q, self.initial_r)  # validates shapes and bounds
-        rw = np.asarray(self.reward_weights, dtype=float)
-        if rw.shape != (4,) or not np.all(np.isfinite(rw)) or np.any(rw < 0.0):
-            raise ValueError(f"reward_weights must be 4 finite non-negative numbers, got {self.reward_weights}")
-        if not np.allclose(self.controller.tcp_offset, self.task.tcp_offset):
-            raise ValueError("the controller and the task must use the same TCP offset")
-        if not np.isclose(self.controller.dt, self.task.dt) or not np.isclose(self.plant.control_dt, self.task.dt):
-            raise ValueError("the reference, the controller and the plant must share one sampling time")
-
+#: Version of :meth:`TetraWindingEnv.snapshot`'s format.
+SNAPSHOT_VERSION = 1
 
 #: No TCP of a UR10e (reach 1.3 m) can be further than this from a reference inside its workspace, mm.
 _MAX_DISTANCE_MM = 4000.0
 
 
-def _error_upper_bounds(targets: KpiTargets) -> NDArray[np.float32]:
+def _error_upper_bounds(config: EnvConfig) -> NDArray[np.float64]:
     """Largest value each component of e can take (so that the observation space is bounded).
 
     Errors are below :data:`_MAX_DISTANCE_MM`; an increment ``u_k - u_{k-1}`` of a joint is at
-    most twice its velocity limit; a ratio is at most 1.
+    most twice its velocity limit; a ratio is at most 1; an angle at most 180 degrees.
     """
     from winding_env import robot
 
     du_max = 2.0 * float(np.max(robot.joint_limits().qd_max))
-    kpi_max = np.array([_MAX_DISTANCE_MM, du_max, 1.0, _MAX_DISTANCE_MM])
-    return ((kpi_max - targets.as_array()) / targets.as_array()).astype(np.float32)
+    kpi_max = [_MAX_DISTANCE_MM, du_max, 1.0, _MAX_DISTANCE_MM]
+    tgt = list(config.targets.as_array())
+    if config.winding_errors:
+        kpi_max += [180.0, 180.0]
+        tgt += list(config.winding_targets.as_array())
+    return (np.array(kpi_max) - np.array(tgt)) / np.array(tgt)
 
 
 class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -100,11 +68,14 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     A PyBullet UR10e winds thread around a regular tetrahedral core (80 mm edge) by following a
     reference TCP path (planned once by the open-loop NMPC planner of eq:pp:nmpc) under a
-    closed-loop CasADi NMPC (horizon 10, 8 ms sampling). One
-    ``step`` runs one complete repetition of the task with the NMPC weights given by the action
-    and returns the normalised KPI errors of that repetition (eq:ek:definition of the paper
-    "Iterative Tuning of Nonlinear Model Predictive Control for Robotic Manufacturing Tasks").
-    An episode is a tuning session of up to 10 repetitions (the paper's l_max).
+    closed-loop CasADi NMPC (horizon 10, 8 ms sampling). One ``step`` runs one complete
+    repetition of the task with the NMPC weights given by the action and returns the normalised
+    KPI errors of that repetition (eq:ek:definition of the paper "Iterative Tuning of Nonlinear
+    Model Predictive Control for Robotic Manufacturing Tasks"). An episode is a run of
+    repetitions under a *scenario*: a seeded schedule of plant conditions (payload, thread
+    tension, joint friction, servo bandwidth, measurement noise) and products that the controller
+    never sees (:mod:`winding_env.scenarios`). The default scenario, ``nominal``, is the paper's
+    unchanging plant over up to 10 repetitions (the paper's l_max).
 
     ## Action Space
 
@@ -121,115 +92,103 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``e_i = (KPI_i - target_i) / target_i`` for the tracking RMSE (mm), the RMS of the control
     increments (rad/s), the saturation ratio and the maximum tracking error (mm). Negative is
     better than the target. ``high`` is the largest value each component can physically take
-    (errors below 4 m, increments below twice the velocity limit, ratios below 1).
+    (errors below 4 m, increments below twice the velocity limit, ratios below 1). With
+    ``winding_errors=True``, ``(6,)``: ``e_tilt`` (max nozzle tilt) and ``e_align`` (RMS thread
+    misalignment) are appended.
 
     ## Rewards
 
     ``-sum_i w_i e_i^2`` with ``w = reward_weights`` (default all ones): the paper's signed
     objective, largest when every KPI sits exactly at its target. The terms are in
-    ``info["reward_terms"]``.
+    ``info["reward_terms"]``. An aborted repetition (below) gets ``-(sum_i w_i h_i^2 + 1)``
+    for its observation ``h``: below every repetition that ran to the end.
 
     ## Starting State
 
-    ``reset`` runs one repetition with the initial weights (``Q = I3``, ``R = I6`` as in the paper
-    unless overridden by ``initial_q`` / ``initial_r`` or ``options={"Q": ..., "R": ...}``) and
-    returns its error vector, so the first observation is a real measurement. Every repetition
-    starts with the robot at rest on the first reference sample; the simulation is deterministic,
-    and the seed only matters when ``joint_noise_std > 0``.
+    ``reset`` draws the episode's schedule of conditions from the seeded generator and runs
+    repetition 0 with the initial weights (``Q = I3``, ``R = I6`` as in the paper unless
+    overridden by ``initial_q`` / ``initial_r`` or ``options={"Q": ..., "R": ...}``), so the first
+    observation is a real measurement. Every repetition starts with the robot at rest on the first
+    reference sample. Same seed and same actions give bit-identical observations and infos.
+    ``options={"snapshot": s}`` instead restores a state taken by :meth:`snapshot` (for resuming
+    a run) without simulating anything and returns that state's observation.
 
     ## Episode End
 
-    ``terminated`` when all four KPIs meet their targets (every ``e_i <= 0``); truncated after 10
-    repetitions by the registered ``TimeLimit``.
+    ``truncated`` after ``episode_length`` steps (the scenario's: 10 under ``nominal``, 20 under
+    the changing presets). ``terminated`` when all KPIs meet their targets (every ``e_i <= 0``)
+    under ``nominal`` only (the paper's rule; ``terminate_on_targets`` overrides). A repetition
+    whose TCP error exceeds ``abort_error_mm`` (500 mm) or whose simulated state turns
+    non-finite stops early: ``info["aborted"]`` gives the reason, the observation is the error
+    vector at the bound (``rmse`` and ``max`` at the bound, ``rms_du`` and ``sat`` at their
+    largest values) and the env is ready for the next step.
 
     ## Arguments
 
-    ``gym.make("TetraWinding-v0", **kwargs)`` with keyword arguments ``render_mode``
-    (``None`` or ``"rgb_array"``), ``layers`` (4; 1 gives a short task of about 600 control
-    steps), ``edges`` (None; keep only the first n edges of the pattern, for quick tests),
-    ``edge_length`` (0.08 m), ``core_center``, ``tcp_speed`` (0.2 m/s), ``reference``
-    (``"planned"``: the open-loop NMPC planner's output, planned once and cached on disk;
-    ``"interpolated"``: the geometric path solved by IK),
-    ``rmse_target_mm`` (1.0), ``rms_du_target`` (0.025), ``sat_target`` (0.01),
-    ``max_error_target_mm`` (2.0), ``initial_q``, ``initial_r``, ``reward_weights``,
-    ``servo_bandwidth`` (250 rad/s), ``payload_mass`` (1.0 kg), ``joint_noise_std`` (0 rad),
-    ``solver`` (``"rti"``, the fast Gauss-Newton real-time iteration; ``"ipopt"`` is the
-    paper's solver), ``wall_clock_kpis`` (True), or a complete ``config``
-    (:class:`EnvConfig`), which excludes the others.
+    ``gym.make("TetraWinding-v0", **kwargs)`` with keyword arguments:
+
+    * task: ``product`` (``"tetra80"``, the paper's; see :data:`winding_env.products.PRODUCTS`,
+      or a :class:`~winding_env.products.Product`), ``edge_length``, ``core_center``,
+      ``tcp_speed`` (modify the product), ``layers`` (None: the product's, 4; 1 gives a short task
+      of about 600 control steps), ``edges`` (keep only the first n edges, for quick tests),
+      ``reference`` (``"planned"`` or ``"interpolated"``);
+    * conditions: ``scenario`` (``"nominal"``; a preset name of
+      :data:`winding_env.scenarios.PRESETS`, a :class:`~winding_env.scenarios.Scenario` or its
+      dict form), ``episode_length``, ``terminate_on_targets``; ``payload_mass``,
+      ``thread_tension``, ``viscous_friction``, ``coulomb_friction``, ``servo_bandwidth``,
+      ``joint_noise_std`` replace the scenario's base conditions;
+    * targets: ``rmse_target_mm`` (1.0), ``rms_du_target`` (0.025), ``sat_target`` (0.01),
+      ``max_error_target_mm`` (2.0), ``winding_errors`` (False), ``tilt_target_deg`` (15.0),
+      ``alignment_target_deg`` (12.0);
+    * weights and reward: ``initial_q``, ``initial_r``, ``reward_weights``;
+    * solver and outputs: ``solver`` (``"rti"``, the fast Gauss-Newton real-time iteration;
+      ``"ipopt"``, the paper's solver), ``wall_clock_kpis`` (False), ``abort_error_mm`` (500);
+    * or a complete ``config`` (:class:`EnvConfig`), which excludes the others.
+
+    ``info`` of every repetition: ``kpi`` (the KPIs of :mod:`winding_env.kpi`, the winding KPIs
+    included), ``e``, ``weights``, ``targets_met``, ``reward_terms``, ``repetition`` (1-based in
+    the episode), ``conditions`` (the hidden conditions of the repetition, for analysis: a tuner
+    that reads them cheats), ``product``, ``aborted`` (None or ``{"reason", "step", "error_mm"}``),
+    ``action_clipped`` and ``trajectory``. The NMPC's wall times are in
+    :attr:`last_timing`.
 
     ## Version History
 
-    * v0: initial version (planned reference, tracking NMPC).
+    * v0: initial version (planned reference, tracking NMPC); conditions, scenarios and products
+      added with ``nominal`` as the default, which keeps v0's results bit-identical.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(
-        self,
-        render_mode: str | None = None,
-        *,
-        layers: int = 4,
-        edges: int | None = None,
-        edge_length: float = 0.08,
-        core_center: tuple[float, float, float] = geometry.TetrahedralCore.center,
-        tcp_speed: float = 0.20,
-        reference: str = "planned",
-        rmse_target_mm: float = 1.0,
-        rms_du_target: float = 0.025,
-        sat_target: float = 0.01,
-        max_error_target_mm: float = 2.0,
-        initial_q: ArrayLike = (1.0, 1.0, 1.0),
-        initial_r: ArrayLike = (1.0,) * 6,
-        reward_weights: ArrayLike = (1.0, 1.0, 1.0, 1.0),
-        servo_bandwidth: float = PlantConfig.servo_bandwidth,
-        payload_mass: float = PlantConfig.payload_mass,
-        joint_noise_std: float = 0.0,
-        solver: str = "rti",
-        wall_clock_kpis: bool = True,
-        config: EnvConfig | None = None,
-    ) -> None:
+    def __init__(self, render_mode: str | None = None, *, config: EnvConfig | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if config is not None and kwargs:
+            raise ValueError(f"pass either config or keyword arguments, not both (got {sorted(kwargs)})")
         if config is None:
-            cx, cy, cz = (float(c) for c in core_center)
-            task = TaskConfig(
-                core=geometry.TetrahedralCore(edge_length=float(edge_length), center=(cx, cy, cz)),
-                layers=int(layers),
-                edges=None if edges is None else int(edges),
-                tcp_speed=float(tcp_speed),
-            )
-            config = EnvConfig(
-                task=task,
-                reference=reference,
-                controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver),
-                plant=PlantConfig(
-                    servo_bandwidth=float(servo_bandwidth),
-                    payload_mass=float(payload_mass),
-                    joint_noise_std=float(joint_noise_std),
-                ),
-                targets=KpiTargets(
-                    rmse_mm=float(rmse_target_mm),
-                    rms_du=float(rms_du_target),
-                    sat_ratio=float(sat_target),
-                    max_error_mm=float(max_error_target_mm),
-                ),
-                initial_q=tuple(float(x) for x in np.asarray(initial_q).reshape(-1)),
-                initial_r=tuple(float(x) for x in np.asarray(initial_r).reshape(-1)),
-                reward_weights=tuple(float(x) for x in np.asarray(reward_weights).reshape(-1)),  # type: ignore[arg-type]
-                wall_clock_kpis=bool(wall_clock_kpis),
-            )
+            try:
+                config = config_from_kwargs(**kwargs)
+            except TypeError as exc:  # an unknown keyword
+                raise ValueError(f"TetraWinding-v0: {exc}") from exc
         self.config = config
         self.render_mode = render_mode
         self.action_space = gym.spaces.Box(-1.0, 1.0, (wmap.N_WEIGHTS,), np.float32)
-        self.observation_space = gym.spaces.Box(-1.0, _error_upper_bounds(config.targets), (4,), np.float32)
-        if config.reference == "planned":
-            self.reference: Reference = plan_reference(config.task, config.planner)
-        else:
-            self.reference = build_reference(config.task)
+        self._high = _error_upper_bounds(config)
+        self.observation_space = gym.spaces.Box(-1.0, self._high.astype(np.float32), (config.n_errors,), np.float32)
+        # every product the scenario can use, planned (or loaded) now rather than in the middle of an episode
+        self._tasks: dict[str, TaskData] = {}
+        for name in config.scenario.products():
+            product = config.product if name == config.scenario.product else get_product(name)
+            self._tasks[name] = task_data(config.task_of(product), config.reference, config.planner)
         self._controller = TrackingNMPC(config.controller)
         self._plant = PybulletPlant(config.plant, np.array(config.task.tcp_offset))
         self._last_log: RepetitionLog | None = None
+        self._last_obs: NDArray[np.float32] | None = None
+        self._last_timing: dict[str, float] = {}
         self._repetition = 0
+        self._steps = 0
+        self._schedule: list[tuple[Conditions, str]] = []
+        self._current = config.scenario.product
 
     # ------------------------------------------------------------------ weights
     @staticmethod
@@ -242,33 +201,70 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """``(diag Q, diag R)`` selected by an action inside the box."""
         return wmap.action_to_weights(action)
 
+    # ------------------------------------------------------------------ accessors
+    @property
+    def task_data(self) -> TaskData:
+        """Reference and winding geometry of the current product."""
+        return self._tasks[self._current]
+
+    @property
+    def reference(self) -> Reference:
+        """The reference (t, p, q, u) of the current product."""
+        return self.task_data.reference
+
     @property
     def core(self) -> geometry.TetrahedralCore:
-        """The winding core (``vertices`` is a (4, 3) array in the robot base frame)."""
-        return self.config.task.core
+        """The winding core of the current product (``vertices``: (4, 3), robot base frame)."""
+        return self.task_data.task.core
 
     @property
     def last_log(self) -> RepetitionLog | None:
-        """Log of the last repetition, or None before the first."""
+        """Log of the last repetition (solve times included), or None before the first."""
         return self._last_log
+
+    @property
+    def last_timing(self) -> dict[str, float]:
+        """The NMPC's wall-time KPIs (``solve_time_ms_*``) of the last repetition, ms.
+
+        Wall-clock figures depend on the machine and its load, so they are kept out of ``info``
+        (whose every other value is a function of the seed and the actions) unless
+        ``wall_clock_kpis=True``.
+        """
+        return dict(self._last_timing)
+
+    @property
+    def episode_length(self) -> int:
+        """Steps after ``reset`` before the episode is truncated."""
+        return self.config.episode_steps
+
+    @property
+    def schedule(self) -> list[tuple[Conditions, str]]:
+        """The current episode's ``(conditions, product)`` per repetition (hidden from tuners)."""
+        return list(self._schedule)
 
     # ------------------------------------------------------------------ gym API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Start a tuning session: run one repetition with the initial weights."""
+        """Start an episode: draw its schedule, run repetition 0 with the initial weights."""
         super().reset(seed=seed)
         q_diag = np.array(self.config.initial_q)
         r_diag = np.array(self.config.initial_r)
         if options:
-            unknown = set(options) - {"Q", "R"}
+            unknown = set(options) - {"Q", "R", "snapshot"}
             if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; accepted: 'Q', 'R'")
+                raise ValueError(f"unknown reset options {sorted(unknown)}; accepted: 'Q', 'R', 'snapshot'")
+            if "snapshot" in options:
+                if set(options) != {"snapshot"}:
+                    raise ValueError("reset option 'snapshot' excludes 'Q' and 'R'")
+                return self._restore(options["snapshot"])
             q_diag = np.asarray(options.get("Q", q_diag), dtype=float)
             r_diag = np.asarray(options.get("R", r_diag), dtype=float)
             wmap.weights_to_action(q_diag, r_diag)  # validates
+        self._schedule = self.config.scenario.schedule(self.np_random, self.episode_length + 1)
         self._repetition = 0
-        e, info = self._run(q_diag, r_diag)
+        self._steps = 0
+        e, info, _ = self._run(q_diag, r_diag)
         info["action_clipped"] = False
         return e.astype(np.float32), info
 
@@ -276,6 +272,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self, action: ArrayLike
     ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         """Run one repetition with the weights selected by ``action``."""
+        if not self._schedule:
+            raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (wmap.N_WEIGHTS,):
             raise ValueError(f"action must have shape ({wmap.N_WEIGHTS},), got {a.shape}")
@@ -287,38 +285,125 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             logger.debug("action %s outside [-1, 1]: clipped", a)
             a = np.clip(a, -1.0, 1.0)
         q_diag, r_diag = wmap.action_to_weights(a)
-        e, info = self._run(q_diag, r_diag)
+        self._steps += 1
+        e, info, reward = self._run(q_diag, r_diag)
         info["action_clipped"] = clipped
-        reward = -weighted_cost(e, np.array(self.config.reward_weights))
-        return e.astype(np.float32), float(reward), targets_met(e), False, info
+        terminated = self.config.terminates_on_targets and bool(info["targets_met"])
+        truncated = self._steps >= self.episode_length
+        return e.astype(np.float32), float(reward), terminated, truncated, info
 
-    def _run(self, q_diag: FloatArray, r_diag: FloatArray) -> tuple[FloatArray, dict[str, Any]]:
+    # ------------------------------------------------------------------ one repetition
+    def _simulate(self, task: TaskData, cond: Conditions, q_diag: FloatArray, r_diag: FloatArray
+                  ) -> tuple[RepetitionLog, Abort | None]:
+        return run_repetition(
+            task.reference, self._controller, self._plant, q_diag, r_diag, rng=self.np_random,
+            conditions=cond, anchors=task.anchor if cond.thread_tension > 0.0 else None,
+            abort_error=1e-3 * self.config.abort_error_mm,
+        )
+
+    def _run(self, q_diag: FloatArray, r_diag: FloatArray) -> tuple[FloatArray, dict[str, Any], float]:
         if self._plant.client_id is None:
             raise RuntimeError("the environment is closed")
-        log = run_repetition(
-            self.reference, self._controller, self._plant, q_diag, r_diag,
-            rng=self.np_random, joint_noise_std=self.config.plant.joint_noise_std,
-        )
+        cond, product = self._schedule[min(self._repetition, len(self._schedule) - 1)]
+        self._current = product
+        task = self._tasks[product]
+        rng_state = self.np_random.bit_generator.state
+        try:
+            log, abort = self._simulate(task, cond, q_diag, r_diag)
+        except pb.error as exc:  # the physics server died mid-repetition: restart it, rerun from the same state
+            logger.warning("PyBullet failed during a repetition (%s): restarting it and running the repetition again",
+                           exc)
+            self.np_random.bit_generator.state = rng_state
+            if not self._plant.ensure_connected():
+                raise PlantError(f"PyBullet failed during a repetition, its client still connected: {exc}") from exc
+            log, abort = self._simulate(task, cond, q_diag, r_diag)
         self._last_log = log
         self._repetition += 1
         kpi = compute_kpis(log)
+        kpi.update(winding_kpis(log, task.tool_axis, task.anchor, task.tangent, task.alignment_weight))
+        self._last_timing = {k: kpi[k] for k in WALL_CLOCK_KPIS}
         trajectory = log.as_dict()
         if not self.config.wall_clock_kpis:
             kpi = {k: v for k, v in kpi.items() if k not in WALL_CLOCK_KPIS}
             del trajectory["solve_time_s"]
-        e = error_vector(kpi, self.config.targets)
         w = np.array(self.config.reward_weights)
+        if abort is None:
+            e = error_vector(kpi, self.config.targets)
+            if self.config.winding_errors:
+                wt = self.config.winding_targets.as_array()
+                extra = (np.array([kpi["tilt_max_deg"], kpi["alignment_rms_deg"]]) - wt) / wt
+                e = np.concatenate([e, extra])
+            e = np.minimum(e, self._high)
+            reward = -weighted_cost(e, w)
+        else:
+            e = self._abort_errors()
+            reward = -(weighted_cost(e, w) + 1.0)
+            logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
+        names = ERROR_NAMES + (WINDING_ERROR_NAMES if self.config.winding_errors else ())
         info: dict[str, Any] = {
             "kpi": kpi,
-            "e": {name: float(v) for name, v in zip(ERROR_NAMES, e, strict=True)},
+            "e": {name: float(v) for name, v in zip(names, e, strict=True)},
             "weights": {"Q": q_diag.tolist(), "R": r_diag.tolist()},
-            "targets_met": targets_met(e),
-            "reward_terms": {name: float(-wi * v**2) for name, wi, v in zip(ERROR_NAMES, w, e, strict=True)},
+            "targets_met": abort is None and targets_met(e),
+            "reward_terms": {name: float(-wi * v**2) for name, wi, v in zip(names, w, e, strict=True)},
             "repetition": self._repetition,
+            "conditions": cond.to_dict(),
+            "product": product,
+            "aborted": None if abort is None else {"reason": abort.reason, "step": abort.step,
+                                                   "error_mm": 1e3 * abort.value},
             "trajectory": trajectory,
         }
-        return e, info
+        self._last_obs = e.astype(np.float32)
+        return e, info, float(reward)
 
+    def _abort_errors(self) -> FloatArray:
+        """The error vector of an aborted repetition: tracking errors at the abort bound, the rest at their maxima."""
+        bound = self.config.abort_error_mm
+        e = self._high.copy()
+        e[0] = (bound - self.config.targets.rmse_mm) / self.config.targets.rmse_mm
+        e[3] = (bound - self.config.targets.max_error_mm) / self.config.targets.max_error_mm
+        return e
+
+    # ------------------------------------------------------------------ snapshots (resumable runs)
+    def snapshot(self) -> dict[str, Any]:
+        """The env's episode state after the last repetition, JSON-ready.
+
+        ``reset(options={"snapshot": s})`` restores it in a new env of the same configuration: the
+        generator state, the episode's schedule and counters, and the last observation.
+        """
+        if not self._schedule or self._last_obs is None:
+            raise RuntimeError("no state to snapshot before the first reset")
+        return {
+            "version": SNAPSHOT_VERSION,
+            "np_random": self.np_random.bit_generator.state,
+            "np_random_seed": self._np_random_seed,
+            "repetition": self._repetition,
+            "steps": self._steps,
+            "product": self._current,
+            "schedule": [[c.to_dict(), p] for c, p in self._schedule],
+            "obs": [float(x) for x in self._last_obs],
+        }
+
+    def _restore(self, snap: Any) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        if not isinstance(snap, dict) or snap.get("version") != SNAPSHOT_VERSION:
+            raise ValueError(f"not a snapshot of this env (version {SNAPSHOT_VERSION}): {str(snap)[:80]}")
+        try:
+            schedule = [(Conditions.from_dict(c), str(p)) for c, p in snap["schedule"]]
+            obs = np.asarray(snap["obs"], dtype=np.float32)
+            state = snap["np_random"]
+            repetition, steps, product = int(snap["repetition"]), int(snap["steps"]), str(snap["product"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"invalid snapshot: {exc}") from exc
+        unknown = {p for _, p in schedule} - set(self._tasks)
+        if obs.shape != self.observation_space.shape or unknown or product not in self._tasks:
+            raise ValueError("the snapshot was taken by an env of another configuration")
+        self.np_random.bit_generator.state = state
+        self._np_random_seed = snap.get("np_random_seed")
+        self._schedule, self._repetition, self._steps, self._current = schedule, repetition, steps, product
+        self._last_obs = obs
+        return obs, {"restored": True, "repetition": repetition}
+
+    # ------------------------------------------------------------------ rendering and lifetime
     def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
         """An RGB image of the robot, the core and the executed vs reference path."""
         if self.render_mode is None:
@@ -326,7 +411,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             return None
         from winding_env.render import render_scene
 
-        return render_scene(self.core, self.reference, self._last_log, self.config.task.tcp_offset)
+        return render_scene(self.core, self.reference, self._last_log, self.task_data.task.tcp_offset)
 
     def close(self) -> None:
         """Release the physics client."""
@@ -343,7 +428,11 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "np_random": self._np_random,
             "np_random_seed": self._np_random_seed,
             "repetition": self._repetition,
+            "steps": self._steps,
+            "schedule": self._schedule,
+            "current": self._current,
             "last_log": self._last_log,
+            "last_obs": self._last_obs,
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -351,4 +440,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._np_random = state["np_random"]
         self._np_random_seed = state["np_random_seed"]
         self._repetition = state["repetition"]
+        self._steps = state["steps"]
+        self._schedule = state["schedule"]
+        self._current = state["current"]
         self._last_log = state["last_log"]
+        self._last_obs = state["last_obs"]

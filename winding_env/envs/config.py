@@ -1,0 +1,289 @@
+"""The environment's configuration: one frozen :class:`EnvConfig`, built from ``gym.make`` keyword arguments.
+
+Every keyword argument of ``TetraWinding-v0`` is validated here, before anything is planned,
+compiled or simulated: a bad value raises ``ValueError`` naming the argument and what it accepts.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from winding_env.conditions import Conditions
+from winding_env.envs import weights as wmap
+from winding_env.kpi import KpiTargets
+from winding_env.nmpc import SOLVERS, ControllerConfig
+from winding_env.planner import PlannerConfig
+from winding_env.plant import PlantConfig
+from winding_env.products import DEFAULT_PRODUCT, Product, get_product
+from winding_env.reference import TaskConfig
+from winding_env.scenarios import PRESETS, Scenario, get_scenario
+
+#: Default bound on the TCP error beyond which a repetition is aborted, mm (see winding_env.rollout).
+ABORT_ERROR_MM = 500.0
+
+
+@dataclass(frozen=True)
+class WindingTargets:
+    """Targets of the winding KPIs when they enter the error vector (``winding_errors=True``).
+
+    Ours (the paper has no such KPIs), set from what the default task measures with weights that
+    meet the paper's targets (README, KPIs): the position-only NMPC lets the nozzle tilt up to
+    about 12 degrees from the reference orientation, and the planned path itself has an RMS thread
+    misalignment of 9 degrees.
+
+    Attributes:
+        tilt_max_deg: Largest nozzle tilt from the reference orientation, degrees.
+        alignment_rms_deg: RMS thread misalignment angle, degrees.
+    """
+
+    tilt_max_deg: float = 15.0
+    alignment_rms_deg: float = 12.0
+
+    def __post_init__(self) -> None:
+        for name in ("tilt_max_deg", "alignment_rms_deg"):
+            value = getattr(self, name)
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and 0.0 < float(value) <= 90.0):
+                raise ValueError(f"{name} must lie in (0, 90] degrees, got {value!r}")
+
+    def as_array(self) -> np.ndarray:
+        """Targets in the order of the extra error components ``[e_tilt, e_align]``."""
+        return np.array([self.tilt_max_deg, self.alignment_rms_deg])
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The complete, immutable configuration of a :class:`~winding_env.envs.TetraWindingEnv`.
+
+    Attributes:
+        product: The product of repetition 0 (a scenario may switch it later).
+        layers: Override of every product's layers (None: each product's own).
+        edges: Keep only the first ``edges`` edges of every product's pattern (short test tasks).
+        scenario: The schedule of conditions (and products) over an episode.
+        episode_length: Repetitions after ``reset`` before the episode is truncated (None: the
+            scenario's; ``nominal``: 10, the paper's l_max).
+        terminate_on_targets: End the episode when a repetition meets every target (None: only
+            under ``nominal``, the paper's rule; under a changing scenario meeting the targets
+            once does not end the job).
+        reference: ``"planned"`` (the open-loop NMPC planner, cached on disk) or
+            ``"interpolated"`` (the geometric path solved by IK).
+        planner: Planner weights and constraints.
+        controller: Tracking-NMPC structure and backend.
+        plant: Simulator parameters.
+        targets: KPI targets of the error vector.
+        winding_errors: Append ``[e_tilt, e_align]`` to the error vector (default False: e is the
+            paper's four).
+        winding_targets: Targets of those two components.
+        initial_q: diag(Q) of the repetition run by ``reset`` (paper: identity).
+        initial_r: diag(R) of the repetition run by ``reset`` (paper: identity).
+        reward_weights: ``w`` of the reward ``-sum_i w_i e_i^2``, in the order of e.
+        wall_clock_kpis: Also put the NMPC wall-time KPIs (``solve_time_ms_*``) in
+            ``info["kpi"]`` (they are always in ``env.unwrapped.last_timing``). Off by default: they
+            are the only output that is not a function of the seed and the actions.
+        abort_error_mm: A repetition whose TCP error exceeds this is aborted, mm.
+    """
+
+    product: Product = field(default_factory=Product)
+    layers: int | None = None
+    edges: int | None = None
+    scenario: Scenario = field(default_factory=lambda: PRESETS["nominal"])
+    episode_length: int | None = None
+    terminate_on_targets: bool | None = None
+    reference: str = "planned"
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    targets: KpiTargets = field(default_factory=KpiTargets)
+    winding_errors: bool = False
+    winding_targets: WindingTargets = field(default_factory=WindingTargets)
+    initial_q: tuple[float, ...] = (1.0, 1.0, 1.0)
+    initial_r: tuple[float, ...] = (1.0,) * 6
+    reward_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    wall_clock_kpis: bool = False
+    abort_error_mm: float = ABORT_ERROR_MM
+
+    def __post_init__(self) -> None:
+        if self.reference not in ("planned", "interpolated"):
+            raise ValueError(f"reference must be 'planned' or 'interpolated', got {self.reference!r}")
+        if self.episode_length is not None and (
+            isinstance(self.episode_length, bool) or not isinstance(self.episode_length, int)
+            or not 1 <= self.episode_length <= 10_000
+        ):
+            raise ValueError(f"episode_length must be None or an integer in [1, 10000], got {self.episode_length!r}")
+        wmap.weights_to_action(self.initial_q, self.initial_r)  # validates shapes and bounds
+        rw = np.asarray(self.reward_weights, dtype=float)
+        n_e = 6 if self.winding_errors else 4
+        if rw.shape != (n_e,) or not np.all(np.isfinite(rw)) or np.any(rw < 0.0):
+            raise ValueError(f"reward_weights must be {n_e} finite non-negative numbers (one per component of e), "
+                             f"got {self.reward_weights}")
+        if not (math.isfinite(self.abort_error_mm) and 10.0 <= self.abort_error_mm <= 4000.0):
+            raise ValueError(f"abort_error_mm must lie in [10, 4000] mm, got {self.abort_error_mm!r}")
+        for name in self.scenario.products():
+            self.task_of(get_product(name) if name != self.scenario.product else self.product)  # validates
+        base = self.task_of(self.product)
+        if not np.allclose(self.controller.tcp_offset, base.tcp_offset):
+            raise ValueError("the controller and the task must use the same TCP offset")
+        if not np.isclose(self.controller.dt, base.dt) or not np.isclose(self.plant.physics_dt * self.plant.substeps,
+                                                                         base.dt):
+            raise ValueError("the reference, the controller and the plant must share one sampling time")
+
+    def task_of(self, product: Product) -> TaskConfig:
+        """The task of ``product`` under this configuration's layer and edge overrides."""
+        return product.task(edges=self.edges, layers=self.layers)
+
+    @property
+    def task(self) -> TaskConfig:
+        """The task of the base product."""
+        return self.task_of(self.product)
+
+    @property
+    def n_errors(self) -> int:
+        """Length of the error vector e."""
+        return 6 if self.winding_errors else 4
+
+    @property
+    def episode_steps(self) -> int:
+        """Steps after ``reset`` before truncation."""
+        return self.scenario.episode_length if self.episode_length is None else self.episode_length
+
+    @property
+    def terminates_on_targets(self) -> bool:
+        """Whether meeting every target ends the episode."""
+        if self.terminate_on_targets is None:
+            return self.scenario.name == "nominal" and not self.scenario.changes
+        return self.terminate_on_targets
+
+
+def _number(name: str, value: Any, lo: float, hi: float, unit: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
+            or not lo <= float(value) <= hi:
+        raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}] {unit}, got {value!r}")
+    return float(value)
+
+
+def _weights(name: str, value: ArrayLike, n: int) -> tuple[float, ...]:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be {n} numbers, got {value!r}") from exc
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must be {n} numbers, got shape {np.shape(value)}")
+    return tuple(float(x) for x in arr)
+
+
+def _optional_int(name: str, value: Any, lo: int, hi: int) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= int(value) <= hi:
+        raise ValueError(f"{name} must be None or an integer in [{lo}, {hi}], got {value!r}")
+    return int(value)
+
+
+def config_from_kwargs(
+    *,
+    product: str | Product = DEFAULT_PRODUCT,
+    layers: int | None = None,
+    edges: int | None = None,
+    edge_length: float | None = None,
+    core_center: ArrayLike | None = None,
+    tcp_speed: float | None = None,
+    scenario: str | Scenario | dict[str, Any] = "nominal",
+    episode_length: int | None = None,
+    terminate_on_targets: bool | None = None,
+    reference: str = "planned",
+    rmse_target_mm: float = 1.0,
+    rms_du_target: float = 0.025,
+    sat_target: float = 0.01,
+    max_error_target_mm: float = 2.0,
+    winding_errors: bool = False,
+    tilt_target_deg: float = WindingTargets.tilt_max_deg,
+    alignment_target_deg: float = WindingTargets.alignment_rms_deg,
+    initial_q: ArrayLike = (1.0, 1.0, 1.0),
+    initial_r: ArrayLike = (1.0,) * 6,
+    reward_weights: ArrayLike | None = None,
+    payload_mass: float | None = None,
+    thread_tension: float | None = None,
+    viscous_friction: float | ArrayLike | None = None,
+    coulomb_friction: float | ArrayLike | None = None,
+    servo_bandwidth: float | ArrayLike | None = None,
+    joint_noise_std: float | None = None,
+    solver: str = "rti",
+    wall_clock_kpis: bool = False,
+    abort_error_mm: float = ABORT_ERROR_MM,
+) -> EnvConfig:
+    """An :class:`EnvConfig` from the env's keyword arguments (see the env's docstring).
+
+    Product geometry keywords (``edge_length``, ``core_center``, ``tcp_speed``) modify the chosen
+    product; plant keywords (``payload_mass`` ... ``joint_noise_std``) replace the scenario's base
+    conditions.
+
+    Raises:
+        ValueError: On any invalid argument, naming it and the accepted values.
+    """
+    for name, flag in (("winding_errors", winding_errors), ("wall_clock_kpis", wall_clock_kpis)):
+        if not isinstance(flag, bool | np.bool_):
+            raise ValueError(f"{name} must be True or False, got {flag!r}")
+    if terminate_on_targets is not None and not isinstance(terminate_on_targets, bool | np.bool_):
+        raise ValueError(f"terminate_on_targets must be None, True or False, got {terminate_on_targets!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(map(repr, SOLVERS))}, got {solver!r}")
+    prod = get_product(product)
+    changes: dict[str, Any] = {}
+    if edge_length is not None:
+        changes["edge_length"] = _number("edge_length", edge_length, 0.02, 0.3, "m")
+    if core_center is not None:
+        try:
+            center = tuple(float(c) for c in np.asarray(core_center, dtype=float).reshape(-1))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"core_center must be three numbers in m, got {core_center!r}") from exc
+        if len(center) != 3 or not all(math.isfinite(c) and abs(c) <= 1.5 for c in center):
+            raise ValueError(f"core_center must be three finite coordinates within 1.5 m of the base, "
+                             f"got {core_center!r}")
+        changes["core_center"] = center
+    if tcp_speed is not None:
+        changes["tcp_speed"] = _number("tcp_speed", tcp_speed, 0.02, 1.0, "m/s")
+    if changes:
+        prod = replace(prod, **changes)
+    layers_ = _optional_int("layers", layers, 1, 20)
+    edges_ = _optional_int("edges", edges, 1, 8 * 20)
+    scen = get_scenario(scenario)
+    plant_values = {k: v for k, v in (("payload_mass", payload_mass), ("thread_tension", thread_tension),
+                                      ("viscous_friction", viscous_friction), ("coulomb_friction", coulomb_friction),
+                                      ("servo_bandwidth", servo_bandwidth), ("joint_noise_std", joint_noise_std))
+                    if v is not None}
+    if plant_values:
+        values = {k: (v if np.ndim(v) == 0 else tuple(np.asarray(v, dtype=float).reshape(-1))) for k, v in
+                  plant_values.items()}
+        scen = replace(scen, base=Conditions(**{**scen.base.to_dict(), **values}))
+    targets = KpiTargets(
+        rmse_mm=_number("rmse_target_mm", rmse_target_mm, 1e-3, 1e3, "mm"),
+        rms_du=_number("rms_du_target", rms_du_target, 1e-5, 10.0, "rad/s"),
+        sat_ratio=_number("sat_target", sat_target, 1e-4, 1.0, ""),
+        max_error_mm=_number("max_error_target_mm", max_error_target_mm, 1e-3, 1e3, "mm"),
+    )
+    task = prod.task(edges=edges_, layers=layers_)
+    n_e = 6 if winding_errors else 4
+    rw = (1.0,) * n_e if reward_weights is None else _weights("reward_weights", reward_weights, n_e)
+    return EnvConfig(
+        product=prod, layers=layers_, edges=edges_, scenario=scen,
+        episode_length=_optional_int("episode_length", episode_length, 1, 10_000),
+        terminate_on_targets=None if terminate_on_targets is None else bool(terminate_on_targets),
+        reference=reference,
+        controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver),
+        targets=targets,
+        winding_errors=bool(winding_errors),
+        winding_targets=WindingTargets(
+            tilt_max_deg=_number("tilt_target_deg", tilt_target_deg, 1e-3, 90.0, "deg"),
+            alignment_rms_deg=_number("alignment_target_deg", alignment_target_deg, 1e-3, 90.0, "deg"),
+        ),
+        initial_q=_weights("initial_q", initial_q, wmap.N_Q),
+        initial_r=_weights("initial_r", initial_r, wmap.N_R),
+        reward_weights=rw,
+        wall_clock_kpis=bool(wall_clock_kpis),
+        abort_error_mm=_number("abort_error_mm", abort_error_mm, 10.0, 4000.0, "mm"),
+    )

@@ -1,0 +1,424 @@
+"""Scenarios: seeded schedules of plant conditions (and products) over the repetitions of an episode.
+
+A :class:`Scenario` is data: a base :class:`~winding_env.conditions.Conditions`, a product, an
+episode length and a list of changes. At every ``reset`` the environment draws the episode's
+schedule from its seeded generator (:meth:`Scenario.schedule`): one ``(Conditions, product)`` per
+repetition, repetition 0 being the one ``reset`` runs. Same seed, same schedule.
+
+The schedule evolves repetition by repetition: repetition 0 starts from the base conditions, and
+every change, in the order given, updates the running values at the repetitions it acts on:
+
+* ``{"kind": "step", "at": A, "set" | "scale" | "add": {field: V, ...}, "product": name}``: at
+  repetition ``A`` set, multiply or add to the fields (and optionally switch product); ``at: 0``
+  acts before the first repetition (that is how ``random`` draws its conditions per reset).
+* ``{"kind": "drift", "field": F, "rate": V, "low": L, "high": H}``: add ``rate`` at every
+  repetition from 1 on, clipped to ``[low, high]``.
+* ``{"kind": "ramp", "field": F, "end": V}``: a drift whose rate takes the field from its value at
+  repetition 0 to ``end`` at the last repetition.
+* ``{"kind": "walk", "field": F, "sigma": S, "low": L, "high": H}``: add a normal step of
+  standard deviation ``sigma`` at every repetition from 1 on, clipped.
+* ``{"kind": "jumps", "field": F, "probability": P, "size": V, "low": L, "high": H}``: at every
+  repetition from 1 on, with probability ``P``, add ``size``, clipped.
+
+A value ``V`` is a number, a list of six numbers (per-joint fields) or ``{"low": a, "high": b}``:
+drawn uniformly once per episode (``a``/``b`` numbers or six-lists, drawn joint by joint). ``A`` is
+an integer or ``{"low": a, "high": b}``: an integer drawn uniformly in ``[a, b]``. Per-joint fields
+(friction, servo bandwidth) accept a number for all joints. ``Scenario.from_dict`` reads this
+format (e.g. from JSON), so users define scenarios without code; :data:`PRESETS` holds the named
+ones, calibrated on this task (README, Conditions):
+
+* ``nominal``: the paper's plant, unchanged, 10 repetitions (``TetraWinding-v0``'s default);
+* ``wear``: joint friction rises and the servo bandwidth falls, monotonically, over the episode
+  (to a wear level drawn per episode);
+* ``spool``: the robot carries the fibre spool: the payload falls as thread is laid (from a full
+  5 kg bobbin on the 1 kg nozzle toward empty), then steps back up at a spool change at a random
+  repetition (time-compressed: an episode of 20 parts stands for a spool's life);
+* ``tension``: the thread tension drifts around its 15 N operating point and jumps (tensioner
+  adjustments, snags) at random repetitions, within 5-40 N;
+* ``random``: every condition drawn once per ``reset`` from its range (domain randomisation);
+* ``shift``: one abrupt change of several conditions at a random repetition (a drive replaced and
+  retuned softer, a heavier nozzle fitted, the tension raised);
+* ``changeover``: the line changes product (80 mm to 120 mm core) at a random repetition.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from winding_env.conditions import LIMITS, NOMINAL, PER_JOINT_FIELDS, Conditions
+from winding_env.products import DEFAULT_PRODUCT, get_product
+
+_FIELDS = tuple(f.name for f in fields(Conditions))
+KINDS = ("step", "drift", "ramp", "walk", "jumps")
+_MODES = ("set", "scale", "add")
+
+#: Default number of repetitions after ``reset`` under a changing scenario (``nominal``: 10).
+DEFAULT_EPISODE_LENGTH = 20
+
+
+def _check_field(name: Any) -> str:
+    if name not in _FIELDS:
+        raise ValueError(f"unknown condition field {name!r}; known: {', '.join(_FIELDS)}")
+    return str(name)
+
+
+def _check_value(spec: Any, where: str) -> Any:
+    """Validate a value spec (number, six numbers, or a uniform range of either)."""
+    if isinstance(spec, Mapping):
+        if set(spec) != {"low", "high"}:
+            raise ValueError(f"{where}: a range is {{'low': a, 'high': b}}, got keys {sorted(spec)}")
+        lo, hi = _check_value(spec["low"], where), _check_value(spec["high"], where)
+        if np.any(np.asarray(lo, dtype=float) > np.asarray(hi, dtype=float)) or np.shape(lo) != np.shape(hi):
+            raise ValueError(f"{where}: range low must be <= high with the same shape, got {spec}")
+        return {"low": lo, "high": hi}
+    if isinstance(spec, bool):
+        raise ValueError(f"{where}: expected a number, got {spec!r}")
+    if isinstance(spec, int | float):
+        if not math.isfinite(spec):
+            raise ValueError(f"{where}: value must be finite, got {spec!r}")
+        return float(spec)
+    if isinstance(spec, Sequence) and not isinstance(spec, str):
+        vals = [float(v) for v in spec]
+        if len(vals) != 6 or not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"{where}: a list value needs six finite numbers (one per joint), got {spec!r}")
+        return tuple(vals)
+    raise ValueError(f"{where}: expected a number, six numbers or {{'low', 'high'}}, got {spec!r}")
+
+
+def _draw(spec: Any, rng: np.random.Generator) -> Any:
+    if isinstance(spec, dict):
+        lo, hi = np.asarray(spec["low"], dtype=float), np.asarray(spec["high"], dtype=float)
+        v = rng.uniform(lo, hi)
+        return float(v) if np.ndim(v) == 0 else tuple(float(x) for x in v)
+    return spec
+
+
+def _check_at(spec: Any, where: str) -> Any:
+    if isinstance(spec, Mapping):
+        if set(spec) != {"low", "high"}:
+            raise ValueError(f"{where}: 'at' is an integer or {{'low': a, 'high': b}}, got {spec}")
+        lo, hi = _check_at(spec["low"], where), _check_at(spec["high"], where)
+        if lo > hi:
+            raise ValueError(f"{where}: 'at' range low must be <= high, got {spec}")
+        return {"low": lo, "high": hi}
+    if isinstance(spec, bool) or not isinstance(spec, int) or spec < 0:
+        raise ValueError(f"{where}: 'at' must be a non-negative integer repetition, got {spec!r}")
+    return int(spec)
+
+
+def _as_array(v: Any, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if name in PER_JOINT_FIELDS:
+        return np.broadcast_to(a, (6,)).copy()
+    if a.ndim != 0:
+        raise ValueError(f"{name} takes one number, got {v!r}")
+    return a
+
+
+@dataclass(frozen=True)
+class Change:
+    """One change of a scenario (see the module docstring for the kinds and their keys).
+
+    Attributes:
+        kind: One of :data:`KINDS`.
+        spec: The change's keys (validated; values may be ranges drawn per episode).
+    """
+
+    kind: str
+    spec: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown change kind {self.kind!r}; known: {', '.join(KINDS)}")
+        s = dict(self.spec)
+        where = f"{self.kind} change"
+        allowed = {"step": {"at", "set", "scale", "add", "product"}, "drift": {"field", "rate", "low", "high"},
+                   "ramp": {"field", "end"}, "walk": {"field", "sigma", "low", "high"},
+                   "jumps": {"field", "probability", "size", "low", "high"}}[self.kind]
+        unknown = set(s) - allowed
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+        out: dict[str, Any] = {}
+        if self.kind == "step":
+            if "at" not in s:
+                raise ValueError(f"{where}: needs 'at'")
+            out["at"] = _check_at(s["at"], where)
+            for mode in _MODES:
+                if mode in s:
+                    if not isinstance(s[mode], Mapping) or not s[mode]:
+                        raise ValueError(f"{where}: '{mode}' must be a non-empty mapping of fields to values")
+                    out[mode] = {_check_field(k): _check_value(v, f"{where} {mode}.{k}") for k, v in s[mode].items()}
+            if "product" in s:
+                get_product(s["product"])  # validates the name
+                out["product"] = s["product"]
+            if not any(k in out for k in (*_MODES, "product")):
+                raise ValueError(f"{where}: needs at least one of 'set', 'scale', 'add', 'product'")
+        else:
+            if "field" not in s:
+                raise ValueError(f"{where}: needs 'field'")
+            out["field"] = _check_field(s["field"])
+            required = {"drift": ("rate",), "ramp": ("end",), "walk": ("sigma",), "jumps": ("probability", "size")}
+            for key in required[self.kind]:
+                if key not in s:
+                    raise ValueError(f"{where}: needs '{key}'")
+            for key in ("rate", "end", "size", "sigma", "low", "high"):
+                if key in s:
+                    out[key] = _check_value(s[key], f"{where} {key}")
+            if "sigma" in out and np.any(np.asarray(out["sigma"] if not isinstance(out["sigma"], dict)
+                                                    else out["sigma"]["low"]) < 0):
+                raise ValueError(f"{where}: sigma must be >= 0")
+            if "probability" in s:
+                p = s["probability"]
+                if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
+                    raise ValueError(f"{where}: probability must lie in [0, 1], got {p!r}")
+                out["probability"] = float(p)
+        object.__setattr__(self, "spec", out)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (the format of :meth:`Scenario.from_dict`)."""
+        return json.loads(json.dumps({"kind": self.kind, **self.spec}))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A seeded schedule of conditions and products over an episode.
+
+    Attributes:
+        name: Name (for tables and files).
+        changes: The changes, applied in order (see the module docstring).
+        base: Conditions before any change.
+        product: Product of repetition 0 (a name of :data:`winding_env.products.PRODUCTS`).
+        episode_length: Repetitions after ``reset`` (the env truncates after that many steps).
+        description: One line for tables.
+    """
+
+    name: str
+    changes: tuple[Change, ...] = ()
+    base: Conditions = NOMINAL
+    product: str = DEFAULT_PRODUCT
+    episode_length: int = DEFAULT_EPISODE_LENGTH
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"a scenario name must be a non-empty string, got {self.name!r}")
+        if isinstance(self.episode_length, bool) or not isinstance(self.episode_length, int) \
+                or not 1 <= self.episode_length <= 10_000:
+            raise ValueError(f"episode_length must be an integer in [1, 10000], got {self.episode_length!r}")
+        get_product(self.product)
+        object.__setattr__(self, "changes", tuple(self.changes))
+        for c in self.changes:
+            if not isinstance(c, Change):
+                raise ValueError(f"changes must be Change objects, got {c!r}")
+
+    # ------------------------------------------------------------------ data
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (the format of :meth:`from_dict`)."""
+        return {"name": self.name, "description": self.description, "product": self.product,
+                "episode_length": self.episode_length, "base": self.base.to_dict(),
+                "changes": [c.to_dict() for c in self.changes]}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
+        """A scenario from its dict form (e.g. parsed JSON); see the module docstring.
+
+        Raises:
+            ValueError: On unknown keys or invalid values.
+        """
+        allowed = {"name", "description", "product", "episode_length", "base", "changes"}
+        unknown = set(data) - allowed
+        if unknown:
+            raise ValueError(f"unknown scenario key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+        changes = []
+        for i, c in enumerate(data.get("changes", [])):
+            if not isinstance(c, Mapping) or "kind" not in c:
+                raise ValueError(f"change {i} must be a mapping with a 'kind', got {c!r}")
+            changes.append(Change(str(c["kind"]), {k: v for k, v in c.items() if k != "kind"}))
+        return cls(
+            name=data.get("name", "custom"), changes=tuple(changes),
+            base=Conditions.from_dict(dict(data.get("base", {}))),
+            product=data.get("product", DEFAULT_PRODUCT),
+            episode_length=data.get("episode_length", DEFAULT_EPISODE_LENGTH),
+            description=str(data.get("description", "")),
+        )
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> Scenario:
+        """Read a scenario from a JSON file."""
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def products(self) -> list[str]:
+        """Every product the schedule can use (the base one first)."""
+        names = [self.product]
+        for c in self.changes:
+            p = c.spec.get("product")
+            if p is not None and p not in names:
+                names.append(p)
+        return names
+
+    # ------------------------------------------------------------------ the schedule
+    def schedule(self, rng: np.random.Generator, n_repetitions: int | None = None) -> list[tuple[Conditions, str]]:
+        """Draw the conditions and product of every repetition of one episode.
+
+        Args:
+            rng: The env's seeded generator (nothing is drawn for a scenario without random values).
+            n_repetitions: Repetitions to schedule (default ``episode_length + 1``: the reset's and
+                every step's).
+
+        Returns:
+            ``[(conditions, product name)]``, one per repetition.
+
+        Raises:
+            ValueError: If a change drives a condition outside its physical limits.
+        """
+        n = self.episode_length + 1 if n_repetitions is None else int(n_repetitions)
+        # draw every random parameter once per episode, change by change, in order
+        drawn: list[dict[str, Any]] = []
+        for c in self.changes:
+            d: dict[str, Any] = {}
+            for key, val in c.spec.items():
+                if key == "at":
+                    d[key] = val if not isinstance(val, dict) else int(rng.integers(val["low"], val["high"] + 1))
+                elif key in _MODES:
+                    d[key] = {f: _draw(v, rng) for f, v in val.items()}
+                elif key in ("rate", "end", "size", "sigma", "low", "high"):
+                    d[key] = _draw(val, rng)
+                else:
+                    d[key] = val
+            drawn.append(d)
+        state = {name: _as_array(getattr(self.base, name), name) for name in _FIELDS}
+        product = self.product
+        rates: dict[int, np.ndarray] = {}
+        out: list[tuple[Conditions, str]] = []
+        for rep in range(n):
+            for i, (c, d) in enumerate(zip(self.changes, drawn, strict=True)):
+                if c.kind == "step":
+                    if d["at"] != rep:
+                        continue
+                    for f, v in d.get("set", {}).items():
+                        state[f] = _as_array(v, f)
+                    for f, v in d.get("scale", {}).items():
+                        state[f] = state[f] * _as_array(v, f)
+                    for f, v in d.get("add", {}).items():
+                        state[f] = state[f] + _as_array(v, f)
+                    product = d.get("product", product)
+                    continue
+                f = d["field"]
+                if rep == 0:
+                    if c.kind == "ramp":
+                        span = max(n - 1, 1)
+                        rates[i] = (_as_array(d["end"], f) - state[f]) / span
+                    continue
+                if c.kind in ("drift", "ramp"):
+                    step = rates[i] if c.kind == "ramp" else _as_array(d["rate"], f)
+                elif c.kind == "walk":
+                    step = rng.normal(0.0, 1.0, np.shape(state[f])) * _as_array(d["sigma"], f)
+                else:  # jumps
+                    hit = rng.random() < d["probability"]
+                    size = _draw(c.spec["size"], rng)  # a fresh size for every jump
+                    step = _as_array(size, f) if hit else np.zeros_like(state[f])
+                lo = _as_array(d.get("low", LIMITS[f][0]), f)
+                hi = _as_array(d.get("high", LIMITS[f][1]), f)
+                state[f] = np.clip(state[f] + step, lo, hi)
+            values: dict[str, Any] = {name: (tuple(float(x) for x in v) if name in PER_JOINT_FIELDS else float(v))
+                                      for name, v in state.items()}
+            try:
+                cond = Conditions(**values)
+            except ValueError as exc:
+                raise ValueError(f"scenario {self.name!r}, repetition {rep}: {exc}") from exc
+            out.append((cond, product))
+        return out
+
+
+def _r(low: Any, high: Any) -> dict[str, Any]:
+    return {"low": low, "high": high}
+
+
+#: Joint-friction levels of a worn arm (base, shoulder, elbow, wrists 1-3; see winding_env.conditions).
+_WORN_VISCOUS = (6.0, 6.0, 4.0, 1.0, 1.0, 1.0)
+_WORN_COULOMB = (8.0, 8.0, 5.0, 1.5, 1.5, 1.5)
+
+#: The named scenarios (see the module docstring; calibrated in the README's Conditions section).
+PRESETS: dict[str, Scenario] = {
+    "nominal": Scenario("nominal", episode_length=10, description="the paper's plant, unchanged"),
+    "wear": Scenario(
+        "wear",
+        changes=(
+            Change("ramp", {"field": "viscous_friction", "end": _r([0.5 * v for v in _WORN_VISCOUS],
+                                                                      list(_WORN_VISCOUS))}),
+            Change("ramp", {"field": "coulomb_friction", "end": _r([0.5 * v for v in _WORN_COULOMB],
+                                                                      list(_WORN_COULOMB))}),
+            Change("ramp", {"field": "servo_bandwidth", "end": _r(130.0, 160.0)}),
+        ),
+        description="friction rises and servo bandwidth falls over the episode",
+    ),
+    "spool": Scenario(
+        "spool",
+        base=Conditions(payload_mass=6.0),
+        changes=(
+            Change("ramp", {"field": "payload_mass", "end": 1.5}),
+            Change("step", {"at": _r(7, 14), "set": {"payload_mass": 6.0}}),
+        ),
+        description="payload falls as thread is laid, a full spool at a random repetition",
+    ),
+    "tension": Scenario(
+        "tension",
+        base=Conditions(thread_tension=15.0),
+        changes=(
+            Change("walk", {"field": "thread_tension", "sigma": 1.5, "low": 5.0, "high": 40.0}),
+            Change("jumps", {"field": "thread_tension", "probability": 0.2, "size": _r(-15.0, 20.0),
+                             "low": 5.0, "high": 40.0}),
+        ),
+        description="thread tension drifts and jumps around 15 N",
+    ),
+    "random": Scenario(
+        "random",
+        changes=(
+            Change("step", {"at": 0, "set": {
+                "payload_mass": _r(0.5, 6.0),
+                "thread_tension": _r(0.0, 30.0),
+                "viscous_friction": _r([0.0] * 6, list(_WORN_VISCOUS)),
+                "coulomb_friction": _r([0.0] * 6, list(_WORN_COULOMB)),
+                "servo_bandwidth": _r(140.0, 300.0),
+                "joint_noise_std": _r(0.0, 5e-5),
+            }}),
+        ),
+        description="all conditions drawn once per reset (domain randomisation)",
+    ),
+    "shift": Scenario(
+        "shift",
+        changes=(
+            Change("step", {"at": _r(5, 15), "scale": {"servo_bandwidth": _r(0.5, 0.65)},
+                            "add": {"payload_mass": _r(2.0, 4.0)}, "set": {"thread_tension": _r(10.0, 25.0)}}),
+        ),
+        description="one abrupt change of servo, payload and tension at a random repetition",
+    ),
+    "changeover": Scenario(
+        "changeover",
+        changes=(Change("step", {"at": _r(5, 15), "product": "tetra120"}),),
+        description="the line changes product (80 -> 120 mm core) at a random repetition",
+    ),
+}
+
+
+def get_scenario(scenario: str | Scenario | Mapping[str, Any]) -> Scenario:
+    """A scenario by preset name, a :class:`Scenario`, or its dict form.
+
+    Raises:
+        ValueError: On an unknown name or an invalid definition.
+    """
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, Mapping):
+        return Scenario.from_dict(scenario)
+    if not isinstance(scenario, str) or scenario not in PRESETS:
+        raise ValueError(f"unknown scenario {scenario!r}; presets: {', '.join(PRESETS)} "
+                         "(or pass a winding_env.scenarios.Scenario or its dict form)")
+    return PRESETS[scenario]
