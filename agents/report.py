@@ -40,7 +40,7 @@ def write_evaluations_csv(
         for ev in evs:
             row = [*(extra or {}).values(), ev.index, ev.purpose, ev.episode, int(ev.targets_met), f"{ev.cost:.6g}"]
             row += [f"{x:.6g}" for x in ev.e]
-            row += [ev.kpi.get(k, "") for k in KPI_COLUMNS]
+            row += [ev.kpi.get(k, ev.timing.get(k, "")) for k in KPI_COLUMNS]
             row += [f"{x:.6g}" for x in ev.weights["Q"]] + [f"{x:.6g}" for x in ev.weights["R"]]
             w.writerow(row)
     return p

@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.base import Callback, EvaluationRecorder, Tuner, TuningResult, jsonable
+from agents.base import Callback, EvaluationRecorder, Tuner, TuningResult, env_timing, jsonable
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
@@ -103,7 +103,7 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
         """Run the initial repetition (recorded, purpose ``"initial"``)."""
         e, info = self.env.reset(seed=seed, options=options)
         self.recorder.episode += 1
-        self.recorder.record("initial", e, None, info)
+        self.recorder.record("initial", e, None, info, env_timing(self.env))
         self.last_info = info
         return self._obs(e, info), info
 
@@ -111,7 +111,7 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
         """Run one repetition with the policy's weights (recorded, purpose ``"rl"``)."""
         e, r_step, terminated, truncated, info = self.env.step(expand_action(action, self.param))  # type: ignore[arg-type]
         reward = float(r_step)
-        self.recorder.record("rl", e, reward, info)
+        self.recorder.record("rl", e, reward, info, env_timing(self.env))
         self.last_info = info
         return self._obs(e, info), -float(np.log1p(max(-reward, 0.0))), terminated, truncated, info
 

@@ -144,7 +144,7 @@ def table1(
         ("Control effort [rad/s]", "control_effort"), ("RMS control (rms du) [rad/s]", "rms_du"),
         ("Saturation ratio", "sat_ratio"), ("Computation time [ms/step]", "solve_time_ms_mean"),
     ]:
-        vals = [float(ev.kpi.get(key, float("nan"))) for _, ev in cols]
+        vals = [float(ev.kpi.get(key, ev.timing.get(key, float("nan")))) for _, ev in cols]
         ch = [f"{100 * (v - vals[0]) / vals[0]:+.2f}" if vals[0] else "n/a" for v in vals[1 : 1 + n_ilc]]
         rows.append([label, *[_fmt(v) for v in vals], *ch])
     rows.append(["Targets met", *[str(ev.targets_met) for _, ev in cols], *[""] * n_ilc])

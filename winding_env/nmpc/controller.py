@@ -37,7 +37,8 @@ Each solve is warm-started from the previous solution shifted by one step. A sol
 (IPOPT status other than success/acceptable; for ``rti`` a QP answer that violates the KKT
 conditions, e.g. after the iteration or time cap; or a non-finite answer) does not stop the
 repetition: the controller applies the next input of the last successful plan (the shifted
-previous plan, held at its last element when exhausted) and counts the failure.
+previous plan, held at its last element when exhausted) and counts the failure. An exception
+raised inside a backend is treated the same way (counted, and logged once per repetition).
 """
 
 from __future__ import annotations
@@ -157,6 +158,7 @@ class TrackingNMPC:
         n = self.config.horizon
         self._plan = np.zeros((n, robot.NQ))
         self._plan_index = 0
+        self._exceptions = 0
         self._backend.reset()
 
     def solve(self, q0: FloatArray, qd0: FloatArray, u_prev: FloatArray, p_ref: FloatArray) -> SolveResult:
@@ -193,7 +195,15 @@ class TrackingNMPC:
         i = self._plan_index
         x0[: n - i - 1] = self._plan[i + 1 :]
         x0[n - i - 1 :] = self._plan[-1]
-        ok, x, elapsed, status = self._backend.solve(self._x0, self._params)
+        try:
+            ok, x, elapsed, status = self._backend.solve(self._x0, self._params)
+        except Exception as exc:  # a backend bug must cost a counted failure, not the repetition
+            self._exceptions += 1
+            if self._exceptions == 1:  # once per repetition: the count is in the KPIs (solver_failures)
+                logger.warning("NMPC backend %s raised %s: %s; applying the shifted previous plan (further "
+                               "exceptions in this repetition are counted, not logged)", self.backend,
+                               type(exc).__name__, exc)
+            ok, x, elapsed, status = False, self._x0, 0.0, f"exception {type(exc).__name__}"
         if ok:
             self._plan = x.reshape(n, robot.NQ)
             self._plan_index = 0
