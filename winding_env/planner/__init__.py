@@ -8,8 +8,10 @@ Public entry points::
     ref, report = plan_with_report(TaskConfig(layers=1))      # plus a PlannerReport
 
 Planning runs once per (task, planner configuration, URDF, format version) and is cached on disk
-(:mod:`.cache`); the model, constraints and constants are documented in :mod:`.openloop`,
-:mod:`.nlp`, :mod:`.thread` (``Psi_thread``) and :mod:`.collision` (clearances).
+(:mod:`.cache`: one process plans an entry while the others wait for it, a corrupted entry is
+rebuilt, an unwritable directory falls back to a temporary one); the model, constraints and
+constants are documented in :mod:`.openloop`, :mod:`.nlp`, :mod:`.thread` (``Psi_thread``) and
+:mod:`.collision` (clearances).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from winding_env.cache_paths import exclusive_lock, usable_dir
 from winding_env.planner import cache
 from winding_env.planner.openloop import PlannerConfig, PlannerReport, PlanningError, build_plan
 from winding_env.reference import Reference, TaskConfig
@@ -41,7 +44,8 @@ def plan_with_report(
     Args:
         task: The winding task (geometry, pattern, timing).
         config: Planner weights, constraints and solver settings.
-        cache_dir: Cache directory; None for :func:`cache.default_cache_dir`.
+        cache_dir: Cache directory; None for :func:`cache.default_cache_dir`. If it cannot be
+            written, a temporary directory is used instead (one warning per process).
         use_cache: Read and write the disk cache.
 
     Returns:
@@ -53,24 +57,27 @@ def plan_with_report(
     """
     if not use_cache:
         return build_plan(task, config)
-    directory = Path(cache_dir).expanduser() if cache_dir is not None else cache.default_cache_dir()
+    preferred = Path(cache_dir).expanduser() if cache_dir is not None else cache.default_cache_dir()
+    directory = usable_dir(preferred)
     key = cache.cache_key(task, config)
-    start = time.perf_counter()
-    hit = cache.load(directory, key)
-    if hit is not None:
-        ref, raw = hit
-        try:
-            report = replace(PlannerReport(**cache.report_fields(PlannerReport, raw)), from_cache=True)
-        except TypeError as exc:
-            logger.warning("planner cache entry %s has an invalid report (%s): rebuilding", key[:12], exc)
-        else:
-            if not report.feasible and config.strict:
-                raise PlanningError("cached planned reference violates: " + "; ".join(report.violations))
-            logger.info("loaded planned reference %s from %s in %.3f s", key[:12], directory,
-                        time.perf_counter() - start)
-            return ref, report
-    ref, report = build_plan(task, config)
-    cache.store(directory, key, ref, report.to_dict())
+    # One planner per entry: a second process asking for it waits here, then loads the first's result.
+    with exclusive_lock(cache.lock_path(directory, key)):
+        start = time.perf_counter()
+        hit = cache.load(directory, key)
+        if hit is not None:
+            ref, raw = hit
+            try:
+                report = replace(PlannerReport(**cache.report_fields(PlannerReport, raw)), from_cache=True)
+            except TypeError as exc:
+                logger.warning("planner cache entry %s has an invalid report (%s): rebuilding", key[:12], exc)
+            else:
+                if not report.feasible and config.strict:
+                    raise PlanningError("cached planned reference violates: " + "; ".join(report.violations))
+                logger.info("loaded planned reference %s from %s in %.3f s", key[:12], directory,
+                            time.perf_counter() - start)
+                return ref, report
+        ref, report = build_plan(task, config)
+        cache.store(directory, key, ref, report.to_dict())
     return ref, report
 
 

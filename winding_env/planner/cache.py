@@ -7,17 +7,29 @@ change to the geometry, the planner settings, the robot model or the stored form
 
 Entry ``<dir>/plan-<key>.npz`` holds ``t, p, q, u, waypoints, waypoint_samples``;
 ``<dir>/plan-<key>.json`` (the manifest) holds the format version, the key, the SHA-256 of the npz
-bytes, the array shapes, ``tcp_speed`` and the planner report. Both are written atomically (a
-temporary file in the same directory, flushed and fsynced, then :func:`os.replace`), npz first and
-manifest last, so a reader (another environment process) never sees a half-written entry.
+bytes, the array shapes, ``tcp_speed`` and the planner report.
 
-On load, an entry is used only if the manifest parses, its version and key match, the npz bytes
-hash to the manifest's digest, every array is present with the recorded shape, consistent sample
-counts and finite values. Otherwise the problem is logged as a warning and the caller rebuilds
-(and overwrites) the entry; a bad entry is never silently used.
+Guarantees (:func:`winding_env.planner.plan_with_report` uses this module so):
 
-The directory is ``cache_dir`` if given, else ``planner/`` under the package's cache root
-(:mod:`winding_env.cache_paths`: ``$TETRAWINDING_CACHE``, else ``~/.cache/tetrawinding``).
+* **One planner per entry.** Loading, planning and storing an entry happen under an exclusive
+  ``fcntl`` lock on ``<dir>/plan-<key>.lock`` (:func:`lock_path`). Of several processes asking
+  for the same entry at once, one plans; the others wait and then load its result. The lock is
+  released by the kernel if its holder dies; the waiter then plans itself.
+* **Atomic writes.** Both files are written through a fsynced temporary file in the same
+  directory and :func:`os.replace`, npz first and manifest last, so a reader never sees a
+  half-written entry, even one that does not take the lock.
+* **Validation.** An entry is used only if the manifest parses, its version and key match, the
+  npz bytes hash to the manifest's digest (a truncated or altered npz fails here), every array is
+  present with the recorded shape, consistent sample counts and finite values. Otherwise the
+  problem is logged as a warning and the caller rebuilds (and overwrites) the entry; a bad entry
+  is never silently used.
+* **Location.** ``cache_dir`` if given, else ``planner/`` under the package's cache root
+  (:mod:`winding_env.cache_paths`: ``$TETRAWINDING_CACHE``, else ``~/.cache/tetrawinding``); a
+  directory that cannot be written is replaced by a temporary one with one warning
+  (:func:`winding_env.cache_paths.usable_dir`). A write that fails anyway (a full disk) is logged
+  and the planned reference is returned uncached.
+* **No pruning.** Entries are a few hundred kB and only a change of the task, the planner
+  settings or the URDF makes a new one; delete the directory to reclaim them.
 """
 
 from __future__ import annotations
@@ -26,8 +38,6 @@ import hashlib
 import io
 import json
 import logging
-import os
-import tempfile
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -35,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from winding_env import robot
-from winding_env.cache_paths import cache_root
+from winding_env.cache_paths import atomic_write, cache_root
 from winding_env.reference import Reference, TaskConfig
 
 logger = logging.getLogger(__name__)
@@ -78,17 +88,9 @@ def entry_paths(cache_dir: Path, key: str) -> tuple[Path, Path]:
     return cache_dir / f"plan-{key}.npz", cache_dir / f"plan-{key}.json"
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def lock_path(cache_dir: Path, key: str) -> Path:
+    """The lock file that serialises building and loading an entry."""
+    return cache_dir / f"plan-{key}.lock"
 
 
 def store(cache_dir: Path, key: str, reference: Reference, report: dict[str, Any]) -> bool:
@@ -108,8 +110,8 @@ def store(cache_dir: Path, key: str, reference: Reference, report: dict[str, Any
     }
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
-        _atomic_write(npz_path, data)
-        _atomic_write(man_path, json.dumps(manifest, indent=1, sort_keys=True).encode())
+        atomic_write(npz_path, data)
+        atomic_write(man_path, json.dumps(manifest, indent=1, sort_keys=True).encode())
     except OSError as exc:
         logger.warning("could not write planner cache entry %s: %s", man_path, exc)
         return False
