@@ -11,11 +11,25 @@ so the artefacts are cached:
   the symbolic expressions at all (process start-up stays cheap for parallel workers).
 * **Location.** ``nmpc/`` under the package's cache root (:mod:`winding_env.cache_paths`:
   ``$TETRAWINDING_CACHE``, else ``$XDG_CACHE_HOME/tetrawinding``, else ``~/.cache/tetrawinding``).
+  A directory that cannot be written is replaced by a temporary one, with one warning
+  (:func:`winding_env.cache_paths.usable_dir`).
 * **Integrity.** Each ``<name>_<key>.so`` has a ``.sha256`` sidecar with the digest of the
-  shared object; a missing sidecar, a digest mismatch or a library that fails to load counts as
-  corrupted and is rebuilt (with a warning).
-* **Concurrency.** Builds take an exclusive ``fcntl`` lock on ``<name>_<key>.lock`` and write
-  through a temporary file and ``os.replace``, so parallel workers never see half-written files.
+  shared object; a missing sidecar, a digest mismatch (a truncated or altered library) or a
+  library that fails to load counts as corrupted and is rebuilt (with a warning).
+* **Concurrency.** Checking, loading and building an artefact happen under an exclusive
+  ``fcntl`` lock on ``<name>_<key>.lock``, and builds write through a temporary file and
+  ``os.replace``: of several processes asking for the same artefact at once, one compiles and the
+  others wait and load its result; none sees a half-written file.
+* **Pruning.** Every change of the sources is a new key and another shared object (about 1.2 MB
+  for the tracking NMPC). After building ``<name>_<key>.so``, :func:`prune_stale` looks at the
+  other artefacts of the same ``name``: the :data:`KEEP_PER_STEM` most recently used ones (the new
+  one included) are kept, and of the rest those not used for :data:`PRUNE_IDLE_S` are deleted
+  (library, sidecar, lock), together with temporaries of crashed builds of that age. "Used" is
+  the library's modification time, which every load from disk refreshes. An artefact is deleted
+  only while its lock can be taken at once, so never while another process is checking or
+  loading it; a process that loaded it before keeps its mapping (unlinking a mapped file is safe)
+  and one that asks for it afterwards rebuilds it. Keeping several per name lets two checkouts
+  with different sources share a cache root without deleting each other's artefacts.
 * **Scope.** :func:`compiled_function` memoises per process: environments in one process share
   one loaded library and nothing is rebuilt per environment instance.
 
@@ -25,26 +39,32 @@ warning is logged.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import logging
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import casadi as ca
 
-from winding_env.cache_paths import cache_root
+from winding_env.cache_paths import cache_root, exclusive_lock, usable_dir
 
 logger = logging.getLogger(__name__)
 
 
 #: Compiler flags. No ``-march=native``: a cache directory may be shared between machines.
 CFLAGS: tuple[str, ...] = ("-O2", "-fPIC", "-shared")
+
+#: Pruning (see the module doc): artefacts kept per name, the new one included ...
+KEEP_PER_STEM = 3
+#: ... and how long the others must have gone unused before they are deleted, s.
+PRUNE_IDLE_S = 3600.0
 
 #: Artefact stem -> path of the shared object loaded by this process.
 _LOADED: dict[str, str] = {}
@@ -135,33 +155,99 @@ def compiled_function(
     key = hashlib.sha256(fingerprint + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:20]
     memo = f"{name}_{key}"
     if memo in _LOADED:
-        return {n: ca.external(n, _LOADED[memo]) for n in names}
-    directory = cache_dir()
-    directory.mkdir(parents=True, exist_ok=True)
-    lib = directory / f"{memo}.so"
-    with (directory / f"{memo}.lock").open("w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
         try:
-            if lib.exists() and not _artefact_ok(lib):
-                logger.warning("compiled artefact %s is corrupted (checksum mismatch): rebuilding", lib)
-            loaded = None
-            if _artefact_ok(lib):
-                try:
-                    loaded = {n: ca.external(n, str(lib)) for n in names}
-                except RuntimeError as exc:
-                    logger.warning("compiled artefact %s failed to load (%s): rebuilding", lib, exc)
-            if loaded is None:
-                with tempfile.TemporaryDirectory(prefix="tetrawinding-gen-") as work:
-                    functions = build()
-                    if sorted(f.name() for f in functions) != sorted(names):
-                        raise ValueError(f"build() returned {[f.name() for f in functions]}, expected {list(names)}")
-                    source = _generate(functions, name, Path(work))
-                    _compile(source, lib, cc)
+            return {n: ca.external(n, _LOADED[memo]) for n in names}
+        except RuntimeError as exc:  # unloaded since and deleted from disk (pruned by another process)
+            logger.warning("compiled artefact %s is gone (%s): checking the cache again", _LOADED.pop(memo), exc)
+    directory = usable_dir(cache_dir())
+    lib = directory / f"{memo}.so"
+    built = False
+    with exclusive_lock(directory / f"{memo}.lock"):
+        if lib.exists() and not _artefact_ok(lib):
+            logger.warning("compiled artefact %s is corrupted (checksum mismatch): rebuilding", lib)
+        loaded = None
+        if _artefact_ok(lib):
+            try:
                 loaded = {n: ca.external(n, str(lib)) for n in names}
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+            except RuntimeError as exc:
+                logger.warning("compiled artefact %s failed to load (%s): rebuilding", lib, exc)
+            else:
+                _touch(lib)
+        if loaded is None:
+            with tempfile.TemporaryDirectory(prefix="tetrawinding-gen-") as work:
+                functions = build()
+                if sorted(f.name() for f in functions) != sorted(names):
+                    raise ValueError(f"build() returned {[f.name() for f in functions]}, expected {list(names)}")
+                source = _generate(functions, name, Path(work))
+                _compile(source, lib, cc)
+            loaded = {n: ca.external(n, str(lib)) for n in names}
+            built = True
     _LOADED[memo] = str(lib)
+    if built:
+        prune_stale(directory, name, keep=lib)
     return loaded
+
+
+def _touch(lib: Path) -> None:
+    """Mark ``lib`` as used now (its modification time is the use time :func:`prune_stale` reads)."""
+    try:
+        os.utime(lib)
+    except OSError as exc:
+        logger.debug("could not mark %s as used: %s", lib, exc)
+
+
+def prune_stale(directory: Path, name: str, keep: Path, now: float | None = None) -> list[Path]:
+    """Delete the stale artefacts of ``name`` in ``directory`` (the policy of the module doc).
+
+    Args:
+        directory: The artefact directory.
+        name: The artefacts' name stem (``<name>_<key>.so``).
+        keep: The artefact just built; never deleted.
+        now: The current time (``time.time()`` if None), s since the epoch.
+
+    Returns:
+        The shared objects deleted.
+    """
+    now = time.time() if now is None else now
+    artefact = re.compile(re.escape(name) + r"_[0-9a-f]{20}\.so")
+    temporary = re.compile(re.escape(name) + r"_[0-9a-f]{20}\..*\.tmp")
+    libs: list[tuple[float, Path]] = []
+    removed: list[Path] = []
+    try:
+        paths = list(directory.iterdir())
+    except OSError as exc:
+        logger.warning("could not prune compiled artefacts in %s: %s", directory, exc)
+        return removed
+    for path in paths:
+        try:
+            mtime = path.stat().st_mtime
+            if artefact.fullmatch(path.name) and path != keep:
+                libs.append((mtime, path))
+            elif temporary.fullmatch(path.name) and now - mtime >= PRUNE_IDLE_S:
+                path.unlink()
+        except FileNotFoundError:
+            continue  # deleted meanwhile (another process pruning)
+        except OSError as exc:
+            logger.warning("could not prune %s: %s", path, exc)
+    libs.sort(reverse=True)
+    for _, lib in libs[max(KEEP_PER_STEM - 1, 0):]:
+        with exclusive_lock(lib.with_suffix(".lock"), blocking=False) as held:
+            try:
+                # Read the use time again under the lock: a process may have loaded it since.
+                if not held or now - lib.stat().st_mtime < PRUNE_IDLE_S:
+                    continue
+                for path in (lib, lib.with_suffix(".sha256"), lib.with_suffix(".lock")):
+                    path.unlink(missing_ok=True)
+            except FileNotFoundError:
+                continue
+            except OSError as exc:
+                logger.warning("could not prune compiled artefact %s: %s", lib, exc)
+                continue
+        removed.append(lib)
+    if removed:
+        logger.info("pruned %d stale compiled artefact(s) of %s: %s", len(removed), name,
+                    ", ".join(p.name for p in removed))
+    return removed
 
 
 def clear_memo() -> None:
