@@ -4,8 +4,8 @@
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-# torch is pinned and installed first: 2.13.0 is the CPU build these machines hold on disk, and an
-# unpinned torch pulled in by stable-baselines3 would download a multi-GB CUDA build.
+# pyproject.toml asks for torch>=2.2 (any build); here the CPU build 2.13.0, which these machines
+# hold on disk, is installed first, so that the range resolves to it and pip downloads no CUDA build.
 TORCH  := torch==2.13.0
 
 .PHONY: demo test lint clean
