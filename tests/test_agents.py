@@ -298,9 +298,12 @@ def test_tune_rl_end_to_end(tune, tmp_path):
     assert len(data["summary"]["policy_evaluation"]["repetitions_to_targets"]) == 1
 
 
-@pytest.mark.slow
 def test_ilc_meets_the_targets_on_the_default_task_within_4_updates():
-    """The paper's claim on the default task (layers=4), sensitivity runs counted beside it."""
+    """The paper's claim on the default task (layers=4), sensitivity runs counted beside it.
+
+    About 8 s with warm caches; in a test session (a fresh cache, tests/conftest.py) it also plans
+    the default task's reference, about 35 s of CPU (the compiled NMPC is shared with other tests).
+    """
     env = gym.make("TetraWinding-v0")
     try:
         res = ILCTuner(ILCConfig()).run(env, seed=0)

@@ -15,13 +15,15 @@ so the artefacts are cached:
   (:func:`winding_env.cache_paths.usable_dir`).
 * **Integrity.** Each ``<name>_<key>.so`` has a ``.sha256`` sidecar with the digest of the
   shared object; a missing sidecar, a digest mismatch (a truncated or altered library) or a
-  library that fails to load counts as corrupted and is rebuilt (with a warning).
+  library that fails to load counts as corrupted and is rebuilt (with a warning). The digest is
+  checked before the library is opened: loading a truncated ELF file can kill the process
+  (SIGBUS) instead of failing.
 * **Concurrency.** Checking, loading and building an artefact happen under an exclusive
   ``fcntl`` lock on ``<name>_<key>.lock``, and builds write through a temporary file and
   ``os.replace``: of several processes asking for the same artefact at once, one compiles and the
   others wait and load its result; none sees a half-written file.
-* **Pruning.** Every change of the sources is a new key and another shared object (about 1.2 MB
-  for the tracking NMPC). After building ``<name>_<key>.so``, :func:`prune_stale` looks at the
+* **Pruning.** Every change of the sources is a new key and another shared object (about 0.8 MB
+  for the RTI tracking NMPC). After building ``<name>_<key>.so``, :func:`prune_stale` looks at the
   other artefacts of the same ``name``: the :data:`KEEP_PER_STEM` most recently used ones (the new
   one included) are kept, and of the rest those not used for :data:`PRUNE_IDLE_S` are deleted
   (library, sidecar, lock), together with temporaries of crashed builds of that age. "Used" is
