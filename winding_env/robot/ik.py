@@ -64,8 +64,8 @@ ROTATION_TOL = 1e-6
 WRIST_SINGULAR_TOL = 1e-12
 #: Cosines / sines within this much outside [-1, 1] are clamped instead of rejected.
 COS_TOL = 1e-10
-#: Round-off slack [rad] when testing a shifted representative against a joint limit (the
-#: result is clipped onto the limit).
+#: Round-off slack [rad] when testing a representative against a joint limit in
+#: :func:`select_ik_solution` (one outside by at most this is clipped onto the limit).
 _LIMIT_SLACK = 1e-12
 #: Two solutions whose joint angles all agree within this (modulo 2 pi) are duplicates.
 DUPLICATE_TOL = 1e-9
@@ -353,8 +353,9 @@ def select_ik_solution(
     """The IK solution closest to a reference configuration.
 
     For every solution and joint, the ``2 pi``-representative inside ``[q_min, q_max]`` closest
-    to ``q_ref`` is taken (a solution with a joint that has none is inadmissible); the solution
-    minimising ``sum_i w_i (q_i - q_ref_i)^2`` wins (the first one on ties).
+    to ``q_ref`` is taken (one outside a limit by round-off only is clipped onto it; a solution
+    with a joint that has none is inadmissible); the solution minimising
+    ``sum_i w_i (q_i - q_ref_i)^2`` wins (the first one on ties).
 
     Args:
         solutions: Candidate joint vectors ``(6,)``, e.g. from :func:`inverse_kinematics`.
@@ -397,20 +398,27 @@ def select_ik_solution(
         for x, r, wi, low, high in zip(values, ref_l, w_l, lo, hi, strict=True):
             if not isfinite(x):
                 break
-            # Representative closest to q_ref, pulled inside the limits if it lies outside.
+            # Representative closest to q_ref, pulled inside the limits if it lies outside (one
+            # outside by round-off only, e.g. q_ref on a limit, is clipped onto it, not shifted).
             v = x + two_pi * round((r - x) / two_pi)
             if v > high:
-                v -= two_pi * ceil((v - high) / two_pi)
-                if v < low:
-                    if v < low - slack:
-                        break
-                    v = low
-            elif v < low:
-                v += two_pi * ceil((low - v) / two_pi)
-                if v > high:
-                    if v > high + slack:
-                        break
+                if v <= high + slack:
                     v = high
+                else:
+                    v -= two_pi * ceil((v - high) / two_pi)
+                    if v < low:
+                        if v < low - slack:
+                            break
+                        v = low
+            elif v < low:
+                if v >= low - slack:
+                    v = low
+                else:
+                    v += two_pi * ceil((low - v) / two_pi)
+                    if v > high:
+                        if v > high + slack:
+                            break
+                        v = high
             cost += wi * (v - r) * (v - r)
             if cost >= best_cost:  # cannot win any more (ties keep the earlier solution)
                 break
