@@ -1,4 +1,4 @@
-"""NMPC backends: agreement with IPOPT, compiled-artefact cache, failure fallback, parallel evaluation."""
+"""NMPC backends: agreement with IPOPT, compiled IPOPT, compiled-artefact cache, failure fallback, parallel evaluation."""
 
 import logging
 import os
@@ -13,6 +13,7 @@ from winding_env.cache_paths import CACHE_ENV_VAR
 from winding_env.kpi import WALL_CLOCK_KPIS, compute_kpis
 from winding_env.nmpc import ControllerConfig, TrackingNMPC
 from winding_env.nmpc import codegen as nmpc_codegen
+from winding_env.nmpc import ipopt as nmpc_ipopt
 from winding_env.parallel import evaluate_weights
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
@@ -168,6 +169,104 @@ def test_compiled_artefact_cache_reuses_and_detects_corruption(tmp_path, monkeyp
     assert calls == [1, 1, 1]
     assert len(list(tmp_path.glob("tiny_*.so"))) == 2
     nmpc_codegen.clear_memo()
+
+
+def test_compiled_ipopt_gives_bit_identical_closed_loops():
+    """The compiled NLP functions perform the virtual machine's operations: same iterates, same repetition."""
+    runs = {}
+    for compiled in (False, True):
+        env = gym.make("TetraWinding-v0", solver="ipopt", ipopt_compiled=compiled, wall_clock_kpis=False, **SHORT)
+        try:
+            nlp_hessian = env.unwrapped._controller.solver_function.get_function("nlp_hess_l")
+            assert nlp_hessian.class_name() == ("External" if compiled else "SXFunction")
+            runs[compiled] = [env.reset(options={"Q": SETTINGS[n][0], "R": SETTINGS[n][1]})[1]
+                              for n in ("good", "aggressive_stable")]
+        finally:
+            env.close()
+    for plain, compiled in zip(runs[False], runs[True], strict=True):
+        assert plain["kpi"] == compiled["kpi"]
+        for key, values in plain["trajectory"].items():
+            if key != "solve_time_s":
+                np.testing.assert_array_equal(values, compiled["trajectory"][key], err_msg=key)
+    # The two settings differ (the comparison is not between identical runs).
+    assert runs[True][0]["kpi"]["rms_du"] < runs[True][1]["kpi"]["rms_du"]
+
+
+def _tiny_nlpsol_parts(counter: list[int]):
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    plain = ca.nlpsol("tw_tiny", "ipopt", {"x": x, "p": p, "f": (x[0] - p) ** 2 + ca.sin(x[1]) ** 2, "g": x[0] + x[1]},
+                      opts)
+
+    def generate(workdir):
+        counter.append(1)
+        return nmpc_ipopt._generate_nlp_source(plain, "tw_tiny_nlp", workdir)
+
+    return plain, generate, (lambda lib: ca.nlpsol("tw_tiny", "ipopt", lib, opts))
+
+
+def test_compiled_library_builds_once_and_rebuilds_corrupted_artefacts(tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path))
+    nmpc_codegen.clear_memo()
+    calls: list[int] = []
+    plain, generate, load = _tiny_nlpsol_parts(calls)
+    fingerprint = nmpc_codegen.source_fingerprint("tiny nlp v1")
+    solver = nmpc_codegen.compiled_library(generate, load, "tiny_nlp", fingerprint)
+    assert calls == [1]
+    libs = list((tmp_path / "nmpc").glob("tiny_nlp_*.so"))
+    assert len(libs) == 1 and libs[0].with_suffix(".sha256").is_file()
+    assert solver.get_function("nlp_hess_l").class_name() == "External"
+    args = {"x0": [0.3, 0.2], "p": 0.7, "lbg": 0.5, "ubg": 2.0}
+    np.testing.assert_array_equal(np.asarray(solver(**args)["x"]), np.asarray(plain(**args)["x"]))
+
+    # Memoised in the process; from disk (not regenerated) in a new one.
+    nmpc_codegen.compiled_library(generate, load, "tiny_nlp", fingerprint)
+    nmpc_codegen.clear_memo()
+    nmpc_codegen.compiled_library(generate, load, "tiny_nlp", fingerprint)
+    assert calls == [1]
+
+    # A corrupted artefact is rebuilt (replace the file: this process has the library mapped).
+    bad = tmp_path / "bad.tmp"
+    bad.write_bytes(b"not a shared object")
+    os.replace(bad, libs[0])
+    nmpc_codegen.clear_memo()
+    with caplog.at_level(logging.WARNING, logger="winding_env.nmpc.codegen"):
+        nmpc_codegen.compiled_library(generate, load, "tiny_nlp", fingerprint)
+    assert calls == [1, 1]
+    assert "corrupted" in caplog.text
+    assert nmpc_codegen._artefact_ok(libs[0])
+
+    # A library that passes its checksum but does not load is rebuilt too.
+    failures: list[str] = []
+
+    def load_fails_once(lib):
+        if not failures:
+            failures.append(lib)
+            raise RuntimeError("cannot load")
+        return load(lib)
+
+    nmpc_codegen.clear_memo()
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="winding_env.nmpc.codegen"):
+        nmpc_codegen.compiled_library(generate, load_fails_once, "tiny_nlp", fingerprint)
+    assert calls == [1, 1, 1]
+    assert "failed to load" in caplog.text
+
+    # A different fingerprint is a different artefact.
+    nmpc_codegen.compiled_library(generate, load, "tiny_nlp", nmpc_codegen.source_fingerprint("tiny nlp v2"))
+    assert calls == [1, 1, 1, 1]
+    assert len(list((tmp_path / "nmpc").glob("tiny_nlp_*.so"))) == 2
+    nmpc_codegen.clear_memo()
+
+
+def test_ipopt_artefact_key_covers_the_problem_structure():
+    base = (10, 0.008, (0.0, 0.0, 0.10))
+    key = nmpc_ipopt.ipopt_fingerprint(*base)
+    assert nmpc_ipopt.ipopt_fingerprint(*base) == key
+    for other in ((8, 0.008, (0.0, 0.0, 0.10)), (10, 0.004, (0.0, 0.0, 0.10)), (10, 0.008, (0.0, 0.0, 0.12))):
+        assert nmpc_ipopt.ipopt_fingerprint(*other) != key
+    with pytest.raises(ValueError, match="ipopt_compiled"):
+        ControllerConfig(ipopt_compiled="yes")  # type: ignore[arg-type]
 
 
 def test_cache_dir_honours_the_environment(monkeypatch, tmp_path):

@@ -154,7 +154,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``max_error_target_mm`` (2.0), ``initial_q``, ``initial_r``, ``reward_weights``,
     ``servo_bandwidth`` (250 rad/s), ``payload_mass`` (1.0 kg), ``joint_noise_std`` (0 rad),
     ``solver`` (``"rti"``, the fast Gauss-Newton real-time iteration; ``"ipopt"`` is the
-    paper's solver), ``wall_clock_kpis`` (True), or a complete ``config``
+    paper's solver), ``ipopt_compiled`` (False; with ``"ipopt"``, evaluate its NLP functions in
+    compiled C instead of CasADi's virtual machine), ``wall_clock_kpis`` (True), or a complete ``config``
     (:class:`EnvConfig`), which excludes the others.
 
     ## Version History
@@ -185,6 +186,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         payload_mass: float = PlantConfig.payload_mass,
         joint_noise_std: float = 0.0,
         solver: str = "rti",
+        ipopt_compiled: bool = False,
         wall_clock_kpis: bool = True,
         config: EnvConfig | None = None,
     ) -> None:
@@ -201,7 +203,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             config = EnvConfig(
                 task=task,
                 reference=reference,
-                controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver),
+                controller=ControllerConfig(
+                    tcp_offset=task.tcp_offset, dt=task.dt, solver=solver, ipopt_compiled=ipopt_compiled
+                ),
                 plant=PlantConfig(
                     servo_bandwidth=float(servo_bandwidth),
                     payload_mass=float(payload_mass),

@@ -19,6 +19,10 @@ so the artefacts are cached:
 * **Scope.** :func:`compiled_function` memoises per process: environments in one process share
   one loaded library and nothing is rebuilt per environment instance.
 
+:func:`compiled_library` applies the same key, location, integrity and concurrency rules to a
+shared object that is loaded some other way than ``ca.external`` (the IPOPT backend hands the
+library of its NLP functions to ``ca.nlpsol``).
+
 If no C compiler is found the uncompiled function is returned (same results, slower) and a
 warning is logged.
 """
@@ -35,6 +39,7 @@ import subprocess
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 import casadi as ca
 
@@ -48,6 +53,8 @@ CFLAGS: tuple[str, ...] = ("-O2", "-fPIC", "-shared")
 
 #: Artefact stem -> path of the shared object loaded by this process.
 _LOADED: dict[str, str] = {}
+
+_T = TypeVar("_T")
 
 
 def cache_dir() -> Path:
@@ -158,6 +165,61 @@ def compiled_function(
                     source = _generate(functions, name, Path(work))
                     _compile(source, lib, cc)
                 loaded = {n: ca.external(n, str(lib)) for n in names}
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    _LOADED[memo] = str(lib)
+    return loaded
+
+
+def compiled_library(
+    generate: Callable[[Path], Path], load: Callable[[str], _T], name: str, fingerprint: bytes
+) -> _T | None:
+    """A shared object compiled from generated C and cached on disk, handed to ``load``.
+
+    The cache rules are those of :func:`compiled_function` (module docstring): the key hashes
+    ``fingerprint`` and the compiler command, a corrupted artefact (checksum mismatch, or ``load``
+    raising ``RuntimeError``) is rebuilt with a warning, builds hold a file lock and write
+    atomically, and the artefact's path is memoised per process.
+
+    Args:
+        generate: Writes the C source into the directory it is given (a fresh temporary one) and
+            returns the source's path; called only when the artefact has to be (re)built.
+        load: Loads the shared object from its path (e.g. ``lambda lib: ca.nlpsol(..., lib, opts)``);
+            raises ``RuntimeError`` if the library is unusable.
+        name: Stem of the artefact's file name.
+        fingerprint: Everything the generated code depends on (see :func:`source_fingerprint`).
+
+    Returns:
+        What ``load`` returns; ``None`` when no C compiler exists (a warning is logged and the caller
+        uses its uncompiled functions).
+    """
+    cc = _compiler()
+    if cc is None:
+        logger.warning("no C compiler found (set CC or install gcc): %s runs uncompiled", name)
+        return None
+    key = hashlib.sha256(fingerprint + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:20]
+    memo = f"{name}_{key}"
+    if memo in _LOADED:
+        return load(_LOADED[memo])
+    directory = cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    lib = directory / f"{memo}.so"
+    with (directory / f"{memo}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if lib.exists() and not _artefact_ok(lib):
+                logger.warning("compiled artefact %s is corrupted (checksum mismatch): rebuilding", lib)
+            if _artefact_ok(lib):
+                try:
+                    loaded = load(str(lib))
+                except RuntimeError as exc:
+                    logger.warning("compiled artefact %s failed to load (%s): rebuilding", lib, exc)
+                else:
+                    _LOADED[memo] = str(lib)
+                    return loaded
+            with tempfile.TemporaryDirectory(prefix="tetrawinding-gen-") as work:
+                _compile(generate(Path(work)), lib, cc)
+            loaded = load(str(lib))
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     _LOADED[memo] = str(lib)

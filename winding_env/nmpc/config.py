@@ -26,6 +26,9 @@ class ControllerConfig:
             ``"ipopt"`` (the paper's).
         max_iter: IPOPT iteration cap per solve.
         tol: IPOPT convergence tolerance (on the scaled problem).
+        ipopt_compiled: ``ipopt``: evaluate the NLP functions (objective, constraints, gradient,
+            Jacobian, Lagrangian Hessian) in C compiled with gcc and cached on disk, instead of
+            CasADi's virtual machine. Same iterates, less time per evaluation.
         gn_iterations: ``rti``: most Gauss-Newton SQP steps per sample.
         gn_step_tol: ``rti``: a further step is taken only while the last one changed some input
             by more than this, rad/s.
@@ -40,6 +43,7 @@ class ControllerConfig:
     solver: str = "rti"
     max_iter: int = 100
     tol: float = 1e-8
+    ipopt_compiled: bool = False
     gn_iterations: int = 2
     gn_step_tol: float = 1e-4
     qp_max_iter: int = 500
@@ -53,6 +57,8 @@ class ControllerConfig:
             raise ValueError(f"dt must be positive, got {self.dt}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown NMPC solver {self.solver!r}; available: {', '.join(map(repr, SOLVERS))}")
+        if not isinstance(self.ipopt_compiled, bool):
+            raise ValueError(f"ipopt_compiled must be True or False, got {self.ipopt_compiled!r}")
         for name in ("max_iter", "gn_iterations", "qp_max_iter"):
             value = getattr(self, name)
             if int(value) != value or value < 1:

@@ -1,16 +1,29 @@
-"""IPOPT backend of the tracking NMPC: the paper's reference solver (interior point, exact Hessian)."""
+"""IPOPT backend of the tracking NMPC: the paper's reference solver (interior point, exact Hessian).
+
+IPOPT calls back into CasADi for the NLP's functions (objective, constraints, their gradient and
+Jacobian, the Hessian of the Lagrangian). By default CasADi evaluates them in its virtual machine;
+with ``ControllerConfig.ipopt_compiled`` they are generated as C, compiled with gcc and cached on
+disk (:func:`winding_env.nmpc.codegen.compiled_library`, the rules of the ``rti`` artefacts), and
+the ``nlpsol`` is built from the shared object. The generated code performs the virtual machine's
+operations in the same order, so both give the same iterates (``tests/test_backends.py`` checks
+that the closed-loop trajectories are bit-identical); only the time per evaluation differs.
+"""
 
 from __future__ import annotations
 
 import functools
 import logging
+import os
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from winding_env.nmpc.codegen import compiled_library, source_fingerprint
 from winding_env.nmpc.config import ControllerConfig
 from winding_env.nmpc.problem import build_formulation
 
@@ -21,13 +34,11 @@ logger = logging.getLogger(__name__)
 IPOPT_OK = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 
 
-@functools.lru_cache(maxsize=8)
-def build_ipopt_solver(horizon: int, dt: float, tcp_offset: tuple[float, float, float], max_iter: int,
-                       tol: float) -> ca.Function:
-    """The IPOPT ``nlpsol`` of eq:tc:nmpc (built once per structure and process)."""
-    form = build_formulation(horizon, dt, tcp_offset)
-    nlp = {"x": form.u, "p": form.p, "f": form.f, "g": form.g}
-    opts: dict[str, Any] = {
+_NAME = "tracking_nmpc"
+
+
+def _options(max_iter: int, tol: float) -> dict[str, Any]:
+    return {
         "print_time": False,
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
@@ -37,7 +48,68 @@ def build_ipopt_solver(horizon: int, dt: float, tcp_offset: tuple[float, float, 
         "ipopt.warm_start_init_point": "yes",
         "ipopt.mu_init": 1e-4,
     }
-    solver = ca.nlpsol("tracking_nmpc", "ipopt", nlp, opts)
+
+
+def ipopt_fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, float]) -> bytes:
+    """What the generated NLP functions depend on: the problem's structure, URDF and source files.
+
+    IPOPT's run-time options (``max_iter``, ``tol``, ...) are not part of the generated code; the
+    source of this module is, since it chooses the NLP functions the ``nlpsol`` asks for.
+    """
+    from winding_env import robot
+    from winding_env.nmpc import problem
+    from winding_env.robot import symbolic, urdf
+
+    files = [Path(m.__file__) for m in (problem, sys.modules[__name__], urdf, symbolic)]  # type: ignore[arg-type]
+    return source_fingerprint(
+        "ipopt nlp functions",
+        repr((int(horizon), float(dt), tuple(float(v) for v in tcp_offset))),
+        robot.URDF_PATH.read_bytes(),
+        *(f.read_bytes() for f in files),
+    )
+
+
+def _generate_nlp_source(solver: ca.Function, stem: str, workdir: Path) -> Path:
+    """Write the C code of ``solver``'s NLP functions (what ``generate_dependencies`` writes) into ``workdir``."""
+    gen = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+    gen.add(solver.oracle())
+    for name in solver.get_function():
+        gen.add(solver.get_function(name))
+    # CodeGenerator.generate writes into a directory given with a trailing separator.
+    gen.generate(str(workdir) + os.sep)
+    return workdir / f"{stem}.c"
+
+
+@functools.lru_cache(maxsize=8)
+def build_ipopt_solver(horizon: int, dt: float, tcp_offset: tuple[float, float, float], max_iter: int,
+                       tol: float, compiled: bool = False) -> ca.Function:
+    """The IPOPT ``nlpsol`` of eq:tc:nmpc (built once per structure and process).
+
+    Args:
+        horizon: N.
+        dt: Sampling time, s.
+        tcp_offset: TCP position in the flange frame, m.
+        max_iter: IPOPT iteration cap.
+        tol: IPOPT convergence tolerance.
+        compiled: Evaluate the NLP functions in compiled C (cached on disk) instead of CasADi's
+            virtual machine; falls back on the virtual machine, with a warning, without a C compiler.
+    """
+    opts = _options(max_iter, tol)
+    if compiled:
+        stem = f"tracking_nmpc_ipopt_n{horizon}"
+        solver: ca.Function | None = compiled_library(
+            lambda workdir: _generate_nlp_source(build_ipopt_solver(horizon, dt, tcp_offset, max_iter, tol), stem,
+                                                 workdir),
+            lambda lib: ca.nlpsol(_NAME, "ipopt", lib, opts),
+            stem,
+            ipopt_fingerprint(horizon, dt, tcp_offset),
+        )
+        if solver is not None:
+            logger.debug("loaded compiled IPOPT tracking NMPC (N=%d)", horizon)
+            return solver
+    form = build_formulation(horizon, dt, tcp_offset)
+    nlp = {"x": form.u, "p": form.p, "f": form.f, "g": form.g}
+    solver = ca.nlpsol(_NAME, "ipopt", nlp, opts)
     logger.debug("built IPOPT tracking NMPC (N=%d, %d constraints)", horizon, form.lbg.size)
     return solver
 
@@ -46,14 +118,16 @@ class IpoptBackend:
     """Full NLP solve per sample, warm-started from the shifted plan and the last multipliers.
 
     Args:
-        config: Problem structure; ``max_iter`` and ``tol`` are IPOPT's.
+        config: Problem structure; ``max_iter``, ``tol`` and ``ipopt_compiled`` are IPOPT's.
     """
 
     name = "ipopt"
 
     def __init__(self, config: ControllerConfig) -> None:
         self._form = build_formulation(config.horizon, config.dt, config.tcp_offset)
-        self._solver = build_ipopt_solver(config.horizon, config.dt, config.tcp_offset, config.max_iter, config.tol)
+        self._solver = build_ipopt_solver(
+            config.horizon, config.dt, config.tcp_offset, config.max_iter, config.tol, config.ipopt_compiled
+        )
         self.reset()
 
     @property
