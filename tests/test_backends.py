@@ -1,4 +1,4 @@
-"""NMPC backends: agreement with IPOPT, compiled IPOPT, compiled-artefact cache, failure fallback, parallel evaluation."""
+"""NMPC backends: agreement with IPOPT, compiled IPOPT, compiled-artefact cache, fallback, parallel runs."""
 
 import logging
 import os
