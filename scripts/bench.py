@@ -3,9 +3,14 @@
 Runs, on the same reference and in one process (so that timings compare as ratios within one
 run on a shared machine):
 
-* every backend (IPOPT, the paper's reference, and the default fast backend) at four weight
-  settings: identity, good (Q=100, R=0.01), aggressive-stable (Q=200, R=0.01: past the servo's
-  stability margin but not chaotic) and aggressive (Q=1e3, R=1e-2: chaotic closed loop);
+* three backends: IPOPT (the paper's reference) with its NLP functions evaluated in CasADi's
+  virtual machine (``ipopt``) and compiled to C (``ipopt_compiled``: the honest baseline, the
+  headline speed-up is against it), and the default fast backend, at four weight settings:
+  identity, good (Q=100, R=0.01), aggressive-stable (Q=200, R=0.01: past the servo's stability
+  margin but not chaotic) and aggressive (Q=1e3, R=1e-2: chaotic closed loop);
+* where IPOPT's solve time goes (good setting, both IPOPT backends): CasADi's NLP functions
+  (objective, constraints, gradient, Jacobian, Lagrangian Hessian; IPOPT's own timers) against
+  the rest (IPOPT's linear algebra and iterations, CasADi's call overhead);
 * IPOPT against itself with a 100x tighter tolerance at the aggressive setting, which measures
   how much the chaotic closed loop amplifies solver round-off (the floor of any agreement claim);
 * a profile of the default backend's repetition (NMPC solve, NMPC glue, plant, rollout glue);
@@ -15,6 +20,9 @@ run on a shared machine):
 Usage::
 
     python scripts/bench.py [--layers 4] [--json] [--batch 8]
+
+The first run compiles IPOPT's NLP functions (tens of seconds, cached on disk), before the timed
+repetitions.
 """
 
 from __future__ import annotations
@@ -47,6 +55,8 @@ SETTINGS: dict[str, tuple[float, float]] = {
     "aggressive": (1e3, 1e-2),
 }
 AGREEMENT_SETTINGS = ("identity", "good", "aggressive_stable")
+#: Label of the compiled IPOPT backend in the results (``solver="ipopt", ipopt_compiled=True``).
+IPOPT_COMPILED = "ipopt_compiled"
 COMPARED = ("rmse_mm", "max_error_mm", "rms_du")
 KPI_KEYS = ("rmse_mm", "max_error_mm", "rms_du", "sat_ratio", "solver_failures")
 
@@ -127,6 +137,31 @@ def _profile(env: Any, q: float, r: float) -> dict[str, float]:
     }
 
 
+def _ipopt_split(env: Any, q: float, r: float) -> dict[str, float]:
+    """Mean per solve: solve time, time in the NLP functions (IPOPT's stats), IPOPT iterations."""
+    backend = env.unwrapped._controller._backend
+    nlp_s: list[float] = []
+    iterations: list[int] = []
+    solve = backend.solve
+
+    def wrapper(*args: Any) -> Any:
+        out = solve(*args)
+        stats = backend.function.stats()
+        nlp_s.append(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_")))
+        iterations.append(int(stats.get("iter_count", 0)))
+        return out
+
+    backend.solve = wrapper
+    try:
+        _, info = env.reset(options=_weights(q, r))
+    finally:
+        del backend.solve
+    solve_ms = 1e3 * float(np.mean(info["trajectory"]["solve_time_s"]))
+    nlp_ms = 1e3 * float(np.mean(nlp_s))
+    return {"solve_ms_mean": solve_ms, "nlp_functions_ms_mean": nlp_ms, "rest_ms_mean": solve_ms - nlp_ms,
+            "iterations_mean": float(np.mean(iterations))}
+
+
 def _parallel(layers: int, batch: int, rounds: int, progress: Any) -> dict[str, Any]:
     """Throughput of 1 and 2 workers, alternating rounds so that drifts of the machine's speed hit both."""
     rng = np.random.default_rng(0)
@@ -166,15 +201,20 @@ def main(argv: list[str] | None = None) -> int:
 
     load_start = os.getloadavg()
     default = ControllerConfig().solver
-    backends = ["ipopt", default]
-    steps = len(backends) * len(SETTINGS) + 1 + 1 + args.rounds
+    env_kwargs = {"ipopt": {"solver": "ipopt"}, IPOPT_COMPILED: {"solver": "ipopt", "ipopt_compiled": True},
+                  default: {"solver": default}}
+    backends = list(env_kwargs)
+    steps = len(backends) * len(SETTINGS) + 2 + 1 + 1 + args.rounds
     progress = tqdm(total=steps, disable=args.json, desc="bench", file=sys.stderr)
-    envs = {b: gym.make("TetraWinding-v0", layers=args.layers, solver=b) for b in backends}
+    envs = {b: gym.make("TetraWinding-v0", layers=args.layers, **env_kwargs[b]) for b in backends}
     per_setting: dict[str, dict[str, Any]] = {name: {} for name in SETTINGS}
     for name, (q, r) in SETTINGS.items():
-        for b in backends:  # interleaved, so that load changes hit both backends alike
+        for b in backends:  # interleaved, so that load changes hit every backend alike
             per_setting[name][b] = _repetition(envs[b], q, r)
             progress.update(1)
+
+    split = {b: _ipopt_split(envs[b], *SETTINGS["good"]) for b in ("ipopt", IPOPT_COMPILED)}
+    progress.update(2)
 
     # The chaos floor: IPOPT against IPOPT with a 100x tighter tolerance.
     tight = TrackingNMPC(ControllerConfig(solver="ipopt", tol=1e-10,
@@ -191,28 +231,37 @@ def main(argv: list[str] | None = None) -> int:
     parallel = _parallel(args.layers, args.batch, args.rounds, progress)
     progress.close()
 
-    def rel_diff(names: tuple[str, ...]) -> dict[str, float]:
-        return {
-            k: max(_rel(per_setting[n][default]["kpi"][k], per_setting[n]["ipopt"]["kpi"][k]) for n in names)
-            for k in COMPARED
-        }
+    def rel_diff(names: tuple[str, ...], a: str = default, b: str = "ipopt") -> dict[str, float]:
+        return {k: max(_rel(per_setting[n][a]["kpi"][k], per_setting[n][b]["kpi"][k]) for n in names) for k in COMPARED}
+
+    def speedup(slow: str, fast: str, setting: str) -> float:
+        return per_setting[setting][slow]["solve_ms_median"] / per_setting[setting][fast]["solve_ms_median"]
 
     primary = {b: per_setting["good"][b] for b in backends}
     all_solves = {b: max(per_setting[n][b]["solve_ms_max"] for n in SETTINGS) for b in backends}
     result = {
         "default_backend": default,
+        "compared_backends": backends,
         "layers": args.layers,
         "primary_setting": "good",
+        "headline": f"{default} vs {IPOPT_COMPILED}",
+        "speedup_vs_ipopt_compiled": speedup(IPOPT_COMPILED, default, "good"),
+        "speedup_vs_ipopt": speedup("ipopt", default, "good"),
+        "ipopt_compiled_speedup_vs_ipopt": speedup("ipopt", IPOPT_COMPILED, "good"),
         "backends": primary,
-        "speedup_vs_ipopt": primary["ipopt"]["solve_ms_median"] / primary[default]["solve_ms_median"],
-        "speedup_vs_ipopt_per_setting": {
-            n: per_setting[n]["ipopt"]["solve_ms_median"] / per_setting[n][default]["solve_ms_median"]
-            for n in SETTINGS
-        },
+        "speedup_vs_ipopt_compiled_per_setting": {n: speedup(IPOPT_COMPILED, default, n) for n in SETTINGS},
+        "speedup_vs_ipopt_per_setting": {n: speedup("ipopt", default, n) for n in SETTINGS},
+        "ipopt_compiled_speedup_vs_ipopt_per_setting": {n: speedup("ipopt", IPOPT_COMPILED, n) for n in SETTINGS},
         "solve_ms_max_over_settings": all_solves,
         "kpi_rel_diff": rel_diff(AGREEMENT_SETTINGS),
+        "kpi_rel_diff_vs_ipopt_compiled": rel_diff(AGREEMENT_SETTINGS, b=IPOPT_COMPILED),
         "kpi_rel_diff_settings": list(AGREEMENT_SETTINGS),
         "kpi_rel_diff_aggressive": rel_diff(("aggressive",)),
+        "ipopt_compiled_vs_ipopt_kpi_rel_diff": rel_diff(tuple(SETTINGS), a=IPOPT_COMPILED),
+        "ipopt_compiled_same_kpis_as_ipopt": all(
+            per_setting[n][IPOPT_COMPILED]["kpi"] == per_setting[n]["ipopt"]["kpi"] for n in SETTINGS
+        ),
+        "ipopt_time_split_good": split,
         "ipopt_vs_ipopt_tol1e-10_aggressive": {
             k: _rel(chaos["kpi"][k], per_setting["aggressive"]["ipopt"]["kpi"][k]) for k in COMPARED
         },
@@ -221,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         "parallel": parallel,
         "parallel_speedup_2_workers": parallel["speedup"],
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "peak_rss_mb_note": "this process holds two environments (IPOPT and default backend)",
+        "peak_rss_mb_note": "this process holds three environments (IPOPT, compiled IPOPT, default backend)",
         "machine": {
             "cpu": _cpu_model(),
             "cores": os.cpu_count(),
@@ -237,6 +286,21 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(result, indent=None if args.json else 2))
     if not args.json:
         print("\n" + markdown_table(result))
+        good = result["backends"]
+        print(
+            f"\n{default} per solve (median, good setting): {result['speedup_vs_ipopt_compiled']:.0f}x faster than "
+            f"compiled IPOPT ({good[default]['solve_ms_median']:.3f} ms against "
+            f"{good[IPOPT_COMPILED]['solve_ms_median']:.3f} ms), {result['speedup_vs_ipopt']:.0f}x faster than "
+            f"plain IPOPT ({good['ipopt']['solve_ms_median']:.3f} ms); compiling makes IPOPT "
+            f"{result['ipopt_compiled_speedup_vs_ipopt']:.2f}x faster, same KPIs: "
+            f"{result['ipopt_compiled_same_kpis_as_ipopt']}"
+        )
+        for b, entry in split.items():
+            print(
+                f"{b}: mean solve {entry['solve_ms_mean']:.3f} ms = NLP functions "
+                f"{entry['nlp_functions_ms_mean']:.3f} ms + IPOPT and call overhead {entry['rest_ms_mean']:.3f} ms "
+                f"({entry['iterations_mean']:.2f} iterations)"
+            )
     return 0
 
 
@@ -248,7 +312,7 @@ def markdown_table(result: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, entry in result["settings"].items():
-        for backend in ("ipopt", result["default_backend"]):
+        for backend in result["compared_backends"]:
             b = entry[backend]
             k = b["kpi"]
             lines.append(
