@@ -213,6 +213,7 @@ def config_from_kwargs(
     servo_bandwidth: float | ArrayLike | None = None,
     joint_noise_std: float | None = None,
     solver: str = "rti",
+    ipopt_compiled: bool = False,
     wall_clock_kpis: bool = False,
     abort_error_mm: float = ABORT_ERROR_MM,
 ) -> EnvConfig:
@@ -225,7 +226,8 @@ def config_from_kwargs(
     Raises:
         ValueError: On any invalid argument, naming it and the accepted values.
     """
-    for name, flag in (("winding_errors", winding_errors), ("wall_clock_kpis", wall_clock_kpis)):
+    for name, flag in (("winding_errors", winding_errors), ("wall_clock_kpis", wall_clock_kpis),
+                       ("ipopt_compiled", ipopt_compiled)):
         if not isinstance(flag, bool | np.bool_):
             raise ValueError(f"{name} must be True or False, got {flag!r}")
     if terminate_on_targets is not None and not isinstance(terminate_on_targets, bool | np.bool_):
@@ -274,7 +276,8 @@ def config_from_kwargs(
         episode_length=_optional_int("episode_length", episode_length, 1, 10_000),
         terminate_on_targets=None if terminate_on_targets is None else bool(terminate_on_targets),
         reference=reference,
-        controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver),
+        controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver,
+                                    ipopt_compiled=bool(ipopt_compiled)),
         targets=targets,
         winding_errors=bool(winding_errors),
         winding_targets=WindingTargets(

@@ -142,7 +142,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       ``alignment_target_deg`` (12.0);
     * weights and reward: ``initial_q``, ``initial_r``, ``reward_weights``;
     * solver and outputs: ``solver`` (``"rti"``, the fast Gauss-Newton real-time iteration;
-      ``"ipopt"``, the paper's solver), ``wall_clock_kpis`` (False), ``abort_error_mm`` (500);
+      ``"ipopt"``, the paper's solver), ``ipopt_compiled`` (False; with ``"ipopt"``, evaluate its
+      NLP functions in compiled C instead of CasADi's virtual machine), ``wall_clock_kpis``
+      (False), ``abort_error_mm`` (500);
     * or a complete ``config`` (:class:`EnvConfig`), which excludes the others.
 
     ``info`` of every repetition: ``kpi`` (the KPIs of :mod:`winding_env.kpi`, the winding KPIs

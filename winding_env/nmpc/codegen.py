@@ -35,6 +35,10 @@ so the artefacts are cached:
 * **Scope.** :func:`compiled_function` memoises per process: environments in one process share
   one loaded library and nothing is rebuilt per environment instance.
 
+:func:`compiled_library` applies the same key, location, integrity and concurrency rules to a
+shared object that is loaded some other way than ``ca.external`` (the IPOPT backend hands the
+library of its NLP functions to ``ca.nlpsol``).
+
 If no C compiler is found the uncompiled function is returned (same results, slower) and a
 warning is logged.
 """
@@ -52,6 +56,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 import casadi as ca
 
@@ -70,6 +75,8 @@ PRUNE_IDLE_S = 3600.0
 
 #: Artefact stem -> path of the shared object loaded by this process.
 _LOADED: dict[str, str] = {}
+
+_T = TypeVar("_T")
 
 
 def cache_dir() -> Path:
@@ -133,6 +140,64 @@ def source_fingerprint(*parts: bytes | str) -> bytes:
     return digest.digest()
 
 
+def compiled_library(
+    generate: Callable[[Path], Path], load: Callable[[str], _T], name: str, fingerprint: bytes
+) -> _T | None:
+    """A shared object compiled from generated C, cached on disk, handed to ``load``.
+
+    The cache rules of the module docstring: the key hashes ``fingerprint`` and the compiler
+    command; a corrupted artefact (checksum mismatch, or ``load`` raising ``RuntimeError``) is
+    rebuilt with a warning; builds hold a file lock and write atomically; a load marks the artefact
+    as used, a build prunes the stale artefacts of ``name``; the path is memoised per process.
+
+    Args:
+        generate: Writes the C source into the directory it is given (a fresh temporary one) and
+            returns the source's path; called only when the artefact has to be (re)built.
+        load: Loads the shared object from its path (e.g. ``lambda lib: ca.nlpsol(..., lib, opts)``);
+            raises ``RuntimeError`` if the library is unusable.
+        name: Stem of the artefact's file name.
+        fingerprint: Everything the generated code depends on (see :func:`source_fingerprint`).
+
+    Returns:
+        What ``load`` returns; None when no C compiler exists (a warning is logged and the caller
+        uses its uncompiled functions).
+    """
+    cc = _compiler()
+    if cc is None:
+        logger.warning("no C compiler found (set CC or install gcc): %s runs uncompiled (slower)", name)
+        return None
+    key = hashlib.sha256(fingerprint + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:20]
+    memo = f"{name}_{key}"
+    if memo in _LOADED:
+        try:
+            return load(_LOADED[memo])
+        except RuntimeError as exc:  # unloaded since and deleted from disk (pruned by another process)
+            logger.warning("compiled artefact %s is gone (%s): checking the cache again", _LOADED.pop(memo), exc)
+    directory = usable_dir(cache_dir())
+    lib = directory / f"{memo}.so"
+    built = False
+    with exclusive_lock(directory / f"{memo}.lock"):
+        if lib.exists() and not _artefact_ok(lib):
+            logger.warning("compiled artefact %s is corrupted (checksum mismatch): rebuilding", lib)
+        loaded: _T | None = None
+        ok = False
+        if _artefact_ok(lib):
+            try:
+                loaded, ok = load(str(lib)), True
+            except RuntimeError as exc:
+                logger.warning("compiled artefact %s failed to load (%s): rebuilding", lib, exc)
+            else:
+                _touch(lib)
+        if not ok:
+            with tempfile.TemporaryDirectory(prefix="tetrawinding-gen-") as work:
+                _compile(generate(Path(work)), lib, cc)
+            loaded, built = load(str(lib)), True
+    _LOADED[memo] = str(lib)
+    if built:
+        prune_stale(directory, name, keep=lib)
+    return loaded
+
+
 def compiled_function(
     build: Callable[[], list[ca.Function]], names: Sequence[str], name: str, fingerprint: bytes
 ) -> dict[str, ca.Function]:
@@ -150,43 +215,19 @@ def compiled_function(
     Returns:
         ``{function name: function}``; the uncompiled functions when no compiler exists.
     """
-    cc = _compiler()
-    if cc is None:
-        logger.warning("no C compiler found (set CC or install gcc): the NMPC runs uncompiled, about 20x slower")
+
+    def generate(work: Path) -> Path:
+        functions = build()
+        if sorted(f.name() for f in functions) != sorted(names):
+            raise ValueError(f"build() returned {[f.name() for f in functions]}, expected {list(names)}")
+        return _generate(functions, name, work)
+
+    def load(lib: str) -> dict[str, ca.Function]:
+        return {n: ca.external(n, lib) for n in names}
+
+    loaded = compiled_library(generate, load, name, fingerprint)
+    if loaded is None:
         return {f.name(): f for f in build()}
-    key = hashlib.sha256(fingerprint + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:20]
-    memo = f"{name}_{key}"
-    if memo in _LOADED:
-        try:
-            return {n: ca.external(n, _LOADED[memo]) for n in names}
-        except RuntimeError as exc:  # unloaded since and deleted from disk (pruned by another process)
-            logger.warning("compiled artefact %s is gone (%s): checking the cache again", _LOADED.pop(memo), exc)
-    directory = usable_dir(cache_dir())
-    lib = directory / f"{memo}.so"
-    built = False
-    with exclusive_lock(directory / f"{memo}.lock"):
-        if lib.exists() and not _artefact_ok(lib):
-            logger.warning("compiled artefact %s is corrupted (checksum mismatch): rebuilding", lib)
-        loaded = None
-        if _artefact_ok(lib):
-            try:
-                loaded = {n: ca.external(n, str(lib)) for n in names}
-            except RuntimeError as exc:
-                logger.warning("compiled artefact %s failed to load (%s): rebuilding", lib, exc)
-            else:
-                _touch(lib)
-        if loaded is None:
-            with tempfile.TemporaryDirectory(prefix="tetrawinding-gen-") as work:
-                functions = build()
-                if sorted(f.name() for f in functions) != sorted(names):
-                    raise ValueError(f"build() returned {[f.name() for f in functions]}, expected {list(names)}")
-                source = _generate(functions, name, Path(work))
-                _compile(source, lib, cc)
-            loaded = {n: ca.external(n, str(lib)) for n in names}
-            built = True
-    _LOADED[memo] = str(lib)
-    if built:
-        prune_stale(directory, name, keep=lib)
     return loaded
 
 
