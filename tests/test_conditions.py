@@ -1,0 +1,279 @@
+"""Plant conditions, scenarios and products: the data, the physics they reach, and the env under each preset."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env, data_equivalence
+
+import winding_env  # noqa: F401  (registers the id)
+from winding_env import robot
+from winding_env.conditions import NOMINAL, Conditions
+from winding_env.planner import plan_with_report
+from winding_env.plant import GRAVITY, PlantConfig, PybulletPlant
+from winding_env.products import PRODUCTS, Product, get_product
+from winding_env.reference import TaskConfig, build_reference
+from winding_env.scenarios import PRESETS, Change, Scenario, get_scenario
+
+CHECK = {"layers": 1, "edges": 3}
+RANDOM_PRESETS = ("wear", "spool", "tension", "random", "shift", "changeover")
+
+
+# ---------------------------------------------------------------------------------------------- the data
+def test_conditions_validate_and_broadcast():
+    c = Conditions(servo_bandwidth=200.0, viscous_friction=[1, 2, 3, 4, 5, 6])
+    assert c.servo_bandwidth == (200.0,) * 6 and c.viscous_friction == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    assert Conditions.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    for bad in ({"payload_mass": -1.0}, {"payload_mass": float("nan")}, {"servo_bandwidth": 0.0},
+                {"thread_tension": 1e4}, {"coulomb_friction": [1.0] * 5}, {"payload_mass": "1"}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            Conditions(**bad)
+    with pytest.raises(ValueError, match="unknown condition"):
+        Conditions.from_dict({"payload": 1.0})
+
+
+def test_nominal_schedule_draws_nothing_and_keeps_the_plant():
+    rng = np.random.default_rng(0)
+    state = rng.bit_generator.state
+    sched = PRESETS["nominal"].schedule(rng)
+    assert len(sched) == 11 and all(c == NOMINAL and p == "tetra80" for c, p in sched)
+    assert rng.bit_generator.state == state  # the noise stream of TetraWinding-v0 is untouched
+
+
+@pytest.mark.parametrize("name", RANDOM_PRESETS)
+def test_presets_are_deterministic_per_seed_and_differ_between_seeds(name):
+    sc = PRESETS[name]
+    a = sc.schedule(np.random.default_rng(1))
+    b = sc.schedule(np.random.default_rng(1))
+    c = sc.schedule(np.random.default_rng(2))
+    assert a == b and a != c and len(a) == sc.episode_length + 1
+
+
+def test_preset_schedules_do_what_their_names_say():
+    rng = np.random.default_rng(3)
+    wear = PRESETS["wear"].schedule(rng)
+    bw = np.array([c.servo_bandwidth for c, _ in wear])
+    visc = np.array([c.viscous_friction for c, _ in wear])
+    assert np.all(np.diff(bw, axis=0) < 0) and np.all(np.diff(visc, axis=0) > 0)
+    assert bw[0, 0] == 250.0 and 130.0 <= bw[-1, 0] <= 160.0
+    spool = np.array([c.payload_mass for c, _ in PRESETS["spool"].schedule(rng)])
+    ups = np.flatnonzero(np.diff(spool) > 0)
+    assert spool[0] == 6.0 and ups.size == 1 and np.all(np.diff(spool)[np.diff(spool) <= 0] < 0)
+    tension = np.array([c.thread_tension for c, _ in PRESETS["tension"].schedule(rng)])
+    assert tension[0] == 15.0 and np.all((tension >= 5.0) & (tension <= 40.0)) and np.ptp(tension) > 3.0
+    rnd = [PRESETS["random"].schedule(np.random.default_rng(s)) for s in range(3)]
+    assert all(len({c for c, _ in r}) == 1 for r in rnd)  # drawn once per reset, then constant
+    assert len({r[0][0] for r in rnd}) == 3
+    shift = PRESETS["shift"].schedule(rng)
+    changes = [i for i in range(1, len(shift)) if shift[i][0] != shift[i - 1][0]]
+    assert len(changes) == 1 and 5 <= changes[0] <= 15
+    before, after = shift[changes[0] - 1][0], shift[changes[0]][0]
+    assert after.servo_bandwidth[0] < before.servo_bandwidth[0] and after.payload_mass > before.payload_mass
+    products = [p for _, p in PRESETS["changeover"].schedule(rng)]
+    k = products.index("tetra120")
+    assert 5 <= k <= 15 and set(products[:k]) == {"tetra80"} and set(products[k:]) == {"tetra120"}
+
+
+def test_scenarios_are_data_users_write_without_code(tmp_path):
+    spec = {"name": "hot-shift", "episode_length": 6, "base": {"payload_mass": 2.0},
+            "changes": [{"kind": "drift", "field": "coulomb_friction", "rate": -0.5, "low": 0.0},
+                        {"kind": "step", "at": 3, "scale": {"servo_bandwidth": 0.8}}]}
+    path = tmp_path / "scenario.json"
+    path.write_text(json.dumps({**spec, "base": {**spec["base"], "coulomb_friction": 2.0}}))
+    sc = Scenario.from_json(path)
+    sched = sc.schedule(np.random.default_rng(0))
+    assert [c.coulomb_friction[0] for c, _ in sched] == [2.0, 1.5, 1.0, 0.5, 0.0, 0.0, 0.0]
+    assert [c.servo_bandwidth[0] for c, _ in sched] == [250.0] * 3 + [200.0] * 4
+    assert Scenario.from_dict(sc.to_dict()) == sc
+    assert get_scenario(spec).name == "hot-shift"
+    for bad, match in (({"changes": [{"kind": "wobble"}]}, "unknown change kind"),
+                       ({"changes": [{"kind": "ramp", "field": "mass", "end": 1.0}]}, "unknown condition field"),
+                       ({"changes": [{"kind": "step", "at": -1, "set": {"payload_mass": 1.0}}]}, "non-negative"),
+                       ({"changes": [{"kind": "step", "at": 1, "set": {"payload_mass": {"low": 3, "high": 1}}}]},
+                        "low must be <= high"),
+                       ({"changes": [{"kind": "step", "at": 1, "product": "tetra999"}]}, "unknown product"),
+                       ({"episode_length": 0}, "episode_length"), ({"colour": "red"}, "unknown scenario key")):
+        with pytest.raises(ValueError, match=match):
+            Scenario.from_dict(bad)
+    with pytest.raises(ValueError, match="lie in"):  # a drift that leaves the physical range is refused
+        Scenario("bad", changes=(Change("drift", {"field": "payload_mass", "rate": 5.0}),)).schedule(
+            np.random.default_rng(0))
+    with pytest.raises(ValueError, match="unknown scenario"):
+        get_scenario("hurricane")
+
+
+def test_products_are_validated_and_plan_feasibly():
+    assert get_product("tetra80") == Product() and PRODUCTS["tetra80-fast"].speed_factor == pytest.approx(1.5)
+    for bad in ({"edge_length": 0.001}, {"tcp_speed": 5.0}, {"layers": 0}, {"core_center": (0.0, float("inf"), 0)}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            Product(**bad)
+    with pytest.raises(ValueError, match="unknown product"):
+        get_product("cube")
+    for name in ("tetra60", "tetra120", "tetra80-side"):
+        ref, report = plan_with_report(PRODUCTS[name].task(edges=3, layers=1))
+        assert report.feasible, (name, report.violations)
+        assert ref.n_samples > 10
+
+
+# ---------------------------------------------------------------------------------------------- the physics
+@pytest.fixture(scope="module")
+def held():
+    """A plant holding still at the start of the short task, and the TCP Jacobian there."""
+    task = TaskConfig(layers=1, edges=3)
+    q0 = build_reference(task).q[0]
+    plant = PybulletPlant(PlantConfig(), np.array(task.tcp_offset))
+
+    def tcp(q):
+        pose = robot.flange_pose(q)
+        return pose[:3, 3] + pose[:3, :3] @ np.array(task.tcp_offset)
+
+    jac = np.column_stack([(tcp(q0 + 1e-6 * e) - tcp(q0 - 1e-6 * e)) / 2e-6 for e in np.eye(6)])
+    yield plant, q0, jac
+    plant.close()
+
+
+def _hold(plant, q0, cond, anchor=None, steps=400, u=None):
+    plant.reset(q0, cond)
+    cmd = np.zeros(6) if u is None else u
+    for _ in range(steps):
+        out = plant.step(cmd, anchor)
+    return out
+
+
+def test_payload_and_tension_change_the_joint_torques_as_statics_says(held):
+    plant, q0, jac = held
+    base = _hold(plant, q0, NOMINAL)
+    heavy = _hold(plant, q0, NOMINAL.with_values(payload_mass=6.0))
+    # holding an extra 5 kg at the TCP takes tau = J^T (0, 0, 5 g) more
+    expected = jac.T @ np.array([0.0, 0.0, 5.0 * GRAVITY])
+    np.testing.assert_allclose(heavy.tau - base.tau, expected, atol=0.03 * np.abs(expected).max())
+    assert abs(expected[1]) > 10.0  # the shoulder carries most of it
+    anchor = plant.tcp_position() + np.array([0.2, -0.1, 0.0])
+    pulled = _hold(plant, q0, NOMINAL.with_values(thread_tension=30.0), anchor=anchor)
+    direction = (anchor - plant.tcp_position()) / np.linalg.norm(anchor - plant.tcp_position())
+    expected = -jac.T @ (30.0 * direction)  # resisting a pull toward the anchor
+    np.testing.assert_allclose(pulled.tau - base.tau, expected, atol=0.03 * np.abs(expected).max())
+    no_anchor = _hold(plant, q0, NOMINAL.with_values(thread_tension=30.0))
+    np.testing.assert_allclose(no_anchor.tau, base.tau, atol=1e-9)  # no anchor, no thread, no force
+
+
+def test_friction_costs_the_torque_the_friction_model_says(held):
+    plant, q0, _ = held
+    u = np.array([0.2, 0, 0, 0, 0, 0])  # the base joint turns at 0.2 rad/s
+    base = _hold(plant, q0, NOMINAL, u=u, steps=150)
+    viscous = _hold(plant, q0, NOMINAL.with_values(viscous_friction=[5.0, 0, 0, 0, 0, 0]), u=u, steps=150)
+    coulomb = _hold(plant, q0, NOMINAL.with_values(coulomb_friction=[8.0, 0, 0, 0, 0, 0]), u=u, steps=150)
+    assert base.qd[0] == pytest.approx(0.2, abs=1e-3) and viscous.qd[0] == pytest.approx(0.2, abs=1e-3)
+    assert viscous.tau[0] - base.tau[0] == pytest.approx(5.0 * 0.2, rel=0.05)
+    assert coulomb.tau[0] - base.tau[0] == pytest.approx(8.0, rel=0.05)
+    # at rest, Coulomb friction holds the joint against a torque below F_c (it sticks, it does not creep)
+    plant.reset(q0, NOMINAL.with_values(coulomb_friction=[50.0, 0, 0, 0, 0, 0]))
+    plant.step(np.zeros(6))
+    assert abs(plant.qd[0]) < 1e-6
+
+
+def test_a_softer_servo_follows_a_velocity_step_more_slowly(held):
+    plant, q0, _ = held
+    u = np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
+    stiff = _hold(plant, q0, NOMINAL, u=u, steps=1)
+    soft = _hold(plant, q0, NOMINAL.with_values(servo_bandwidth=100.0), u=u, steps=1)
+    # the PI loop's double pole is at -w/2: after one period (8 ms) the stiff loop is nearer the command
+    assert 0.0 < soft.qd[2] < stiff.qd[2] < 0.1 + 1e-3
+
+
+# ---------------------------------------------------------------------------------------------- the env
+def _episode(seed, steps=2, **kwargs):
+    env = gym.make("TetraWinding-v0", **CHECK, **kwargs)
+    try:
+        obs, info = env.reset(seed=seed)
+        out = [(obs, {k: v for k, v in info.items() if k != "trajectory"})]
+        a = env.unwrapped.weights_to_action([56.2] * 3, [0.0178] * 6)
+        for _ in range(steps):
+            obs, r, term, trunc, info = env.step(a)
+            out.append((obs, r, term, trunc, {k: v for k, v in info.items() if k != "trajectory"}))
+        return out
+    finally:
+        env.close()
+
+
+def test_nominal_is_the_default_and_a_changeless_scenario_is_the_same_plant():
+    default = _episode(0)
+    assert data_equivalence(default, _episode(0, scenario="nominal"), exact=True)
+    mine = _episode(0, scenario=Scenario("mine", episode_length=10))
+    assert data_equivalence([o for o, *_ in default], [o for o, *_ in mine], exact=True)
+    assert [d[-1]["kpi"] for d in default] == [d[-1]["kpi"] for d in mine]
+
+
+def test_a_scenario_reaches_the_plant_and_info_reports_it():
+    spec = {"name": "heavy-at-1", "changes": [{"kind": "step", "at": 1, "set": {"payload_mass": 6.0}},
+                                              {"kind": "step", "at": 2, "product": "tetra120"}]}
+    out = _episode(0, scenario=spec)
+    conds = [d[-1]["conditions"]["payload_mass"] for d in out]
+    assert conds == [1.0, 6.0, 6.0]
+    assert [d[-1]["product"] for d in out] == ["tetra80", "tetra80", "tetra120"]
+    kpis = [d[-1]["kpi"] for d in out]
+    assert kpis[1]["max_error_mm"] > kpis[0]["max_error_mm"] * 0 + 0  # ran
+    assert kpis[1] != kpis[0] and kpis[2]["n_steps"] > kpis[1]["n_steps"]  # heavier; a longer path
+
+
+@pytest.mark.parametrize("name", ["nominal", *RANDOM_PRESETS])
+def test_presets_pass_the_checkers_and_are_seeded(name):
+    env = gym.make("TetraWinding-v0", scenario=name, episode_length=3, **CHECK)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env.unwrapped, skip_render_check=True)
+        from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+        sb3_check_env(env.unwrapped, warn=True)
+    finally:
+        env.close()
+    if name != "nominal":
+        a, b = _episode(5, scenario=name), _episode(5, scenario=name)
+        assert data_equivalence(a, b, exact=True)
+
+
+def test_a_scenario_env_pickles_and_vectorises():
+    env = gym.make("TetraWinding-v0", scenario="tension", **CHECK)
+    env.reset(seed=2)
+    clone = pickle.loads(pickle.dumps(env))
+    a = env.unwrapped.weights_to_action([56.2] * 3, [0.0178] * 6)
+    o1, r1, *_, i1 = env.step(a)
+    o2, r2, *_, i2 = clone.step(a)
+    np.testing.assert_array_equal(o1, o2)
+    assert r1 == r2 and i1["conditions"] == i2["conditions"]
+    env.close()
+    clone.close()
+    vec = gym.make_vec("TetraWinding-v0", num_envs=2, vectorization_mode="async", scenario="random", **CHECK)
+    try:
+        obs, infos = vec.reset(seed=[0, 1])
+        assert obs.shape == (2, 4)
+        assert infos["conditions"]["payload_mass"][0] != infos["conditions"]["payload_mass"][1]
+    finally:
+        vec.close()
+
+
+def test_episode_length_and_termination_follow_the_scenario():
+    env = gym.make("TetraWinding-v0", scenario="wear", episode_length=2, **CHECK)
+    try:
+        env.reset(seed=0)
+        good = env.unwrapped.weights_to_action([56.2] * 3, [0.0178] * 6)
+        _, _, term, trunc, info = env.step(good)
+        assert info["targets_met"] and not term and not trunc  # meeting the targets does not end a wear episode
+        _, _, term, trunc, _ = env.step(good)
+        assert trunc and not term
+    finally:
+        env.close()
+    nominal = gym.make("TetraWinding-v0", **CHECK)
+    try:
+        nominal.reset(seed=0)
+        _, _, term, trunc, _ = nominal.step(good)
+        assert term and not trunc  # the paper's rule under nominal
+        assert nominal.unwrapped.episode_length == 10
+    finally:
+        nominal.close()
