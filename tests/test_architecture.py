@@ -120,7 +120,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.render": ("winding_env.robot", "winding_env.geometry", "winding_env.reference",
                            "winding_env.trajectory"),
     # independent repetitions through gym.make: knows the env only by its registered id
-    "winding_env.parallel": ("winding_env",),
+    "winding_env.parallel": ("winding_env", "winding_env.parallel"),
     # the tuners use the Gymnasium API and the env's documented helpers only
     "agents": ("agents", "winding_env", "winding_env.envs.weights", "winding_env.kpi", "winding_env.parallel"),
 }

@@ -1,4 +1,4 @@
-"""NMPC backends: agreement with IPOPT, compiled-artefact cache, failure fallback, parallel evaluation."""
+"""NMPC backends: agreement with IPOPT, compiled-artefact cache, failure fallback."""
 
 import logging
 import os
@@ -10,10 +10,9 @@ import pytest
 
 import winding_env  # noqa: F401
 from winding_env.cache_paths import CACHE_ENV_VAR
-from winding_env.kpi import WALL_CLOCK_KPIS, compute_kpis
+from winding_env.kpi import compute_kpis
 from winding_env.nmpc import ControllerConfig, TrackingNMPC
 from winding_env.nmpc import codegen as nmpc_codegen
-from winding_env.parallel import evaluate_weights
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
 from winding_env.rollout import horizon_reference, run_repetition
@@ -176,20 +175,3 @@ def test_cache_dir_honours_the_environment(monkeypatch, tmp_path):
     assert nmpc_codegen.cache_dir() == tmp_path / "xdg" / "tetrawinding" / "nmpc"
     monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path / "mine"))
     assert nmpc_codegen.cache_dir() == tmp_path / "mine" / "nmpc"
-
-
-def test_parallel_helper_matches_serial_runs():
-    weights = [SETTINGS["good"], SETTINGS["identity"], (np.full(3, 1e3), np.full(6, 1e-2))]
-    kwargs = {**SHORT, "wall_clock_kpis": False}
-    serial = evaluate_weights(weights, kwargs, workers=1)
-    parallel = evaluate_weights(weights, kwargs, workers=2)
-    assert len(serial) == len(parallel) == 3
-    for (obs_s, info_s), (obs_p, info_p) in zip(serial, parallel, strict=True):
-        assert "trajectory" not in info_p
-        np.testing.assert_array_equal(obs_s, obs_p)
-        assert info_s["kpi"] == info_p["kpi"]
-        assert not set(info_p["kpi"]) & WALL_CLOCK_KPIS
-        assert info_s["weights"] == info_p["weights"]
-    assert serial[0][1]["kpi"]["rmse_mm"] < serial[1][1]["kpi"]["rmse_mm"]
-    with pytest.raises(ValueError):
-        evaluate_weights(weights, kwargs, workers=0)

@@ -1,0 +1,242 @@
+"""Independent repetitions on any executor: same results as serial, killed workers survived, clear failures."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import signal
+import socket
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from winding_env.kpi import WALL_CLOCK_KPIS
+from winding_env.parallel import (
+    RepetitionResult,
+    RepetitionTask,
+    SerialExecutor,
+    WeightEvaluator,
+    WorkerLostError,
+    clear_env_cache,
+    evaluate_weights,
+    make_executor,
+    run_repetition_task,
+    run_tasks,
+)
+from winding_env.parallel.tasks import warm_env_count
+
+SHORT = {"layers": 1, "edges": 2, "wall_clock_kpis": False}
+WEIGHTS = [((30.0,) * 3, (1e-2,) * 6), ((100.0,) * 3, (1e-2,) * 6), ((300.0,) * 3, (1e-3,) * 6),
+           ((1.0,) * 3, (1.0,) * 6)]
+TASKS = [RepetitionTask(SHORT, q, r, seed=i) for i, (q, r) in enumerate(WEIGHTS)]
+VICTIM = 1  # seed of the task whose worker is killed
+
+
+# ---------------------------------------------------------------- helpers sent to workers
+# Module-level, so that spawned workers import them: pytest puts tests/ on sys.path, and spawned
+# processes (the pool's and dask's) start with their parent's sys.path.
+
+def hang_once(marker_dir: str, task: RepetitionTask) -> RepetitionResult:
+    """The victim's first attempt writes its pid and waits to be killed; every other run is normal."""
+    if task.seed == VICTIM:
+        try:
+            fd = os.open(Path(marker_dir) / "victim.pid", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            pass
+        else:
+            os.write(fd, f"{os.getpid()}\n".encode())
+            os.close(fd)
+            time.sleep(120)  # SIGKILLed here
+    return run_repetition_task(task)
+
+
+def _kill_victim(marker: Path, timeout: float = 120.0) -> int:
+    deadline = time.monotonic() + timeout
+    while not (marker.exists() and marker.read_text().endswith("\n")):
+        if time.monotonic() > deadline:
+            raise TimeoutError("the victim task never started")
+        time.sleep(0.02)
+    pid = int(marker.read_text())
+    os.kill(pid, signal.SIGKILL)
+    return pid
+
+
+# ---------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope="module")
+def serial_results() -> list[RepetitionResult]:
+    with SerialExecutor() as executor:
+        return run_tasks(executor, run_repetition_task, TASKS)
+
+
+@pytest.fixture(scope="module")
+def dask_executor():
+    pytest.importorskip("distributed")
+    with make_executor("dask", workers=2) as executor:
+        yield executor
+
+
+@pytest.fixture
+def executor_of(request):
+    """``factory(kind)``: a fresh 2-worker process pool, or the module's dask cluster."""
+    opened = []
+
+    def factory(kind: str):
+        if kind == "dask":
+            return request.getfixturevalue("dask_executor")
+        opened.append(make_executor(kind, workers=2))
+        return opened[-1]
+
+    yield factory
+    for ex in opened:
+        ex.shutdown()
+
+
+def _pid(worker: str) -> int:
+    """The pid in a worker name ``host/pid`` or ``host/pid (dask address)``."""
+    return int(worker.split()[0].rsplit("/", 1)[1])
+
+
+def _assert_same_as_serial(results, serial_results):
+    assert results == serial_results  # obs, reward and info, bit for bit (RepetitionResult.__eq__)
+    for result, (q, r) in zip(results, WEIGHTS, strict=True):
+        assert result.info["weights"] == {"Q": list(q), "R": list(r)}  # input order
+        assert not set(result.info["kpi"]) & WALL_CLOCK_KPIS
+        assert "trajectory" not in result.info
+
+
+# ---------------------------------------------------------------- tests
+
+def test_serial_runs_inline_and_reuses_one_env_per_configuration(serial_results):
+    assert len({r.info["kpi"]["rmse_mm"] for r in serial_results}) == len(TASKS)  # the tasks differ
+    assert all(_pid(r.worker) == os.getpid() for r in serial_results)
+    clear_env_cache()
+    with SerialExecutor() as executor:
+        again = run_tasks(executor, run_repetition_task, [*reversed(TASKS), TASKS[0]])
+        assert warm_env_count() == 1
+        with_trajectory = executor.submit(run_repetition_task, RepetitionTask(SHORT, *WEIGHTS[0], trajectory=True))
+        assert "trajectory" in with_trajectory.result().info
+    assert warm_env_count() == 0  # shutdown closed it
+    assert again == [*reversed(serial_results), serial_results[0]]  # independent of what ran before
+    assert serial_results[0].reward == pytest.approx(sum(serial_results[0].info["reward_terms"].values()))
+
+
+@pytest.mark.parametrize("kind", ["process", "dask"])
+def test_executors_give_the_serial_results_in_input_order(kind, executor_of, serial_results):
+    executor = executor_of(kind)
+    delivered: list[int] = []
+    results = run_tasks(executor, run_repetition_task, TASKS, on_result=lambda i, _: delivered.append(i))
+    _assert_same_as_serial(results, serial_results)
+    assert delivered == list(range(len(TASKS)))
+    assert os.getpid() not in {_pid(r.worker) for r in results}  # ran in worker processes
+
+
+@pytest.mark.parametrize("kind", ["process", "dask"])
+def test_a_worker_killed_mid_task_is_survived(kind, executor_of, serial_results, tmp_path, caplog):
+    executor = executor_of(kind)
+    delivered: list[int] = []
+    with ThreadPoolExecutor(1) as killer_thread, caplog.at_level(logging.WARNING, "winding_env.parallel"):
+        killer = killer_thread.submit(_kill_victim, tmp_path / "victim.pid")
+        results = run_tasks(executor, functools.partial(hang_once, str(tmp_path)), TASKS,
+                            on_result=lambda i, _: delivered.append(i))
+        killed = killer.result(timeout=10)
+    _assert_same_as_serial(results, serial_results)
+    assert delivered == list(range(len(TASKS)))  # each result delivered once
+    assert _pid(results[VICTIM].worker) != killed  # it ran again, elsewhere
+    if kind == "process":
+        assert executor.restarts == 1
+        assert "lost its worker" in caplog.text
+
+
+def test_worker_losses_cost_retries_and_task_errors_are_not_retried():
+    calls: list[int] = []
+
+    def flaky(losses: int, x: int) -> int:
+        calls.append(x)
+        if calls.count(x) <= losses:
+            raise BrokenProcessPool("a worker died")
+        return x * x
+
+    with SerialExecutor() as executor:
+        assert run_tasks(executor, functools.partial(flaky, 2), range(3), retries=2) == [0, 1, 4]
+        assert sorted(calls) == [0, 0, 0, 1, 1, 1, 2, 2, 2]
+        calls.clear()
+        with pytest.raises(WorkerLostError, match="item 0 of 3 lost its worker 2 times"):
+            run_tasks(executor, functools.partial(flaky, 2), range(3), retries=1)
+        with pytest.raises(ValueError, match="action|Q|weights") as err:
+            run_tasks(executor, run_repetition_task, [TASKS[0], RepetitionTask(SHORT, (1.0, 1.0), (1.0,) * 6)])
+        assert "raised by item 1 of 2" in "".join(err.value.__notes__)
+
+
+def test_a_cold_disk_cache_is_reported_once_naming_the_worker(monkeypatch, tmp_path, caplog):
+    monkeypatch.setenv("TETRAWINDING_CACHE", str(tmp_path))
+    clear_env_cache()
+    with caplog.at_level(logging.INFO, "winding_env.parallel"), SerialExecutor() as executor:
+        run_tasks(executor, run_repetition_task, TASKS[:2])
+        cold = [r for r in caplog.records if "cold disk cache" in r.getMessage()]
+        assert len(cold) == 1 and cold[0].levelno == logging.WARNING
+        assert "planned the reference" in cold[0].getMessage()
+        assert f"{socket.gethostname()}/{os.getpid()}" in cold[0].getMessage()
+        clear_env_cache()
+        caplog.clear()
+        run_tasks(executor, run_repetition_task, TASKS[:1])  # a new env, the disk cache now warm
+        assert "cold disk cache" not in caplog.text and "built the env" in caplog.text
+
+
+def test_an_unreachable_scheduler_fails_fast_naming_it():
+    pytest.importorskip("distributed")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{sock.getsockname()[1]}"  # nothing listens there once closed
+    start = time.monotonic()
+    with pytest.raises(ConnectionError, match=f"dask scheduler at {address} within 1 s"):
+        make_executor("dask", scheduler=address, timeout=1.0)
+    assert time.monotonic() - start < 10.0
+
+
+def test_a_missing_dask_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    with pytest.raises(ImportError, match=r"pip install 'tetrawinding\[distributed\]'"):
+        make_executor("dask", workers=1)
+
+
+def test_bad_arguments_raise_value_errors_naming_them():
+    with pytest.raises(ValueError, match="kind must be one of"):
+        make_executor("threads")
+    for kind in ("serial", "process", "dask"):
+        with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+            make_executor(kind, workers=0)
+    with pytest.raises(ValueError, match="scheduler is only for kind='dask'"):
+        make_executor("process", scheduler="tcp://127.0.0.1:8786")
+    with pytest.raises(ValueError, match="timeout must be > 0"):
+        make_executor("dask", scheduler="tcp://127.0.0.1:8786", timeout=0)
+    with SerialExecutor() as executor, pytest.raises(ValueError, match="retries must be >= 0"):
+        run_tasks(executor, abs, [1], retries=-1)
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        evaluate_weights(WEIGHTS, SHORT, workers=0)
+    with pytest.raises(ValueError, match="seed must be None or an integer >= 0"):
+        RepetitionTask(SHORT, *WEIGHTS[0], seed=-1)
+
+
+def test_weight_evaluator_matches_serial_runs(dask_executor):
+    weights = [(np.asarray(q), np.asarray(r)) for q, r in (WEIGHTS[1], WEIGHTS[3], WEIGHTS[2])]
+    serial = evaluate_weights(weights, SHORT, workers=1)
+    with WeightEvaluator(SHORT, workers=2) as pool:
+        parallel = pool.evaluate(weights)
+        assert pool.evaluate(weights[:1])[0][1] == parallel[0][1]  # a second batch on the same workers
+    on_dask = evaluate_weights(weights, SHORT, executor=dask_executor)
+    assert len(serial) == len(parallel) == len(on_dask) == 3
+    for (obs_s, info_s), (obs_p, info_p), (obs_d, info_d) in zip(serial, parallel, on_dask, strict=True):
+        assert obs_s.dtype == np.float32
+        np.testing.assert_array_equal(obs_s, obs_p)
+        np.testing.assert_array_equal(obs_s, obs_d)
+        assert info_s == info_p == info_d
+        assert "trajectory" not in info_p
+    assert serial[0][1]["kpi"]["rmse_mm"] < serial[1][1]["kpi"]["rmse_mm"]  # Q=100 tracks better than identity
+    dask_executor.submit(abs, -1).result()  # the evaluator left the executor it was given running
