@@ -48,7 +48,8 @@ Example (the main module must be import-safe: workers are spawned)::
 
         from winding_env.parallel import WeightEvaluator
         with WeightEvaluator(env_kwargs, workers=2) as pool:    # several batches, one start-up
-            batch_1 = pool.evaluate([(q1, r1), (q2, r2)])
+            batch_1 = pool.evaluate([((100.0,) * 3, (1e-2,) * 6), ((300.0,) * 3, (1e-2,) * 6)])
+            batch_2 = pool.evaluate([((30.0,) * 3, (1e-3,) * 6)])   # [(obs, info)]
 """
 
 from winding_env.parallel.evaluator import WeightEvaluator, evaluate_weights
