@@ -117,7 +117,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.plant": ("winding_env.robot", "winding_env.conditions"),
     "winding_env.rollout": ("winding_env.nmpc", "winding_env.plant", "winding_env.reference",
                             "winding_env.trajectory", "winding_env.conditions"),
-    "winding_env.envs": ("winding_env.envs", "winding_env.geometry", "winding_env.nmpc", "winding_env.kpi",
+    "winding_env.envs": ("winding_env.envs", "winding_env.cache_paths", "winding_env.geometry", "winding_env.nmpc", "winding_env.kpi",
                          "winding_env.planner", "winding_env.plant", "winding_env.reference", "winding_env.rollout",
                          "winding_env.trajectory", "winding_env.robot", "winding_env.render",
                          "winding_env.conditions", "winding_env.products", "winding_env.scenarios"),

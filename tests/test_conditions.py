@@ -100,8 +100,10 @@ def test_scenarios_are_data_users_write_without_code(tmp_path):
                        ({"episode_length": 0}, "episode_length"), ({"colour": "red"}, "unknown scenario key")):
         with pytest.raises(ValueError, match=match):
             Scenario.from_dict(bad)
-    with pytest.raises(ValueError, match="lie in"):  # a drift that leaves the physical range is refused
-        Scenario("bad", changes=(Change("drift", {"field": "payload_mass", "rate": 5.0}),)).schedule(
+    drift = Scenario("d", changes=(Change("drift", {"field": "payload_mass", "rate": 5.0}),))
+    assert max(c.payload_mass for c, _ in drift.schedule(np.random.default_rng(0))) == 12.5  # clipped to the limit
+    with pytest.raises(ValueError, match="repetition 1: payload_mass must lie in"):  # a step past it is refused
+        Scenario("bad", changes=(Change("step", {"at": 1, "add": {"payload_mass": 20.0}}),)).schedule(
             np.random.default_rng(0))
     with pytest.raises(ValueError, match="unknown scenario"):
         get_scenario("hurricane")

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from winding_env.cache_paths import cache_root
 from winding_env.planner import PlannerConfig, plan_reference
 from winding_env.planner.openloop import task_pattern, tcp_positions
 from winding_env.planner.thread import build_schedule
@@ -44,9 +46,11 @@ class TaskData:
     tool_axis: FloatArray
 
 
-@functools.lru_cache(maxsize=32)
 def task_data(task: TaskConfig, reference: str = "planned", planner: PlannerConfig | None = None) -> TaskData:
-    """Build (or plan, or load from the disk cache) the data of ``task`` (cached per process).
+    """Build (or plan, or load from the disk cache) the data of ``task``.
+
+    Memoised per process and cache root: environments of one configuration in one process share
+    it, and a process that switches ``$TETRAWINDING_CACHE`` reads the new cache.
 
     Args:
         task: The task.
@@ -56,7 +60,11 @@ def task_data(task: TaskConfig, reference: str = "planned", planner: PlannerConf
     Raises:
         ValueError: On an unknown ``reference`` or an unreachable task.
     """
-    config = planner if planner is not None else PlannerConfig()
+    return _task_data(task, reference, planner if planner is not None else PlannerConfig(), cache_root())
+
+
+@functools.lru_cache(maxsize=32)
+def _task_data(task: TaskConfig, reference: str, config: PlannerConfig, root: Path) -> TaskData:
     if reference == "planned":
         ref = plan_reference(task, config)
     elif reference == "interpolated":
