@@ -214,7 +214,7 @@ def weights_of(action: ArrayLike) -> dict[str, list[float]]:
 
 
 #: Keys of a repetition's ``info`` that an :class:`Evaluation` keeps besides KPIs, e and weights.
-KEPT_INFO: tuple[str, ...] = ("conditions", "product", "aborted", "repetition")
+KEPT_INFO: tuple[str, ...] = ("conditions", "product", "abrupt_change", "aborted", "repetition")
 
 
 def split_timing(

@@ -53,6 +53,15 @@ Choices made here (all are :class:`ILCConfig` fields):
   or after ``l_max`` such repetitions (initial + updates; the sensitivity runs are counted and
   reported separately); the weights are then held (:meth:`ILCTuner.final_weights`).
 
+* **Monitoring** (``monitor=True``, for plants whose conditions change from repetition to
+  repetition): the stop rule holds the weights, as the paper's, but every held repetition is
+  still watched. When a held repetition misses a target, the law is re-armed from the held
+  weights with the current ``S`` (kept up to date by the secant refresh), its ``l_max`` counted
+  afresh; when one of its steps makes the residual worse than before the step, ``S`` is measured
+  again by perturbation at the new weights. What each repetition is for: ``initial`` (the
+  first), ``sensitivity`` (a perturbation probe of S), ``update`` (the law's step), ``hold`` (the
+  held weights, applied and watched).
+
   ``stop_on_targets=True`` (the default, the paper's rule, used by ``make demo``) holds the first
   weights that meet the targets; they meet them with whatever margin that repetition happened to
   have (on the default task the max error is then 1.94 mm against its 2 mm target).
@@ -78,6 +87,7 @@ from numpy.typing import ArrayLike, NDArray
 from agents.base import Evaluation, Tuner
 from agents.ilc_law import norm_optimal_update, secant_update
 from agents.space import WeightSpace
+from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -135,6 +145,8 @@ class ILCConfig:
         initial_q: diag(Q) of the first repetition (None: the env's, identity).
         initial_r: diag(R) of the first repetition (None: the env's, identity).
         sensitivity: Path of a stored ``S`` (``.npy`` / ``.json``) to reuse, or None to measure it.
+        monitor: Keep watching the held weights and re-arm the law when a held repetition misses a
+            target (see the module docstring); needs ``stop_on_targets``.
     """
 
     param: str = "tied"
@@ -154,6 +166,7 @@ class ILCConfig:
     initial_q: tuple[float, ...] | None = None
     initial_r: tuple[float, ...] | None = None
     sensitivity: str | None = None
+    monitor: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -175,6 +188,8 @@ class ILCConfig:
         if self.max_step is not None and not self.max_step > 0:
             raise ValueError(f"max_step must be positive or None, got {self.max_step}")
         WeightSpace(structure=self.param, scale=self.scale)  # validates param / scale
+        if self.monitor and not self.stop_on_targets:
+            raise ValueError("monitor=True re-arms the law from held weights: it needs stop_on_targets=True")
 
 
 class ILCTuner(Tuner):
@@ -209,9 +224,14 @@ class ILCTuner(Tuner):
         self._done = False
         self._rescued_at: FloatArray | None = None
         self._stop_reason: str | None = None
+        self._holding = False  # monitor mode: the weights are held and watched
+        self._armed_at = 0  # len(history) when the law was (re-)armed
+        self._n_told = 0
         self.n_sensitivity = 0
         self.n_updates = 0
         self.n_sensitivity_rounds = 0
+        self.n_holds = 0
+        self.n_rearms = 0
 
     # ------------------------------------------------------------------ tuner hooks
     def setup(self, env: gym.Env[Any, Any], seed: int | None) -> None:
@@ -271,6 +291,8 @@ class ILCTuner(Tuner):
             "converged_at_update": next((h["update"] for h in self.history if h["targets_met"]), None),
             "converged_at_evaluation": met[0] if met else None,
             "stop_reason": self._stop_reason,
+            "n_hold_repetitions": self.n_holds,
+            "n_rearms": self.n_rearms,
             "parameter_names": None if self.space is None else self.space.names,
             "S": None if self.S is None else self.S.tolist(),
             "history": self.history,
@@ -322,17 +344,29 @@ class ILCTuner(Tuner):
         assert self.e is not None
         c = self.config
         r, _ = self._residual(self.e, np.zeros((self.e.shape[0], 1)))
+        reason = None
         if c.stop_on_targets and targets_met:
-            self._done, self._stop_reason = True, "targets_met"
+            reason = "targets_met"
         elif np.linalg.norm(r) <= c.eps:
-            self._done, self._stop_reason = True, "eps"
-        elif len(self.history) >= c.l_max:
-            self._done, self._stop_reason = True, "l_max"
+            reason = "eps"
+        elif len(self.history) - self._armed_at >= c.l_max:
+            reason = "l_max"
+        if reason is not None:
+            self._stop_reason = reason
+            if c.monitor:
+                self._holding, self._queue = True, []
+            else:
+                self._done = True
 
     # ------------------------------------------------------------------ ask / tell
     def ask(self) -> FloatArray:
         """A sensitivity probe while ``S`` is being measured, else the law's next weights."""
         assert self.space is not None and self.theta is not None and self.e is not None
+        if self._holding:  # the weights final_weights() names: the last law repetition's, or a better one met
+            held = self.final_weights()
+            assert held is not None
+            self.purpose = "hold"
+            return wmap.weights_to_action(held["Q"], held["R"])
         if self._queue:
             self.purpose = "sensitivity"
             return self.space.to_action(self._queue[0][0])
@@ -365,6 +399,17 @@ class ILCTuner(Tuner):
         """Record a probe or an update repetition; refresh ``S``; apply the stopping rule."""
         e = np.asarray(obs, dtype=np.float64)
         met = bool(info["targets_met"])
+        self._n_told += 1
+        if self.purpose == "hold":
+            self.n_holds += 1
+            if not met:  # the conditions moved: re-arm the law from the held weights, with the current S
+                logger.info("held weights missed a target (e=%s): re-arming the law", np.round(e, 3))
+                assert self.space is not None
+                self.theta = self.space.from_weights(info["weights"]["Q"], info["weights"]["R"])
+                self.e, self._holding = e, False
+                self._armed_at, self._stop_reason = len(self.history), None
+                self.n_rearms += 1
+            return
         if self.purpose == "initial":
             q, r = np.asarray(info["weights"]["Q"]), np.asarray(info["weights"]["R"])
             self.space = WeightSpace(
@@ -394,17 +439,26 @@ class ILCTuner(Tuner):
             prev = np.array(self._steps) if self._steps else None
             self.S = secant_update(self.S, dtheta, e - self.e, prev)
             self._steps = ([*self._steps, dtheta])[-(self.space.dim - 1) :] if self.space and self.space.dim > 1 else []
+        worse = self._residual_norm(e) > self._residual_norm(self.e)
         self.theta, self.e, self._pending = self._pending, e, None
         self.n_updates += 1
         self._log(e, met, reward, info, update=self.n_updates)
         self._check_stop(met)
-        if not self._done and self.config.refresh == "perturb":
+        if self._done or self._holding:
+            return
+        if self.config.refresh == "perturb" or (self.config.monitor and worse):
+            if worse and self.config.refresh != "perturb":
+                logger.info("the step made the residual worse: re-measuring S at theta %s", np.round(self.theta, 4))
             self._queue_perturbations()
+
+    def _residual_norm(self, e: FloatArray) -> float:
+        r, _ = self._residual(e, np.zeros((e.shape[0], 1)))
+        return float(np.sqrt(np.sum(np.asarray(self.config.alpha) * r**2)))
 
     def _log(self, e: FloatArray, met: bool, reward: float, info: dict[str, Any], update: int) -> None:
         self.history.append({
             "update": update,
-            "evaluation": self.n_sensitivity + len(self.history) + 1,
+            "evaluation": self._n_told,
             "theta": None if self.theta is None else self.theta.tolist(),
             "weights": info["weights"],
             "e": e.tolist(),

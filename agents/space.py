@@ -8,6 +8,11 @@ back, and projects ``theta`` onto the paper's bounds ``Q in [1, 1e6]``, ``R in [
   of ``diag R`` (the paper's Tables 2-3: every ``Q_ii`` equal, every ``R_ii`` equal). The
   scales multiply a base diagonal (the initial weights, identity by default), so the tied
   space keeps the initial *shape* of each diagonal.
+* ``structure="ratio"``: 1 parameter, the log10 of the ratio of the Q scale to the R scale,
+  split evenly (``Q = base_q 10^(theta/2)``, ``R = base_r 10^(-theta/2)``). Scaling Q and R
+  together leaves the NMPC's minimiser unchanged (its cost is divided by a weight-dependent
+  constant), so with tied weights the KPIs depend on this ratio only: the tied space's two
+  sensitivity probes return identical KPIs, and this space needs one. log10 scale only.
 * ``scale="log10"`` (default): ``theta`` is ``log10`` of the weight (diag) or of the scale (tied).
   Steps are relative changes, and the weights span 12 decades, so this is the natural scale.
 * ``scale="raw"``: ``theta`` is the weight (diag) or the scale factor (tied) itself, as in the
@@ -25,7 +30,7 @@ from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 
-STRUCTURES = ("diag", "tied")
+STRUCTURES = ("diag", "tied", "ratio")
 SCALES = ("log10", "raw")
 
 
@@ -34,7 +39,8 @@ class WeightSpace:
     """A parameterisation of ``[diag Q, diag R]``.
 
     Attributes:
-        structure: ``"diag"`` (9 parameters) or ``"tied"`` (2: one scale for Q, one for R).
+        structure: ``"diag"`` (9 parameters), ``"tied"`` (2: one scale for Q, one for R) or
+            ``"ratio"`` (1: log10 of the Q/R ratio).
         scale: ``"log10"`` or ``"raw"``.
         base_q: Base ``diag Q`` that the tied scales multiply (ignored by ``"diag"``).
         base_r: Base ``diag R`` that the tied scales multiply (ignored by ``"diag"``).
@@ -50,19 +56,21 @@ class WeightSpace:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {self.structure!r}")
         if self.scale not in SCALES:
             raise ValueError(f"scale must be one of {SCALES}, got {self.scale!r}")
+        if self.structure == "ratio" and self.scale != "log10":
+            raise ValueError("structure 'ratio' works on the log10 scale only (scale='log10')")
         wmap.weights_to_action(self.base_q, self.base_r)  # validates shape and bounds
 
     @property
     def dim(self) -> int:
         """Number of parameters."""
-        return wmap.N_WEIGHTS if self.structure == "diag" else 2
+        return {"diag": wmap.N_WEIGHTS, "tied": 2, "ratio": 1}[self.structure]
 
     @property
     def names(self) -> list[str]:
         """Parameter names, for tables."""
         if self.structure == "diag":
             return [f"Q{i + 1}" for i in range(wmap.N_Q)] + [f"R{i + 1}" for i in range(wmap.N_R)]
-        return ["Q", "R"]
+        return ["Q", "R"] if self.structure == "tied" else ["log10(Q/R)"]
 
     # ------------------------------------------------------------------ maps
     def _base(self) -> FloatArray:
@@ -77,13 +85,15 @@ class WeightSpace:
         t = np.asarray(theta, dtype=np.float64).reshape(-1)
         if t.shape != (self.dim,):
             raise ValueError(f"theta must have {self.dim} elements, got shape {np.shape(theta)}")
+        if self.structure == "ratio":
+            return 10.0 ** (0.5 * t[0] * np.where(self._groups() == 0, 1.0, -1.0))
         v = 10.0**t if self.scale == "log10" else t
         return v if self.structure == "diag" else v[self._groups()]
 
     def to_weights(self, theta: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """``(diag Q, diag R)`` of ``theta`` (projected onto the bounds first)."""
         w = self._factors(self.project(np.asarray(theta, dtype=np.float64)))
-        if self.structure == "tied":
+        if self.structure != "diag":
             w = w * self._base()
         lo, hi = wmap.weight_bounds()
         w = np.clip(w, lo, hi)  # rounding only: theta is already inside
@@ -97,10 +107,12 @@ class WeightSpace:
         """``theta`` of given weights (tied: the geometric mean of each group's multipliers)."""
         w = np.concatenate([np.asarray(q_diag, float).reshape(-1), np.asarray(r_diag, float).reshape(-1)])
         wmap.weights_to_action(w[: wmap.N_Q], w[wmap.N_Q :])  # validates
-        if self.structure == "tied":
+        if self.structure != "diag":
             m = np.log10(w / self._base())
             g = self._groups()
             logs = np.array([m[g == k].mean() for k in range(2)])
+            if self.structure == "ratio":
+                return np.array([logs[0] - logs[1]])
         else:
             logs = np.log10(w)
         return logs if self.scale == "log10" else 10.0**logs
@@ -108,6 +120,13 @@ class WeightSpace:
     def bounds(self) -> tuple[FloatArray, FloatArray]:
         """Lower and upper bounds of ``theta`` that keep every weight inside its bounds."""
         lo, hi = wmap.weight_bounds()
+        if self.structure == "ratio":  # Q = bq 10^(t/2) and R = br 10^(-t/2) both inside their bounds
+            base = self._base()
+            g = self._groups()
+            log_lo, log_hi = np.log10(lo / base), np.log10(hi / base)
+            t_lo = max(2.0 * np.max(log_lo[g == 0]), -2.0 * np.min(log_hi[g == 1]))
+            t_hi = min(2.0 * np.min(log_hi[g == 0]), -2.0 * np.max(log_lo[g == 1]))
+            return np.array([t_lo]), np.array([t_hi])
         if self.structure == "tied":
             base = self._base()
             g = self._groups()

@@ -278,6 +278,14 @@ class Scenario:
         Raises:
             ValueError: If a change drives a condition outside its physical limits.
         """
+        return self.draw(rng, n_repetitions)[0]
+
+    def draw(
+        self, rng: np.random.Generator, n_repetitions: int | None = None
+    ) -> tuple[list[tuple[Conditions, str]], list[bool]]:
+        """:meth:`schedule`, and for each repetition whether an abrupt change (a step, a jump, a
+        product switch) took effect at it: the change points a benchmark measures recovery from.
+        """
         n = self.episode_length + 1 if n_repetitions is None else int(n_repetitions)
         # draw every random parameter once per episode, change by change, in order
         drawn: list[dict[str, Any]] = []
@@ -297,11 +305,14 @@ class Scenario:
         product = self.product
         rates: dict[int, np.ndarray] = {}
         out: list[tuple[Conditions, str]] = []
+        abrupt: list[bool] = []
         for rep in range(n):
+            changed = False
             for i, (c, d) in enumerate(zip(self.changes, drawn, strict=True)):
                 if c.kind == "step":
                     if d["at"] != rep:
                         continue
+                    changed = rep > 0
                     for f, v in d.get("set", {}).items():
                         state[f] = _as_array(v, f)
                     for f, v in d.get("scale", {}).items():
@@ -324,6 +335,7 @@ class Scenario:
                     hit = rng.random() < d["probability"]
                     size = _draw(c.spec["size"], rng)  # a fresh size for every jump
                     step = _as_array(size, f) if hit else np.zeros_like(state[f])
+                    changed = changed or bool(hit)
                 lo = _as_array(d.get("low", LIMITS[f][0]), f)
                 hi = _as_array(d.get("high", LIMITS[f][1]), f)
                 state[f] = np.clip(state[f] + step, lo, hi)
@@ -334,7 +346,8 @@ class Scenario:
             except ValueError as exc:
                 raise ValueError(f"scenario {self.name!r}, repetition {rep}: {exc}") from exc
             out.append((cond, product))
-        return out
+            abrupt.append(changed)
+        return out, abrupt
 
 
 def _r(low: Any, high: Any) -> dict[str, Any]:

@@ -150,7 +150,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``info`` of every repetition: ``kpi`` (the KPIs of :mod:`winding_env.kpi`, the winding KPIs
     included), ``e``, ``weights``, ``targets_met``, ``reward_terms``, ``repetition`` (1-based in
     the episode), ``conditions`` (the hidden conditions of the repetition, for analysis: a tuner
-    that reads them cheats), ``product``, ``aborted`` (None or ``{"reason", "step", "error_mm"}``),
+    that reads them cheats), ``product``, ``abrupt_change`` (a step, jump or product switch of the
+    scenario took effect at this repetition; hidden too), ``aborted`` (None or ``{"reason", "step", "error_mm"}``),
     ``action_clipped`` and ``trajectory``. The NMPC's wall times are in
     :attr:`last_timing`.
 
@@ -190,6 +191,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._repetition = 0
         self._steps = 0
         self._schedule: list[tuple[Conditions, str]] = []
+        self._abrupt: list[bool] = []
         self._current = config.scenario.product
 
     # ------------------------------------------------------------------ weights
@@ -263,7 +265,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             q_diag = np.asarray(options.get("Q", q_diag), dtype=float)
             r_diag = np.asarray(options.get("R", r_diag), dtype=float)
             wmap.weights_to_action(q_diag, r_diag)  # validates
-        self._schedule = self.config.scenario.schedule(self.np_random, self.episode_length + 1)
+        self._schedule, self._abrupt = self.config.scenario.draw(self.np_random, self.episode_length + 1)
         self._repetition = 0
         self._steps = 0
         e, info, _ = self._run(q_diag, r_diag)
@@ -306,7 +308,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _run(self, q_diag: FloatArray, r_diag: FloatArray) -> tuple[FloatArray, dict[str, Any], float]:
         if self._plant.client_id is None:
             raise RuntimeError("the environment is closed")
-        cond, product = self._schedule[min(self._repetition, len(self._schedule) - 1)]
+        index = min(self._repetition, len(self._schedule) - 1)
+        cond, product = self._schedule[index]
+        abrupt = self._abrupt[index] if index == self._repetition else False
         self._current = product
         task = self._tasks[product]
         rng_state = self.np_random.bit_generator.state
@@ -351,6 +355,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "repetition": self._repetition,
             "conditions": cond.to_dict(),
             "product": product,
+            "abrupt_change": abrupt,
             "aborted": None if abort is None else {"reason": abort.reason, "step": abort.step,
                                                    "error_mm": 1e3 * abort.value},
             "trajectory": trajectory,
@@ -383,6 +388,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "steps": self._steps,
             "product": self._current,
             "schedule": [[c.to_dict(), p] for c, p in self._schedule],
+            "abrupt": list(self._abrupt),
             "obs": [float(x) for x in self._last_obs],
         }
 
@@ -391,6 +397,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"not a snapshot of this env (version {SNAPSHOT_VERSION}): {str(snap)[:80]}")
         try:
             schedule = [(Conditions.from_dict(c), str(p)) for c, p in snap["schedule"]]
+            abrupt = [bool(a) for a in snap["abrupt"]]
             obs = np.asarray(snap["obs"], dtype=np.float32)
             state = snap["np_random"]
             repetition, steps, product = int(snap["repetition"]), int(snap["steps"]), str(snap["product"])
@@ -402,6 +409,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.np_random.bit_generator.state = state
         self._np_random_seed = snap.get("np_random_seed")
         self._schedule, self._repetition, self._steps, self._current = schedule, repetition, steps, product
+        self._abrupt = abrupt
         self._last_obs = obs
         return obs, {"restored": True, "repetition": repetition}
 
@@ -432,6 +440,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "repetition": self._repetition,
             "steps": self._steps,
             "schedule": self._schedule,
+            "abrupt": self._abrupt,
             "current": self._current,
             "last_log": self._last_log,
             "last_obs": self._last_obs,
@@ -444,6 +453,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._repetition = state["repetition"]
         self._steps = state["steps"]
         self._schedule = state["schedule"]
+        self._abrupt = state["abrupt"]
         self._current = state["current"]
         self._last_log = state["last_log"]
         self._last_obs = state["last_obs"]
