@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -125,3 +126,33 @@ class RunLog:
 
     def __len__(self) -> int:
         return len(self.records)
+
+
+def open_run_log(directory: str | Path, name: str, header: dict[str, Any], resume: bool = False,
+                 force: bool = False) -> RunLog:
+    """The log ``directory/name`` of a script's run, with the scripts' rules for an existing one.
+
+    * ``resume``: the log must exist and match ``header``; it is replayed and continued.
+    * otherwise an existing non-empty log is refused (nothing is overwritten) unless ``force``,
+      which keeps it beside the new one as ``<name>.<UTC time>.jsonl``.
+
+    Raises:
+        ValueError: With the message a script shows (what is there, and the flags that proceed).
+        RunLogMismatch: If the log to resume belongs to another configuration.
+    """
+    d = Path(directory)
+    path = d / name
+    if resume:
+        if not path.is_file():
+            raise ValueError(f"--resume {d}: no run log {name} there")
+        return RunLog(path, header)
+    if path.is_file() and path.stat().st_size > 0:
+        if not force:
+            n = max(sum(1 for line in path.read_text().splitlines() if line.strip()) - 1, 0)
+            raise ValueError(f"{d} holds the log of an earlier run ({n} evaluations): continue it with --resume {d}, "
+                             "write elsewhere with --out, or start over with --force (the old log is kept)")
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        kept = path.with_name(f"{path.stem}.{stamp}.jsonl")
+        path.rename(kept)
+        logger.warning("kept the earlier run's log as %s", kept)
+    return RunLog(path, header)

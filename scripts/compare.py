@@ -19,6 +19,10 @@ optimisation (100 evaluations by default) on the default task, plus a trained RL
   sensitivity runs included) and the best-so-far;
 * ``compare.json`` (every evaluation of every tuner) and ``evaluations.csv``.
 
+Every evaluation of every tuner is appended to ``logs/<tuner>.jsonl`` (flushed) as it completes,
+and the trajectories the figures need to ``trajectories/``: ``--resume <out>`` continues a killed
+run, replaying what is logged instead of simulating it again.
+
 Examples:
     python scripts/compare.py                                   # the paper's setting (slow)
     python scripts/compare.py --layers 1 --edges 2 --bo-budget 15 --out runs/compare_small
@@ -29,6 +33,7 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +44,9 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers the id)
-from agents.base import Evaluation, TuningResult  # noqa: E402
+from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+from agents.runlog import RunLog, open_run_log  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--edges", type=int, default=None, help="keep only the first n edges (quick runs)")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--out", type=Path, default=Path("runs") / "compare", help="output directory (default runs/compare)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the killed run whose files are in DIR (same flags as that run)")
+    p.add_argument("--force", action="store_true",
+                   help="start over in a directory holding an earlier run's logs (the old logs are kept beside them)")
     p.add_argument("--bo-budget", type=int, default=100, help="BO evaluations (default 100)")
     p.add_argument("--bo-param", choices=["diag", "tied"], default="diag", help="BO search space (default diag)")
     p.add_argument("--ilc-reps", type=int, default=10, help="ILC l_max (default 10)")
@@ -60,27 +70,41 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class _Keeper:
-    """Callback: progress bar, and the trajectory of the evaluation a tuner would keep."""
+    """Callback: progress bar, and the trajectory of the evaluation a tuner would keep.
 
-    def __init__(self, desc: str, total: int | None, keep: str) -> None:
+    Trajectories are saved to ``store`` as they come (``<index>.npz``), so that a resumed run,
+    whose replayed evaluations carry none, draws the same figures.
+    """
+
+    def __init__(self, desc: str, total: int | None, keep: str, store: Path) -> None:
         self.bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
         self.keep = keep  # "last_candidate" (RL), "candidates" (ILC: every law repetition) or "best" (BO)
+        self.store = store
+        self.store.mkdir(parents=True, exist_ok=True)
         self.trajectory: dict[str, Any] | None = None
         self.by_index: dict[int, dict[str, Any]] = {}
         self._best: tuple[int, float] | None = None
+
+    def _trajectory(self, ev: Evaluation, info: dict[str, Any]) -> dict[str, Any]:
+        path = self.store / f"{ev.index}.npz"
+        if "trajectory" in info:
+            np.savez_compressed(path, **info["trajectory"])
+            return info["trajectory"]
+        with np.load(path) as data:  # a replayed evaluation: its trajectory was saved by the killed run
+            return {k: data[k] for k in data.files}
 
     def __call__(self, ev: Evaluation, info: dict[str, Any]) -> bool:
         self.bar.update(1)
         self.bar.set_postfix(purpose=ev.purpose, rmse=f"{ev.kpi['rmse_mm']:.3g}", cost=f"{ev.cost:.3g}")
         if self.keep in ("last_candidate", "candidates"):
             if ev.purpose != "sensitivity":
-                self.trajectory = info["trajectory"]
+                self.trajectory = self._trajectory(ev, info)
                 if self.keep == "candidates":
-                    self.by_index[ev.index] = info["trajectory"]
+                    self.by_index[ev.index] = self.trajectory
         else:
             key = (0 if ev.targets_met else 1, ev.cost)
             if self._best is None or key < self._best:
-                self._best, self.trajectory = key, info["trajectory"]
+                self._best, self.trajectory = key, self._trajectory(ev, info)
         return True
 
 
@@ -261,9 +285,23 @@ def main(argv: list[str] | None = None) -> int:
     from agents.bo import BOConfig, BOTuner
     from agents.ilc import ILCConfig, ILCTuner
 
-    args = build_parser().parse_args(argv)
-    out: Path = args.out
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.resume is not None and args.out != args.resume and args.out != parser.get_default("out"):
+        parser.error("--resume DIR continues the run in DIR: do not give another --out")
+    out: Path = args.resume or args.out
     out.mkdir(parents=True, exist_ok=True)
+    base = {"script": "compare", "seed": args.seed, "env": {"layers": args.layers, "edges": args.edges}}
+
+    def log(name: str, config: Any, budget: int | None) -> RunLog:
+        header = {**base, "tuner": name, "budget": budget, "config": jsonable(asdict(config))}
+        stem = name.replace(" ", "_")
+        try:
+            return open_run_log(out / "logs", f"{stem}.jsonl", header, resume=args.resume is not None,
+                                force=args.force)
+        except ValueError as exc:
+            parser.error(str(exc))
+
     print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
     env = gym.make("TetraWinding-v0", layers=args.layers, edges=args.edges)
@@ -271,14 +309,16 @@ def main(argv: list[str] | None = None) -> int:
     trajs: dict[str, dict[str, Any]] = {}
     try:
         for name, stop in (("ILC", True), ("ILC refined", False)):
-            k = _Keeper(name, None, "candidates")
+            k = _Keeper(name, None, "candidates", out / "trajectories" / name.replace(" ", "_"))
             cfg = ILCConfig(l_max=args.ilc_reps, stop_on_targets=stop)
-            results[name] = ILCTuner(cfg).run(env, callback=k, seed=args.seed)
+            results[name] = ILCTuner(cfg).run(env, callback=k, seed=args.seed, log=log(name, cfg, None))
             k.bar.close()
             trajs[name] = k.by_index.get(_held(results[name]).index, {})
-        k = _Keeper("BO", args.bo_budget, "best")
-        bo_tuner = BOTuner(BOConfig(param=args.bo_param))
-        results["BO"] = bo_tuner.run(env, budget=args.bo_budget, callback=k, seed=args.seed)
+        k = _Keeper("BO", args.bo_budget, "best", out / "trajectories" / "BO")
+        bo_cfg = BOConfig(param=args.bo_param)
+        bo_tuner = BOTuner(bo_cfg)
+        results["BO"] = bo_tuner.run(env, budget=args.bo_budget, callback=k, seed=args.seed,
+                                     log=log("BO", bo_cfg, args.bo_budget))
         k.bar.close()
         trajs["BO"] = k.trajectory or {}
         rl_res = None
@@ -286,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
             from agents.rl import RLConfig, RLTuner
 
             tuner = RLTuner.load(args.rl_model, RLConfig(algo=args.rl_algo, param=args.rl_param))
-            k = _Keeper("RL policy", None, "last_candidate")
+            k = _Keeper("RL policy", None, "last_candidate", out / "trajectories" / "RL")
             rl_res = tuner.run(env, callback=k, seed=args.seed)
             k.bar.close()
             results["RL"] = rl_res

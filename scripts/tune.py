@@ -7,7 +7,9 @@ Examples:
 
 Writes ``<out>/result.json`` (keys ``agent``, ``seed``, ``evaluations``,
 ``converged_at_evaluation``, ``best``, ``wall_time_s``, ...) and ``<out>/evaluations.csv``,
-prints the KPIs per repetition and the final weights.
+prints the KPIs per repetition and the final weights. Every evaluation of the ILC and BO tuners
+is appended to ``<out>/evaluations.jsonl`` (flushed) as it completes: ``--resume <out>`` continues
+a killed run, replaying what is logged instead of simulating it again.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +27,9 @@ import gymnasium as gym  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers the id)
-from agents.base import Evaluation, TuningResult  # noqa: E402
+from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+from agents.runlog import RunLog, open_run_log  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", choices=["ilc", "bo", "rl"], required=True, help="tuner")
     p.add_argument("--seed", type=int, default=0, help="seed of the env and the tuner (default 0)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default runs/tune_<agent>)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the killed run whose files are in DIR (same flags as that run)")
+    p.add_argument("--force", action="store_true",
+                   help="start over in a directory that holds an earlier run's log (the old log is kept beside it)")
     env = p.add_argument_group("env")
     env.add_argument("--layers", type=int, default=4, help="winding layers (4: the default task; 1: short)")
     env.add_argument("--edges", type=int, default=None, help="keep only the first n edges (quick tests)")
@@ -79,7 +87,18 @@ def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
     return bar, cb
 
 
-def _ilc(args: argparse.Namespace, env: gym.Env[Any, Any]) -> tuple[TuningResult, dict[str, Any]]:
+def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    return {"layers": args.layers, "edges": args.edges, "joint_noise_std": args.joint_noise_std}
+
+
+def _log(args: argparse.Namespace, out: Path, config: Any) -> RunLog:
+    """The run's evaluation log (resumed with --resume, refused over an earlier run unless --force)."""
+    header = {"script": "tune", "agent": args.agent, "seed": args.seed, "budget": args.budget,
+              "env": _env_kwargs(args), "config": jsonable(asdict(config))}
+    return open_run_log(out, "evaluations.jsonl", header, resume=args.resume is not None, force=args.force)
+
+
+def _ilc(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[TuningResult, dict[str, Any]]:
     from agents.ilc import ILCConfig, ILCTuner, save_sensitivity
 
     kw: dict[str, Any] = {"param": args.param or "tied", "mode": args.mode, "scale": args.scale,
@@ -92,16 +111,18 @@ def _ilc(args: argparse.Namespace, env: gym.Env[Any, Any]) -> tuple[TuningResult
         kw["alpha"] = tuple(args.alpha)
     if args.sensitivity is not None:
         kw["sensitivity"] = str(args.sensitivity)
-    tuner = ILCTuner(ILCConfig(**kw))
+    cfg = ILCConfig(**kw)
+    tuner = ILCTuner(cfg)
+    log = _log(args, out, cfg)
     bar, cb = _progress(args.budget, "ILC")
-    res = tuner.run(env, budget=args.budget, callback=cb, seed=args.seed)
+    res = tuner.run(env, budget=args.budget, callback=cb, seed=args.seed, log=log)
     bar.close()
     if args.save_sensitivity is not None and tuner.S is not None:
         save_sensitivity(args.save_sensitivity, tuner.S, {"parameters": tuner.space.names if tuner.space else None})
     return res, {}
 
 
-def _bo(args: argparse.Namespace, env: gym.Env[Any, Any]) -> tuple[TuningResult, dict[str, Any]]:
+def _bo(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[TuningResult, dict[str, Any]]:
     from agents.bo import BOConfig, BOTuner
 
     kw: dict[str, Any] = {"param": args.param or "diag"}
@@ -111,8 +132,9 @@ def _bo(args: argparse.Namespace, env: gym.Env[Any, Any]) -> tuple[TuningResult,
         kw["n_initial_points"] = args.n_initial_points
     cfg = BOConfig(**kw)
     budget = args.budget or cfg.budget
+    log = _log(args, out, cfg)
     bar, cb = _progress(budget, "BO")
-    res = BOTuner(cfg).run(env, budget=budget, callback=cb, seed=args.seed)
+    res = BOTuner(cfg).run(env, budget=budget, callback=cb, seed=args.seed, log=log)
     bar.close()
     return res, {}
 
@@ -158,26 +180,31 @@ def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[Tu
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Run the tuner; returns the result dict that was written to ``result.json``."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
-    out: Path = args.out or Path("runs") / f"tune_{args.agent}"
+    if args.resume is not None and args.out is not None and args.out != args.resume:
+        parser.error("--resume DIR continues the run in DIR: do not give another --out")
+    out: Path = args.resume or args.out or Path("runs") / f"tune_{args.agent}"
     out.mkdir(parents=True, exist_ok=True)
     print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
-    env = gym.make("TetraWinding-v0", layers=args.layers, edges=args.edges, joint_noise_std=args.joint_noise_std)
+    env = gym.make("TetraWinding-v0", **_env_kwargs(args))
     try:
         if args.agent == "ilc":
-            res, _ = _ilc(args, env)
+            res, _ = _ilc(args, env, out)
         elif args.agent == "bo":
-            res, _ = _bo(args, env)
+            res, _ = _bo(args, env, out)
         else:
             res, _ = _rl(args, env, out)
+    except ValueError as exc:  # an earlier run's log in the way, or a log of another configuration
+        parser.error(str(exc))
     finally:
         env.close()
     data = res.to_dict()
-    data["env"] = {"layers": args.layers, "edges": args.edges, "joint_noise_std": args.joint_noise_std}
+    data["env"] = _env_kwargs(args)
     write_json(out / "result.json", data)
     write_evaluations_csv(out / "evaluations.csv", res.evaluations, {"agent": res.agent})
     print(kpi_table(res.evaluations))

@@ -69,6 +69,7 @@ from winding_env.parallel.tasks import (
     clear_env_cache,
     env_key,
     run_repetition_task,
+    with_warm_env,
 )
 
 __all__ = [
@@ -90,4 +91,5 @@ __all__ = [
     "make_executor",
     "run_repetition_task",
     "run_tasks",
+    "with_warm_env",
 ]

@@ -230,8 +230,12 @@ def _close(warm: _WarmEnv) -> None:
             warm.env = None
 
 
-def _with_env(env_kwargs: dict[str, Any], use: Callable[[Any], T]) -> T:
-    """``use(env)`` on this process's env for ``env_kwargs``, built on first use, held by one thread."""
+def with_warm_env(env_kwargs: dict[str, Any], use: Callable[[Any], T]) -> T:
+    """``use(env)`` on this process's env for ``env_kwargs``, built on first use, held by one thread.
+
+    For tasks bigger than one repetition (a whole tuning episode): ``use`` must start from
+    ``env.reset(seed=...)``, which makes the env's state a function of that seed alone.
+    """
     key = env_key(env_kwargs)
     while True:
         warm = _entry(key)
@@ -266,7 +270,7 @@ def run_repetition_task(task: RepetitionTask) -> RepetitionResult:
     whichever worker runs it and whatever it ran before.
     """
     options = {"Q": np.array(task.q), "R": np.array(task.r)}
-    obs, info = _with_env(task.env_kwargs, lambda env: env.reset(seed=task.seed, options=options))
+    obs, info = with_warm_env(task.env_kwargs, lambda env: env.reset(seed=task.seed, options=options))
     if not task.trajectory:
         info = {k: v for k, v in info.items() if k != "trajectory"}
     reward = float(sum(info["reward_terms"].values()))
@@ -275,7 +279,7 @@ def run_repetition_task(task: RepetitionTask) -> RepetitionResult:
 
 def prepare_env(env_kwargs: Mapping[str, Any]) -> None:
     """Build this process's env for ``env_kwargs`` now (if it is not warm yet)."""
-    _with_env(dict(env_kwargs), lambda env: None)
+    with_warm_env(dict(env_kwargs), lambda env: None)
 
 
 def warm_up(env_kwargs: Mapping[str, Any]) -> None:

@@ -1,0 +1,123 @@
+"""The benchmark's offline work: what some tuners learn before the episodes, on the nominal plant.
+
+Each job runs once per benchmark on seeds disjoint from the held-out ones (from
+:data:`~agents.benchmark.protocol.OFFLINE_SEED` on), logs every repetition to its own
+:class:`~agents.runlog.RunLog` (a killed benchmark resumes it), and returns its result and its
+cost in repetitions, which the benchmark reports next to the tuners that use it:
+
+* :func:`nominal_best`: a sweep of tied weights over x = log10(Q/R) on the nominal plant; the
+  setting with the smallest RMSE among those that meet every target (the lowest RMSE overall if
+  none does): the "fixed nominal-best" baseline;
+* :func:`bo_offline`: Bayesian optimisation on the nominal plant (the paper's Controller 1),
+  its best evaluation's weights.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from agents.base import Callback
+from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
+from agents.runlog import RunLog
+
+
+def _nominal(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    return {**env_kwargs, "scenario": "nominal"}
+
+
+def nominal_best(
+    env_kwargs: dict[str, Any],
+    log_path: Path,
+    executor: Executor,
+    grid: Sequence[float] = NOMINAL_BEST_GRID,
+    progress: Callable[[], object] | None = None,
+) -> dict[str, Any]:
+    """Sweep tied weights on the nominal plant; the best setting's weights (module docstring).
+
+    Returns:
+        ``{"weights": {"Q", "R"}, "x": x, "repetitions": len(grid), "rows": [...]}``.
+    """
+    from winding_env.parallel import RepetitionTask, run_repetition_task, run_tasks
+
+    kwargs = _nominal(env_kwargs)
+    log = RunLog(log_path, {"kind": "nominal-best", "env": kwargs, "grid": list(grid)})
+    done = {r["x"]: r for r in log.evaluations()}
+    todo = [x for x in grid if x not in done]
+    tasks = [RepetitionTask.from_weights(kwargs, [10 ** (x / 2)] * 3, [10 ** (-x / 2)] * 6, seed=OFFLINE_SEED)
+             for x in todo]
+
+    def keep(i: int, res: Any) -> None:
+        row = {"type": "evaluation", "x": todo[i], "obs": res.obs, "targets_met": bool(res.info["targets_met"]),
+               "kpi": res.info["kpi"], "weights": res.info["weights"]}
+        log.append(row)
+        done[todo[i]] = row
+
+    for _ in range(len(grid) - len(todo)):
+        if progress is not None:
+            progress()
+    run_tasks(executor, run_repetition_task, tasks, progress=progress, on_result=keep)
+    rows = [done[x] for x in grid]
+    met = [r for r in rows if r["targets_met"]]
+    best = min(met or rows, key=lambda r: (r["kpi"]["rmse_mm"], r["x"]))
+    return {"weights": best["weights"], "x": best["x"], "repetitions": len(grid),
+            "met": [r["x"] for r in met], "rows": [{k: r[k] for k in ("x", "targets_met", "kpi")} for r in rows]}
+
+
+def bo_offline(
+    env_kwargs: dict[str, Any],
+    log_path: Path,
+    param: str,
+    budget: int,
+    callback: Callback | None = None,
+) -> dict[str, Any]:
+    """Bayesian optimisation on the nominal plant; its best evaluation's weights.
+
+    Returns:
+        ``{"weights": {"Q", "R"}, "repetitions": budget, "best_evaluation": index, "met": bool}``.
+    """
+    from agents.bo import BOConfig, BOTuner
+
+    kwargs = _nominal(env_kwargs)
+    cfg = BOConfig(param=param)
+    log = RunLog(log_path, {"kind": "bo-offline", "env": kwargs, "config": cfg.__dict__, "budget": budget,
+                            "seed": OFFLINE_SEED})
+    env = gym.make("TetraWinding-v0", **kwargs)
+    try:
+        res = BOTuner(cfg).run(env, budget=budget, seed=OFFLINE_SEED, log=log, callback=callback)
+    finally:
+        env.close()
+    assert res.best is not None
+    return {"weights": res.best.weights, "repetitions": len(res.evaluations), "best_evaluation": res.best.index,
+            "met": res.best.targets_met, "first_met": res.converged_at_evaluation}
+
+
+def rl_offline(
+    env_kwargs: dict[str, Any],
+    out_dir: Path,
+    budget: int,
+    callback: Callback | None = None,
+) -> dict[str, Any]:
+    """Train the RL policy with domain randomisation (scenario ``random``) on training seeds.
+
+    Returns:
+        ``{"model": path, "repetitions": n, "config": {...}, "train_seeds": [...]}``.
+    """
+    from dataclasses import asdict
+
+    from agents.rl import RLConfig, RLTuner
+
+    cfg = RLConfig(stop_on_targets=False)
+    env = gym.make("TetraWinding-v0", **{**env_kwargs, "scenario": "random"})
+    try:
+        tuner = RLTuner(cfg)
+        seeds = list(range(OFFLINE_SEED, OFFLINE_SEED + budget))
+        res = tuner.learn(env, budget=budget, seed=OFFLINE_SEED, train_seeds=seeds, callback=callback)
+        path = tuner.save(out_dir / "rl_model.zip")
+    finally:
+        env.close()
+    return {"model": str(path), "repetitions": len(res.evaluations), "config": asdict(cfg), "train_seeds": seeds}
