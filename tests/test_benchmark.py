@@ -1,0 +1,200 @@
+"""The benchmark: metrics by hand, the re-arming ILC, a short run end to end with a plug-in tuner, and a resume."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import winding_env  # noqa: F401  (registers the id)
+from agents.base import Tuner
+from agents.benchmark import episode_metrics
+from agents.ilc import ILCConfig, ILCTuner
+from winding_env.envs import weights as wmap
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str) -> Any:
+    spec = importlib.util.spec_from_file_location(f"_script_{name}", ROOT / "scripts" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+class TinyTuner(Tuner):
+    """A plug-in for the test: halves R every repetition (a third party's tuner, built with no arguments)."""
+
+    name = "tiny"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._r = 1.0
+
+    def ask(self) -> np.ndarray:
+        self.purpose = "update"
+        self._r = max(self._r / 10.0, 1e-6)
+        return wmap.weights_to_action([10.0] * 3, [self._r] * 6)
+
+    def tell(self, action: np.ndarray, obs: np.ndarray, reward: float, info: dict[str, Any]) -> None:
+        assert "conditions" in info  # reported for analysis; a fair tuner does not read it
+
+
+# ---------------------------------------------------------------------------------------------- metrics
+def _ev(met: bool, rmse: float, change: bool = False, purpose: str = "update") -> dict[str, Any]:
+    return {"targets_met": met, "e": [rmse - 1.0, 0.0, 0.0, 2 * rmse / 2.0 - 1.0], "purpose": purpose,
+            "kpi": {"control_effort": 100.0}, "info": {"abrupt_change": change}}
+
+
+def test_episode_metrics_by_hand():
+    evs = [_ev(False, 5.0, purpose="initial"), _ev(False, 2.0, purpose="sensitivity"), _ev(True, 0.5),
+           _ev(True, 0.4, purpose="hold"), _ev(False, 3.0, change=True, purpose="hold"), _ev(False, 1.5),
+           _ev(True, 0.6), _ev(True, 0.5, change=True, purpose="hold"), _ev(False, 4.0, change=True)]
+    m = episode_metrics(evs)
+    assert m["yield"] == pytest.approx(4 / 9)
+    assert m["first_met"] == 3
+    assert m["changes"] == [5, 8, 9] and m["recoveries"] == [2, 0, None]
+    assert m["mean_recovery"] == pytest.approx(1.0) and m["unrecovered"] == 1
+    assert m["mean_rmse_mm"] == pytest.approx(np.mean([5, 2, 0.5, 0.4, 3, 1.5, 0.6, 0.5, 4]))
+    assert m["max_rmse_mm"] == pytest.approx(5.0) and m["evaluations"] == 9
+    assert m["purposes"] == {"hold": 3, "initial": 1, "sensitivity": 1, "update": 4}
+
+
+# ---------------------------------------------------------------------------------------------- the re-arming ILC
+class ShiftingEnv(gym.Env):
+    """Analytic stand-in: the RMSE falls with x = log10(Q/R); after repetition ``shift_at`` the plant needs
+    half a decade more x for the same RMSE (a change the held weights cannot absorb)."""
+
+    def __init__(self, shift_at: int | None) -> None:
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (9,), np.float32)
+        self.observation_space = gym.spaces.Box(-1.0, 1e4, (4,), np.float32)
+        self.shift_at = shift_at
+        self.n = 0
+
+    def _run(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        self.n += 1
+        x = float(np.mean(np.log10(q)) - np.mean(np.log10(r)))
+        if self.shift_at is not None and self.n > self.shift_at:
+            x -= 1.0
+        rmse = 30.0 * 10 ** (-1.2 * x) + 0.1
+        target = np.array([1.0, 0.025, 0.01, 2.0])
+        e = (np.array([rmse, 0.005, 0.0, 1.8 * rmse]) - target) / target
+        info = {"kpi": {"rmse_mm": rmse, "control_effort": 1.0}, "weights": {"Q": q.tolist(), "R": r.tolist()},
+                "targets_met": bool(np.all(e <= 0)), "reward_terms": {"e_rmse": -float(np.sum(e**2))}}
+        return e.astype(np.float32), info
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        q, r = np.ones(3), np.ones(6)
+        if options:
+            q, r = np.asarray(options.get("Q", q), float), np.asarray(options.get("R", r), float)
+        return self._run(q, r)
+
+    def step(self, action):
+        q, r = wmap.action_to_weights(np.clip(np.asarray(action, np.float64), -1, 1))
+        e, info = self._run(q, r)
+        return e, float(sum(info["reward_terms"].values())), False, False, info
+
+
+@pytest.mark.parametrize("param", ["tied", "ratio"])
+def test_monitoring_ilc_holds_while_met_and_rearms_after_a_change(param):
+    budget = 16
+    calm = ILCTuner(ILCConfig(monitor=True, param=param)).run(ShiftingEnv(None), budget=budget, seed=0)
+    purposes = [ev.purpose for ev in calm.evaluations]
+    first = calm.converged_at_evaluation
+    assert first is not None and set(purposes[first:]) == {"hold"}  # met once: held, watched, never retuned
+    assert purposes[1:1 + (2 if param == "tied" else 1)] == ["sensitivity"] * (2 if param == "tied" else 1)
+    shift_at = first + 3
+    moved = ILCTuner(ILCConfig(monitor=True, param=param)).run(ShiftingEnv(shift_at), budget=budget, seed=0)
+    ev = moved.evaluations
+    assert [e.purpose for e in ev[:shift_at]] == purposes[:shift_at]
+    assert ev[shift_at].purpose == "hold" and not ev[shift_at].targets_met  # the change shows on a held part
+    assert ev[shift_at + 1].purpose in ("update", "sensitivity")  # re-armed at once
+    again = next(i for i in range(shift_at + 1, budget) if ev[i].targets_met)
+    assert all(e.purpose == "hold" and e.targets_met for e in ev[again + 1:])  # met again: held again
+    assert moved.summary["n_rearms"] == 1
+    # the paper's rule holds forever: after the change it never recovers
+    paper = ILCTuner(ILCConfig(param=param)).run(ShiftingEnv(shift_at), budget=budget, seed=0, hold=True)
+    assert [e.purpose for e in paper.evaluations[first:]] == ["hold"] * (budget - first)
+    assert not any(e.targets_met for e in paper.evaluations[shift_at:])
+
+
+# ---------------------------------------------------------------------------------------------- end to end
+ARGV = ["--layers", "1", "--edges", "2", "--episode-length", "3", "--seeds", "0", "1", "--scenarios", "nominal",
+        "tension", "--tuners", "fixed-identity", "ilc-monitor", "--executor", "serial"]
+
+
+def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
+    bench = _script("benchmark")
+    out = tmp_path / "bench"
+    assert bench.main([*ARGV, "--agent", "test_benchmark:TinyTuner", "--out", str(out)]) == 0
+    data = json.loads((out / "benchmark.json").read_text())
+    episodes = data["episodes"]
+    assert len(episodes) == 2 * 3 * 2  # scenarios x tuners x seeds
+    for ep in episodes:
+        assert len(ep["evaluations"]) == 4  # every repetition of the episode, the budget
+        assert 0.0 <= ep["metrics"]["yield"] <= 1.0
+        assert [ev["index"] for ev in ep["evaluations"]] == [1, 2, 3, 4]
+    tiny = [ep for ep in episodes if ep["tuner"] == "test_benchmark:TinyTuner"]
+    assert {ev["purpose"] for ep in tiny for ev in ep["evaluations"]} == {"initial", "update"}
+    assert {ep["seed"] for ep in episodes} == {0, 1}
+    assert (out / "episodes.csv").read_text().count("\n") == len(episodes) + 1
+    assert (out / "repetitions.csv").read_text().count("\n") == 4 * len(episodes) + 1
+    for s in ("nominal", "tension"):
+        assert (out / f"benchmark_{s}.png").stat().st_size > 10_000
+    table = (out / "table.md").read_text()
+    assert table.count("\n") == 2 + 2 * 3 and "ilc-monitor" in table
+    with pytest.raises(SystemExit):  # the directory holds a run now: refused without --resume or --force
+        bench.main([*ARGV, "--out", str(out)])
+
+
+@pytest.mark.parametrize("bad", [["--seeds", "1000"], ["--seeds", "0", "0"], ["--tuners", "oracle"],
+                                 ["--scenarios", "storm"], ["--agent", "os:path"], ["--agent", "nocolon"],
+                                 ["--episode-length", "0"], ["--scheduler", "tcp://x:1"]])
+def test_benchmark_flags_are_validated(bad, tmp_path, capsys):
+    bench = _script("benchmark")
+    with pytest.raises(SystemExit) as err:
+        bench.main([*ARGV, *bad, "--out", str(tmp_path / "x")])
+    assert err.value.code == 2
+    assert bad[0] in capsys.readouterr().err or "scheduler" in bad[0]
+
+
+def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path):
+    bench = _script("benchmark")
+    whole = tmp_path / "whole"
+    assert bench.main([*ARGV, "--out", str(whole)]) == 0
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "benchmark.py"), *ARGV, "--out", str(run)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy())
+    try:
+        start = time.monotonic()
+        while time.monotonic() - start < 240:  # kill once two episodes have begun logging
+            logs = list((run / "episodes").glob("*.jsonl")) if (run / "episodes").exists() else []
+            if len(logs) >= 2 or proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (run / "benchmark.json").exists()  # it did not finish
+    assert bench.main([*ARGV, "--resume", str(run)]) == 0
+    a, b = (json.loads((d / "benchmark.json").read_text()) for d in (whole, run))
+    strip = [[{k: v for k, v in ev.items() if k != "timing"} for ev in ep["evaluations"]] for ep in a["episodes"]]
+    assert strip == [[{k: v for k, v in ev.items() if k != "timing"} for ev in ep["evaluations"]]
+                     for ep in b["episodes"]]
+    assert [ep["metrics"] for ep in a["episodes"]] == [ep["metrics"] for ep in b["episodes"]]
+    assert (whole / "table.md").read_text() == (run / "table.md").read_text()
