@@ -14,7 +14,9 @@ learns from the repetition they produced (``tell(action, obs, reward, info)``). 
 * with ``hold=True`` a tuner whose stopping rule has fired keeps its final weights until the
   budget is spent (purpose ``"hold"``): every part wound counts, also after tuning stops;
 * with a :class:`~agents.runlog.RunLog`, every evaluation is appended to the log (and flushed)
-  as it completes, and a log left by a killed run is replayed first (see :mod:`agents.runlog`).
+  as it completes, and a log left by a killed run is replayed first (see :mod:`agents.runlog`);
+* with an ``evaluator`` (:class:`agents.batch.ExecutorEvaluator`), the proposals a tuner makes
+  together (:meth:`Tuner.ask_batch`) run as independent repetitions on an executor's workers.
 
 A third party adds a tuner by subclassing :class:`Tuner` and implementing :meth:`Tuner.ask`,
 :meth:`Tuner.tell` and (optionally) :attr:`Tuner.done`; the env needs no change. Tuners only
@@ -28,243 +30,32 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
+from agents.records import (
+    ERROR_NAMES,
+    KEPT_INFO,
+    PURPOSES,
+    TIMING_KPIS,
+    Callback,
+    Evaluation,
+    EvaluationRecorder,
+    TuningResult,
+    env_timing,
+    is_timing_kpi,
+    jsonable,
+    split_timing,
+    weights_of,
+)
 from agents.runlog import RunLog, RunLogMismatch
 from winding_env.envs import weights as wmap
-from winding_env.kpi import WALL_CLOCK_KPIS
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
-
-#: The reasons a tuner may run a repetition (``hold``: the tuner's weights, kept after it stopped tuning;
-#: ``fixed``: a baseline that never tunes).
-PURPOSES: frozenset[str] = frozenset({"initial", "sensitivity", "update", "bo", "rl", "hold", "fixed"})
-
-#: Names of the error-vector components, in the order of the observation.
-ERROR_NAMES: tuple[str, str, str, str] = ("e_rmse", "e_du", "e_sat", "e_max")
-
-#: KPIs measured in wall-clock time (not reproducible run to run); any ``solve_time_ms_*`` key counts.
-TIMING_KPIS: frozenset[str] = frozenset(WALL_CLOCK_KPIS)
-
-
-def is_timing_kpi(name: str) -> bool:
-    """True for a wall-clock KPI (machine-dependent, excluded from exact comparisons)."""
-    return name in TIMING_KPIS or name.startswith("solve_time_ms")
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """One closed-loop repetition caused by a tuner.
-
-    Attributes:
-        index: 1-based position in the tuner's record (so ``index`` is also the number of
-            repetitions spent up to and including this one).
-        purpose: Why it was run, one of :data:`PURPOSES`.
-        weights: ``{"Q": [3 floats], "R": [6 floats]}`` actually used (from ``info["weights"]``).
-        action: The normalised action of those weights (float64).
-        kpi: ``info["kpi"]`` (scalars only; the trajectory is not kept).
-        e: The error vector ``[e_rmse, e_du, e_sat, e_max]``.
-        targets_met: Every KPI at or better than its target.
-        reward: The env's reward ``-sum_i w_i e_i^2`` (for a reset, the sum of
-            ``info["reward_terms"]``, which is the same quantity).
-        episode: Index of the env episode (0-based) the repetition belongs to.
-        timing: The NMPC's wall-time KPIs of the repetition (``solve_time_ms_*``, machine-dependent:
-            kept apart from ``kpi`` so that records compare exactly run to run).
-        info: The rest of the repetition's info that a record keeps (conditions, product, abort).
-    """
-
-    index: int
-    purpose: str
-    weights: dict[str, list[float]]
-    action: list[float]
-    kpi: dict[str, float]
-    e: list[float]
-    targets_met: bool
-    reward: float
-    episode: int = 0
-    timing: dict[str, float] = field(default_factory=dict)
-    info: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.purpose not in PURPOSES:
-            raise ValueError(f"purpose must be one of {sorted(PURPOSES)}, got {self.purpose!r}")
-
-    @property
-    def cost(self) -> float:
-        """``-reward``: the scalar cost every tuner reports."""
-        return -self.reward
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (the keys of the result files)."""
-        return {
-            "index": self.index,
-            "purpose": self.purpose,
-            "episode": self.episode,
-            "weights": {"Q": list(self.weights["Q"]), "R": list(self.weights["R"])},
-            "action": list(self.action),
-            "kpi": dict(self.kpi),
-            "e": list(self.e),
-            "targets_met": self.targets_met,
-            "reward": self.reward,
-            "cost": self.cost,
-            "timing": dict(self.timing),
-            "info": dict(self.info),
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Evaluation:
-        """Inverse of :meth:`to_dict` (extra keys such as ``cost`` are ignored)."""
-        return cls(
-            index=int(d["index"]), purpose=str(d["purpose"]),
-            weights={"Q": [float(x) for x in d["weights"]["Q"]], "R": [float(x) for x in d["weights"]["R"]]},
-            action=[float(x) for x in d["action"]], kpi=dict(d["kpi"]), e=[float(x) for x in d["e"]],
-            targets_met=bool(d["targets_met"]), reward=float(d["reward"]), episode=int(d.get("episode", 0)),
-            timing=dict(d.get("timing", {})), info=dict(d.get("info", {})),
-        )
-
-    def without_timing(self) -> dict[str, Any]:
-        """:meth:`to_dict` without the wall-clock figures, for exact run-to-run comparisons."""
-        d = self.to_dict()
-        d["kpi"] = {k: v for k, v in d["kpi"].items() if not is_timing_kpi(k)}
-        del d["timing"]
-        return d
-
-
-@dataclass(frozen=True)
-class TuningResult:
-    """Outcome of :meth:`Tuner.run`.
-
-    Attributes:
-        agent: Tuner name (``"ilc"``, ``"bo"``, ``"rl"`` or a third party's).
-        seed: Seed given to the first ``reset`` (and to the tuner's own random numbers).
-        evaluations: Every repetition run, in order.
-        converged_at_evaluation: ``index`` of the first evaluation that met all targets and whose
-            weights the tuner could adopt (sensitivity probes are excluded for ILC, see
-            :meth:`Tuner.is_candidate`), or None.
-        best: The candidate evaluation the tuner recommends: lowest cost among those meeting all
-            targets, else lowest cost overall (see :meth:`Tuner.best`).
-        final_weights: The weights the tuner would keep using (ILC: the held weights).
-        stopped_by: ``"done"`` (the tuner's own stopping rule), ``"budget"`` or ``"callback"``.
-        wall_time_s: Wall time of the whole run, s.
-        config: The tuner's hyper-parameters (JSON-ready).
-        summary: Tuner-specific counts and notes (e.g. ILC's sensitivity and update runs).
-    """
-
-    agent: str
-    seed: int | None
-    evaluations: tuple[Evaluation, ...]
-    converged_at_evaluation: int | None
-    best: Evaluation | None
-    final_weights: dict[str, list[float]]
-    stopped_by: str
-    wall_time_s: float
-    config: dict[str, Any] = field(default_factory=dict)
-    summary: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict with the keys of ``scripts/tune.py``'s result file."""
-        return {
-            "agent": self.agent,
-            "seed": self.seed,
-            "evaluations": [ev.to_dict() for ev in self.evaluations],
-            "converged_at_evaluation": self.converged_at_evaluation,
-            "best": None if self.best is None else self.best.to_dict(),
-            "final_weights": self.final_weights,
-            "stopped_by": self.stopped_by,
-            "wall_time_s": self.wall_time_s,
-            "n_evaluations": len(self.evaluations),
-            "config": self.config,
-            "summary": self.summary,
-        }
-
-
-#: Signature of the callback of :meth:`Tuner.run`: called after every evaluation with the
-#: evaluation and the full ``info`` of its repetition (trajectory included); returning ``False``
-#: stops the run.
-Callback = Callable[[Evaluation, dict[str, Any]], "bool | None"]
-
-
-def jsonable(x: Any) -> Any:
-    """Recursively convert numpy scalars/arrays and tuples so that ``json.dumps`` accepts them."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.floating):
-        return float(x)
-    return x
-
-
-def weights_of(action: ArrayLike) -> dict[str, list[float]]:
-    """``{"Q": [...], "R": [...]}`` selected by an action (clipped into the box)."""
-    q, r = wmap.action_to_weights(np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0))
-    return {"Q": q.tolist(), "R": r.tolist()}
-
-
-#: Keys of a repetition's ``info`` that an :class:`Evaluation` keeps besides KPIs, e and weights.
-KEPT_INFO: tuple[str, ...] = ("conditions", "product", "abrupt_change", "aborted", "repetition")
-
-
-def split_timing(
-    kpi: dict[str, Any], timing: dict[str, float] | None = None
-) -> tuple[dict[str, Any], dict[str, float]]:
-    """``(kpi without wall-clock keys, timing)``: ``timing`` if given, else the wall-clock keys of ``kpi``."""
-    clean = {k: (int(v) if isinstance(v, int | np.integer) else float(v))
-             for k, v in kpi.items() if not is_timing_kpi(k)}
-    if timing is None:
-        timing = {k: float(v) for k, v in kpi.items() if is_timing_kpi(k)}
-    return clean, {k: float(v) for k, v in timing.items()}
-
-
-def env_timing(env: gym.Env[Any, Any]) -> dict[str, float] | None:
-    """The env's wall-time KPIs of its last repetition (``env.unwrapped.last_timing``), if it has them."""
-    timing = getattr(env.unwrapped, "last_timing", None)
-    return dict(timing) if isinstance(timing, dict) else None
-
-
-class EvaluationRecorder:
-    """Turns repetitions into :class:`Evaluation` records (shared by the loop and the RL wrapper)."""
-
-    def __init__(self) -> None:
-        self.evaluations: list[Evaluation] = []
-        self.episode = -1
-
-    def record(self, purpose: str, obs: ArrayLike, reward: float | None, info: dict[str, Any],
-               timing: dict[str, float] | None = None) -> Evaluation:
-        """Append the repetition whose ``info`` is given; ``reward=None`` (a reset) uses ``reward_terms``."""
-        if reward is None:
-            reward = float(sum(info["reward_terms"].values()))
-        w = {"Q": [float(x) for x in info["weights"]["Q"]], "R": [float(x) for x in info["weights"]["R"]]}
-        kpi, timing = split_timing(info["kpi"], timing)
-        ev = Evaluation(
-            index=len(self.evaluations) + 1,
-            purpose=purpose,
-            weights=w,
-            action=wmap.weights_to_action(w["Q"], w["R"]).tolist(),
-            kpi=kpi,
-            e=[float(x) for x in np.asarray(obs, dtype=np.float64)],
-            targets_met=bool(info["targets_met"]),
-            reward=float(reward),
-            episode=max(self.episode, 0),
-            timing=timing,
-            info=jsonable({k: info[k] for k in KEPT_INFO if k in info}),
-        )
-        self.evaluations.append(ev)
-        logger.debug("evaluation %d (%s): e=%s", ev.index, purpose, np.round(ev.e, 3))
-        return ev
-
 
 class Tuner(ABC):
     """Base class of all tuners: ask/tell plus the shared :meth:`run` loop.
@@ -302,6 +93,14 @@ class Tuner(ABC):
         """True when the tuner's own stopping rule says it has finished."""
         return False
 
+    def ask_batch(self) -> list[FloatArray] | None:
+        """Proposals that may run together as independent repetitions (all with :attr:`purpose`).
+
+        Called instead of :meth:`ask` when :meth:`run` has an evaluator; None (the default)
+        means "ask one at a time". Each proposal is then told back, in order.
+        """
+        return None
+
     def is_candidate(self, ev: Evaluation) -> bool:
         """Whether the weights of ``ev`` are ones the tuner would adopt (default: all)."""
         return True
@@ -337,11 +136,11 @@ class Tuner(ABC):
         return min(pool, key=lambda ev: (ev.cost, ev.index))
 
     @staticmethod
-    def _record(env: gym.Env[Any, Any], i: int, call: str, purpose: str, action: FloatArray | None, obs: Any,
+    def _record(env: gym.Env[Any, Any] | None, i: int, call: str, purpose: str, action: FloatArray | None, obs: Any,
                 reward: float, terminated: bool, truncated: bool, info: dict[str, Any],
                 timing: dict[str, float] | None) -> dict[str, Any]:
         """The log record of one repetition (everything a replay needs, the env's snapshot included)."""
-        snapshot = getattr(env.unwrapped, "snapshot", None)
+        snapshot = None if env is None else getattr(env.unwrapped, "snapshot", None)
         return jsonable({
             "type": "evaluation", "index": i + 1, "call": call, "purpose": purpose,
             "action": None if action is None else [float(x) for x in action],
@@ -371,6 +170,36 @@ class Tuner(ABC):
         obs = np.asarray(r["obs"], dtype=np.float32)
         return obs, float(r["reward"]), bool(r["terminated"]), bool(r["truncated"]), info, r.get("timing")
 
+    def _run_batch(self, batch: list[FloatArray], evaluator: Callable[[list[dict[str, list[float]]]], list[Any]],
+                   rec: EvaluationRecorder, replay: list[dict[str, Any]], log: RunLog | None, budget: int | None,
+                   callback: Callback | None) -> bool:
+        """Evaluate (or replay) one batch, record and tell each in order; True if the callback said stop."""
+        purpose = self.purpose
+        actions = [np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0) for a in batch]
+        if budget is not None:
+            actions = actions[: budget - len(rec.evaluations)]
+        i0 = len(rec.evaluations)
+        n_logged = max(0, min(len(actions), len(replay) - i0))
+        outcomes: list[tuple[Any, float, dict[str, Any], dict[str, float] | None]] = []
+        for j in range(n_logged):
+            obs, reward, _, _, info, timing = self._replayed(replay[i0 + j], i0 + j, "batch", purpose, actions[j])
+            outcomes.append((obs, reward, info, timing))
+        if n_logged < len(actions):
+            fresh = evaluator([weights_of(a) for a in actions[n_logged:]])
+            for j, (obs, reward, info, timing) in enumerate(fresh, start=n_logged):
+                if log is not None:
+                    record = self._record(None, i0 + j, "batch", purpose, actions[j], obs, reward, False, False,
+                                          info, timing)
+                    log.append(record)
+                outcomes.append((obs, reward, info, timing))
+        for obs, reward, info, timing in outcomes:
+            ev = rec.record(purpose, obs, reward, info, timing)
+            self.purpose = purpose
+            self.tell(np.asarray(ev.action), np.asarray(obs, dtype=np.float64), float(reward), info)
+            if callback is not None and callback(ev, info) is False:
+                return True
+        return False
+
     def hold_weights(self, evaluations: list[Evaluation] | tuple[Evaluation, ...]) -> dict[str, list[float]]:
         """The weights a stopped tuner keeps applying (``hold=True``): :meth:`final_weights`, else the best."""
         held = self.final_weights()
@@ -387,6 +216,7 @@ class Tuner(ABC):
         seed: int | None = None,
         log: RunLog | None = None,
         hold: bool = False,
+        evaluator: Callable[[list[dict[str, list[float]]]], list[Any]] | None = None,
     ) -> TuningResult:
         """Tune on ``env`` until :attr:`done`, ``budget`` evaluations, or the callback says stop.
 
@@ -402,6 +232,9 @@ class Tuner(ABC):
                 killed earlier), are replayed first instead of simulated.
             hold: Once the tuner's stopping rule fires, keep running its held weights
                 (:meth:`hold_weights`, purpose ``"hold"``) until the budget is spent.
+            evaluator: Runs a batch of weights as independent repetitions and returns
+                ``(obs, reward, info, timing)`` per item (:class:`agents.batch.ExecutorEvaluator`);
+                used for the proposals of :meth:`ask_batch`.
 
         Returns:
             The :class:`TuningResult` with every evaluation.
@@ -428,6 +261,14 @@ class Tuner(ABC):
                 stopped_by = "budget"
                 break
             action: FloatArray | None = None
+            if not first and evaluator is not None and not self.done:
+                batch = self.ask_batch()
+                if batch:
+                    stop = self._run_batch(batch, evaluator, rec, replay, log, budget, callback)
+                    if stop:
+                        stopped_by = "callback"
+                        break
+                    continue
             if first:
                 purpose, call, options = "initial", "reset", self.initial_weights()
             else:
@@ -482,3 +323,21 @@ class Tuner(ABC):
         )
         logger.info("%s: %d evaluations, converged at %s, stopped by %s", self.name, len(evs), conv, stopped_by)
         return result
+
+
+__all__ = [
+    "Callback",
+    "ERROR_NAMES",
+    "Evaluation",
+    "EvaluationRecorder",
+    "KEPT_INFO",
+    "PURPOSES",
+    "TIMING_KPIS",
+    "Tuner",
+    "TuningResult",
+    "env_timing",
+    "is_timing_kpi",
+    "jsonable",
+    "split_timing",
+    "weights_of",
+]

@@ -29,6 +29,13 @@
   times, and if every retry still overexploits the candidate with the largest posterior std is
   taken. Each retry is logged; the count is in the result's summary.
 
+* **Batches** (``batch_size = k > 1``, run with an evaluator: ``scripts/tune.py --agent bo
+  --batch-size k --executor process``): each round asks scikit-optimize for ``k`` points at once
+  with its constant-liar strategy (``Optimizer.ask(n_points=k, strategy="cl_min")``: each point
+  is proposed as if the ones before it had returned the lowest cost seen so far), runs them as
+  independent repetitions on the executor's workers and tells all ``k`` back. The
+  overexploitation retry applies to single asks only.
+
 Requires scikit-optimize (``pip install scikit-optimize``, the ``bo`` extra); imported lazily.
 """
 
@@ -76,6 +83,7 @@ class BOConfig:
         transform: ``"log1p"`` (model ``log(1 + cost)``) or ``"none"``.
         gp_restarts: Restarts of the likelihood maximisation.
         acq_optimizer: skopt's ``acq_optimizer`` (``"lbfgs"`` or ``"sampling"``).
+        batch_size: Points proposed per round when run with an evaluator (1: one at a time).
     """
 
     param: str = "diag"
@@ -89,6 +97,7 @@ class BOConfig:
     transform: str = "log1p"
     gp_restarts: int = 2
     acq_optimizer: str = "lbfgs"
+    batch_size: int = 1
 
     def __post_init__(self) -> None:
         if self.param not in ("diag", "tied"):
@@ -99,6 +108,8 @@ class BOConfig:
             raise ValueError("budget must be >= 1 and n_initial_points >= 0")
         if self.xi < 0 or self.exploration_ratio < 0 or self.sigma_floor < 0:
             raise ValueError("xi, exploration_ratio and sigma_floor must be non-negative")
+        if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or not 1 <= self.batch_size <= 64:
+            raise ValueError(f"batch_size must be an integer in [1, 64], got {self.batch_size!r}")
 
 
 class BOTuner(Tuner):
@@ -206,6 +217,14 @@ class BOTuner(Tuner):
                 x = list(cand[k])
                 self.n_overexploit_fallbacks += 1
         return self._to_action(x)
+
+    def ask_batch(self) -> list[FloatArray] | None:
+        """``batch_size`` points by the constant-liar strategy (None when ``batch_size == 1``)."""
+        if self.config.batch_size == 1:
+            return None
+        self.purpose = "bo"
+        points = self.opt.ask(n_points=self.config.batch_size, strategy="cl_min")
+        return [self._to_action(x) for x in points]
 
     def tell(self, action: FloatArray, obs: FloatArray, reward: float, info: dict[str, Any]) -> None:
         """Tell the GP the (transformed) cost of the repetition."""

@@ -395,6 +395,13 @@ class ILCTuner(Tuner):
         self.purpose = "update"
         return self.space.to_action(self._pending)
 
+    def ask_batch(self) -> list[FloatArray] | None:
+        """The remaining sensitivity probes of the current round, together (independent repetitions)."""
+        if self._holding or not self._queue or self.space is None:
+            return None
+        self.purpose = "sensitivity"
+        return [self.space.to_action(theta) for theta, _, _ in self._queue]
+
     def tell(self, action: FloatArray, obs: FloatArray, reward: float, info: dict[str, Any]) -> None:
         """Record a probe or an update repetition; refresh ``S``; apply the stopping rule."""
         e = np.asarray(obs, dtype=np.float64)

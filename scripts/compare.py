@@ -46,7 +46,14 @@ from tqdm import tqdm  # noqa: E402
 import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
-from agents.runlog import RunLog, open_run_log  # noqa: E402
+from agents.runlog import open_run_log  # noqa: E402
+from agents.tasks import TuningTask, load_trajectory, run_tuning_task  # noqa: E402
+from winding_env.parallel import run_tasks  # noqa: E402
+from winding_env.parallel.cli import (  # noqa: E402
+    add_executor_arguments,
+    check_executor_arguments,
+    executor_from_arguments,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,50 +69,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start over in a directory holding an earlier run's logs (the old logs are kept beside them)")
     p.add_argument("--bo-budget", type=int, default=100, help="BO evaluations (default 100)")
     p.add_argument("--bo-param", choices=["diag", "tied"], default="diag", help="BO search space (default diag)")
+    p.add_argument("--bo-seeds", type=int, nargs="*", default=[],
+                   help="more BO runs with these seeds (independent runs, reported beside Table 1)")
     p.add_argument("--ilc-reps", type=int, default=10, help="ILC l_max (default 10)")
     p.add_argument("--rl-model", type=Path, default=None, help="a saved SB3 model (scripts/tune.py --agent rl)")
     p.add_argument("--rl-algo", choices=["sac", "td3", "ppo"], default="sac", help="algorithm of --rl-model")
     p.add_argument("--rl-param", choices=["diag", "tied"], default="tied", help="action space of --rl-model")
+    add_executor_arguments(p)
     return p
-
-
-class _Keeper:
-    """Callback: progress bar, and the trajectory of the evaluation a tuner would keep.
-
-    Trajectories are saved to ``store`` as they come (``<index>.npz``), so that a resumed run,
-    whose replayed evaluations carry none, draws the same figures.
-    """
-
-    def __init__(self, desc: str, total: int | None, keep: str, store: Path) -> None:
-        self.bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
-        self.keep = keep  # "last_candidate" (RL), "candidates" (ILC: every law repetition) or "best" (BO)
-        self.store = store
-        self.store.mkdir(parents=True, exist_ok=True)
-        self.trajectory: dict[str, Any] | None = None
-        self.by_index: dict[int, dict[str, Any]] = {}
-        self._best: tuple[int, float] | None = None
-
-    def _trajectory(self, ev: Evaluation, info: dict[str, Any]) -> dict[str, Any]:
-        path = self.store / f"{ev.index}.npz"
-        if "trajectory" in info:
-            np.savez_compressed(path, **info["trajectory"])
-            return info["trajectory"]
-        with np.load(path) as data:  # a replayed evaluation: its trajectory was saved by the killed run
-            return {k: data[k] for k in data.files}
-
-    def __call__(self, ev: Evaluation, info: dict[str, Any]) -> bool:
-        self.bar.update(1)
-        self.bar.set_postfix(purpose=ev.purpose, rmse=f"{ev.kpi['rmse_mm']:.3g}", cost=f"{ev.cost:.3g}")
-        if self.keep in ("last_candidate", "candidates"):
-            if ev.purpose != "sensitivity":
-                self.trajectory = self._trajectory(ev, info)
-                if self.keep == "candidates":
-                    self.by_index[ev.index] = self.trajectory
-        else:
-            key = (0 if ev.targets_met else 1, ev.cost)
-            if self._best is None or key < self._best:
-                self._best, self.trajectory = key, self._trajectory(ev, info)
-        return True
 
 
 def _fmt(x: float) -> str:
@@ -282,57 +253,71 @@ def convergence_plot(out: Path, results: dict[str, TuningResult]) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison; returns the exit status (0)."""
-    from agents.bo import BOConfig, BOTuner
-    from agents.ilc import ILCConfig, ILCTuner
+    from agents.bo import BOConfig
+    from agents.ilc import ILCConfig
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_executor_arguments(parser, args)
     if args.resume is not None and args.out != args.resume and args.out != parser.get_default("out"):
         parser.error("--resume DIR continues the run in DIR: do not give another --out")
     out: Path = args.resume or args.out
     out.mkdir(parents=True, exist_ok=True)
     base = {"script": "compare", "seed": args.seed, "env": {"layers": args.layers, "edges": args.edges}}
 
-    def log(name: str, config: Any, budget: int | None) -> RunLog:
-        header = {**base, "tuner": name, "budget": budget, "config": jsonable(asdict(config))}
+    env_kwargs = {"layers": args.layers, "edges": args.edges}
+    specs = [("ILC", "ilc", asdict(ILCConfig(l_max=args.ilc_reps, stop_on_targets=True)), args.seed, None,
+              "candidates"),
+             ("ILC refined", "ilc", asdict(ILCConfig(l_max=args.ilc_reps, stop_on_targets=False)), args.seed, None,
+              "candidates"),
+             ("BO", "bo", asdict(BOConfig(param=args.bo_param)), args.seed, args.bo_budget, "best")]
+    specs += [(f"BO seed {s}", "bo", asdict(BOConfig(param=args.bo_param)), s, args.bo_budget, "best")
+              for s in args.bo_seeds if s != args.seed]
+    tasks = []
+    for name, kind, cfg, seed, budget, keep in specs:
+        header = {**base, "tuner": name, "seed": seed, "budget": budget, "config": jsonable(cfg)}
         stem = name.replace(" ", "_")
         try:
-            return open_run_log(out / "logs", f"{stem}.jsonl", header, resume=args.resume is not None,
-                                force=args.force)
+            log = open_run_log(out / "logs", f"{stem}.jsonl", header, resume=args.resume is not None, force=args.force)
         except ValueError as exc:
             parser.error(str(exc))
-
+        tasks.append(TuningTask(name=name, tuner=kind, config=cfg, env_kwargs=env_kwargs, seed=seed, budget=budget,
+                                log_path=str(log.path), log_header=header, keep=keep,
+                                trajectories=str(out / "trajectories" / stem)))
     print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
-    env = gym.make("TetraWinding-v0", layers=args.layers, edges=args.edges)
-    results: dict[str, TuningResult] = {}
+    bar = tqdm(total=len(tasks), desc="tuning runs (" + ", ".join(t.name for t in tasks) + ")", unit="run",
+               dynamic_ncols=True)
+    with executor_from_arguments(args) as executor:
+        done = run_tasks(executor, run_tuning_task, tasks, progress=lambda: bar.update(1))
+    bar.close()
+    results: dict[str, TuningResult] = {d["name"]: TuningResult.from_dict(d["result"]) for d in done}
+    kept = {d["name"]: d["trajectories"] for d in done}
     trajs: dict[str, dict[str, Any]] = {}
-    try:
-        for name, stop in (("ILC", True), ("ILC refined", False)):
-            k = _Keeper(name, None, "candidates", out / "trajectories" / name.replace(" ", "_"))
-            cfg = ILCConfig(l_max=args.ilc_reps, stop_on_targets=stop)
-            results[name] = ILCTuner(cfg).run(env, callback=k, seed=args.seed, log=log(name, cfg, None))
-            k.bar.close()
-            trajs[name] = k.by_index.get(_held(results[name]).index, {})
-        k = _Keeper("BO", args.bo_budget, "best", out / "trajectories" / "BO")
-        bo_cfg = BOConfig(param=args.bo_param)
-        bo_tuner = BOTuner(bo_cfg)
-        results["BO"] = bo_tuner.run(env, budget=args.bo_budget, callback=k, seed=args.seed,
-                                     log=log("BO", bo_cfg, args.bo_budget))
-        k.bar.close()
-        trajs["BO"] = k.trajectory or {}
-        rl_res = None
-        if args.rl_model is not None:
-            from agents.rl import RLConfig, RLTuner
+    for name in ("ILC", "ILC refined"):
+        path = kept[name].get(str(_held(results[name]).index)) or kept[name].get(_held(results[name]).index)
+        trajs[name] = load_trajectory(path) if path else {}
+    best_path = next(iter(kept["BO"].values()), None)
+    trajs["BO"] = load_trajectory(best_path) if best_path else {}
+    rl_res = None
+    if args.rl_model is not None:
+        from agents.rl import RLConfig, RLTuner
 
+        env = gym.make("TetraWinding-v0", **env_kwargs)
+        try:
             tuner = RLTuner.load(args.rl_model, RLConfig(algo=args.rl_algo, param=args.rl_param))
-            k = _Keeper("RL policy", None, "last_candidate", out / "trajectories" / "RL")
-            rl_res = tuner.run(env, callback=k, seed=args.seed)
-            k.bar.close()
-            results["RL"] = rl_res
-            trajs["RL"] = k.trajectory or {}
-    finally:
-        env.close()
+            last: dict[str, Any] = {}
+
+            def keep_last(ev: Evaluation, info: dict[str, Any]) -> bool:
+                last["trajectory"] = info.get("trajectory", {})
+                return True
+
+            rl_res = tuner.run(env, callback=keep_last, seed=args.seed)
+        finally:
+            env.close()
+        results["RL"] = rl_res
+        trajs["RL"] = last.get("trajectory", {})
+    extra_bo = {name: res for name, res in results.items() if name.startswith("BO seed")}
     bo = results["BO"]
     h, rows = table1({"ILC": results["ILC"], "ILC refined": results["ILC refined"]}, bo, rl_res)
     _write_table(out, "table1_performance", h, rows)
@@ -340,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     _write_table(out, "table2_q", *q_tab)
     _write_table(out, "table3_r", *r_tab)
     figs = figures(out, {name: trajs[name] for name in ("BO", "ILC", "ILC refined", "RL") if name in trajs})
-    conv = convergence_plot(out, results)
+    conv = convergence_plot(out, {k: v for k, v in results.items() if k not in extra_bo})
     write_json(out / "compare.json", {
         "env": {"layers": args.layers, "edges": args.edges}, "seed": args.seed,
         "results": {name: res.to_dict() for name, res in results.items()},
@@ -359,6 +344,13 @@ def main(argv: list[str] | None = None) -> int:
         shown = res.evaluations if name != "BO" else [e for e in res.evaluations if e is res.best or e.index <= 3]
         print(kpi_table(shown))
         print("final weights:\n" + weights_text(res.final_weights))
+    if extra_bo:
+        lines = []
+        for res in [results["BO"], *extra_bo.values()]:
+            best = res.best
+            rmse = f"{best.kpi['rmse_mm']:.3f} mm (evaluation {best.index})" if best else "-"
+            lines.append(f"seed {res.seed}: first met at {res.converged_at_evaluation}, best RMSE {rmse}")
+        print("\nBO over seeds: " + "; ".join(lines))
     print("\nTable 1\n" + _md(h, rows))
     print("Table 2 (Q)\n" + _md(*q_tab))
     print("Table 3 (R)\n" + _md(*r_tab))

@@ -28,8 +28,14 @@ from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
+from agents.batch import ExecutorEvaluator  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
 from agents.runlog import RunLog, open_run_log  # noqa: E402
+from winding_env.parallel.cli import (  # noqa: E402
+    add_executor_arguments,
+    check_executor_arguments,
+    executor_from_arguments,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -68,11 +74,14 @@ def build_parser() -> argparse.ArgumentParser:
     bo = p.add_argument_group("BO")
     bo.add_argument("--xi", type=float, default=None, help="EI exploration parameter")
     bo.add_argument("--n-initial-points", type=int, default=None, help="random seed points")
+    bo.add_argument("--batch-size", type=int, default=1,
+                    help="points per BO round, evaluated together on the executor (constant liar; default 1)")
     rl = p.add_argument_group("RL")
     rl.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")
     rl.add_argument("--eval-seeds", type=int, nargs="*", default=[0, 1, 2], help="seeds of the policy evaluation")
     rl.add_argument("--model", type=Path, default=None, help="skip training: evaluate this saved model")
     p.add_argument("--verbose", "-v", action="store_true", help="log the tuner's INFO messages")
+    add_executor_arguments(p, default="serial")
     return p
 
 
@@ -91,14 +100,21 @@ def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return {"layers": args.layers, "edges": args.edges, "joint_noise_std": args.joint_noise_std}
 
 
+def _batched(args: argparse.Namespace) -> bool:
+    """Independent proposals (ILC probes, BO batches) run on the executor."""
+    return args.executor != "serial" or args.batch_size > 1
+
+
 def _log(args: argparse.Namespace, out: Path, config: Any) -> RunLog:
     """The run's evaluation log (resumed with --resume, refused over an earlier run unless --force)."""
     header = {"script": "tune", "agent": args.agent, "seed": args.seed, "budget": args.budget,
-              "env": _env_kwargs(args), "config": jsonable(asdict(config))}
+              "env": _env_kwargs(args), "config": jsonable(asdict(config)), "batched": _batched(args)}
     return open_run_log(out, "evaluations.jsonl", header, resume=args.resume is not None, force=args.force)
 
 
-def _ilc(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[TuningResult, dict[str, Any]]:
+def _ilc(
+    args: argparse.Namespace, env: gym.Env[Any, Any], out: Path, evaluator: Any
+) -> tuple[TuningResult, dict[str, Any]]:
     from agents.ilc import ILCConfig, ILCTuner, save_sensitivity
 
     kw: dict[str, Any] = {"param": args.param or "tied", "mode": args.mode, "scale": args.scale,
@@ -115,14 +131,16 @@ def _ilc(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[T
     tuner = ILCTuner(cfg)
     log = _log(args, out, cfg)
     bar, cb = _progress(args.budget, "ILC")
-    res = tuner.run(env, budget=args.budget, callback=cb, seed=args.seed, log=log)
+    res = tuner.run(env, budget=args.budget, callback=cb, seed=args.seed, log=log, evaluator=evaluator)
     bar.close()
     if args.save_sensitivity is not None and tuner.S is not None:
         save_sensitivity(args.save_sensitivity, tuner.S, {"parameters": tuner.space.names if tuner.space else None})
     return res, {}
 
 
-def _bo(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[TuningResult, dict[str, Any]]:
+def _bo(
+    args: argparse.Namespace, env: gym.Env[Any, Any], out: Path, evaluator: Any
+) -> tuple[TuningResult, dict[str, Any]]:
     from agents.bo import BOConfig, BOTuner
 
     kw: dict[str, Any] = {"param": args.param or "diag"}
@@ -130,11 +148,12 @@ def _bo(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[Tu
         kw["xi"] = args.xi
     if args.n_initial_points is not None:
         kw["n_initial_points"] = args.n_initial_points
+    kw["batch_size"] = args.batch_size
     cfg = BOConfig(**kw)
     budget = args.budget or cfg.budget
     log = _log(args, out, cfg)
     bar, cb = _progress(budget, "BO")
-    res = BOTuner(cfg).run(env, budget=budget, callback=cb, seed=args.seed, log=log)
+    res = BOTuner(cfg).run(env, budget=budget, callback=cb, seed=args.seed, log=log, evaluator=evaluator)
     bar.close()
     return res, {}
 
@@ -182,6 +201,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Run the tuner; returns the result dict that was written to ``result.json``."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_executor_arguments(parser, args)
+    if args.batch_size > 1 and args.agent != "bo":
+        parser.error("--batch-size is a BO option")
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
@@ -193,13 +215,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
     env = gym.make("TetraWinding-v0", **_env_kwargs(args))
     try:
-        if args.agent == "ilc":
-            res, _ = _ilc(args, env, out)
-        elif args.agent == "bo":
-            res, _ = _bo(args, env, out)
-        else:
-            res, _ = _rl(args, env, out)
-    except ValueError as exc:  # an earlier run's log in the way, or a log of another configuration
+        with executor_from_arguments(args) as executor:
+            evaluator = ExecutorEvaluator(executor, _env_kwargs(args), seed=args.seed) if _batched(args) else None
+            if args.agent == "ilc":
+                res, _ = _ilc(args, env, out, evaluator)
+            elif args.agent == "bo":
+                res, _ = _bo(args, env, out, evaluator)
+            else:
+                res, _ = _rl(args, env, out)
+    except ValueError as exc:  # an earlier run's log in the way, a log of another configuration, a bad batch
         parser.error(str(exc))
     finally:
         env.close()

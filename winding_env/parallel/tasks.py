@@ -122,12 +122,14 @@ class RepetitionResult:
         reward: The reward ``step`` gives for these weights: the sum of ``info["reward_terms"]``.
         info: The env's info, without ``"trajectory"`` unless the task asked for it.
         worker: Where it ran (``host/pid``, and the dask worker's address on a dask worker).
+        timing: The NMPC's wall-time KPIs of the repetition (``env.unwrapped.last_timing``).
     """
 
     obs: list[float]
     reward: float
     info: dict[str, Any]
     worker: str = field(compare=False)
+    timing: dict[str, float] = field(default_factory=dict, compare=False)
 
 
 @dataclass
@@ -270,11 +272,17 @@ def run_repetition_task(task: RepetitionTask) -> RepetitionResult:
     whichever worker runs it and whatever it ran before.
     """
     options = {"Q": np.array(task.q), "R": np.array(task.r)}
-    obs, info = with_warm_env(task.env_kwargs, lambda env: env.reset(seed=task.seed, options=options))
+
+    def run(env: Any) -> tuple[Any, dict[str, Any], dict[str, float]]:
+        obs, info = env.reset(seed=task.seed, options=options)
+        return obs, info, dict(getattr(env.unwrapped, "last_timing", {}))
+
+    obs, info, timing = with_warm_env(task.env_kwargs, run)
     if not task.trajectory:
         info = {k: v for k, v in info.items() if k != "trajectory"}
     reward = float(sum(info["reward_terms"].values()))
-    return RepetitionResult(obs=np.asarray(obs).tolist(), reward=reward, info=info, worker=worker_name())
+    return RepetitionResult(obs=np.asarray(obs).tolist(), reward=reward, info=info, worker=worker_name(),
+                            timing=timing)
 
 
 def prepare_env(env_kwargs: Mapping[str, Any]) -> None:

@@ -1,0 +1,51 @@
+"""Batches of independent repetitions for tuners that can propose several at once, on any executor.
+
+A tuner that overrides :meth:`agents.base.Tuner.ask_batch` (BO with ``batch_size > 1``: a batch
+of points by scikit-optimize's constant-liar strategy; the ILC: the sensitivity probes of one
+round) gets them evaluated together when :meth:`~agents.base.Tuner.run` is given an evaluator:
+an :class:`ExecutorEvaluator` runs each as ``reset(options={"Q", "R"})`` of a warm env on the
+executor's workers (:mod:`winding_env.parallel`) and returns the outcomes in order. On a plant that
+does not change between repetitions (the ``nominal`` scenario, no measurement noise) such a
+repetition gives the same KPIs, bit for bit, as the same weights stepped in the tuner's own env,
+so a batched run is the same whichever executor runs it (serial, a process pool, dask).
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Executor
+from typing import Any
+
+#: What an evaluator returns per repetition: (obs, reward, info without trajectory, timing).
+Outcome = tuple[list[float], float, dict[str, Any], dict[str, float]]
+
+
+class ExecutorEvaluator:
+    """Independent repetitions of one env configuration on an executor.
+
+    Args:
+        executor: Any ``concurrent.futures.Executor`` (:func:`winding_env.parallel.make_executor`).
+        env_kwargs: The env's ``gym.make`` keyword arguments (the same as the tuner's env).
+        seed: Seed of every repetition's ``reset`` (irrelevant for a deterministic plant).
+
+    Raises:
+        ValueError: If the configuration's plant changes between repetitions (a scenario other
+            than ``nominal``, or measurement noise): its repetitions are not independent.
+    """
+
+    def __init__(self, executor: Executor, env_kwargs: dict[str, Any], seed: int | None = None) -> None:
+        scenario = env_kwargs.get("scenario", "nominal")
+        if scenario != "nominal" or float(env_kwargs.get("joint_noise_std") or 0.0) > 0.0:
+            raise ValueError("batched repetitions need a plant that does not change between them: the 'nominal' "
+                             f"scenario and no measurement noise (got scenario={scenario!r}, "
+                             f"joint_noise_std={env_kwargs.get('joint_noise_std')})")
+        self.executor = executor
+        self.env_kwargs = dict(env_kwargs)
+        self.seed = seed
+
+    def __call__(self, weights: list[dict[str, list[float]]]) -> list[Outcome]:
+        """One repetition per ``{"Q": [...], "R": [...]}``, outcomes in input order."""
+        from winding_env.parallel import RepetitionTask, run_repetition_task, run_tasks
+
+        tasks = [RepetitionTask.from_weights(self.env_kwargs, w["Q"], w["R"], seed=self.seed) for w in weights]
+        results = run_tasks(self.executor, run_repetition_task, tasks)
+        return [(res.obs, res.reward, res.info, res.timing) for res in results]
