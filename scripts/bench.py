@@ -14,12 +14,14 @@ run on a shared machine):
 * IPOPT against itself with a 100x tighter tolerance at the aggressive setting, which measures
   how much the chaotic closed loop amplifies solver round-off (the floor of any agreement claim);
 * a profile of the default backend's repetition (NMPC solve, NMPC glue, plant, rollout glue);
-* the throughput of :class:`winding_env.parallel.WeightEvaluator` with 1 and 2 workers, in
-  alternating rounds (the median of the per-round ratios).
+* scale-out (:func:`agents.benchmark.scaling.measure_scaling`): a mix of benchmark episodes
+  with 1 and 2 workers on the local process pool and on a local dask cluster, in alternating
+  rounds; the per-task overhead of each executor; and from those measured figures a projection of
+  a 1000-episode benchmark on 1, 2, 8 and 32 workers (Amdahl's law), labelled as a projection.
 
 Usage::
 
-    python scripts/bench.py [--layers 4] [--json] [--batch 8]
+    python scripts/bench.py [--layers 4] [--json] [--rounds 3] [--skip-scale-out]
 
 The first run compiles IPOPT's NLP functions (tens of seconds, cached on disk), before the timed
 repetitions.
@@ -45,8 +47,9 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers the id)
+from agents.benchmark.scaling import markdown as scaling_markdown  # noqa: E402
+from agents.benchmark.scaling import measure_scaling  # noqa: E402
 from winding_env.nmpc import ControllerConfig, TrackingNMPC  # noqa: E402
-from winding_env.parallel import WeightEvaluator  # noqa: E402
 
 SETTINGS: dict[str, tuple[float, float]] = {
     "identity": (1.0, 1.0),
@@ -162,40 +165,15 @@ def _ipopt_split(env: Any, q: float, r: float) -> dict[str, float]:
             "iterations_mean": float(np.mean(iterations))}
 
 
-def _parallel(layers: int, batch: int, rounds: int, progress: Any) -> dict[str, Any]:
-    """Throughput of 1 and 2 workers, alternating rounds so that drifts of the machine's speed hit both."""
-    rng = np.random.default_rng(0)
-    weights = [(10 ** rng.uniform(1.0, 3.0, 3), 10 ** rng.uniform(-3.0, -1.0, 6)) for _ in range(batch)]
-    env_kwargs = {"layers": layers, "wall_clock_kpis": False}
-    throughput: dict[int, list[float]] = {1: [], 2: []}
-    results: dict[int, Any] = {}
-    with WeightEvaluator(env_kwargs, workers=1) as serial, WeightEvaluator(env_kwargs, workers=2) as pool:
-        pools = {1: serial, 2: pool}
-        pool.evaluate(weights[:4])  # warm-up: both workers have built their environment
-        for _ in range(rounds):
-            for workers, evaluator in pools.items():
-                start = time.perf_counter()
-                results[workers] = evaluator.evaluate(weights)
-                throughput[workers].append(batch / (time.perf_counter() - start))
-            progress.update(1)
-    ratios = [b / a for a, b in zip(throughput[1], throughput[2], strict=True)]
-    return {
-        "batch": batch,
-        "layers": layers,
-        "rounds": rounds,
-        "throughput_1_workers_per_s": float(np.median(throughput[1])),
-        "throughput_2_workers_per_s": float(np.median(throughput[2])),
-        "speedup_per_round": ratios,
-        "speedup": float(np.median(ratios)),
-        "same_kpis_as_serial": all(a[1]["kpi"] == b[1]["kpi"] for a, b in zip(results[1], results[2], strict=True)),
-    }
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--layers", type=int, default=4, help="winding layers of the task (default 4)")
-    parser.add_argument("--batch", type=int, default=8, help="weight settings in the parallel throughput test")
-    parser.add_argument("--rounds", type=int, default=5, help="alternating 1-/2-worker rounds of that test")
+    parser.add_argument("--scale-layers", type=int, default=1,
+                        help="layers of the task of the scale-out measurement's benchmark episodes (default 1)")
+    parser.add_argument("--scale-episode-length", type=int, default=20,
+                        help="steps of each of those episodes (default 20, the benchmark's)")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds of the scale-out measurement")
+    parser.add_argument("--skip-scale-out", action="store_true", help="measure the backends only")
     parser.add_argument("--json", action="store_true", help="print only the JSON object")
     args = parser.parse_args(argv)
 
@@ -204,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {"ipopt": {"solver": "ipopt"}, IPOPT_COMPILED: {"solver": "ipopt", "ipopt_compiled": True},
                   default: {"solver": default}}
     backends = list(env_kwargs)
-    steps = len(backends) * len(SETTINGS) + 2 + 1 + 1 + args.rounds
+    steps = len(backends) * len(SETTINGS) + 2 + 1 + 1 + (0 if args.skip_scale_out else 4 * args.rounds)
     progress = tqdm(total=steps, disable=args.json, desc="bench", file=sys.stderr)
     envs = {b: gym.make("TetraWinding-v0", layers=args.layers, **env_kwargs[b]) for b in backends}
     per_setting: dict[str, dict[str, Any]] = {name: {} for name in SETTINGS}
@@ -228,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     progress.update(1)
     for env in envs.values():
         env.close()
-    parallel = _parallel(args.layers, args.batch, args.rounds, progress)
+    parallel = None if args.skip_scale_out else measure_scaling(
+        {"layers": args.scale_layers}, episode_length=args.scale_episode_length, rounds=args.rounds,
+        progress=lambda: progress.update(1))
     progress.close()
 
     def rel_diff(names: tuple[str, ...], a: str = default, b: str = "ipopt") -> dict[str, float]:
@@ -267,8 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "settings": {n: {"Q": q, "R": r, **per_setting[n]} for n, (q, r) in SETTINGS.items()},
         "profile_fractions": profile,
-        "parallel": parallel,
-        "parallel_speedup_2_workers": parallel["speedup"],
+        "scale_out": parallel,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "peak_rss_mb_note": "this process holds three environments (IPOPT, compiled IPOPT, default backend)",
         "machine": {
@@ -301,6 +280,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"{entry['nlp_functions_ms_mean']:.3f} ms + IPOPT and call overhead {entry['rest_ms_mean']:.3f} ms "
                 f"({entry['iterations_mean']:.2f} iterations)"
             )
+        if parallel is not None:
+            print(f"\nscale-out, {parallel['episodes']} benchmark episodes of {parallel['episode_length'] + 1} "
+                  f"repetitions (layers={args.scale_layers}), median of {parallel['rounds']} alternating rounds; "
+                  f"same KPIs as serial: {parallel['same_kpis_as_serial']}; dask 2 workers / process 2 workers: "
+                  f"{parallel['dask_2_vs_process_2']:.3f}\n")
+            print(scaling_markdown(parallel))
     return 0
 
 

@@ -162,6 +162,7 @@ class DaskExecutor(Executor):
         if scheduler is None:
             self._cluster = distributed.LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                silence_logs=logging.WARNING,  # dask's INFO lines (workers up, comms closed) are not ours to print
             )
             try:
                 self.client = distributed.Client(self._cluster, set_as_default=False)
