@@ -279,3 +279,29 @@ def test_episode_length_and_termination_follow_the_scenario():
         assert nominal.unwrapped.episode_length == 10
     finally:
         nominal.close()
+
+
+def test_the_checkers_pass_on_the_default_env_with_no_option_set():
+    env = gym.make("TetraWinding-v0")  # the default task, exactly as a user makes it
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env.unwrapped, skip_render_check=True)
+        from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+        sb3_check_env(env.unwrapped, warn=True)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("product", sorted(PRODUCTS))
+def test_every_product_passes_the_checkers(product):
+    env = gym.make("TetraWinding-v0", product=product, **CHECK)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env.unwrapped, skip_render_check=True)
+        _, info = env.reset(seed=0)
+        assert info["product"] == product
+    finally:
+        env.close()

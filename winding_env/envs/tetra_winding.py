@@ -26,7 +26,7 @@ from winding_env.kpi import (
 )
 from winding_env.nmpc import TrackingNMPC
 from winding_env.plant import PlantError, PybulletPlant
-from winding_env.products import get_product
+from winding_env.products import PRODUCTS, get_product
 from winding_env.reference import Reference
 from winding_env.rollout import Abort, run_repetition
 from winding_env.trajectory import RepetitionLog
@@ -180,9 +180,11 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.observation_space = gym.spaces.Box(-1.0, self._high.astype(np.float32), (config.n_errors,), np.float32)
         # every product the scenario can use, planned (or loaded) now rather than in the middle of an episode
         self._tasks: dict[str, TaskData] = {}
+        self._labels: dict[str, str] = {}  # schedule name -> the product's name in info
         for name in config.scenario.products():
             product = config.product if name == config.scenario.product else get_product(name)
             self._tasks[name] = task_data(config.task_of(product), config.reference, config.planner)
+            self._labels[name] = next((n for n, p in PRODUCTS.items() if p == product), "custom")
         self._controller = TrackingNMPC(config.controller)
         self._plant = PybulletPlant(config.plant, np.array(config.task.tcp_offset))
         self._last_log: RepetitionLog | None = None
@@ -354,7 +356,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "reward_terms": {name: float(-wi * v**2) for name, wi, v in zip(names, w, e, strict=True)},
             "repetition": self._repetition,
             "conditions": cond.to_dict(),
-            "product": product,
+            "product": self._labels[product],
             "abrupt_change": abrupt,
             "aborted": None if abort is None else {"reason": abort.reason, "step": abort.step,
                                                    "error_mm": 1e3 * abort.value},
