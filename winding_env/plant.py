@@ -190,6 +190,7 @@ class PybulletPlant:
             self._connect()
         except pb.error as exc:
             raise PlantError(f"the PyBullet physics server died and could not be restarted: {exc}") from exc
+        self._conditions = NOMINAL  # what the new server holds (no Coulomb motors): reset re-applies the rest
         return True
 
     def reset(self, q0: FloatArray, conditions: Conditions = NOMINAL) -> None:

@@ -100,8 +100,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     ``-sum_i w_i e_i^2`` with ``w = reward_weights`` (default all ones): the paper's signed
     objective, largest when every KPI sits exactly at its target. The terms are in
-    ``info["reward_terms"]``. An aborted repetition (below) gets ``-(sum_i w_i h_i^2 + 1)``
-    for its observation ``h``: below every repetition that ran to the end.
+    ``info["reward_terms"]``. An aborted repetition (below) gets ``-(sum_i w_i max(h_i^2, 1) + 1)``
+    for its observation ``h`` (its terms, plus ``"abort": -1``): below every repetition that ran
+    to the end, whatever the targets and reward weights (each ``e_i`` of those lies in ``[-1, h_i]``).
 
     ## Starting State
 
@@ -339,15 +340,20 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             reward = -weighted_cost(e, w)
         else:
             e = self._abort_errors()
-            reward = -(weighted_cost(e, w) + 1.0)
+            # a completed repetition has every e_i in [-1, e_abort_i]: sum_i w_i max(e_abort_i^2, 1) bounds its cost
+            reward = -(weighted_cost(np.maximum(np.abs(e), 1.0), w) + 1.0)
             logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
         names = ERROR_NAMES + (WINDING_ERROR_NAMES if self.config.winding_errors else ())
+        h = e if abort is None else np.maximum(np.abs(e), 1.0)
+        terms = {name: float(-wi * v**2) for name, wi, v in zip(names, w, h, strict=True)}
+        if abort is not None:
+            terms["abort"] = -1.0  # the terms sum to the reward, for a reset's repetition too
         info: dict[str, Any] = {
             "kpi": kpi,
             "e": {name: float(v) for name, v in zip(names, e, strict=True)},
             "weights": {"Q": q_diag.tolist(), "R": r_diag.tolist()},
             "targets_met": abort is None and targets_met(e),
-            "reward_terms": {name: float(-wi * v**2) for name, wi, v in zip(names, w, e, strict=True)},
+            "reward_terms": terms,
             "repetition": self._repetition,
             "conditions": cond.to_dict(),
             "product": product,
