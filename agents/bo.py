@@ -35,6 +35,8 @@ Requires scikit-optimize (``pip install scikit-optimize``, the ``bo`` extra); im
 from __future__ import annotations
 
 import logging
+import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,6 +60,11 @@ def _require_skopt() -> Any:
             "(or the 'bo' extra: pip install -e '.[bo]')"
         ) from exc
     return skopt
+
+
+#: skopt's generators of the initial points, and its acquisition optimisers.
+POINT_GENERATORS: tuple[str, ...] = ("random", "sobol", "halton", "hammersly", "lhs", "grid")
+ACQ_OPTIMIZERS: tuple[str, ...] = ("auto", "lbfgs", "sampling")
 
 
 @dataclass(frozen=True)
@@ -91,14 +98,29 @@ class BOConfig:
     acq_optimizer: str = "lbfgs"
 
     def __post_init__(self) -> None:
-        if self.param not in ("diag", "tied"):
-            raise ValueError(f"param must be 'diag' or 'tied', got {self.param!r}")
-        if self.transform not in ("log1p", "none"):
-            raise ValueError(f"transform must be 'log1p' or 'none', got {self.transform!r}")
-        if self.budget < 1 or self.n_initial_points < 0:
-            raise ValueError("budget must be >= 1 and n_initial_points >= 0")
-        if self.xi < 0 or self.exploration_ratio < 0 or self.sigma_floor < 0:
-            raise ValueError("xi, exploration_ratio and sigma_floor must be non-negative")
+        """Validate the fields.
+
+        Raises:
+            ValueError: Naming the field and its accepted values: ``param`` ``"diag"``/``"tied"``,
+                ``transform`` ``"log1p"``/``"none"``, ``initial_point_generator`` one of skopt's
+                (:data:`POINT_GENERATORS`), ``acq_optimizer`` one of :data:`ACQ_OPTIMIZERS`;
+                integers ``budget`` in [1, 100000], ``n_initial_points`` in [0, 10000],
+                ``n_candidates`` in [1, 10^7], ``gp_restarts`` in [0, 1000]; finite non-negative
+                ``xi``, ``exploration_ratio``, ``sigma_floor``.
+        """
+        for name, allowed in (("param", ("diag", "tied")), ("transform", ("log1p", "none")),
+                              ("initial_point_generator", POINT_GENERATORS), ("acq_optimizer", ACQ_OPTIMIZERS)):
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name, lo, hi in (("budget", 1, 100_000), ("n_initial_points", 0, 10_000), ("n_candidates", 1, 10**7),
+                             ("gp_restarts", 0, 1000)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= int(value) <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+        for name in ("xi", "exploration_ratio", "sigma_floor"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
 
 
 class BOTuner(Tuner):

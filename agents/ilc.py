@@ -67,6 +67,9 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import numbers
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,7 +80,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Evaluation, Tuner
 from agents.ilc_law import norm_optimal_update, secant_update
-from agents.space import WeightSpace
+from agents.space import SCALES, STRUCTURES, WeightSpace
+from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
@@ -156,25 +160,60 @@ class ILCConfig:
     sensitivity: str | None = None
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.refresh not in REFRESH:
-            raise ValueError(f"refresh must be one of {REFRESH}, got {self.refresh!r}")
-        if self.differences not in DIFFERENCES:
-            raise ValueError(f"differences must be one of {DIFFERENCES}, got {self.differences!r}")
-        if not self.delta > 0:
-            raise ValueError(f"delta must be positive, got {self.delta}")
-        if not self.beta > 0:
-            raise ValueError(f"beta must be positive (the update needs S^T alpha S + beta > 0), got {self.beta}")
-        if len(self.alpha) != 4 or any(a < 0 for a in self.alpha):
-            raise ValueError(f"alpha must be 4 non-negative numbers, got {self.alpha}")
-        if self.l_max < 1:
-            raise ValueError(f"l_max must be at least 1, got {self.l_max}")
-        if self.margin < 0:
-            raise ValueError(f"margin must be non-negative, got {self.margin}")
-        if self.max_step is not None and not self.max_step > 0:
-            raise ValueError(f"max_step must be positive or None, got {self.max_step}")
-        WeightSpace(structure=self.param, scale=self.scale)  # validates param / scale
+        """Validate the fields.
+
+        Raises:
+            ValueError: Naming the field and its accepted values: ``param`` in
+                :data:`agents.space.STRUCTURES`, ``scale`` in :data:`agents.space.SCALES`, ``mode``,
+                ``refresh``, ``differences`` in :data:`MODES`, :data:`REFRESH`, :data:`DIFFERENCES`;
+                ``delta`` in (0, 6], ``alpha`` 4 finite non-negative numbers not all zero, ``beta``
+                finite positive, ``margin`` in [0, 1], ``l_max`` an integer in [1, 1000], ``eps`` and
+                ``min_step`` finite non-negative, ``max_step`` None or finite positive,
+                ``stop_on_targets`` a bool, ``initial_q``/``initial_r`` None or 3/6 weights within the
+                bounds of the action space, ``sensitivity`` None or a path.
+        """
+        for name, allowed in (("param", STRUCTURES), ("scale", SCALES), ("mode", MODES), ("refresh", REFRESH),
+                              ("differences", DIFFERENCES)):
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        _check_real("delta", self.delta, 0.0, 6.0, lo_open=True)
+        alpha = self.alpha
+        if isinstance(alpha, str | bytes) or not hasattr(alpha, "__len__") or len(alpha) != 4 \
+                or not all(_is_real(a) and a >= 0 for a in alpha) or not any(a > 0 for a in alpha):
+            raise ValueError(f"alpha must be 4 finite non-negative numbers, not all zero, got {alpha!r}")
+        _check_real("beta", self.beta, 0.0, math.inf, lo_open=True)
+        _check_real("margin", self.margin, 0.0, 1.0)
+        if not (_is_real(self.l_max) and int(self.l_max) == self.l_max and 1 <= self.l_max <= 1000):
+            raise ValueError(f"l_max must be an integer in [1, 1000], got {self.l_max!r}")
+        _check_real("eps", self.eps, 0.0, math.inf)
+        _check_real("min_step", self.min_step, 0.0, math.inf)
+        if self.max_step is not None:
+            _check_real("max_step", self.max_step, 0.0, math.inf, lo_open=True)
+        if not isinstance(self.stop_on_targets, bool):
+            raise ValueError(f"stop_on_targets must be True or False, got {self.stop_on_targets!r}")
+        for name, n, bounds in (("initial_q", wmap.N_Q, wmap.Q_BOUNDS), ("initial_r", wmap.N_R, wmap.R_BOUNDS)):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, str | bytes) or not hasattr(value, "__len__")
+                                      or len(value) != n or not all(_is_real(v) and bounds[0] <= v <= bounds[1]
+                                                                    for v in value)):
+                raise ValueError(f"{name} must be None or {n} weights within the bounds [{bounds[0]:g}, "
+                                 f"{bounds[1]:g}], got {value!r}")
+        if self.sensitivity is not None and not isinstance(self.sensitivity, str | os.PathLike):
+            raise ValueError(f"sensitivity must be None or the path of a stored S (.npy/.json), "
+                             f"got {self.sensitivity!r}")
+
+
+def _is_real(value: object) -> bool:
+    """A finite real number (numpy scalars included; bools and strings are not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_real(name: str, value: object, lo: float, hi: float, lo_open: bool = False) -> None:
+    """Raise a ValueError naming ``name`` unless ``value`` is a finite number in ``[lo, hi]`` (``(lo, hi]``)."""
+    if not (_is_real(value) and (lo < value if lo_open else lo <= value) and value <= hi):  # type: ignore[operator]
+        bracket = "(" if lo_open else "["
+        top = "inf)" if math.isinf(hi) else f"{hi:g}]"
+        raise ValueError(f"{name} must be a finite number in {bracket}{lo:g}, {top}, got {value!r}")
 
 
 class ILCTuner(Tuner):

@@ -24,6 +24,9 @@ stable-baselines3 and torch (``pip install -e '.[rl]'``), imported lazily.
 from __future__ import annotations
 
 import logging
+import math
+import numbers
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -146,10 +149,44 @@ class RLConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        if self.algo not in ALGORITHMS:
-            raise ValueError(f"algo must be one of {ALGORITHMS}, got {self.algo!r}")
-        if self.param not in ("tied", "diag"):
-            raise ValueError(f"param must be 'tied' or 'diag', got {self.param!r}")
+        """Validate the fields.
+
+        Raises:
+            ValueError: Naming the field and its accepted values: ``algo`` in :data:`ALGORITHMS`,
+                ``param`` ``"tied"``/``"diag"``, ``learning_rate`` in (0, 1], ``gamma`` in [0, 1],
+                integers ``learning_starts`` in [0, 10^7], ``batch_size`` in [1, 10^6], ``n_steps``
+                in [2, 10^6] (PPO needs more than one sample per rollout), ``gradient_steps`` -1 (as
+                many as env steps) or in [1, 1000], ``net_arch`` a sequence of layer widths in
+                [1, 4096], ``device`` ``"auto"``, ``"cpu"``, ``"mps"``, ``"cuda"`` or ``"cuda:N"``.
+        """
+        for name, allowed in (("algo", ALGORITHMS), ("param", ("tied", "diag"))):
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name, lo, hi, lo_open in (("learning_rate", 0.0, 1.0, True), ("gamma", 0.0, 1.0, False)):
+            v = getattr(self, name)
+            if not (_is_real(v) and (lo < v if lo_open else lo <= v) and v <= hi):
+                raise ValueError(f"{name} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {v!r}")
+        for name, lo, hi in (("learning_starts", 0, 10**7), ("batch_size", 1, 10**6), ("n_steps", 2, 10**6)):
+            if not _is_int_in(getattr(self, name), lo, hi):
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {getattr(self, name)!r}")
+        if not (_is_int_in(self.gradient_steps, -1, -1) or _is_int_in(self.gradient_steps, 1, 1000)):
+            raise ValueError(f"gradient_steps must be -1 or an integer in [1, 1000], got {self.gradient_steps!r}")
+        arch = self.net_arch
+        if isinstance(arch, str | bytes) or not hasattr(arch, "__iter__") or not all(_is_int_in(w, 1, 4096)
+                                                                                      for w in arch):
+            raise ValueError(f"net_arch must be a sequence of layer widths (integers in [1, 4096]), got {arch!r}")
+        if not isinstance(self.device, str) or not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", self.device):
+            raise ValueError(f"device must be 'auto', 'cpu', 'mps', 'cuda' or 'cuda:N', got {self.device!r}")
+
+
+def _is_real(value: object) -> bool:
+    """A finite real number (numpy scalars included; bools and strings are not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_int_in(value: object, lo: int, hi: int) -> bool:
+    """An integer (not a bool) in ``[lo, hi]``."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and lo <= int(value) <= hi
 
 
 class _BudgetCallback:
@@ -219,6 +256,8 @@ class RLTuner(Tuner):
         """
         import time
 
+        if not _is_int_in(budget, 1, 10**7):
+            raise ValueError(f"budget must be an integer in [1, 10000000], got {budget!r}")
         _require_sb3()
         c = self.config
         t0 = time.perf_counter()

@@ -16,6 +16,7 @@ back, and projects ``theta`` onto the paper's bounds ``Q in [1, 1e6]``, ``R in [
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,11 +47,17 @@ class WeightSpace:
     base_r: tuple[float, ...] = (1.0,) * 6
 
     def __post_init__(self) -> None:
-        if self.structure not in STRUCTURES:
+        if not isinstance(self.structure, str) or self.structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {self.structure!r}")
-        if self.scale not in SCALES:
+        if not isinstance(self.scale, str) or self.scale not in SCALES:
             raise ValueError(f"scale must be one of {SCALES}, got {self.scale!r}")
-        wmap.weights_to_action(self.base_q, self.base_r)  # validates shape and bounds
+        for name, n, bounds in (("base_q", wmap.N_Q, wmap.Q_BOUNDS), ("base_r", wmap.N_R, wmap.R_BOUNDS)):
+            value = getattr(self, name)
+            if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != n or not all(
+                    isinstance(v, numbers.Real) and not isinstance(v, bool) and bounds[0] <= float(v) <= bounds[1]
+                    for v in value):  # NaN fails the comparison
+                raise ValueError(f"{name} must be {n} weights within the bounds [{bounds[0]:g}, {bounds[1]:g}], "
+                                 f"got {value!r}")
 
     @property
     def dim(self) -> int:

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
@@ -81,8 +82,13 @@ LIMITS: dict[str, tuple[float, float]] = {
 
 
 def _per_joint(name: str, value: Any) -> tuple[float, ...]:
+    def number(v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, numbers.Real):
+            raise TypeError(f"not a number: {v!r}")
+        return float(v)
+
     try:
-        values = (float(value),) * N_JOINTS if isinstance(value, numbers.Real) else tuple(float(v) for v in value)
+        values = (number(value),) * N_JOINTS if not hasattr(value, "__iter__") else tuple(number(v) for v in value)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a number or {N_JOINTS} numbers, got {value!r}") from exc
     if len(values) != N_JOINTS:
@@ -135,6 +141,8 @@ class Conditions:
         Raises:
             ValueError: On an unknown field name or an invalid value.
         """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"conditions must be a mapping of condition names to values, got {data!r}")
         names = {f.name for f in fields(cls)}
         unknown = set(data) - names
         if unknown:

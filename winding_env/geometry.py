@@ -23,6 +23,8 @@ Conventions (all SI, robot base frame):
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +34,11 @@ FloatArray = NDArray[np.float64]
 
 #: One layer of the default pattern: a closed walk over the tetrahedron's vertices.
 LAYER_WALK: tuple[int, ...] = (0, 1, 2, 3, 0, 2, 1, 3, 0)
+
+
+def _is_finite_real(value: object) -> bool:
+    """A finite real number (numpy scalars included; bools, strings and arrays are not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def tetrahedron_face_planes(vertices: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -69,12 +76,19 @@ class TetrahedralCore:
     yaw: float = 0.0
 
     def __post_init__(self) -> None:
-        if not np.isfinite(self.edge_length) or self.edge_length <= 0.0:
-            raise ValueError(f"edge_length must be a positive finite length in m, got {self.edge_length}")
-        if len(self.center) != 3 or not np.all(np.isfinite(self.center)):
-            raise ValueError(f"center must be three finite coordinates in m, got {self.center}")
-        if not np.isfinite(self.yaw):
-            raise ValueError(f"yaw must be finite, got {self.yaw}")
+        """Validate the fields.
+
+        Raises:
+            ValueError: If ``edge_length`` is not a finite length in (0, 1] m, ``center`` not three
+                finite coordinates in m, or ``yaw`` not a finite angle in rad.
+        """
+        if not (_is_finite_real(self.edge_length) and 0.0 < self.edge_length <= 1.0):
+            raise ValueError(f"edge_length must be a finite length in (0, 1] m, got {self.edge_length!r}")
+        if isinstance(self.center, str | bytes) or not hasattr(self.center, "__len__") or len(self.center) != 3 \
+                or not all(_is_finite_real(c) for c in self.center):
+            raise ValueError(f"center must be three finite coordinates in m, got {self.center!r}")
+        if not _is_finite_real(self.yaw):
+            raise ValueError(f"yaw must be a finite angle in rad, got {self.yaw!r}")
 
     @property
     def vertices(self) -> FloatArray:
@@ -111,7 +125,7 @@ def winding_pattern(layers: int) -> list[int]:
     Returns:
         The vertex indices visited in order, starting and ending at the apex.
     """
-    if int(layers) != layers or layers < 1:
+    if not (_is_finite_real(layers) and int(layers) == layers and layers >= 1):
         raise ValueError(f"layers must be a positive integer, got {layers!r}")
     seq = [LAYER_WALK[0]]
     for layer in range(int(layers)):

@@ -20,6 +20,8 @@ in that order (the observation of the environment).
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -55,8 +57,9 @@ class KpiTargets:
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            if not np.isfinite(value) or value <= 0.0:
-                raise ValueError(f"target {name} must be positive and finite, got {value}")
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
+                    or float(value) <= 0.0:
+                raise ValueError(f"target {name} must be a positive finite number, got {value!r}")
 
     def as_array(self) -> NDArray[np.float64]:
         """Targets in the order of the error vector."""

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import ge
@@ -76,10 +77,13 @@ class PlantConfig:
     substeps: int = 8
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.physics_dt) and 0.0 < self.physics_dt <= 0.01):
-            raise ValueError(f"physics_dt must lie in (0, 0.01] s, got {self.physics_dt}")
-        if int(self.substeps) != self.substeps or not 1 <= self.substeps <= 100:
-            raise ValueError(f"substeps must be an integer in [1, 100], got {self.substeps}")
+        def real(v: object) -> bool:
+            return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+        if not (real(self.physics_dt) and 0.0 < self.physics_dt <= 0.01):
+            raise ValueError(f"physics_dt must lie in (0, 0.01] s, got {self.physics_dt!r}")
+        if not (real(self.substeps) and int(self.substeps) == self.substeps and 1 <= self.substeps <= 100):
+            raise ValueError(f"substeps must be an integer in [1, 100], got {self.substeps!r}")
 
     @property
     def control_dt(self) -> float:

@@ -24,6 +24,7 @@ A user adds a product by building a :class:`Product` (and, to name it, registeri
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -32,6 +33,11 @@ from winding_env.reference import TaskConfig
 
 #: Cruise TCP speed of the paper's task, m/s (speed factor 1).
 NOMINAL_SPEED = 0.20
+
+
+def _real(value: object) -> bool:
+    """A finite real number (numpy scalars included; bools, strings and arrays are not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True)
@@ -46,7 +52,7 @@ class Product:
 
     Raises:
         ValueError: On a non-physical value (edge outside [20, 300] mm, speed outside
-            [0.02, 1] m/s, layers outside [1, 20], a non-finite centre).
+            [0.02, 1] m/s, layers outside [1, 20], a centre coordinate not finite or beyond 1.5 m).
     """
 
     edge_length: float = 0.08
@@ -55,13 +61,16 @@ class Product:
     layers: int = 4
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.edge_length, int | float) and 0.02 <= self.edge_length <= 0.3):
+        if not (_real(self.edge_length) and 0.02 <= self.edge_length <= 0.3):
             raise ValueError(f"edge_length must lie in [0.02, 0.3] m, got {self.edge_length!r}")
-        if len(self.core_center) != 3 or not all(math.isfinite(float(c)) for c in self.core_center):
-            raise ValueError(f"core_center must be three finite coordinates in m, got {self.core_center!r}")
-        if not (isinstance(self.tcp_speed, int | float) and 0.02 <= self.tcp_speed <= 1.0):
+        center = self.core_center
+        if isinstance(center, str | bytes) or not hasattr(center, "__len__") or len(center) != 3 \
+                or not all(_real(c) and abs(c) <= 1.5 for c in center):
+            raise ValueError(f"core_center must be three finite coordinates in m, each within 1.5 m of the robot "
+                             f"base, got {center!r}")
+        if not (_real(self.tcp_speed) and 0.02 <= self.tcp_speed <= 1.0):
             raise ValueError(f"tcp_speed must lie in [0.02, 1.0] m/s, got {self.tcp_speed!r}")
-        if isinstance(self.layers, bool) or int(self.layers) != self.layers or not 1 <= self.layers <= 20:
+        if not (_real(self.layers) and int(self.layers) == self.layers and 1 <= self.layers <= 20):
             raise ValueError(f"layers must be an integer in [1, 20], got {self.layers!r}")
         object.__setattr__(self, "core_center", tuple(float(c) for c in self.core_center))
         object.__setattr__(self, "edge_length", float(self.edge_length))

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +32,11 @@ TOOL_DOWN: tuple[tuple[float, ...], ...] = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0
 
 #: Configuration the first IK solution is chosen closest to (elbow up, wrist down).
 Q_HOME: tuple[float, ...] = (0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0)
+
+
+def _real(value: object) -> bool:
+    """A finite real number (numpy scalars included; bools, strings and arrays are not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True)
@@ -59,11 +66,36 @@ class TaskConfig:
     velocity_margin: float = 0.8
 
     def __post_init__(self) -> None:
+        """Validate the fields (before anything is built from them).
+
+        Raises:
+            ValueError: Naming the field and its accepted range: ``core`` not a
+                :class:`~winding_env.geometry.TetrahedralCore`, ``layers`` not a positive integer,
+                ``edges`` not None or an integer in [1, 8 layers], ``contact_offset`` outside
+                [0, 0.1] m, ``tcp_offset`` not three finite coordinates within 0.5 m of the flange,
+                ``tcp_speed`` outside (0, 10] m/s, ``tcp_accel`` outside (0, 100] m/s^2, ``dt``
+                outside (0, 0.1] s, ``velocity_margin`` outside (0, 1].
+        """
+        if not isinstance(self.core, geometry.TetrahedralCore):
+            raise ValueError(f"core must be a winding_env.geometry.TetrahedralCore, got {self.core!r}")
         n_edges = len(geometry.winding_pattern(self.layers)) - 1  # also validates layers
-        if self.edges is not None and (int(self.edges) != self.edges or not 1 <= self.edges <= n_edges):
-            raise ValueError(f"edges must be an integer in [1, {n_edges}] for {self.layers} layer(s), got {self.edges}")
-        if not 0.0 < self.velocity_margin <= 1.0:
-            raise ValueError(f"velocity_margin must be in (0, 1], got {self.velocity_margin}")
+        if self.edges is not None and not (_real(self.edges) and int(self.edges) == self.edges
+                                           and 1 <= self.edges <= n_edges):
+            raise ValueError(f"edges must be None or an integer in [1, {n_edges}] for {self.layers} layer(s), "
+                             f"got {self.edges!r}")
+        offset = self.tcp_offset
+        if isinstance(offset, str | bytes) or not hasattr(offset, "__len__") or len(offset) != 3 \
+                or not all(_real(c) for c in offset) or math.hypot(*offset) > 0.5:
+            raise ValueError(f"tcp_offset must be three finite coordinates in m within 0.5 m of the flange, "
+                             f"got {offset!r}")
+        # name, range (as written in the message), lower bound included, upper bound
+        ranges = (("contact_offset", "[0, 0.1] m", True, 0.0, 0.1), ("tcp_speed", "(0, 10] m/s", False, 0.0, 10.0),
+                  ("tcp_accel", "(0, 100] m/s^2", False, 0.0, 100.0), ("dt", "(0, 0.1] s", False, 0.0, 0.1),
+                  ("velocity_margin", "(0, 1]", False, 0.0, 1.0))
+        for name, text, closed, lo, hi in ranges:
+            value = getattr(self, name)
+            if not (_real(value) and (lo <= value if closed else lo < value) and value <= hi):
+                raise ValueError(f"{name} must be a number in {text}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -114,7 +146,7 @@ def _solve_joints(p_tcp: FloatArray, task: TaskConfig) -> FloatArray:
         if sol is None:
             raise ValueError(
                 f"reference sample {k} at {np.round(p_tcp[k], 4).tolist()} m is out of reach of the UR10e; "
-                "move the core (TetrahedralCore.center) or change the tool offset"
+                "move the core (core_center, TetrahedralCore.center) or change the tool offset"
             )
         q[k] = sol
         q_prev = sol

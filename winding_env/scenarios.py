@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -52,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from winding_env.conditions import LIMITS, NOMINAL, PER_JOINT_FIELDS, Conditions
+from winding_env.conditions import LIMITS, NOMINAL, PER_JOINT_FIELDS, UNITS, Conditions
 from winding_env.products import DEFAULT_PRODUCT, get_product
 
 _FIELDS = tuple(f.name for f in fields(Conditions))
@@ -69,27 +70,42 @@ def _check_field(name: Any) -> str:
     return str(name)
 
 
+def _is_number(value: Any) -> bool:
+    """A finite real number (numpy scalars included; bools and strings are not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _check_value(spec: Any, where: str) -> Any:
     """Validate a value spec (number, six numbers, or a uniform range of either)."""
     if isinstance(spec, Mapping):
         if set(spec) != {"low", "high"}:
             raise ValueError(f"{where}: a range is {{'low': a, 'high': b}}, got keys {sorted(spec)}")
         lo, hi = _check_value(spec["low"], where), _check_value(spec["high"], where)
-        if np.any(np.asarray(lo, dtype=float) > np.asarray(hi, dtype=float)) or np.shape(lo) != np.shape(hi):
+        if np.shape(lo) != np.shape(hi) or np.any(np.asarray(lo, dtype=float) > np.asarray(hi, dtype=float)):
             raise ValueError(f"{where}: range low must be <= high with the same shape, got {spec}")
         return {"low": lo, "high": hi}
     if isinstance(spec, bool):
         raise ValueError(f"{where}: expected a number, got {spec!r}")
-    if isinstance(spec, int | float):
+    if isinstance(spec, numbers.Real):
         if not math.isfinite(spec):
             raise ValueError(f"{where}: value must be finite, got {spec!r}")
         return float(spec)
-    if isinstance(spec, Sequence) and not isinstance(spec, str):
-        vals = [float(v) for v in spec]
-        if len(vals) != 6 or not all(math.isfinite(v) for v in vals):
+    if isinstance(spec, Sequence | np.ndarray) and not isinstance(spec, str | bytes):
+        items = list(spec)
+        if len(items) != 6 or not all(_is_number(v) for v in items):
             raise ValueError(f"{where}: a list value needs six finite numbers (one per joint), got {spec!r}")
-        return tuple(vals)
+        return tuple(float(v) for v in items)
     raise ValueError(f"{where}: expected a number, six numbers or {{'low', 'high'}}, got {spec!r}")
+
+
+def _check_fits(name: str, spec: Any, where: str, limits: tuple[float, float] | None) -> None:
+    """A checked value spec fits its field: one number for a scalar field, every value within ``limits``."""
+    for v in (spec["low"], spec["high"]) if isinstance(spec, dict) else (spec,):
+        if isinstance(v, tuple) and name not in PER_JOINT_FIELDS:
+            raise ValueError(f"{where}: {name} takes one number, got {list(v)}")
+        if limits is not None and not all(limits[0] <= x <= limits[1] for x in np.atleast_1d(v)):
+            raise ValueError(f"{where}: {name} values must lie in [{limits[0]:g}, {limits[1]:g}] {UNITS[name]}, "
+                             f"got {v!r}")
 
 
 def _draw(spec: Any, rng: np.random.Generator) -> Any:
@@ -108,7 +124,7 @@ def _check_at(spec: Any, where: str) -> Any:
         if lo > hi:
             raise ValueError(f"{where}: 'at' range low must be <= high, got {spec}")
         return {"low": lo, "high": hi}
-    if isinstance(spec, bool) or not isinstance(spec, int) or spec < 0:
+    if isinstance(spec, bool) or not isinstance(spec, numbers.Integral) or spec < 0:
         raise ValueError(f"{where}: 'at' must be a non-negative integer repetition, got {spec!r}")
     return int(spec)
 
@@ -135,8 +151,10 @@ class Change:
     spec: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
+        if not isinstance(self.kind, str) or self.kind not in KINDS:
             raise ValueError(f"unknown change kind {self.kind!r}; known: {', '.join(KINDS)}")
+        if not isinstance(self.spec, Mapping):
+            raise ValueError(f"{self.kind} change: its keys must be a mapping, got {self.spec!r}")
         s = dict(self.spec)
         where = f"{self.kind} change"
         allowed = {"step": {"at", "set", "scale", "add", "product"}, "drift": {"field", "rate", "low", "high"},
@@ -155,6 +173,9 @@ class Change:
                     if not isinstance(s[mode], Mapping) or not s[mode]:
                         raise ValueError(f"{where}: '{mode}' must be a non-empty mapping of fields to values")
                     out[mode] = {_check_field(k): _check_value(v, f"{where} {mode}.{k}") for k, v in s[mode].items()}
+                    for k, v in out[mode].items():  # a set value must be admissible; a scale non-negative
+                        limits = {"set": LIMITS[k], "scale": (0.0, math.inf), "add": None}[mode]
+                        _check_fits(k, v, f"{where} {mode}.{k}", limits)
             if "product" in s:
                 get_product(s["product"])  # validates the name
                 out["product"] = s["product"]
@@ -168,15 +189,20 @@ class Change:
             for key in required[self.kind]:
                 if key not in s:
                     raise ValueError(f"{where}: needs '{key}'")
+            f = out["field"]
             for key in ("rate", "end", "size", "sigma", "low", "high"):
                 if key in s:
                     out[key] = _check_value(s[key], f"{where} {key}")
-            if "sigma" in out and np.any(np.asarray(out["sigma"] if not isinstance(out["sigma"], dict)
-                                                    else out["sigma"]["low"]) < 0):
-                raise ValueError(f"{where}: sigma must be >= 0")
+                    limits = LIMITS[f] if key in ("end", "low", "high") else (0.0, math.inf) if key == "sigma" else None
+                    _check_fits(f, out[key], f"{where} {key}", limits)
+            if "low" in out and "high" in out:
+                lowest = out["low"]["low"] if isinstance(out["low"], dict) else out["low"]
+                highest = out["high"]["high"] if isinstance(out["high"], dict) else out["high"]
+                if np.any(np.asarray(lowest, dtype=float) > np.asarray(highest, dtype=float)):
+                    raise ValueError(f"{where}: low must be <= high, got low {s['low']!r}, high {s['high']!r}")
             if "probability" in s:
                 p = s["probability"]
-                if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
+                if not (_is_number(p) and 0.0 <= p <= 1.0):
                     raise ValueError(f"{where}: probability must lie in [0, 1], got {p!r}")
                 out["probability"] = float(p)
         object.__setattr__(self, "spec", out)
@@ -213,6 +239,12 @@ class Scenario:
                 or not 1 <= self.episode_length <= 10_000:
             raise ValueError(f"episode_length must be an integer in [1, 10000], got {self.episode_length!r}")
         get_product(self.product)
+        if not isinstance(self.base, Conditions):
+            raise ValueError(f"base must be a winding_env.conditions.Conditions, got {self.base!r}")
+        if not isinstance(self.description, str):
+            raise ValueError(f"description must be a string, got {self.description!r}")
+        if isinstance(self.changes, str | bytes | Mapping) or not hasattr(self.changes, "__iter__"):
+            raise ValueError(f"changes must be a sequence of Change objects, got {self.changes!r}")
         object.__setattr__(self, "changes", tuple(self.changes))
         for c in self.changes:
             if not isinstance(c, Change):
@@ -232,18 +264,22 @@ class Scenario:
         Raises:
             ValueError: On unknown keys or invalid values.
         """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"a scenario's dict form must be a mapping, got {data!r}")
         allowed = {"name", "description", "product", "episode_length", "base", "changes"}
         unknown = set(data) - allowed
         if unknown:
             raise ValueError(f"unknown scenario key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
         changes = []
+        if not isinstance(data.get("changes", []), Sequence) or isinstance(data.get("changes"), str):
+            raise ValueError(f"a scenario's 'changes' must be a list of changes, got {data.get('changes')!r}")
         for i, c in enumerate(data.get("changes", [])):
             if not isinstance(c, Mapping) or "kind" not in c:
                 raise ValueError(f"change {i} must be a mapping with a 'kind', got {c!r}")
             changes.append(Change(str(c["kind"]), {k: v for k, v in c.items() if k != "kind"}))
         return cls(
             name=data.get("name", "custom"), changes=tuple(changes),
-            base=Conditions.from_dict(dict(data.get("base", {}))),
+            base=Conditions.from_dict(data.get("base", {})),
             product=data.get("product", DEFAULT_PRODUCT),
             episode_length=data.get("episode_length", DEFAULT_EPISODE_LENGTH),
             description=str(data.get("description", "")),

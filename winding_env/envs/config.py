@@ -108,21 +108,37 @@ class EnvConfig:
     abort_error_mm: float = ABORT_ERROR_MM
 
     def __post_init__(self) -> None:
+        """Validate the configuration as a whole (each part validated itself when it was built).
+
+        Raises:
+            ValueError: Naming the field and what it accepts; also when the parts disagree (TCP
+                offset, sampling time) or ``abort_error_mm`` does not exceed the max-error target.
+        """
+        for name, cls in (("product", Product), ("scenario", Scenario), ("planner", PlannerConfig),
+                          ("controller", ControllerConfig), ("plant", PlantConfig), ("targets", KpiTargets),
+                          ("winding_targets", WindingTargets)):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name} must be a {cls.__module__}.{cls.__name__}, got {getattr(self, name)!r}")
         if self.reference not in ("planned", "interpolated"):
             raise ValueError(f"reference must be 'planned' or 'interpolated', got {self.reference!r}")
-        if self.episode_length is not None and (
-            isinstance(self.episode_length, bool) or not isinstance(self.episode_length, int)
-            or not 1 <= self.episode_length <= 10_000
-        ):
-            raise ValueError(f"episode_length must be None or an integer in [1, 10000], got {self.episode_length!r}")
-        wmap.weights_to_action(self.initial_q, self.initial_r)  # validates shapes and bounds
-        rw = np.asarray(self.reward_weights, dtype=float)
+        _optional_int("layers", self.layers, 1, 20)
+        _optional_int("edges", self.edges, 1, 8 * 20)
+        _optional_int("episode_length", self.episode_length, 1, 10_000)
+        for name in ("winding_errors", "wall_clock_kpis"):
+            _flag(name, getattr(self, name))
+        if self.terminate_on_targets is not None:
+            _flag("terminate_on_targets", self.terminate_on_targets, "None, ")
+        _weights("initial_q", self.initial_q, wmap.N_Q, wmap.Q_BOUNDS)
+        _weights("initial_r", self.initial_r, wmap.N_R, wmap.R_BOUNDS)
         n_e = 6 if self.winding_errors else 4
-        if rw.shape != (n_e,) or not np.all(np.isfinite(rw)) or np.any(rw < 0.0):
+        rw = _weights("reward_weights", self.reward_weights, n_e)
+        if not all(math.isfinite(w) and w >= 0.0 for w in rw):
             raise ValueError(f"reward_weights must be {n_e} finite non-negative numbers (one per component of e), "
                              f"got {self.reward_weights}")
-        if not (math.isfinite(self.abort_error_mm) and 10.0 <= self.abort_error_mm <= 4000.0):
-            raise ValueError(f"abort_error_mm must lie in [10, 4000] mm, got {self.abort_error_mm!r}")
+        _number("abort_error_mm", self.abort_error_mm, 10.0, 4000.0, "mm")
+        if self.abort_error_mm <= self.targets.max_error_mm:
+            raise ValueError(f"abort_error_mm ({self.abort_error_mm:g} mm) must exceed the max-error target "
+                             f"max_error_target_mm ({self.targets.max_error_mm:g} mm)")
         for name in self.scenario.products():
             self.task_of(get_product(name) if name != self.scenario.product else self.product)  # validates
         base = self.task_of(self.product)
@@ -162,18 +178,42 @@ class EnvConfig:
 def _number(name: str, value: Any, lo: float, hi: float, unit: str) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
             or not lo <= float(value) <= hi:
-        raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}] {unit}, got {value!r}")
+        raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}] {unit}, got {value!r}".rstrip())
     return float(value)
 
 
-def _weights(name: str, value: ArrayLike, n: int) -> tuple[float, ...]:
+def _flag(name: str, value: Any, also: str = "") -> bool:
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be {also}True or False, got {value!r}")
+    return bool(value)
+
+
+def _weights(name: str, value: Any, n: int, bounds: tuple[float, float] | None = None) -> tuple[float, ...]:
+    """``value`` as ``n`` floats (a flat sequence or 1-D array of real numbers), within ``bounds`` if given."""
     try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be {n} numbers, got {value!r}") from exc
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must be {n} numbers, got shape {np.shape(value)}")
-    return tuple(float(x) for x in arr)
+        arr = np.asarray(value)
+        ok = arr.ndim == 1 and arr.dtype.kind in "iuf" and arr.shape == (n,)
+    except (TypeError, ValueError):  # ragged nesting
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be {n} numbers (a flat sequence), got {value!r}")
+    values = tuple(float(x) for x in arr)
+    if bounds is not None and not all(math.isfinite(x) and bounds[0] * (1 - 1e-12) <= x <= bounds[1] * (1 + 1e-12)
+                                      for x in values):
+        raise ValueError(f"{name} must be {n} weights within the bounds [{bounds[0]:g}, {bounds[1]:g}], got {value!r}")
+    return values
+
+
+def checked_weights(q_diag: Any, r_diag: Any, q_name: str = "Q", r_name: str = "R"
+                    ) -> tuple[wmap.FloatArray, wmap.FloatArray]:
+    """``(diag Q, diag R)`` as float arrays, validated (shape, finiteness, the bounds of the action space).
+
+    Raises:
+        ValueError: Naming ``q_name`` or ``r_name`` and the accepted values.
+    """
+    q = _weights(q_name, q_diag, wmap.N_Q, wmap.Q_BOUNDS)
+    r = _weights(r_name, r_diag, wmap.N_R, wmap.R_BOUNDS)
+    return np.array(q), np.array(r)
 
 
 def _optional_int(name: str, value: Any, lo: int, hi: int) -> int | None:
@@ -228,24 +268,22 @@ def config_from_kwargs(
     """
     for name, flag in (("winding_errors", winding_errors), ("wall_clock_kpis", wall_clock_kpis),
                        ("ipopt_compiled", ipopt_compiled)):
-        if not isinstance(flag, bool | np.bool_):
-            raise ValueError(f"{name} must be True or False, got {flag!r}")
-    if terminate_on_targets is not None and not isinstance(terminate_on_targets, bool | np.bool_):
-        raise ValueError(f"terminate_on_targets must be None, True or False, got {terminate_on_targets!r}")
-    if solver not in SOLVERS:
+        _flag(name, flag)
+    if terminate_on_targets is not None:
+        _flag("terminate_on_targets", terminate_on_targets, "None, ")
+    if not isinstance(solver, str) or solver not in SOLVERS:
         raise ValueError(f"solver must be one of {', '.join(map(repr, SOLVERS))}, got {solver!r}")
+    if not isinstance(reference, str) or reference not in ("planned", "interpolated"):
+        raise ValueError(f"reference must be 'planned' or 'interpolated', got {reference!r}")
     prod = get_product(product)
     changes: dict[str, Any] = {}
     if edge_length is not None:
         changes["edge_length"] = _number("edge_length", edge_length, 0.02, 0.3, "m")
     if core_center is not None:
-        try:
-            center = tuple(float(c) for c in np.asarray(core_center, dtype=float).reshape(-1))
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"core_center must be three numbers in m, got {core_center!r}") from exc
-        if len(center) != 3 or not all(math.isfinite(c) and abs(c) <= 1.5 for c in center):
-            raise ValueError(f"core_center must be three finite coordinates within 1.5 m of the base, "
-                             f"got {core_center!r}")
+        center = _weights("core_center", core_center, 3)
+        if not all(math.isfinite(c) and abs(c) <= 1.5 for c in center):
+            raise ValueError(f"core_center must be three finite coordinates in m, each within 1.5 m of the robot "
+                             f"base, got {core_center!r}")
         changes["core_center"] = center
     if tcp_speed is not None:
         changes["tcp_speed"] = _number("tcp_speed", tcp_speed, 0.02, 1.0, "m/s")
@@ -253,14 +291,16 @@ def config_from_kwargs(
         prod = replace(prod, **changes)
     layers_ = _optional_int("layers", layers, 1, 20)
     edges_ = _optional_int("edges", edges, 1, 8 * 20)
-    scen = get_scenario(scenario)
+    try:
+        scen = get_scenario(scenario)
+    except ValueError as exc:
+        raise ValueError(f"scenario: {exc}") from exc
     plant_values = {k: v for k, v in (("payload_mass", payload_mass), ("thread_tension", thread_tension),
                                       ("viscous_friction", viscous_friction), ("coulomb_friction", coulomb_friction),
                                       ("servo_bandwidth", servo_bandwidth), ("joint_noise_std", joint_noise_std))
                     if v is not None}
-    if plant_values:
-        values = {k: (v if np.ndim(v) == 0 else tuple(np.asarray(v, dtype=float).reshape(-1))) for k, v in
-                  plant_values.items()}
+    if plant_values:  # Conditions validates them (and names them): numbers, or six for a per-joint value
+        values = {k: (tuple(v) if isinstance(v, list | tuple | np.ndarray) else v) for k, v in plant_values.items()}
         scen = replace(scen, base=Conditions(**{**scen.base.to_dict(), **values}))
     targets = KpiTargets(
         rmse_mm=_number("rmse_target_mm", rmse_target_mm, 1e-3, 1e3, "mm"),
@@ -284,8 +324,8 @@ def config_from_kwargs(
             tilt_max_deg=_number("tilt_target_deg", tilt_target_deg, 1e-3, 90.0, "deg"),
             alignment_rms_deg=_number("alignment_target_deg", alignment_target_deg, 1e-3, 90.0, "deg"),
         ),
-        initial_q=_weights("initial_q", initial_q, wmap.N_Q),
-        initial_r=_weights("initial_r", initial_r, wmap.N_R),
+        initial_q=_weights("initial_q", initial_q, wmap.N_Q, wmap.Q_BOUNDS),
+        initial_r=_weights("initial_r", initial_r, wmap.N_R, wmap.R_BOUNDS),
         reward_weights=rw,
         wall_clock_kpis=bool(wall_clock_kpis),
         abort_error_mm=_number("abort_error_mm", abort_error_mm, 10.0, 4000.0, "mm"),

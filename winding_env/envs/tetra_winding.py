@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -13,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from winding_env import geometry
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
-from winding_env.envs.config import EnvConfig, config_from_kwargs
+from winding_env.envs.config import EnvConfig, checked_weights, config_from_kwargs
 from winding_env.envs.task import TaskData, task_data
 from winding_env.kpi import (
     ERROR_NAMES,
@@ -253,6 +254,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         q_diag = np.array(self.config.initial_q)
         r_diag = np.array(self.config.initial_r)
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"options must be None or a dict with keys 'Q', 'R' or 'snapshot', got {options!r}")
         if options:
             unknown = set(options) - {"Q", "R", "snapshot"}
             if unknown:
@@ -261,9 +264,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 if set(options) != {"snapshot"}:
                     raise ValueError("reset option 'snapshot' excludes 'Q' and 'R'")
                 return self._restore(options["snapshot"])
-            q_diag = np.asarray(options.get("Q", q_diag), dtype=float)
-            r_diag = np.asarray(options.get("R", r_diag), dtype=float)
-            wmap.weights_to_action(q_diag, r_diag)  # validates
+            q_diag, r_diag = checked_weights(options.get("Q", q_diag), options.get("R", r_diag),
+                                             "options['Q']", "options['R']")
         self._schedule = self.config.scenario.schedule(self.np_random, self.episode_length + 1)
         self._repetition = 0
         self._steps = 0
@@ -277,6 +279,12 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Run one repetition with the weights selected by ``action``."""
         if not self._schedule:
             raise RuntimeError("call reset() before step()")
+        try:
+            kind = np.asarray(action).dtype.kind
+        except ValueError:  # ragged nesting
+            kind = "O"
+        if kind not in "iuf":
+            raise ValueError(f"action must be {wmap.N_WEIGHTS} real numbers in [-1, 1], got {action!r}")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (wmap.N_WEIGHTS,):
             raise ValueError(f"action must have shape ({wmap.N_WEIGHTS},), got {a.shape}")

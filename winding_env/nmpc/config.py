@@ -6,9 +6,9 @@ backends (:mod:`.ipopt`, :mod:`.rti`), which all read it; it imports none of the
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
-
-import numpy as np
 
 #: Names of the solver backends (``winding_env.nmpc.BACKENDS`` maps them to their classes).
 SOLVERS: tuple[str, ...] = ("rti", "ipopt")
@@ -51,21 +51,38 @@ class ControllerConfig:
     kkt_tol: float = 1e-6
 
     def __post_init__(self) -> None:
-        if int(self.horizon) != self.horizon or self.horizon < 1:
-            raise ValueError(f"horizon must be a positive integer, got {self.horizon}")
-        if not (np.isfinite(self.dt) and self.dt > 0.0):
-            raise ValueError(f"dt must be positive, got {self.dt}")
-        if self.solver not in SOLVERS:
+        """Validate the fields.
+
+        Raises:
+            ValueError: Naming the field and its accepted range: ``horizon`` an integer in [1, 200],
+                ``dt`` in (0, 0.1] s, ``tcp_offset`` three finite coordinates within 0.5 m of the
+                flange, ``solver`` one of :data:`SOLVERS`, ``ipopt_compiled`` a bool, ``max_iter``,
+                ``gn_iterations`` and ``qp_max_iter`` integers in [1, 1e6], ``tol`` and ``kkt_tol``
+                in (0, 1), ``gn_step_tol`` in [0, 1] rad/s, ``max_solve_time`` in (0, 10] s.
+        """
+        for name in ("horizon", "max_iter", "gn_iterations", "qp_max_iter"):
+            value, top = getattr(self, name), 200 if name == "horizon" else 1_000_000
+            if not (_real(value) and int(value) == value and 1 <= value <= top):
+                raise ValueError(f"{name} must be an integer in [1, {top}], got {value!r}")
+        offset = self.tcp_offset
+        if isinstance(offset, str | bytes) or not hasattr(offset, "__len__") or len(offset) != 3 \
+                or not all(_real(c) for c in offset) or math.hypot(*offset) > 0.5:
+            raise ValueError(f"tcp_offset must be three finite coordinates in m within 0.5 m of the flange, "
+                             f"got {offset!r}")
+        if not isinstance(self.solver, str) or self.solver not in SOLVERS:
             raise ValueError(f"unknown NMPC solver {self.solver!r}; available: {', '.join(map(repr, SOLVERS))}")
         if not isinstance(self.ipopt_compiled, bool):
             raise ValueError(f"ipopt_compiled must be True or False, got {self.ipopt_compiled!r}")
-        for name in ("max_iter", "gn_iterations", "qp_max_iter"):
+        # name, range (as written in the message), lower bound included, upper bound included, bounds
+        ranges = (("dt", "(0, 0.1] s", False, True, 0.0, 0.1), ("tol", "(0, 1)", False, False, 0.0, 1.0),
+                  ("kkt_tol", "(0, 1)", False, False, 0.0, 1.0), ("gn_step_tol", "[0, 1] rad/s", True, True, 0.0, 1.0),
+                  ("max_solve_time", "(0, 10] s", False, True, 0.0, 10.0))
+        for name, text, lo_in, hi_in, lo, hi in ranges:
             value = getattr(self, name)
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value}")
-        if not (np.isfinite(self.max_solve_time) and self.max_solve_time > 0.0):
-            raise ValueError(f"max_solve_time must be positive, got {self.max_solve_time}")
-        if not (np.isfinite(self.gn_step_tol) and self.gn_step_tol >= 0.0):
-            raise ValueError(f"gn_step_tol must be >= 0, got {self.gn_step_tol}")
-        if not (np.isfinite(self.kkt_tol) and self.kkt_tol > 0.0):
-            raise ValueError(f"kkt_tol must be positive, got {self.kkt_tol}")
+            if not (_real(value) and (lo <= value if lo_in else lo < value) and (value <= hi if hi_in else value < hi)):
+                raise ValueError(f"{name} must be a number in {text}, got {value!r}")
+
+
+def _real(value: object) -> bool:
+    """A finite real number (numpy scalars included; bools, strings and arrays are not)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
