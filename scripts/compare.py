@@ -41,19 +41,22 @@ from tqdm import tqdm  # noqa: E402
 import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation, TuningResult  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+from scripts import _cli  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layers", type=int, default=4, help="winding layers (default 4, the paper's task)")
-    p.add_argument("--edges", type=int, default=None, help="keep only the first n edges (quick runs)")
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    p.add_argument("--out", type=Path, default=Path("runs") / "compare", help="output directory (default runs/compare)")
-    p.add_argument("--bo-budget", type=int, default=100, help="BO evaluations (default 100)")
+    p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (default 4, the paper's task)")
+    p.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick runs)")
+    p.add_argument("--seed", type=_cli.seed, default=0, help="seed (default 0)")
+    p.add_argument("--out", type=_cli.output_dir, default=Path("runs") / "compare",
+                   help="output directory (default runs/compare)")
+    p.add_argument("--bo-budget", type=_cli.int_in(1, 100_000), default=100, help="BO evaluations (default 100)")
     p.add_argument("--bo-param", choices=["diag", "tied"], default="diag", help="BO search space (default diag)")
-    p.add_argument("--ilc-reps", type=int, default=10, help="ILC l_max (default 10)")
-    p.add_argument("--rl-model", type=Path, default=None, help="a saved SB3 model (scripts/tune.py --agent rl)")
+    p.add_argument("--ilc-reps", type=_cli.int_in(1, 1000), default=10, help="ILC l_max (default 10)")
+    p.add_argument("--rl-model", type=_cli.existing_file(), default=None,
+                   help="a saved SB3 model (scripts/tune.py --agent rl)")
     p.add_argument("--rl-algo", choices=["sac", "td3", "ppo"], default="sac", help="algorithm of --rl-model")
     p.add_argument("--rl-param", choices=["diag", "tied"], default="tied", help="action space of --rl-model")
     return p
@@ -261,7 +264,9 @@ def main(argv: list[str] | None = None) -> int:
     from agents.bo import BOConfig, BOTuner
     from agents.ilc import ILCConfig, ILCTuner
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "

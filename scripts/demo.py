@@ -27,21 +27,25 @@ import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation  # noqa: E402
 from agents.ilc import ILCConfig, ILCTuner  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+from scripts import _cli  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layers", type=int, default=4, help="winding layers (default 4, the paper's task)")
-    p.add_argument("--edges", type=int, default=None, help="keep only the first n edges (quick runs)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the env (default 0)")
-    p.add_argument("--out", type=Path, default=Path("runs") / "demo", help="output directory (default runs/demo)")
+    p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (default 4, the paper's task)")
+    p.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick runs)")
+    p.add_argument("--seed", type=_cli.seed, default=0, help="seed of the env (default 0)")
+    p.add_argument("--out", type=_cli.output_dir, default=Path("runs") / "demo",
+                   help="output directory (default runs/demo)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the demo; returns the exit status (0)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
     print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
     env = gym.make("TetraWinding-v0", layers=args.layers, edges=args.edges)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -21,7 +22,12 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-import winding_env  # noqa: F401  (registers TetraWinding-v0)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import winding_env  # noqa: E402,F401  (registers TetraWinding-v0)
+from scripts import _cli  # noqa: E402
+from winding_env.conditions import LIMITS  # noqa: E402
+from winding_env.nmpc import SOLVERS  # noqa: E402
 
 DEFAULT_SETTINGS = ["1,1", "10,1", "100,1", "100,0.1", "10,0.01", "100,0.01", "100,0.001", "1000,0.01", "1e6,1e-6"]
 COLUMNS = ["rmse_mm", "max_error_mm", "mean_error_mm", "rms_du", "sat_ratio", "control_effort",
@@ -29,12 +35,8 @@ COLUMNS = ["rmse_mm", "max_error_mm", "mean_error_mm", "rms_du", "sat_ratio", "c
 
 
 def parse_setting(text: str) -> tuple[float, float]:
-    """``"Q,R"`` -> (Q, R)."""
-    try:
-        q, r = (float(x) for x in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"a setting is 'Q,R', e.g. 100,0.01; got {text!r}") from exc
-    return q, r
+    """``"Q,R"`` -> (Q, R), within the bounds of the action space."""
+    return _cli.weight_setting(text)
 
 
 def evaluate(env: gym.Env, q: float, r: float, seed: int) -> dict:
@@ -60,15 +62,20 @@ def print_table(rows: list[dict]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--layers", type=int, default=1, help="winding layers (default 1: the short task)")
-    parser.add_argument("--edges", type=int, default=None, help="keep only the first N edges")
+    parser.add_argument("--layers", type=_cli.layers, default=1, help="winding layers (default 1: the short task)")
+    parser.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first N edges")
     parser.add_argument("--setting", type=parse_setting, action="append", help="Q,R (repeatable)")
-    parser.add_argument("--solver", default=None, help="NMPC backend (default: the env's)")
-    parser.add_argument("--payload-mass", type=float, default=None, help="TCP payload, kg (env default 1)")
-    parser.add_argument("--servo-bandwidth", type=float, default=None, help="servo bandwidth, rad/s (env default 250)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("runs/landscape"))
+    parser.add_argument("--solver", choices=SOLVERS, default=None, help="NMPC backend (default: the env's)")
+    parser.add_argument("--payload-mass", type=_cli.float_in(*LIMITS["payload_mass"], unit="kg"), default=None,
+                        help="TCP payload, kg (env default 1)")
+    parser.add_argument("--servo-bandwidth", type=_cli.float_in(*LIMITS["servo_bandwidth"], unit="rad/s"),
+                        default=None, help="servo bandwidth, rad/s (env default 250)")
+    parser.add_argument("--seed", type=_cli.seed, default=0)
+    parser.add_argument("--out", type=_cli.output_dir, default=Path("runs/landscape"))
     args = parser.parse_args(argv)
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges),
+                            "--payload-mass": ("payload_mass", args.payload_mass),
+                            "--servo-bandwidth": ("servo_bandwidth", args.servo_bandwidth)})
     settings = args.setting or [parse_setting(s) for s in DEFAULT_SETTINGS]
     kwargs = {"layers": args.layers, "edges": args.edges}
     if args.solver:

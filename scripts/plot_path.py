@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
+from scripts import _cli  # noqa: E402
 from winding_env import robot  # noqa: E402
 from winding_env.planner import PlannerConfig, plan_with_report  # noqa: E402
 from winding_env.reference import Reference, TaskConfig, build_reference  # noqa: E402
@@ -33,10 +34,11 @@ from winding_env.reference import Reference, TaskConfig, build_reference  # noqa
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layers", type=int, default=4, help="winding layers (default 4, the paper's task)")
-    p.add_argument("--edges", type=int, default=None, help="keep only the first n edges (quick runs)")
-    p.add_argument("--out", type=Path, default=Path("runs") / "plot_path", help="output directory")
-    p.add_argument("--cache-dir", type=Path, default=None, help="planner cache (default $TETRAWINDING_CACHE/planner)")
+    p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (default 4, the paper's task)")
+    p.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick runs)")
+    p.add_argument("--out", type=_cli.output_dir, default=Path("runs") / "plot_path", help="output directory")
+    p.add_argument("--cache-dir", type=_cli.output_dir, default=None,
+                   help="planner cache (default $TETRAWINDING_CACHE/planner)")
     p.add_argument("--no-cache", action="store_true", help="plan from scratch, do not touch the cache")
     return p
 
@@ -122,7 +124,9 @@ def plot_joints(ref: Reference, out: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """Plan (or load), plot and print the report; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
     task = TaskConfig(layers=args.layers, edges=args.edges)
     start = time.perf_counter()
     ref, report = plan_with_report(task, PlannerConfig(), cache_dir=args.cache_dir, use_cache=not args.no_cache)

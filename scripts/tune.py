@@ -26,44 +26,51 @@ from tqdm import tqdm  # noqa: E402
 import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation, TuningResult  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+from scripts import _cli  # noqa: E402
+from winding_env.conditions import LIMITS  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--agent", choices=["ilc", "bo", "rl"], required=True, help="tuner")
-    p.add_argument("--seed", type=int, default=0, help="seed of the env and the tuner (default 0)")
-    p.add_argument("--out", type=Path, default=None, help="output directory (default runs/tune_<agent>)")
+    p.add_argument("--seed", type=_cli.seed, default=0, help="seed of the env and the tuner (default 0)")
+    p.add_argument("--out", type=_cli.output_dir, default=None, help="output directory (default runs/tune_<agent>)")
     env = p.add_argument_group("env")
-    env.add_argument("--layers", type=int, default=4, help="winding layers (4: the default task; 1: short)")
-    env.add_argument("--edges", type=int, default=None, help="keep only the first n edges (quick tests)")
-    env.add_argument("--joint-noise-std", type=float, default=0.0, help="joint measurement noise, rad")
+    env.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (4: the default task; 1: short)")
+    env.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick tests)")
+    env.add_argument("--joint-noise-std", type=_cli.float_in(*LIMITS["joint_noise_std"], unit="rad"),
+                     default=0.0, help="joint measurement noise, rad")
     ag = p.add_argument_group("agent")
-    ag.add_argument("--budget", type=int, default=None,
+    ag.add_argument("--budget", type=_cli.int_in(1, 100_000), default=None,
                     help="max evaluations (ILC: none beyond l_max; BO: 100; RL: training evaluations, 300)")
     ag.add_argument("--param", choices=["diag", "tied"], default=None,
                     help="weight parameterisation (default: ILC tied, BO diag, RL tied)")
     ilc = p.add_argument_group("ILC")
     ilc.add_argument("--mode", choices=["signed", "hinge"], default="hinge", help="error mode (default hinge)")
     ilc.add_argument("--scale", choices=["log10", "raw"], default="log10", help="update parameterisation")
-    ilc.add_argument("--delta", type=float, default=None, help="sensitivity perturbation (log10: decades)")
+    ilc.add_argument("--delta", type=_cli.float_in(0.0, 6.0, lo_open=True), default=None,
+                     help="sensitivity perturbation (log10: decades)")
     ilc.add_argument("--differences", choices=["forward", "central"], default="forward")
-    ilc.add_argument("--alpha", type=float, nargs=4, default=None, metavar=("A_RMSE", "A_DU", "A_SAT", "A_MAX"))
-    ilc.add_argument("--beta", type=float, default=None, help="step regularisation (diagonal value)")
-    ilc.add_argument("--margin", type=float, default=None, help="hinge margin")
+    ilc.add_argument("--alpha", type=_cli.non_negative, nargs=4, default=None,
+                     metavar=("A_RMSE", "A_DU", "A_SAT", "A_MAX"))
+    ilc.add_argument("--beta", type=_cli.positive, default=None, help="step regularisation (diagonal value)")
+    ilc.add_argument("--margin", type=_cli.float_in(0.0, 1.0), default=None, help="hinge margin")
     ilc.add_argument("--refresh", choices=["secant", "perturb", "none"], default="secant")
-    ilc.add_argument("--l-max", type=int, default=10, help="max repetitions with the law's weights")
+    ilc.add_argument("--l-max", type=_cli.int_in(1, 1000), default=10, help="max repetitions with the law's weights")
     ilc.add_argument("--refine", action="store_true",
                      help="keep applying the law after the targets are met (stop_on_targets=False)")
-    ilc.add_argument("--sensitivity", type=Path, default=None, help="reuse a stored S (.npy/.json)")
-    ilc.add_argument("--save-sensitivity", type=Path, default=None, help="store the final S (.npy/.json)")
+    ilc.add_argument("--sensitivity", type=_cli.existing_file((".npy", ".json")), default=None,
+                     help="reuse a stored S (.npy/.json)")
+    ilc.add_argument("--save-sensitivity", type=_cli.output_file((".npy", ".json")), default=None,
+                     help="store the final S (.npy/.json)")
     bo = p.add_argument_group("BO")
-    bo.add_argument("--xi", type=float, default=None, help="EI exploration parameter")
-    bo.add_argument("--n-initial-points", type=int, default=None, help="random seed points")
+    bo.add_argument("--xi", type=_cli.non_negative, default=None, help="EI exploration parameter")
+    bo.add_argument("--n-initial-points", type=_cli.int_in(0, 10_000), default=None, help="random seed points")
     rl = p.add_argument_group("RL")
     rl.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")
-    rl.add_argument("--eval-seeds", type=int, nargs="*", default=[0, 1, 2], help="seeds of the policy evaluation")
-    rl.add_argument("--model", type=Path, default=None, help="skip training: evaluate this saved model")
+    rl.add_argument("--eval-seeds", type=_cli.seed, nargs="*", default=[0, 1, 2], help="seeds of the policy evaluation")
+    rl.add_argument("--model", type=_cli.existing_file(), default=None, help="skip training: evaluate this saved model")
     p.add_argument("--verbose", "-v", action="store_true", help="log the tuner's INFO messages")
     return p
 
@@ -158,7 +165,12 @@ def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[Tu
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Run the tuner; returns the result dict that was written to ``result.json``."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges),
+                            "--joint-noise-std": ("joint_noise_std", args.joint_noise_std)})
+    if args.alpha is not None and not any(args.alpha):
+        parser.error("argument --alpha: at least one of the four KPI weights must be positive")
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )

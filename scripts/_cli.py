@@ -1,0 +1,145 @@
+"""Argument types shared by the scripts: a nonsense value is an argparse error (exit status 2) before anything runs.
+
+Each factory returns a ``type=`` callable for ``ArgumentParser.add_argument``; its error message (shown by
+argparse as ``argument --flag: ...``) gives the accepted range. Ranges of the env's own keyword arguments come
+from the env (:data:`winding_env.conditions.LIMITS`, :mod:`winding_env.envs.weights`), and :func:`check_env`
+runs the env's validation of a whole combination of flags (e.g. ``--edges`` against ``--layers``) without
+building anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+#: Largest seed the scripts accept (numpy and Gymnasium take any non-negative integer; 2^32 - 1 is the
+#: largest that every seeding API in the stack, torch's included, takes as it is).
+MAX_SEED = 2**32 - 1
+
+
+def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    def g(x: float) -> str:
+        return "inf" if math.isinf(x) else f"{x:g}"
+
+    return f"{'(' if lo_open else '['}{g(lo)}, {g(hi)}{')' if hi_open else ']'}"
+
+
+def int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An integer in ``[lo, hi]``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {value}")
+        return value
+
+    parse.__name__ = f"integer in [{lo}, {hi}]"
+    return parse
+
+
+def float_in(lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False,
+             unit: str = "") -> Callable[[str], float]:
+    """A finite number in ``[lo, hi]`` (ends excluded with ``lo_open``/``hi_open``; ``hi`` may be inf)."""
+    where = _interval(lo, hi, lo_open, hi_open) + (f" {unit}" if unit else "")
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a finite number in {where}, got {text!r}") from None
+        inside = (lo < value if lo_open else lo <= value) and (value < hi if hi_open else value <= hi)
+        if not (math.isfinite(value) and inside):
+            raise argparse.ArgumentTypeError(f"must be a finite number in {where}, got {text!r}")
+        return value
+
+    parse.__name__ = f"number in {where}"
+    return parse
+
+
+#: A seed: an integer in [0, MAX_SEED].
+seed = int_in(0, MAX_SEED)
+#: Finite numbers > 0 and >= 0.
+positive = float_in(0.0, math.inf, lo_open=True)
+non_negative = float_in(0.0, math.inf)
+
+
+def existing_file(suffixes: Sequence[str] = ()) -> Callable[[str], Path]:
+    """The path of an existing file (with one of ``suffixes``, if given)."""
+
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if suffixes and path.suffix not in suffixes:
+            raise argparse.ArgumentTypeError(f"must be a {' or '.join(suffixes)} file, got {text!r}")
+        if not path.is_file():
+            raise argparse.ArgumentTypeError(f"must be an existing file, got {text!r} (not found)")
+        return path
+
+    parse.__name__ = "existing file"
+    return parse
+
+
+def output_file(suffixes: Sequence[str]) -> Callable[[str], Path]:
+    """A file to write: one of ``suffixes``, in an existing directory, not a directory itself."""
+
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if path.suffix not in suffixes:
+            raise argparse.ArgumentTypeError(f"must name a {' or '.join(suffixes)} file, got {text!r}")
+        if path.is_dir() or not path.parent.is_dir():
+            raise argparse.ArgumentTypeError(f"must be a file in an existing directory, got {text!r}")
+        return path
+
+    parse.__name__ = "output file"
+    return parse
+
+
+def output_dir(text: str) -> Path:
+    """A directory to write into (created if missing): not an existing file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"must be a directory (it is created if missing), got the file {text!r}")
+    return path
+
+
+#: Env flags: the ranges of the env's own keyword arguments.
+layers = int_in(1, 20)
+edges = int_in(1, 8 * 20)
+
+
+def check_env(parser: argparse.ArgumentParser, flags: dict[str, tuple[str, Any]]) -> None:
+    """Validate a combination of env flags as the env would, without building it.
+
+    Args:
+        parser: Whose ``error`` reports a rejected combination (exit status 2).
+        flags: ``{"--flag": (env keyword, value)}``; values that are None are left to the env's default.
+
+    """
+    from winding_env.envs.config import config_from_kwargs
+
+    kwargs = {name: value for name, value in flags.values() if value is not None}
+    try:
+        config_from_kwargs(**kwargs)
+    except ValueError as exc:
+        named = [flag for flag, (name, _) in flags.items() if name in str(exc)] or list(flags)
+        parser.error(f"argument {'/'.join(named)}: {exc}")
+
+
+def weight_setting(text: str) -> tuple[float, float]:
+    """``"Q,R"``: one diag(Q) and one diag(R) value, within the bounds of the action space."""
+    from winding_env.envs.weights import Q_BOUNDS, R_BOUNDS
+
+    try:
+        q, r = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a setting is 'Q,R', e.g. 100,0.01; got {text!r}") from None
+    if not (math.isfinite(q) and Q_BOUNDS[0] <= q <= Q_BOUNDS[1] and math.isfinite(r)
+            and R_BOUNDS[0] <= r <= R_BOUNDS[1]):
+        raise argparse.ArgumentTypeError(f"a setting 'Q,R' needs Q in [{Q_BOUNDS[0]:g}, {Q_BOUNDS[1]:g}] and R in "
+                                         f"[{R_BOUNDS[0]:g}, {R_BOUNDS[1]:g}], got {text!r}")
+    return q, r
