@@ -130,10 +130,13 @@ def register_product(name: str, product: Product) -> None:
     """Make ``product`` selectable by ``name`` (in this process).
 
     Raises:
-        ValueError: If the name is taken by a different product or is not a non-empty string.
+        ValueError: If the name is taken by a different product or is not a non-empty string, or
+            ``product`` is not a :class:`Product`.
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"a product name must be a non-empty string, got {name!r}")
+    if not isinstance(product, Product):
+        raise ValueError(f"product must be a winding_env.products.Product, got {product!r}")
     if name in PRODUCTS and PRODUCTS[name] != product:
         raise ValueError(f"product {name!r} is already registered as {PRODUCTS[name]}")
     PRODUCTS[name] = product

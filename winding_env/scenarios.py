@@ -154,7 +154,7 @@ class Change:
         if not isinstance(self.kind, str) or self.kind not in KINDS:
             raise ValueError(f"unknown change kind {self.kind!r}; known: {', '.join(KINDS)}")
         if not isinstance(self.spec, Mapping):
-            raise ValueError(f"{self.kind} change: its keys must be a mapping, got {self.spec!r}")
+            raise ValueError(f"{self.kind} change: spec must be a mapping of its keys, got {self.spec!r}")
         s = dict(self.spec)
         where = f"{self.kind} change"
         allowed = {"step": {"at", "set", "scale", "add", "product"}, "drift": {"field", "rate", "low", "high"},

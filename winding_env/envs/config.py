@@ -143,10 +143,13 @@ class EnvConfig:
             self.task_of(get_product(name) if name != self.scenario.product else self.product)  # validates
         base = self.task_of(self.product)
         if not np.allclose(self.controller.tcp_offset, base.tcp_offset):
-            raise ValueError("the controller and the task must use the same TCP offset")
+            raise ValueError(f"controller.tcp_offset {self.controller.tcp_offset} must be the task's tcp_offset "
+                             f"{base.tcp_offset}")
         if not np.isclose(self.controller.dt, base.dt) or not np.isclose(self.plant.physics_dt * self.plant.substeps,
                                                                          base.dt):
-            raise ValueError("the reference, the controller and the plant must share one sampling time")
+            raise ValueError(f"controller.dt ({self.controller.dt:g} s) and plant.physics_dt * plant.substeps "
+                             f"({self.plant.physics_dt * self.plant.substeps:g} s) must be the task's dt "
+                             f"({base.dt:g} s): one sampling time")
 
     def task_of(self, product: Product) -> TaskConfig:
         """The task of ``product`` under this configuration's layer and edge overrides."""
@@ -192,7 +195,8 @@ def _weights(name: str, value: Any, n: int, bounds: tuple[float, float] | None =
     """``value`` as ``n`` floats (a flat sequence or 1-D array of real numbers), within ``bounds`` if given."""
     try:
         arr = np.asarray(value)
-        ok = arr.ndim == 1 and arr.dtype.kind in "iuf" and arr.shape == (n,)
+        ok = arr.ndim == 1 and arr.dtype.kind in "iuf" and arr.shape == (n,) \
+            and not any(isinstance(x, bool | np.bool_) for x in value)  # numpy turns [True, 0] into integers
     except (TypeError, ValueError):  # ragged nesting
         ok = False
     if not ok:

@@ -413,7 +413,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         unknown = {p for _, p in schedule} - set(self._tasks)
         if obs.shape != self.observation_space.shape or unknown or product not in self._tasks:
             raise ValueError("the snapshot was taken by an env of another configuration")
-        self.np_random.bit_generator.state = state
+        try:
+            self.np_random.bit_generator.state = state
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ValueError(f"invalid snapshot: its np_random state is not this env's generator's: {exc}") from exc
         self._np_random_seed = snap.get("np_random_seed")
         self._schedule, self._repetition, self._steps, self._current = schedule, repetition, steps, product
         self._last_obs = obs
