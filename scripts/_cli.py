@@ -84,15 +84,20 @@ def existing_file(suffixes: Sequence[str] = ()) -> Callable[[str], Path]:
     return parse
 
 
-def output_file(suffixes: Sequence[str]) -> Callable[[str], Path]:
-    """A file to write: one of ``suffixes``, in an existing directory, not a directory itself."""
+def output_file(suffixes: Sequence[str], parent_exists: bool = True) -> Callable[[str], Path]:
+    """A file to write: one of ``suffixes``, not a directory, in an existing directory (``parent_exists``) or in
+    one that can be created (no part of its path is a file)."""
 
     def parse(text: str) -> Path:
         path = Path(text)
         if path.suffix not in suffixes:
             raise argparse.ArgumentTypeError(f"must name a {' or '.join(suffixes)} file, got {text!r}")
-        if path.is_dir() or not path.parent.is_dir():
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"must be a file, got the directory {text!r}")
+        if parent_exists and not path.parent.is_dir():
             raise argparse.ArgumentTypeError(f"must be a file in an existing directory, got {text!r}")
+        if any(p.exists() and not p.is_dir() for p in path.parents):
+            raise argparse.ArgumentTypeError(f"must be a file in a directory, got {text!r} (a parent is a file)")
         return path
 
     parse.__name__ = "output file"

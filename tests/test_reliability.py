@@ -4,13 +4,20 @@ backend that raises, and a PyBullet client that dies (before a repetition and in
 Every test breaks the system the way it breaks in the field (weights past the stability limit of a weak servo, NaN
 gains in the servo, exceptions from the solver, a disconnected physics server) and checks what the env promises
 afterwards: the repetition's outcome, a finite observation, the reward ordering, and that the next repetition is
-exactly what a healthy env computes. All on the short task (``layers=1, edges=2``).
+exactly what a healthy env computes. All on the short task (``layers=1, edges=2``). Last, the soak checks of
+``scripts/soak.py`` (no client, thread or file descriptor left by make/close cycles; a flat RSS over a long run) at
+a small scale, and a planted leak that they must see.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import logging
 import math
+import sys
+from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -20,6 +27,7 @@ import pytest
 import winding_env  # noqa: F401  (registers the id)
 from winding_env.plant import PlantError
 
+ROOT = Path(__file__).resolve().parents[1]
 SHORT = {"layers": 1, "edges": 2}
 IDENTITY = ([1.0] * 3, [1.0] * 6)
 GOOD = ([100.0] * 3, [0.01] * 6)
@@ -245,3 +253,52 @@ def test_a_pybullet_error_with_a_live_client_is_not_retried_forever(env, monkeyp
     monkeypatch.undo()
     _, _, _, _, info = env.step(_action(env, GOOD))  # the env is still usable
     assert info["aborted"] is None
+
+
+# ---------------------------------------------------------------------------------------------- long runs
+def _soak_script() -> Any:
+    spec = importlib.util.spec_from_file_location("_reliability_soak", ROOT / "scripts" / "soak.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_soak_at_a_small_scale_leaks_nothing(tmp_path):
+    """``scripts/soak.py`` at a tenth of its scale (the full 50 cycles and 500 repetitions take about 40 s).
+
+    The RSS bound is the full run's 20 MB scaled to 60 repetitions.
+    """
+    soak = _soak_script()
+    out = tmp_path / "soak.json"
+    status = soak.main(["--cycles", "10", "--repetitions", "60", "--warmup", "5", "--rss-limit-mb", "2.4",
+                        "--json", str(out)])
+    data = json.loads(out.read_text())
+    cycles, run = data["lifecycle"], data["long_run"]
+    assert cycles["fds_after"] <= cycles["fds_before"] and cycles["threads_after"] <= cycles["threads_before"]
+    assert cycles["still_connected"] == [] and len(cycles["clients_after"]) <= len(cycles["clients_before"])
+    assert len(cycles["client_ids_used"]) <= 2  # ids are recycled: a leak would make them grow
+    assert run["repetitions"] == 60 and run["rss_growth_mb"] < 2.4
+    assert run["fds_after"] <= run["fds_before"] and run["threads_after"] <= run["threads_before"]
+    assert status == 0 and data["ok"]
+
+
+def test_the_soak_check_sees_a_leaked_client(monkeypatch):
+    """The lifecycle check is not blind: envs whose close() leaves the client connected are reported."""
+    soak = _soak_script()
+    from winding_env.envs.tetra_winding import TetraWindingEnv
+
+    leaked: list[int] = []
+    monkeypatch.setattr(TetraWindingEnv, "close", lambda self: leaked.append(self._plant.client_id))
+    try:
+        result = soak.lifecycle_check(3, {"layers": 1, "edges": 1})
+    finally:
+        monkeypatch.undo()
+        for cid in leaked:
+            if pb.isConnected(physicsClientId=cid):
+                pb.disconnect(physicsClientId=cid)
+    assert len(leaked) == 4  # the unmeasured first cycle and three measured ones
+    assert not result["ok"]
+    assert result["still_connected"] == sorted(leaked[1:])
+    assert len(result["clients_after"]) == len(result["clients_before"]) + 3
