@@ -418,7 +418,7 @@ def _script(name: str) -> Any:
 
 @pytest.fixture(scope="module")
 def scripts():
-    return {name: _script(name) for name in ("tune", "compare", "landscape", "demo", "plot_path")}
+    return {name: _script(name) for name in ("tune", "compare", "landscape", "demo", "plot_path", "soak")}
 
 
 @pytest.fixture(scope="module")
@@ -510,6 +510,17 @@ SCRIPT_CASES = [
     ("plot_path", ["--layers", "1", "--edges", "9"], "--edges"),
     ("plot_path", ["--out", FILE], "--out"),
     ("plot_path", ["--cache-dir", FILE], "--cache-dir"),
+    ("soak", ["--cycles", "-1"], "--cycles"),
+    ("soak", ["--repetitions", "x"], "--repetitions"),
+    ("soak", ["--warmup", "-1"], "--warmup"),
+    ("soak", ["--rss-limit-mb", "0"], "--rss-limit-mb"),
+    ("soak", ["--rss-limit-mb", "nan"], "--rss-limit-mb"),
+    ("soak", ["--layers", "0"], "--layers"),
+    ("soak", ["--edges", "0"], "--edges"),
+    ("soak", ["--layers", "1", "--edges", "9"], "--edges"),
+    ("soak", ["--seed", "-1"], "--seed"),
+    ("soak", ["--json", "soak.txt"], "--json"),
+    ("soak", ["--json", FILE + "/soak.json"], "--json"),
 ]
 
 
@@ -525,7 +536,7 @@ def test_script_flag_is_an_argparse_error_before_anything_runs(script, argv, fla
     monkeypatch.setattr(gym, "make", forbidden)
     if hasattr(mod, "plan_with_report"):
         monkeypatch.setattr(mod, "plan_with_report", forbidden)
-    argv = [str(a_file) if a == FILE else a for a in argv]
+    argv = [a.replace(FILE, str(a_file)) for a in argv]
     with pytest.raises(SystemExit) as exit_info:
         mod.main(argv)
     assert exit_info.value.code == 2
