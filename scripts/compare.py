@@ -48,6 +48,7 @@ from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
 from agents.runlog import open_run_log  # noqa: E402
 from agents.tasks import TuningTask, load_trajectory, run_tuning_task  # noqa: E402
+from scripts import _cli  # noqa: E402
 from winding_env.parallel import run_tasks  # noqa: E402
 from winding_env.parallel.cli import (  # noqa: E402
     add_executor_arguments,
@@ -59,20 +60,22 @@ from winding_env.parallel.cli import (  # noqa: E402
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layers", type=int, default=4, help="winding layers (default 4, the paper's task)")
-    p.add_argument("--edges", type=int, default=None, help="keep only the first n edges (quick runs)")
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    p.add_argument("--out", type=Path, default=Path("runs") / "compare", help="output directory (default runs/compare)")
-    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+    p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (default 4, the paper's task)")
+    p.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick runs)")
+    p.add_argument("--seed", type=_cli.seed, default=0, help="seed (default 0)")
+    p.add_argument("--out", type=_cli.output_dir, default=Path("runs") / "compare",
+                   help="output directory (default runs/compare)")
+    p.add_argument("--bo-budget", type=_cli.int_in(1, 100_000), default=100, help="BO evaluations (default 100)")
+    p.add_argument("--bo-param", choices=["diag", "tied"], default="diag", help="BO search space (default diag)")
+    p.add_argument("--ilc-reps", type=_cli.int_in(1, 1000), default=10, help="ILC l_max (default 10)")
+    p.add_argument("--rl-model", type=_cli.existing_file(), default=None,
+                   help="a saved SB3 model (scripts/tune.py --agent rl)")
+    p.add_argument("--resume", type=_cli.run_dir, default=None, metavar="DIR",
                    help="continue the killed run whose files are in DIR (same flags as that run)")
     p.add_argument("--force", action="store_true",
                    help="start over in a directory holding an earlier run's logs (the old logs are kept beside them)")
-    p.add_argument("--bo-budget", type=int, default=100, help="BO evaluations (default 100)")
-    p.add_argument("--bo-param", choices=["diag", "tied"], default="diag", help="BO search space (default diag)")
-    p.add_argument("--bo-seeds", type=int, nargs="*", default=[],
+    p.add_argument("--bo-seeds", type=_cli.seed, nargs="*", default=[],
                    help="more BO runs with these seeds (independent runs, reported beside Table 1)")
-    p.add_argument("--ilc-reps", type=int, default=10, help="ILC l_max (default 10)")
-    p.add_argument("--rl-model", type=Path, default=None, help="a saved SB3 model (scripts/tune.py --agent rl)")
     p.add_argument("--rl-algo", choices=["sac", "td3", "ppo"], default="sac", help="algorithm of --rl-model")
     p.add_argument("--rl-param", choices=["diag", "tied"], default="tied", help="action space of --rl-model")
     add_executor_arguments(p)
@@ -259,6 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     check_executor_arguments(parser, args)
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
     if args.resume is not None and args.out != args.resume and args.out != parser.get_default("out"):
         parser.error("--resume DIR continues the run in DIR: do not give another --out")
     out: Path = args.resume or args.out

@@ -181,7 +181,7 @@ THETA_RAW_RTOL = 64 * EPS
 def weight_spaces(draw: st.DrawFn, structures: tuple[str, ...] = STRUCTURES) -> WeightSpace:
     """Any structure and scale; for "tied", a random base diagonal inside the bounds."""
     structure = draw(st.sampled_from(structures))
-    scale = draw(st.sampled_from(SCALES))
+    scale = draw(st.sampled_from(SCALES if structure != "ratio" else ("log10",)))  # ratio: log10 only
     base = draw(in_bound_weights())
     return WeightSpace(
         structure=structure,
@@ -222,7 +222,8 @@ def test_weight_space_theta_round_trip(case: tuple[WeightSpace, np.ndarray]) -> 
 
 
 @_props(N_SPACE)
-@given(space=weight_spaces(), w=in_bound_weights(), scales=st.tuples(st.floats(-6.0, 6.0), st.floats(-6.0, 6.0)))
+@given(space=weight_spaces(structures=("diag", "tied")), w=in_bound_weights(),
+       scales=st.tuples(st.floats(-6.0, 6.0), st.floats(-6.0, 6.0)))
 def test_weight_space_weights_round_trip(space: WeightSpace, w: np.ndarray, scales: tuple[float, float]) -> None:
     """Any weights survive "diag"; weights of the base's shape (``s_Q base_q``, ``s_R base_r``) survive "tied"."""
     if space.structure == "tied":
@@ -612,3 +613,18 @@ def test_secant_update_satisfies_the_secant_condition(
             p_norm = np.linalg.norm(previous, axis=1)
             tol = 1e3 * EPS * p_norm * (np.linalg.norm(S, 2) + scale / np.linalg.norm(dw))
             assert np.all(np.linalg.norm(S_new @ previous.T - S @ previous.T, axis=0) <= tol)
+
+
+@_props(N_SPACE)
+@given(space=weight_spaces(structures=("ratio",)), data=st.data())
+def test_ratio_space_moves_only_the_ratio_q_over_r(space: WeightSpace, data: st.DataObject) -> None:
+    """``theta`` is log10 of the Q/R ratio relative to the base, split evenly; the base's shape is kept."""
+    lo, hi = space.bounds()
+    assert lo[0] <= 0.0 <= hi[0]  # the base itself is inside
+    theta = np.array([data.draw(st.floats(float(lo[0]), float(hi[0])))])
+    q, r = space.to_weights(theta)
+    bq, br = np.array(space.base_q), np.array(space.base_r)
+    np.testing.assert_allclose(np.log10(q / bq), theta[0] / 2, atol=THETA_LOG_TOL)
+    np.testing.assert_allclose(np.log10(r / br), -theta[0] / 2, atol=THETA_LOG_TOL)
+    np.testing.assert_allclose(space.from_weights(q, r), theta, atol=2 * THETA_LOG_TOL)
+    assert np.all(np.concatenate([q, r]) >= W_LO) and np.all(np.concatenate([q, r]) <= W_HI)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -13,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from winding_env import geometry
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
-from winding_env.envs.config import EnvConfig, config_from_kwargs
+from winding_env.envs.config import EnvConfig, checked_weights, config_from_kwargs
 from winding_env.envs.task import TaskData, task_data
 from winding_env.kpi import (
     ERROR_NAMES,
@@ -100,8 +101,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     ``-sum_i w_i e_i^2`` with ``w = reward_weights`` (default all ones): the paper's signed
     objective, largest when every KPI sits exactly at its target. The terms are in
-    ``info["reward_terms"]``. An aborted repetition (below) gets ``-(sum_i w_i h_i^2 + 1)``
-    for its observation ``h``: below every repetition that ran to the end.
+    ``info["reward_terms"]``. An aborted repetition (below) gets ``-(sum_i w_i max(h_i^2, 1) + 1)``
+    for its observation ``h`` (its terms, plus ``"abort": -1``): below every repetition that ran
+    to the end, whatever the targets and reward weights (each ``e_i`` of those lies in ``[-1, h_i]``).
 
     ## Starting State
 
@@ -256,6 +258,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         q_diag = np.array(self.config.initial_q)
         r_diag = np.array(self.config.initial_r)
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"options must be None or a dict with keys 'Q', 'R' or 'snapshot', got {options!r}")
         if options:
             unknown = set(options) - {"Q", "R", "snapshot"}
             if unknown:
@@ -264,9 +268,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 if set(options) != {"snapshot"}:
                     raise ValueError("reset option 'snapshot' excludes 'Q' and 'R'")
                 return self._restore(options["snapshot"])
-            q_diag = np.asarray(options.get("Q", q_diag), dtype=float)
-            r_diag = np.asarray(options.get("R", r_diag), dtype=float)
-            wmap.weights_to_action(q_diag, r_diag)  # validates
+            q_diag, r_diag = checked_weights(options.get("Q", q_diag), options.get("R", r_diag),
+                                             "options['Q']", "options['R']")
         self._schedule, self._abrupt = self.config.scenario.draw(self.np_random, self.episode_length + 1)
         self._repetition = 0
         self._steps = 0
@@ -280,6 +283,12 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """Run one repetition with the weights selected by ``action``."""
         if not self._schedule:
             raise RuntimeError("call reset() before step()")
+        try:
+            kind = np.asarray(action).dtype.kind
+        except ValueError:  # ragged nesting
+            kind = "O"
+        if kind not in "iuf":
+            raise ValueError(f"action must be {wmap.N_WEIGHTS} real numbers in [-1, 1], got {action!r}")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (wmap.N_WEIGHTS,):
             raise ValueError(f"action must have shape ({wmap.N_WEIGHTS},), got {a.shape}")
@@ -345,15 +354,20 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             reward = -weighted_cost(e, w)
         else:
             e = self._abort_errors()
-            reward = -(weighted_cost(e, w) + 1.0)
+            # a completed repetition has every e_i in [-1, e_abort_i]: sum_i w_i max(e_abort_i^2, 1) bounds its cost
+            reward = -(weighted_cost(np.maximum(np.abs(e), 1.0), w) + 1.0)
             logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
         names = ERROR_NAMES + (WINDING_ERROR_NAMES if self.config.winding_errors else ())
+        h = e if abort is None else np.maximum(np.abs(e), 1.0)
+        terms = {name: float(-wi * v**2) for name, wi, v in zip(names, w, h, strict=True)}
+        if abort is not None:
+            terms["abort"] = -1.0  # the terms sum to the reward, for a reset's repetition too
         info: dict[str, Any] = {
             "kpi": kpi,
             "e": {name: float(v) for name, v in zip(names, e, strict=True)},
             "weights": {"Q": q_diag.tolist(), "R": r_diag.tolist()},
             "targets_met": abort is None and targets_met(e),
-            "reward_terms": {name: float(-wi * v**2) for name, wi, v in zip(names, w, e, strict=True)},
+            "reward_terms": terms,
             "repetition": self._repetition,
             "conditions": cond.to_dict(),
             "product": self._labels[product],
@@ -408,7 +422,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         unknown = {p for _, p in schedule} - set(self._tasks)
         if obs.shape != self.observation_space.shape or unknown or product not in self._tasks:
             raise ValueError("the snapshot was taken by an env of another configuration")
-        self.np_random.bit_generator.state = state
+        try:
+            self.np_random.bit_generator.state = state
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ValueError(f"invalid snapshot: its np_random state is not this env's generator's: {exc}") from exc
         self._np_random_seed = snap.get("np_random_seed")
         self._schedule, self._repetition, self._steps, self._current = schedule, repetition, steps, product
         self._abrupt = abrupt
