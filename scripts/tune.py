@@ -4,6 +4,8 @@ Examples:
     python scripts/tune.py --agent ilc --layers 1
     python scripts/tune.py --agent bo --budget 30 --param tied --layers 1 --edges 2
     python scripts/tune.py --agent rl --budget 200 --layers 1 --edges 2
+    python scripts/tune.py --agent rl --scenario random --train-seeds 0-99 --eval-seeds 1000 1001 --out runs/rl
+    python scripts/tune.py --agent rl --scenario random --train-seeds 0-99 --eval-seeds 1000 1001 --resume runs/rl
 
 Writes ``<out>/result.json`` (keys ``agent``, ``seed``, ``evaluations``,
 ``converged_at_evaluation``, ``best``, ``wall_time_s``, ...) and ``<out>/evaluations.csv``,
@@ -26,6 +28,28 @@ from tqdm import tqdm  # noqa: E402
 import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation, TuningResult  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+
+
+def _seed_list(text: str) -> list[int]:
+    """``"7"`` -> [7]; ``"0-99"`` -> [0, ..., 99]."""
+    lo, sep, hi = text.partition("-")
+    try:
+        seeds = list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"a seed is an integer or a range 'a-b', got {text!r}") from exc
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"empty seed range {text!r}")
+    return seeds
+
+
+class _Resume(argparse.Action):
+    """``--resume DIR``: also the output directory (the run's ``--out``)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        namespace.resume = values
+        if namespace.out is None:
+            namespace.out = values
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +86,21 @@ def build_parser() -> argparse.ArgumentParser:
     bo.add_argument("--n-initial-points", type=int, default=None, help="random seed points")
     rl = p.add_argument_group("RL")
     rl.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")
-    rl.add_argument("--eval-seeds", type=int, nargs="*", default=[0, 1, 2], help="seeds of the policy evaluation")
+    rl.add_argument("--scenario", default="nominal",
+                    help="RL: scenario of training and evaluation (a preset of winding_env.scenarios; 'random': "
+                         "domain randomisation); under a changing one the policy acts at every repetition")
+    rl.add_argument("--train-seeds", type=_seed_list, nargs="+", default=None, metavar="SEEDS",
+                    help="RL: env seeds of the training episodes, e.g. '0-99' or '3 5 8' (default: --seed only, "
+                         "later episodes continue its generator)")
+    rl.add_argument("--eval-seeds", type=int, nargs="*", default=[1000, 1001, 1002],
+                    help="RL: held-out seeds of the policy evaluation (default 1000 1001 1002; a training seed "
+                         "is refused)")
+    rl.add_argument("--checkpoint-every", type=int, default=50, metavar="N",
+                    help="RL: checkpoint the training into <out>/rl_checkpoints every N env steps (0: never; "
+                         "default 50)")
+    rl.add_argument("--resume", type=Path, default=None, action=_Resume, metavar="DIR",
+                    help="RL: continue the training run of DIR (its --out) from its last checkpoint, with the same "
+                         "settings; the evaluations made after that checkpoint are run again")
     rl.add_argument("--model", type=Path, default=None, help="skip training: evaluate this saved model")
     p.add_argument("--verbose", "-v", action="store_true", help="log the tuner's INFO messages")
     return p
@@ -118,21 +156,69 @@ def _bo(args: argparse.Namespace, env: gym.Env[Any, Any]) -> tuple[TuningResult,
 
 
 def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[TuningResult, dict[str, Any]]:
-    from agents.rl import RLConfig, RLTuner, evaluate_policy
+    from agents.rl import CheckpointMismatch, RLConfig, RLTuner, evaluate_policy
+    from agents.rl.checkpoint import peek
 
-    cfg = RLConfig(algo=args.algo, param=args.param or "tied")
-    extra: dict[str, Any] = {}
-    if args.model is not None:
-        tuner = RLTuner.load(args.model, cfg)
-        train = None
-    else:
-        tuner = RLTuner(cfg)
-        budget = args.budget or 300
-        bar, cb = _progress(budget, f"RL ({args.algo}) training")
-        train = tuner.learn(env, budget=budget, seed=args.seed, callback=cb)
-        bar.close()
-        extra["model_path"] = str(tuner.save(out / "model.zip"))
-    ev = evaluate_policy(tuner, env, list(args.eval_seeds))
+    if args.resume is not None and (args.model is not None or out.resolve() != args.resume.resolve()):
+        raise SystemExit("tune.py: --resume DIR continues the run written to DIR: it excludes --model and another "
+                         "--out")
+    if args.checkpoint_every < 0:
+        raise SystemExit(f"tune.py: --checkpoint-every must be >= 0 (0: no checkpoints), got {args.checkpoint_every}")
+    cfg = RLConfig(algo=args.algo, param=args.param or "tied", stop_on_targets=args.scenario == "nominal")
+    own_env = None
+    if args.scenario != "nominal":  # the RL run's own env (the caller's is nominal)
+        noise = {"joint_noise_std": args.joint_noise_std} if args.joint_noise_std else {}
+        env = own_env = gym.make("TetraWinding-v0", layers=args.layers, edges=args.edges, scenario=args.scenario,
+                                 **noise)
+    extra: dict[str, Any] = {"scenario": args.scenario}
+    try:
+        if args.model is not None:
+            tuner = RLTuner.load(args.model, cfg)
+            train = None
+        else:
+            tuner = RLTuner(cfg)
+            budget = args.budget or 300
+            train_seeds = None if args.train_seeds is None else [s for group in args.train_seeds for s in group]
+            overlap = sorted(set(args.eval_seeds) & set(train_seeds if train_seeds is not None else [args.seed]))
+            if overlap:
+                raise SystemExit(f"tune.py: evaluation seed(s) {overlap} are training seeds: choose held-out "
+                                 "--eval-seeds")
+            ckpt_dir = out if args.checkpoint_every > 0 else None
+            if args.resume is not None:
+                info = peek(out)
+                if info is None:
+                    print(f"resume: {out} holds no checkpoint; training starts from the beginning", flush=True)
+                elif info["finished"]:
+                    print(f"resume: the training in {out} had finished ({info['n_evaluations']} evaluations); "
+                          "evaluating its policy again", flush=True)
+                else:
+                    again = max(info["logged"] - info["n_evaluations"], 0)
+                    print(f"resume: continuing from the checkpoint at step {info['timesteps']} "
+                          f"({info['n_evaluations']} evaluations); the {again} evaluation(s) the interrupted run "
+                          "made after it are run again", flush=True)
+            bar, cb = _progress(budget, f"RL ({args.algo}) training")
+            try:
+                train = tuner.learn(env, budget=budget, seed=args.seed, callback=cb, train_seeds=train_seeds,
+                                    checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every or 1,
+                                    resume=args.resume is not None)
+            except CheckpointMismatch as exc:
+                raise SystemExit(f"tune.py: {exc}") from exc
+            finally:
+                bar.close()
+            if tuner.resumed is not None and not tuner.resumed["finished"]:
+                r = tuner.resumed["rerun"]
+                print(f"resumed at step {tuner.resumed['timesteps']}: {r['compared']} evaluation(s) run again, "
+                      f"{r['identical']} identical to the interrupted run's", flush=True)
+            if ckpt_dir is not None:
+                extra["checkpoints"] = str(ckpt_dir / "rl_checkpoints")
+            if tuner.resumed is not None:
+                extra["resumed"] = tuner.resumed
+            extra["model_path"] = str(tuner.save(out / "model.zip"))
+        ev = evaluate_policy(tuner, env, list(args.eval_seeds))
+    finally:
+        if own_env is not None:
+            own_env.close()
+    extra["train_seeds"] = list(tuner.train_seeds)
     extra["policy_evaluation"] = {k: v for k, v in ev.items() if k != "sessions"}
     extra["policy_evaluation"]["sessions"] = [
         {k: v for k, v in s.items() if k != "evaluations"} for s in ev["sessions"]

@@ -1,0 +1,161 @@
+"""The tuning-session MDP the policy sees, and the seeds of its training episodes.
+
+:class:`TuningSessionWrapper` adapts a ``TetraWinding-v0`` env (which stays as it is):
+
+* **Observation** (``4 + n_a``): ``sign(e) * log1p(|e|)`` (the errors span ``-1 .. 1e4``; the
+  squashing keeps the network inputs O(1) and preserves the sign, i.e. whether a target is met)
+  concatenated with the normalised action of the weights just used. Nothing else: the hidden
+  plant conditions in ``info["conditions"]`` never reach the policy.
+* **Action**: the next weights as a normalised action. ``param="tied"`` (default): 2 numbers,
+  one shared by all of ``diag Q``, one by all of ``diag R``; ``param="diag"``: the 9 actions.
+* **Reward**: ``-log1p(cost)`` with ``cost = -reward`` of the env (a monotone squashing of the
+  same objective; the raw cost spans four decades).
+* **Seeds**: with a :class:`TrainingSeeds`, every ``reset`` (whatever seed its caller passes)
+  seeds the env with the next training seed, so that every training episode is reproducible and
+  no evaluation seed is ever seen in training.
+
+Every repetition it runs (``reset`` included) is recorded in its :class:`EvaluationRecorder`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.base import EvaluationRecorder, env_timing
+from winding_env.envs import weights as wmap
+
+FloatArray = NDArray[np.float64]
+logger = logging.getLogger(__name__)
+
+#: Largest seed accepted (numpy's legacy global generator, which SB3 seeds, takes 32-bit seeds).
+MAX_SEED = 2**32 - 1
+
+
+def squash_errors(e: Any) -> NDArray[np.float32]:
+    """``sign(e) * log1p(|e|)`` as float32."""
+    e = np.asarray(e, dtype=np.float64)
+    return (np.sign(e) * np.log1p(np.abs(e))).astype(np.float32)
+
+
+def expand_action(a: Any, param: str) -> FloatArray:
+    """The env's 9-element action of a policy action (``tied``: 2 elements broadcast)."""
+    a = np.clip(np.asarray(a, dtype=np.float64).reshape(-1), -1.0, 1.0)
+    if param == "diag":
+        return a
+    return np.concatenate([np.full(wmap.N_Q, a[0]), np.full(wmap.N_R, a[1])])
+
+
+def reduce_action(a: Any, param: str) -> FloatArray:
+    """Inverse of :func:`expand_action` (``tied``: the mean of each group)."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1)
+    if param == "diag":
+        return a
+    return np.array([a[: wmap.N_Q].mean(), a[wmap.N_Q :].mean()])
+
+
+def policy_observation(e: Any, weights: dict[str, Any], param: str) -> NDArray[np.float32]:
+    """The policy's observation: squashed errors and the normalised (reduced) action of ``weights``."""
+    a = wmap.weights_to_action(weights["Q"], weights["R"])
+    return np.concatenate([squash_errors(e), reduce_action(a, param).astype(np.float32)])
+
+
+def check_seed(seed: Any, name: str) -> int:
+    """``seed`` as an int in ``[0, 2**32 - 1]``, else a ``ValueError`` naming ``name``."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= int(seed) <= MAX_SEED:
+        raise ValueError(f"{name} must be an integer in [0, {MAX_SEED}], got {seed!r}")
+    return int(seed)
+
+
+@dataclass(frozen=True)
+class TrainingSeeds:
+    """The env seeds of the training episodes: a shuffled pass over ``seeds``, then another, ...
+
+    Episode ``k`` (0-based) is reset with ``seeds[order_p[k % n]]``, ``p = k // n`` and
+    ``order_p`` a permutation drawn from ``numpy.random.default_rng([shuffle_seed, p])``: every
+    seed is used once per pass, in an order that depends only on ``shuffle_seed`` (so a resumed
+    run reproduces it from the episode index alone).
+
+    Attributes:
+        seeds: The training seeds (distinct, each in ``[0, 2**32 - 1]``).
+        shuffle_seed: Seed of the order (the training run's seed).
+    """
+
+    seeds: tuple[int, ...]
+    shuffle_seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.seeds, tuple) or not self.seeds:
+            raise ValueError(f"seeds must be a non-empty tuple of integers, got {self.seeds!r}")
+        for s in self.seeds:
+            check_seed(s, "every training seed")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"training seeds must be distinct, got {list(self.seeds)}")
+        check_seed(self.shuffle_seed, "shuffle_seed")
+
+    @classmethod
+    def of(cls, seeds: Iterable[int], shuffle_seed: int = 0) -> TrainingSeeds:
+        """From any iterable of seeds (a list, a ``range``)."""
+        try:
+            values = tuple(int(check_seed(s, "every training seed")) for s in seeds)
+        except TypeError as exc:
+            raise ValueError(f"train_seeds must be an iterable of integers, got {seeds!r}") from exc
+        return cls(values, shuffle_seed)
+
+    def __call__(self, episode: int) -> int:
+        """The seed of training episode ``episode`` (0-based)."""
+        n = len(self.seeds)
+        p, k = divmod(int(episode), n)
+        order = np.random.default_rng([self.shuffle_seed, p]).permutation(n)
+        return self.seeds[int(order[k])]
+
+
+class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], Any]):
+    """The tuning-session MDP seen by the policy (see the module docstring).
+
+    Args:
+        env: A ``TetraWinding-v0`` env.
+        param: ``"tied"`` or ``"diag"``.
+        recorder: Where every repetition is recorded (None: a new one, :attr:`recorder`).
+        seeds: If given, the seed of every reset (episode ``recorder.episode + 1``), overriding
+            the seed the caller passes; None: the caller's seed is used.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], param: str = "tied", recorder: EvaluationRecorder | None = None,
+                 seeds: TrainingSeeds | None = None) -> None:
+        super().__init__(env)
+        if param not in ("tied", "diag"):
+            raise ValueError(f"param must be 'tied' or 'diag', got {param!r}")
+        self.param = param
+        n_a = wmap.N_WEIGHTS if param == "diag" else 2
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (n_a,), np.float32)
+        high = np.full(4 + n_a, np.inf, dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-high, high, (4 + n_a,), np.float32)
+        self.recorder = recorder if recorder is not None else EvaluationRecorder()
+        self.seeds = seeds
+        self.last_info: dict[str, Any] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Run the initial repetition (recorded, purpose ``"initial"``)."""
+        if self.seeds is not None:
+            seed = self.seeds(self.recorder.episode + 1)
+        e, info = self.env.reset(seed=seed, options=options)
+        self.recorder.episode += 1
+        self.recorder.record("initial", e, None, info, env_timing(self.env))
+        self.last_info = info
+        return policy_observation(e, info["weights"], self.param), info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Run one repetition with the policy's weights (recorded, purpose ``"rl"``)."""
+        e, r_step, terminated, truncated, info = self.env.step(expand_action(action, self.param))  # type: ignore[arg-type]
+        reward = float(r_step)
+        self.recorder.record("rl", e, reward, info, env_timing(self.env))
+        self.last_info = info
+        return (policy_observation(e, info["weights"], self.param), -float(np.log1p(max(-reward, 0.0))),
+                terminated, truncated, info)
