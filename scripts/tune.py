@@ -11,7 +11,9 @@ Writes ``<out>/result.json`` (keys ``agent``, ``seed``, ``evaluations``,
 ``converged_at_evaluation``, ``best``, ``wall_time_s``, ...) and ``<out>/evaluations.csv``,
 prints the KPIs per repetition and the final weights. Every evaluation of the ILC and BO tuners
 is appended to ``<out>/evaluations.jsonl`` (flushed) as it completes: ``--resume <out>`` continues
-a killed run, replaying what is logged instead of simulating it again.
+a killed run, replaying what is logged instead of simulating it again. RL training checkpoints
+itself into ``<out>/rl_checkpoints/`` every ``--checkpoint-every`` env steps; ``--resume <out>``
+continues it from the last checkpoint (the evaluations made after it are run again).
 """
 
 from __future__ import annotations
@@ -44,16 +46,6 @@ def _seed_list(text: str) -> list[int]:
     if not seeds:
         raise argparse.ArgumentTypeError(f"empty seed range {text!r}")
     return seeds
-
-
-class _Resume(argparse.Action):
-    """``--resume DIR``: also the output directory (the run's ``--out``)."""
-
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                 option_string: str | None = None) -> None:
-        namespace.resume = values
-        if namespace.out is None:
-            namespace.out = values
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,9 +98,6 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--checkpoint-every", type=int, default=50, metavar="N",
                     help="RL: checkpoint the training into <out>/rl_checkpoints every N env steps (0: never; "
                          "default 50)")
-    rl.add_argument("--resume", type=Path, default=None, action=_Resume, metavar="DIR",
-                    help="RL: continue the training run of DIR (its --out) from its last checkpoint, with the same "
-                         "settings; the evaluations made after that checkpoint are run again")
     rl.add_argument("--model", type=Path, default=None, help="skip training: evaluate this saved model")
     p.add_argument("--verbose", "-v", action="store_true", help="log the tuner's INFO messages")
     return p
@@ -181,11 +170,11 @@ def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[Tu
     from agents.rl import CheckpointMismatch, RLConfig, RLTuner, evaluate_policy
     from agents.rl.checkpoint import peek
 
-    if args.resume is not None and (args.model is not None or out.resolve() != args.resume.resolve()):
-        raise SystemExit("tune.py: --resume DIR continues the run written to DIR: it excludes --model and another "
-                         "--out")
-    if args.checkpoint_every < 0:
-        raise SystemExit(f"tune.py: --checkpoint-every must be >= 0 (0: no checkpoints), got {args.checkpoint_every}")
+    if args.resume is not None and args.model is not None:
+        raise ValueError("--resume continues a training run: it excludes --model")
+    if args.checkpoint_every < 0 or (args.resume is not None and args.checkpoint_every == 0):
+        raise ValueError(f"--checkpoint-every must be >= 0 (0: no checkpoints; >= 1 with --resume), got "
+                         f"{args.checkpoint_every}")
     cfg = RLConfig(algo=args.algo, param=args.param or "tied", stop_on_targets=args.scenario == "nominal")
     own_env = None
     if args.scenario != "nominal":  # the RL run's own env (the caller's is nominal)
@@ -203,13 +192,15 @@ def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[Tu
             train_seeds = None if args.train_seeds is None else [s for group in args.train_seeds for s in group]
             overlap = sorted(set(args.eval_seeds) & set(train_seeds if train_seeds is not None else [args.seed]))
             if overlap:
-                raise SystemExit(f"tune.py: evaluation seed(s) {overlap} are training seeds: choose held-out "
-                                 "--eval-seeds")
+                raise ValueError(f"evaluation seed(s) {overlap} are training seeds: choose held-out --eval-seeds")
             ckpt_dir = out if args.checkpoint_every > 0 else None
             if args.resume is not None:
                 info = peek(out)
+                if info is None and not (out / "rl_checkpoints" / "evaluations.jsonl").is_file():
+                    raise ValueError(f"--resume {out}: no RL training run there (no rl_checkpoints/)")
                 if info is None:
-                    print(f"resume: {out} holds no checkpoint; training starts from the beginning", flush=True)
+                    print(f"resume: the run in {out} was interrupted before its first checkpoint; training starts "
+                          "from the beginning", flush=True)
                 elif info["finished"]:
                     print(f"resume: the training in {out} had finished ({info['n_evaluations']} evaluations); "
                           "evaluating its policy again", flush=True)
@@ -222,9 +213,10 @@ def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[Tu
             try:
                 train = tuner.learn(env, budget=budget, seed=args.seed, callback=cb, train_seeds=train_seeds,
                                     checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every or 1,
-                                    resume=args.resume is not None)
+                                    resume=args.resume is not None, overwrite=args.force)
             except CheckpointMismatch as exc:
-                raise SystemExit(f"tune.py: {exc}") from exc
+                raise ValueError(f"{exc} (--resume {out} continues it, --force starts over and keeps it aside)"
+                                 ) from exc
             finally:
                 bar.close()
             if tuner.resumed is not None and not tuner.resumed["finished"]:

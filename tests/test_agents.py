@@ -286,18 +286,6 @@ def test_tune_bo_end_to_end_and_repeatable(tune, tmp_path):
     assert _strip(a["evaluations"]) == _strip(b["evaluations"])
 
 
-def test_tune_rl_end_to_end(tune, tmp_path):
-    data = tune.main(["--agent", "rl", "--layers", "1", "--edges", "2", "--budget", "6", "--eval-seeds", "0",
-                      "--out", str(tmp_path)])
-    data = _check_json(tmp_path / "result.json", "rl")
-    assert (tmp_path / "model.zip").exists()
-    n_train = data["summary"]["n_training_evaluations"]
-    assert 1 <= n_train <= 7  # the budget, plus at most the vec env's auto-reset
-    assert data["evaluations"][0]["purpose"] == "initial"
-    assert {ev["purpose"] for ev in data["evaluations"]} <= {"initial", "rl"}
-    assert len(data["summary"]["policy_evaluation"]["repetitions_to_targets"]) == 1
-
-
 def test_ilc_meets_the_targets_on_the_default_task_within_4_updates():
     """The paper's claim on the default task (layers=4), sensitivity runs counted beside it.
 

@@ -32,6 +32,7 @@ import logging
 import os
 import random
 import shutil
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -168,25 +169,28 @@ class CheckpointStore:
         evs = [Evaluation.from_dict(d) for d in json.loads((path / "evaluations.json").read_text())]
         return Checkpoint(path, state, evs)
 
-    def open(self, resume: bool) -> Checkpoint | None:
+    def open(self, resume: bool, overwrite: bool = False) -> Checkpoint | None:
         """The checkpoint a run starts from (None: start afresh), following the rules of :meth:`RLTuner.learn`.
 
+        Args:
+            resume: Continue from the last checkpoint (None if there is none: start afresh).
+            overwrite: Not resuming, an earlier run's checkpoints are moved aside (to
+                ``rl_checkpoints.<UTC time>``) instead of refused.
+
         Raises:
-            CheckpointMismatch: On another configuration's checkpoint (resume), or on an unfinished
-                run's checkpoint when not resuming (it would be overwritten).
+            CheckpointMismatch: On another configuration's checkpoint (resume), or on an earlier
+                run's checkpoint when neither resuming nor overwriting.
         """
         if not resume:
             path = self.latest()
-            if path is not None:
-                state = json.loads((path / "state.json").read_text())
-                if not state.get("finished"):
-                    raise CheckpointMismatch(
-                        f"{self.root} holds the checkpoint of an unfinished training run (step "
-                        f"{state.get('timesteps')}, {state.get('n_evaluations')} evaluations): resume it, or "
-                        "delete that directory, or write this run to another directory")
-                logger.info("%s: replacing the checkpoints of a finished run", self.root)
-                (self.root / "LATEST").unlink()
-                shutil.rmtree(path, ignore_errors=True)
+            if path is not None or self.progress.is_file():
+                if not overwrite:
+                    what = "an interrupted training run" if path is None else self._describe(path)
+                    raise CheckpointMismatch(f"{self.root} holds the checkpoints of {what}: resume it, or move it "
+                                             "aside, or write this run to another directory")
+                aside = self.root.with_name(f"{SUBDIR}.{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}")
+                os.replace(self.root, aside)
+                logger.warning("moved the earlier run's checkpoints to %s", aside)
             self._start_progress([])
             return None
         ckpt = self.read()
@@ -197,6 +201,12 @@ class CheckpointStore:
         if ckpt is None or not ckpt.finished:
             self._start_progress(done)
         return ckpt
+
+    @staticmethod
+    def _describe(path: Path) -> str:
+        state = json.loads((path / "state.json").read_text())
+        kind = "a finished" if state.get("finished") else "an unfinished"
+        return f"{kind} training run (step {state.get('timesteps')}, {state.get('n_evaluations')} evaluations)"
 
     # ------------------------------------------------------------------ the progress log
     def _read_progress(self) -> list[dict[str, Any]]:

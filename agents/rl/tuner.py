@@ -258,7 +258,7 @@ class RLTuner(Tuner):
     def learn(self, env: gym.Env[Any, Any], budget: int, seed: int | None = None,
               callback: Callback | None = None, *, train_seeds: Iterable[int] | None = None,
               checkpoint_dir: str | Path | None = None, checkpoint_every: int = 50,
-              resume: bool = False) -> TuningResult:
+              resume: bool = False, overwrite: bool = False) -> TuningResult:
         """Train a policy for ``budget`` evaluations (repetitions, resets included).
 
         Training stops at the first step after which one more step would exceed the budget; when
@@ -285,14 +285,16 @@ class RLTuner(Tuner):
             resume: Continue from the last checkpoint in ``checkpoint_dir`` (a fresh start if it
                 holds none; a finished run's training record and final model are returned without
                 training). The evaluations the killed run made after that checkpoint are run again.
+            overwrite: Not resuming, move an earlier run's checkpoints in ``checkpoint_dir`` aside
+                (``rl_checkpoints.<UTC time>``) instead of refusing to start.
 
         Returns:
             The training record (every repetition) as a :class:`TuningResult`.
 
         Raises:
             ValueError: On an invalid argument; :class:`~agents.rl.checkpoint.CheckpointMismatch`
-                when ``checkpoint_dir`` holds another configuration's checkpoint, or an unfinished
-                run's checkpoint and ``resume`` is False.
+                when ``checkpoint_dir`` holds another configuration's checkpoint (``resume``), or
+                an earlier run's checkpoints and neither ``resume`` nor ``overwrite`` is set.
         """
         from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -318,7 +320,7 @@ class RLTuner(Tuner):
             if not callable(getattr(env.unwrapped, "snapshot", None)):
                 raise ValueError("checkpoint_dir needs an env with snapshot() (TetraWinding-v0 has one)")
             store = CheckpointStore(checkpoint_dir, self._fingerprint(env, budget, seed, seeds))
-            ckpt = store.open(resume)
+            ckpt = store.open(resume, overwrite)
         if ckpt is not None and ckpt.finished:
             self.model = cls.load(str(ckpt.path / "model.zip"), device=c.device)
             self.resumed = {"finished": True, "checkpoint": str(ckpt.path)}
