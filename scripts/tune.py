@@ -4,8 +4,8 @@ Examples:
     python scripts/tune.py --agent ilc --layers 1
     python scripts/tune.py --agent bo --budget 30 --param tied --layers 1 --edges 2
     python scripts/tune.py --agent rl --budget 200 --layers 1 --edges 2
-    python scripts/tune.py --agent rl --scenario random --train-seeds 0-99 --eval-seeds 1000 1001 --out runs/rl
-    python scripts/tune.py --agent rl --scenario random --train-seeds 0-99 --eval-seeds 1000 1001 --resume runs/rl
+    python scripts/tune.py --agent rl --scenario random --train-seeds 1000-1099 --eval-seeds 0 1 --out runs/rl
+    python scripts/tune.py --agent rl --scenario random --train-seeds 1000-1099 --eval-seeds 0 1 --resume runs/rl
 
 Writes ``<out>/result.json`` (keys ``agent``, ``seed``, ``evaluations``,
 ``converged_at_evaluation``, ``best``, ``wall_time_s``, ...) and ``<out>/evaluations.csv``,
@@ -89,12 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--scenario", default="nominal",
                     help="RL: scenario of training and evaluation (a preset of winding_env.scenarios; 'random': "
                          "domain randomisation); under a changing one the policy acts at every repetition")
-    rl.add_argument("--train-seeds", type=_seed_list, nargs="+", default=None, metavar="SEEDS",
-                    help="RL: env seeds of the training episodes, e.g. '0-99' or '3 5 8' (default: --seed only, "
-                         "later episodes continue its generator)")
-    rl.add_argument("--eval-seeds", type=int, nargs="*", default=[1000, 1001, 1002],
-                    help="RL: held-out seeds of the policy evaluation (default 1000 1001 1002; a training seed "
-                         "is refused)")
+    rl.add_argument("--train-seeds", type=_seed_list, nargs="+", default=[list(range(1000, 1100))], metavar="SEEDS",
+                    help="RL: env seeds of the training episodes, e.g. '1000-1099' (the default: disjoint from the "
+                         "evaluation seeds and from the benchmark's held-out seeds 0-4) or '3 5 8'")
+    rl.add_argument("--eval-seeds", type=int, nargs="*", default=[0, 1, 2],
+                    help="RL: held-out seeds of the policy evaluation (default 0 1 2; a training seed is refused)")
     rl.add_argument("--checkpoint-every", type=int, default=50, metavar="N",
                     help="RL: checkpoint the training into <out>/rl_checkpoints every N env steps (0: never; "
                          "default 50)")
@@ -189,8 +188,8 @@ def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[Tu
         else:
             tuner = RLTuner(cfg)
             budget = args.budget or 300
-            train_seeds = None if args.train_seeds is None else [s for group in args.train_seeds for s in group]
-            overlap = sorted(set(args.eval_seeds) & set(train_seeds if train_seeds is not None else [args.seed]))
+            train_seeds = [s for group in args.train_seeds for s in group]
+            overlap = sorted(set(args.eval_seeds) & set(train_seeds))
             if overlap:
                 raise ValueError(f"evaluation seed(s) {overlap} are training seeds: choose held-out --eval-seeds")
             ckpt_dir = out if args.checkpoint_every > 0 else None

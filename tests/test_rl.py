@@ -165,19 +165,19 @@ def test_tune_rl_end_to_end_on_the_nominal_task(tmp_path):
     on_disk = json.loads((tmp_path / "result.json").read_text())
     assert on_disk["agent"] == "rl" and _strip(on_disk["evaluations"]) == _strip(data["evaluations"])
     assert (tmp_path / "evaluations.csv").read_text().count("\n") == len(data["evaluations"]) + 1
-    assert read_model_metadata(tmp_path / "model.zip")["train_seeds"] == [0]  # --seed, the default training seed
+    assert read_model_metadata(tmp_path / "model.zip")["train_seeds"] == list(range(1000, 1100))  # the default
     assert (tmp_path / "rl_checkpoints" / "LATEST").is_file()  # the finished run's checkpoint
     n_train = data["summary"]["n_training_evaluations"]
     assert 1 <= n_train <= 7  # the budget, plus at most the vec env's auto-reset
     assert data["evaluations"][0]["purpose"] == "initial"
     assert {ev["purpose"] for ev in data["evaluations"]} <= {"initial", "rl"}
     assert len(data["summary"]["policy_evaluation"]["repetitions_to_targets"]) == 1
-    with pytest.raises(SystemExit):  # the training seed as an evaluation seed
-        _script("tune").main(["--agent", "rl", "--layers", "1", "--edges", "1", "--eval-seeds", "0",
+    with pytest.raises(SystemExit):  # a training seed as an evaluation seed
+        _script("tune").main(["--agent", "rl", "--layers", "1", "--edges", "1", "--eval-seeds", "1", "1042",
                               "--out", str(tmp_path / "x")])
 
 
-ARGV = ["--agent", "rl", "--scenario", "random", "--train-seeds", "0-4", "--eval-seeds", "1000", "--budget", "50",
+ARGV = ["--agent", "rl", "--scenario", "random", "--train-seeds", "1000-1004", "--eval-seeds", "0", "--budget", "50",
         "--checkpoint-every", "35", *[str(x) for kv in TINY.items() for x in (f"--{kv[0]}", kv[1])]]
 
 
