@@ -4,12 +4,16 @@ Examples:
     python scripts/tune.py --agent ilc --layers 1
     python scripts/tune.py --agent bo --budget 30 --param tied --layers 1 --edges 2
     python scripts/tune.py --agent rl --budget 200 --layers 1 --edges 2
+    python scripts/tune.py --agent rl --scenario random --train-seeds 1000-1099 --eval-seeds 0 1 --out runs/rl
+    python scripts/tune.py --agent rl --scenario random --train-seeds 1000-1099 --eval-seeds 0 1 --resume runs/rl
 
 Writes ``<out>/result.json`` (keys ``agent``, ``seed``, ``evaluations``,
 ``converged_at_evaluation``, ``best``, ``wall_time_s``, ...) and ``<out>/evaluations.csv``,
 prints the KPIs per repetition and the final weights. Every evaluation of the ILC and BO tuners
 is appended to ``<out>/evaluations.jsonl`` (flushed) as it completes: ``--resume <out>`` continues
-a killed run, replaying what is logged instead of simulating it again.
+a killed run, replaying what is logged instead of simulating it again. RL training checkpoints
+itself into ``<out>/rl_checkpoints/`` every ``--checkpoint-every`` env steps; ``--resume <out>``
+continues it from the last checkpoint (the evaluations made after it are run again).
 """
 
 from __future__ import annotations
@@ -38,6 +42,19 @@ from winding_env.parallel.cli import (  # noqa: E402
     check_executor_arguments,
     executor_from_arguments,
 )
+from winding_env.scenarios import PRESETS  # noqa: E402
+
+
+def _seed_list(text: str) -> list[int]:
+    """``"7"`` -> [7]; ``"0-99"`` -> [0, ..., 99]."""
+    lo, sep, hi = text.partition("-")
+    try:
+        seeds = list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"a seed is an integer or a range 'a-b', got {text!r}") from exc
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"empty seed range {text!r}")
+    return seeds
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -85,8 +102,19 @@ def build_parser() -> argparse.ArgumentParser:
                     help="points per BO round, evaluated together on the executor (constant liar; default 1)")
     rl = p.add_argument_group("RL")
     rl.add_argument("--algo", choices=["sac", "td3", "ppo"], default="sac")
-    rl.add_argument("--eval-seeds", type=_cli.seed, nargs="*", default=[0, 1, 2], help="seeds of the policy evaluation")
-    rl.add_argument("--model", type=_cli.existing_file(), default=None, help="skip training: evaluate this saved model")
+    rl.add_argument("--scenario", choices=sorted(PRESETS), default="nominal",
+                    help="RL: scenario of training and evaluation (a preset of winding_env.scenarios; 'random': "
+                         "domain randomisation); under a changing one the policy acts at every repetition")
+    rl.add_argument("--train-seeds", type=_seed_list, nargs="+", default=[list(range(1000, 1100))], metavar="SEEDS",
+                    help="RL: env seeds of the training episodes, e.g. '1000-1099' (the default: disjoint from the "
+                         "evaluation seeds and from the benchmark's held-out seeds 0-4) or '3 5 8'")
+    rl.add_argument("--eval-seeds", type=_cli.seed, nargs="*", default=[0, 1, 2],
+                    help="RL: held-out seeds of the policy evaluation (default 0 1 2; a training seed is refused)")
+    rl.add_argument("--checkpoint-every", type=_cli.int_in(0, 10**7), default=50, metavar="N",
+                    help="RL: checkpoint the training into <out>/rl_checkpoints every N env steps (0: never; "
+                         "default 50)")
+    rl.add_argument("--model", type=_cli.existing_file(), default=None,
+                    help="skip training: evaluate this saved model")
     p.add_argument("--verbose", "-v", action="store_true", help="log the tuner's INFO messages")
     add_executor_arguments(p, default="serial")
     return p
@@ -166,21 +194,72 @@ def _bo(
 
 
 def _rl(args: argparse.Namespace, env: gym.Env[Any, Any], out: Path) -> tuple[TuningResult, dict[str, Any]]:
-    from agents.rl import RLConfig, RLTuner, evaluate_policy
+    from agents.rl import CheckpointMismatch, RLConfig, RLTuner, evaluate_policy
+    from agents.rl.checkpoint import peek
 
-    cfg = RLConfig(algo=args.algo, param=args.param or "tied")
-    extra: dict[str, Any] = {}
-    if args.model is not None:
-        tuner = RLTuner.load(args.model, cfg)
-        train = None
-    else:
-        tuner = RLTuner(cfg)
-        budget = args.budget or 300
-        bar, cb = _progress(budget, f"RL ({args.algo}) training")
-        train = tuner.learn(env, budget=budget, seed=args.seed, callback=cb)
-        bar.close()
-        extra["model_path"] = str(tuner.save(out / "model.zip"))
-    ev = evaluate_policy(tuner, env, list(args.eval_seeds))
+    if args.resume is not None and args.model is not None:
+        raise ValueError("--resume continues a training run: it excludes --model")
+    if args.checkpoint_every < 0 or (args.resume is not None and args.checkpoint_every == 0):
+        raise ValueError(f"--checkpoint-every must be >= 0 (0: no checkpoints; >= 1 with --resume), got "
+                         f"{args.checkpoint_every}")
+    cfg = RLConfig(algo=args.algo, param=args.param or "tied", stop_on_targets=args.scenario == "nominal")
+    own_env = None
+    if args.scenario != "nominal":  # the RL run's own env (the caller's is nominal)
+        noise = {"joint_noise_std": args.joint_noise_std} if args.joint_noise_std else {}
+        env = own_env = gym.make("TetraWinding-v0", layers=args.layers, edges=args.edges, scenario=args.scenario,
+                                 **noise)
+    extra: dict[str, Any] = {"scenario": args.scenario}
+    try:
+        if args.model is not None:
+            tuner = RLTuner.load(args.model, cfg)
+            train = None
+        else:
+            tuner = RLTuner(cfg)
+            budget = args.budget or 300
+            train_seeds = [s for group in args.train_seeds for s in group]
+            overlap = sorted(set(args.eval_seeds) & set(train_seeds))
+            if overlap:
+                raise ValueError(f"evaluation seed(s) {overlap} are training seeds: choose held-out --eval-seeds")
+            ckpt_dir = out if args.checkpoint_every > 0 else None
+            if args.resume is not None:
+                info = peek(out)
+                if info is None and not (out / "rl_checkpoints" / "evaluations.jsonl").is_file():
+                    raise ValueError(f"--resume {out}: no RL training run there (no rl_checkpoints/)")
+                if info is None:
+                    print(f"resume: the run in {out} was interrupted before its first checkpoint; training starts "
+                          "from the beginning", flush=True)
+                elif info["finished"]:
+                    print(f"resume: the training in {out} had finished ({info['n_evaluations']} evaluations); "
+                          "evaluating its policy again", flush=True)
+                else:
+                    again = max(info["logged"] - info["n_evaluations"], 0)
+                    print(f"resume: continuing from the checkpoint at step {info['timesteps']} "
+                          f"({info['n_evaluations']} evaluations); the {again} evaluation(s) the interrupted run "
+                          "made after it are run again", flush=True)
+            bar, cb = _progress(budget, f"RL ({args.algo}) training")
+            try:
+                train = tuner.learn(env, budget=budget, seed=args.seed, callback=cb, train_seeds=train_seeds,
+                                    checkpoint_dir=ckpt_dir, checkpoint_every=args.checkpoint_every or 1,
+                                    resume=args.resume is not None, overwrite=args.force)
+            except CheckpointMismatch as exc:
+                raise ValueError(f"{exc} (--resume {out} continues it, --force starts over and keeps it aside)"
+                                 ) from exc
+            finally:
+                bar.close()
+            if tuner.resumed is not None and not tuner.resumed["finished"]:
+                r = tuner.resumed["rerun"]
+                print(f"resumed at step {tuner.resumed['timesteps']}: {r['compared']} evaluation(s) run again, "
+                      f"{r['identical']} identical to the interrupted run's", flush=True)
+            if ckpt_dir is not None:
+                extra["checkpoints"] = str(ckpt_dir / "rl_checkpoints")
+            if tuner.resumed is not None:
+                extra["resumed"] = tuner.resumed
+            extra["model_path"] = str(tuner.save(out / "model.zip"))
+        ev = evaluate_policy(tuner, env, list(args.eval_seeds))
+    finally:
+        if own_env is not None:
+            own_env.close()
+    extra["train_seeds"] = list(tuner.train_seeds)
     extra["policy_evaluation"] = {k: v for k, v in ev.items() if k != "sessions"}
     extra["policy_evaluation"]["sessions"] = [
         {k: v for k, v in s.items() if k != "evaluations"} for s in ev["sessions"]

@@ -198,3 +198,26 @@ def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path):
                      for ep in b["episodes"]]
     assert [ep["metrics"] for ep in a["episodes"]] == [ep["metrics"] for ep in b["episodes"]]
     assert (whole / "table.md").read_text() == (run / "table.md").read_text()
+
+
+def test_rl_is_trained_on_training_seeds_and_never_evaluated_on_one(tmp_path):
+    from agents.benchmark.protocol import EpisodeTask, make_tuner, run_episode
+
+    bench = _script("benchmark")
+    out = tmp_path / "rl"
+    argv = ["--layers", "1", "--edges", "2", "--episode-length", "2", "--seeds", "0", "3", "--scenarios", "random",
+            "--tuners", "rl", "--rl-budget", "8", "--executor", "serial", "--out", str(out)]
+    assert bench.main(argv) == 0
+    data = json.loads((out / "benchmark.json").read_text())
+    train = set(data["offline"]["rl"]["train_seeds"])
+    assert min(train) >= 1000 and not train & {0, 3}  # offline seeds start where the held-out ones end
+    episodes = data["episodes"]
+    assert [ep["seed"] for ep in episodes] == [0, 3]
+    assert all(ev["purpose"] in ("initial", "rl") for ep in episodes for ev in ep["evaluations"])
+    assert all(len(ep["evaluations"]) == 3 for ep in episodes)  # the policy acts at every repetition
+    tuner = make_tuner("rl", data["offline"]["rl"])
+    assert set(tuner.train_seeds) == train
+    task = EpisodeTask(tuner="rl", scenario="random", seed=min(train), env_kwargs={"layers": 1, "edges": 2},
+                       budget=3, log_path=str(tmp_path / "cheat.jsonl"), offline=data["offline"]["rl"])
+    with pytest.raises(ValueError, match="training seed"):
+        run_episode(task)

@@ -102,7 +102,7 @@ def rl_offline(
     budget: int,
     callback: Callback | None = None,
 ) -> dict[str, Any]:
-    """Train the RL policy with domain randomisation (scenario ``random``) on training seeds.
+    """Train the RL policy with domain randomisation (scenario ``random``) on training seeds (from 1000 on).
 
     Returns:
         ``{"model": path, "repetitions": n, "config": {...}, "train_seeds": [...]}``.
@@ -116,8 +116,10 @@ def rl_offline(
     try:
         tuner = RLTuner(cfg)
         seeds = list(range(OFFLINE_SEED, OFFLINE_SEED + budget))
-        res = tuner.learn(env, budget=budget, seed=OFFLINE_SEED, train_seeds=seeds, callback=callback)
-        path = tuner.save(out_dir / "rl_model.zip")
+        # checkpointed: a killed benchmark resumes the training (resume=True starts afresh when there is none)
+        res = tuner.learn(env, budget=budget, seed=OFFLINE_SEED, train_seeds=seeds, callback=callback,
+                          checkpoint_dir=out_dir / "rl", checkpoint_every=50, resume=True)
+        path = tuner.save(out_dir / "rl" / "model.zip")
     finally:
         env.close()
     return {"model": str(path), "repetitions": len(res.evaluations), "config": asdict(cfg), "train_seeds": seeds}

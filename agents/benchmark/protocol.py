@@ -108,23 +108,22 @@ def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
         cfg = ILCConfig(monitor=name != "ilc", param="ratio" if name.endswith("ratio") else "tied")
         tuner = ILCTuner(cfg)
     elif name == "rl":
-        from agents.rl import RLTuner
+        from dataclasses import replace
+
+        from agents.rl import RLConfig, RLTuner, read_model_metadata
 
         assert offline is not None
-        tuner = RLTuner.load(offline["model"], offline_config(offline))
+        meta = read_model_metadata(offline["model"])
+        saved = RLConfig.from_dict(meta["config"]) if meta is not None else RLConfig()
+        # in an episode the policy acts at every repetition: under a changing plant, meeting the targets once
+        # does not end the job (the RL tuner refuses the model's training seeds)
+        tuner = RLTuner.load(offline["model"], replace(saved, stop_on_targets=False))
     elif ":" in name:
         tuner = load_plugin(name)()
     else:
         raise ValueError(f"unknown tuner {name!r}; built-in: {', '.join(BUILTIN)} (or 'package.module:ClassName')")
     tuner.name = name
     return tuner
-
-
-def offline_config(offline: dict[str, Any]) -> Any:
-    """The RLConfig an offline RL result was trained with (for loading its model)."""
-    from agents.rl import RLConfig
-
-    return RLConfig(**offline.get("config", {}))
 
 
 @dataclass(frozen=True)
