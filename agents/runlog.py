@@ -36,17 +36,18 @@ class RunLogMismatch(ValueError):
     """The log on disk belongs to a run of another configuration."""
 
 
-def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
+def first_difference(a: Any, b: Any, old: str = "on disk", new: str = "now", path: str = "") -> str | None:
+    """The first place where two JSON-like values differ, as ``"key.sub: <a> <old>, <b> <new>"`` (None: equal)."""
     if isinstance(a, dict) and isinstance(b, dict):
         for key in sorted(set(a) | set(b)):
             if key not in a or key not in b:
                 return f"{path}{key}: present in only one"
-            diff = _first_difference(a[key], b[key], f"{path}{key}.")
+            diff = first_difference(a[key], b[key], old, new, f"{path}{key}.")
             if diff:
                 return diff
         return None
     if a != b:
-        return f"{path.rstrip('.')}: {a!r} on disk, {b!r} now"
+        return f"{path.rstrip('.')}: {a!r} {old}, {b!r} {new}"
     return None
 
 
@@ -89,7 +90,7 @@ class RunLog:
         if not isinstance(head, dict) or head.get("type") != "header":
             raise ValueError(f"{self.path} is not a run log (no header line)")
         head = {k: v for k, v in head.items() if k != "type"}
-        diff = _first_difference(head, self.header)
+        diff = first_difference(head, self.header)
         if diff is not None:
             raise RunLogMismatch(
                 f"{self.path} holds the log of a run with another configuration ({diff}); "

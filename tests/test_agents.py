@@ -3,15 +3,14 @@ and every tuner end-to-end on the short task (``layers=1, edges=2``) through ``s
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Evaluation, Tuner
@@ -23,13 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SHORT = {"layers": 1, "edges": 2}
 
 
-def _script(name: str) -> Any:
-    spec = importlib.util.spec_from_file_location(f"_script_{name}", ROOT / "scripts" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 # ---------------------------------------------------------------------------------------------- the law

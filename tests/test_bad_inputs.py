@@ -10,14 +10,13 @@ compiled or simulated.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.bo import BOConfig
@@ -408,13 +407,6 @@ def test_every_tuner_config_field_has_a_case():
 
 
 # ---------------------------------------------------------------------------------------------- scripts
-def _script(name: str) -> Any:
-    spec = importlib.util.spec_from_file_location(f"_bad_inputs_script_{name}", ROOT / "scripts" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import pytest
+from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.batch import ExecutorEvaluator
@@ -64,13 +63,6 @@ def test_batches_refuse_a_plant_that_changes_between_repetitions():
             ExecutorEvaluator(ex, {**TINY, "joint_noise_std": 1e-4})
 
 
-def _script(name: str) -> Any:
-    spec = importlib.util.spec_from_file_location(f"_script_{name}", ROOT / "scripts" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.mark.parametrize("script,extra", [("tune", ["--agent", "ilc"]), ("benchmark", []), ("compare", [])])

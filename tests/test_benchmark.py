@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -15,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Tuner
@@ -25,13 +25,6 @@ from winding_env.envs import weights as wmap
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _script(name: str) -> Any:
-    spec = importlib.util.spec_from_file_location(f"_script_{name}", ROOT / "scripts" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 class TinyTuner(Tuner):

@@ -24,6 +24,16 @@ CHECK = {"layers": 1, "edges": 3}
 RANDOM_PRESETS = ("wear", "spool", "tension", "random", "shift", "changeover")
 
 
+def _pass_the_checkers(env: gym.Env) -> None:
+    """Gymnasium's checker with warnings as errors, then SB3's."""
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
+
+
 # ---------------------------------------------------------------------------------------------- the data
 def test_conditions_validate_and_broadcast():
     c = Conditions(servo_bandwidth=200.0, viscous_friction=[1, 2, 3, 4, 5, 6])
@@ -227,12 +237,7 @@ def test_a_scenario_reaches_the_plant_and_info_reports_it():
 def test_presets_pass_the_checkers_and_are_seeded(name):
     env = gym.make("TetraWinding-v0", scenario=name, episode_length=3, **CHECK)
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            check_env(env.unwrapped, skip_render_check=True)
-        from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-        sb3_check_env(env.unwrapped, warn=True)
+        _pass_the_checkers(env)
     finally:
         env.close()
     if name != "nominal":
@@ -284,12 +289,7 @@ def test_episode_length_and_termination_follow_the_scenario():
 def test_the_checkers_pass_on_the_default_env_with_no_option_set():
     env = gym.make("TetraWinding-v0")  # the default task, exactly as a user makes it
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            check_env(env.unwrapped, skip_render_check=True)
-        from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-        sb3_check_env(env.unwrapped, warn=True)
+        _pass_the_checkers(env)
     finally:
         env.close()
 
@@ -298,9 +298,7 @@ def test_the_checkers_pass_on_the_default_env_with_no_option_set():
 def test_every_product_passes_the_checkers(product):
     env = gym.make("TetraWinding-v0", product=product, **CHECK)
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            check_env(env.unwrapped, skip_render_check=True)
+        _pass_the_checkers(env)
         _, info = env.reset(seed=0)
         assert info["product"] == product
     finally:

@@ -5,7 +5,6 @@ Everything runs on the tiny task ``layers=1, edges=1`` (about 20-60 ms a repetit
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -19,6 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Evaluation
@@ -38,13 +38,6 @@ TINY = {"layers": 1, "edges": 1}
 QUICK = RLConfig(learning_starts=8, batch_size=16, gradient_steps=1, net_arch=(16,))
 
 
-def _script(name: str) -> Any:
-    spec = importlib.util.spec_from_file_location(f"_script_{name}", ROOT / "scripts" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _strip(evs: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import Evaluation
+from agents.runlog import first_difference
 
 logger = logging.getLogger(__name__)
 
@@ -55,20 +56,6 @@ class CheckpointMismatch(ValueError):
 
 def _canonical(data: Any) -> Any:
     return json.loads(json.dumps(data, sort_keys=True, default=repr))
-
-
-def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for key in sorted(set(a) | set(b)):
-            if key not in a or key not in b:
-                return f"{path}{key}: present in only one"
-            diff = _first_difference(a[key], b[key], f"{path}{key}.")
-            if diff:
-                return diff
-        return None
-    if a != b:
-        return f"{path.rstrip('.')}: {a!r} in the checkpoint, {b!r} now"
-    return None
 
 
 def _fsync_file(path: Path) -> None:
@@ -160,7 +147,7 @@ class CheckpointStore:
         if state.get("format") != FORMAT:
             raise CheckpointMismatch(f"{path} is a checkpoint of another format ({state.get('format')}, "
                                      f"this code reads {FORMAT}): write this run to another directory")
-        diff = _first_difference(state.get("fingerprint"), self.fingerprint)
+        diff = first_difference(state.get("fingerprint"), self.fingerprint, "in the checkpoint")
         if diff is not None:
             raise CheckpointMismatch(
                 f"{self.root} holds the checkpoint of a run with another configuration ({diff}); resume it with "
