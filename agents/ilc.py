@@ -74,13 +74,7 @@ Choices made here (all are :class:`ILCConfig` fields):
 
 from __future__ import annotations
 
-import json
 import logging
-import math
-import numbers
-import os
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -88,150 +82,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Evaluation, Tuner
+from agents.ilc_config import DIFFERENCES, MODES, REFRESH, ILCConfig, load_sensitivity, save_sensitivity
 from agents.ilc_law import norm_optimal_update, secant_update
-from agents.space import SCALES, STRUCTURES, WeightSpace
+from agents.space import WeightSpace
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
-
-MODES = ("signed", "hinge")
-REFRESH = ("secant", "perturb", "none")
-DIFFERENCES = ("forward", "central")
-
-
-# ---------------------------------------------------------------------------------------------- storage
-def save_sensitivity(path: str | Path, S: ArrayLike, meta: dict[str, Any] | None = None) -> None:
-    """Store ``S`` as ``.npy`` (the array only) or ``.json`` (``{"S": [[...]], **meta}``)."""
-    p = Path(path)
-    arr = np.asarray(S, dtype=np.float64)
-    if p.suffix == ".npy":
-        np.save(p, arr)
-    else:
-        p.write_text(json.dumps({"S": arr.tolist(), **(meta or {})}, indent=2))
-
-
-def load_sensitivity(path: str | Path) -> FloatArray:
-    """Load an ``S`` stored by :func:`save_sensitivity` (``.npy``, or ``.json`` with key ``"S"``)."""
-    p = Path(path)
-    if p.suffix == ".npy":
-        return np.asarray(np.load(p), dtype=np.float64)
-    data = json.loads(p.read_text())
-    return np.asarray(data["S"] if isinstance(data, dict) else data, dtype=np.float64)
-
-
-# ---------------------------------------------------------------------------------------------- the tuner
-@dataclass(frozen=True)
-class ILCConfig:
-    """Hyper-parameters of :class:`ILCTuner` (defaults chosen on the short task, see the README).
-
-    Attributes:
-        param: ``"tied"`` (one scale for Q, one for R) or ``"diag"`` (all 9 weights).
-        scale: ``"log10"`` (default) or ``"raw"`` (the paper's weights themselves).
-        mode: ``"hinge"`` or ``"signed"`` (see the module docstring).
-        delta: Perturbation of the sensitivity runs: decades (log10) or relative (raw).
-        differences: ``"forward"`` (``n_w`` runs) or ``"central"`` (``2 n_w`` runs).
-        alpha: Diagonal of alpha, KPI weights in the order ``[rmse, du, sat, max]``.
-        beta: Diagonal of beta (one value for every parameter).
-        margin: Hinge mode: aim at ``e = -margin`` (0.5: half of each target).
-        refresh: ``"secant"``, ``"perturb"`` or ``"none"``.
-        l_max: Maximum repetitions with the law's weights (initial + updates).
-        eps: Stop when ``||r||_2 <= eps`` (r: the mode's residual).
-        stop_on_targets: Stop as soon as every target is met (the paper's rule); False: refine
-            toward the mode's aim for the rest of ``l_max`` (see the module docstring).
-        max_step: Trust radius (not in the paper): a step whose infinity norm exceeds it is scaled
-            down to it (None: off). 1.5 decades never binds in the measured runs from identity with a
-            measured ``S`` (largest step 1.33) but stops a stale or stored ``S`` from throwing the
-            weights onto the bounds (the tied ratio Q/R moves at most 3 decades per update).
-        min_step: A projected step smaller than this (inf-norm), i.e. one that would rerun the last
-            weights, triggers a fresh perturbation estimate of ``S`` at that point (once per point).
-        initial_q: diag(Q) of the first repetition (None: the env's, identity).
-        initial_r: diag(R) of the first repetition (None: the env's, identity).
-        sensitivity: Path of a stored ``S`` (``.npy`` / ``.json``) to reuse, or None to measure it.
-        monitor: Keep watching the held weights and re-arm the law when a held repetition misses a
-            target (see the module docstring); needs ``stop_on_targets``.
-    """
-
-    param: str = "tied"
-    scale: str = "log10"
-    mode: str = "hinge"
-    delta: float = 0.5
-    differences: str = "forward"
-    alpha: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
-    beta: float = 1.0
-    margin: float = 0.5
-    refresh: str = "secant"
-    l_max: int = 10
-    eps: float = 1e-3
-    stop_on_targets: bool = True
-    max_step: float | None = 1.5
-    min_step: float = 1e-3
-    initial_q: tuple[float, ...] | None = None
-    initial_r: tuple[float, ...] | None = None
-    sensitivity: str | None = None
-    monitor: bool = False
-
-    def __post_init__(self) -> None:
-        """Validate the fields.
-
-        Raises:
-            ValueError: Naming the field and its accepted values: ``param`` in
-                :data:`agents.space.STRUCTURES`, ``scale`` in :data:`agents.space.SCALES`, ``mode``,
-                ``refresh``, ``differences`` in :data:`MODES`, :data:`REFRESH`, :data:`DIFFERENCES`;
-                ``delta`` in (0, 6], ``alpha`` 4 finite non-negative numbers not all zero, ``beta``
-                finite positive, ``margin`` in [0, 1], ``l_max`` an integer in [1, 1000], ``eps`` and
-                ``min_step`` finite non-negative, ``max_step`` None or finite positive,
-                ``stop_on_targets`` a bool, ``initial_q``/``initial_r`` None or 3/6 weights within the
-                bounds of the action space, ``sensitivity`` None or a path.
-        """
-        for name, allowed in (("param", STRUCTURES), ("scale", SCALES), ("mode", MODES), ("refresh", REFRESH),
-                              ("differences", DIFFERENCES)):
-            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        _check_real("delta", self.delta, 0.0, 6.0, lo_open=True)
-        alpha = self.alpha
-        if isinstance(alpha, str | bytes) or not hasattr(alpha, "__len__") or len(alpha) != 4 \
-                or not all(_is_real(a) and a >= 0 for a in alpha) or not any(a > 0 for a in alpha):
-            raise ValueError(f"alpha must be 4 finite non-negative numbers, not all zero, got {alpha!r}")
-        _check_real("beta", self.beta, 0.0, math.inf, lo_open=True)
-        _check_real("margin", self.margin, 0.0, 1.0)
-        if not (_is_real(self.l_max) and int(self.l_max) == self.l_max and 1 <= self.l_max <= 1000):
-            raise ValueError(f"l_max must be an integer in [1, 1000], got {self.l_max!r}")
-        _check_real("eps", self.eps, 0.0, math.inf)
-        _check_real("min_step", self.min_step, 0.0, math.inf)
-        if self.max_step is not None:
-            _check_real("max_step", self.max_step, 0.0, math.inf, lo_open=True)
-        if not isinstance(self.stop_on_targets, bool):
-            raise ValueError(f"stop_on_targets must be True or False, got {self.stop_on_targets!r}")
-        for name, n, bounds in (("initial_q", wmap.N_Q, wmap.Q_BOUNDS), ("initial_r", wmap.N_R, wmap.R_BOUNDS)):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, str | bytes) or not hasattr(value, "__len__")
-                                      or len(value) != n or not all(_is_real(v) and bounds[0] <= v <= bounds[1]
-                                                                    for v in value)):
-                raise ValueError(f"{name} must be None or {n} weights within the bounds [{bounds[0]:g}, "
-                                 f"{bounds[1]:g}], got {value!r}")
-        if self.sensitivity is not None and not isinstance(self.sensitivity, str | os.PathLike):
-            raise ValueError(f"sensitivity must be None or the path of a stored S (.npy/.json), "
-                             f"got {self.sensitivity!r}")
-        WeightSpace(structure=self.param, scale=self.scale)  # combinations: 'ratio' works on log10 only
-        if not isinstance(self.monitor, bool):
-            raise ValueError(f"monitor must be True or False, got {self.monitor!r}")
-        if self.monitor and not self.stop_on_targets:
-            raise ValueError("monitor=True re-arms the law from held weights: it needs stop_on_targets=True")
-
-
-def _is_real(value: object) -> bool:
-    """A finite real number (numpy scalars included; bools and strings are not)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _check_real(name: str, value: object, lo: float, hi: float, lo_open: bool = False) -> None:
-    """Raise a ValueError naming ``name`` unless ``value`` is a finite number in ``[lo, hi]`` (``(lo, hi]``)."""
-    if not (_is_real(value) and (lo < value if lo_open else lo <= value) and value <= hi):  # type: ignore[operator]
-        bracket = "(" if lo_open else "["
-        top = "inf)" if math.isinf(hi) else f"{hi:g}]"
-        raise ValueError(f"{name} must be a finite number in {bracket}{lo:g}, {top}, got {value!r}")
-
 
 class ILCTuner(Tuner):
     """Norm-optimal iterative tuning of the NMPC weights (Algorithm alg:ilc_nmpc).

@@ -9,7 +9,8 @@ repetitions (``truncated``; 10 under ``nominal``, 20 under the changing scenario
   squashed e and the weights just used, never the hidden plant conditions; action: the next
   weights, ``tied`` or ``diag``; reward ``-log1p(cost)``), and :class:`TrainingSeeds`, the env
   seeds of the training episodes.
-* :mod:`agents.rl.tuner`: :class:`RLConfig`, :class:`RLTuner` (``learn`` trains on any scenario,
+* :mod:`agents.rl.config`: :class:`RLConfig`;
+* :mod:`agents.rl.tuner`: :class:`RLTuner` (``learn`` trains on any scenario,
   e.g. ``scenario="random"`` for domain randomisation, with every episode reset from an explicit
   set of training seeds; ``run`` applies the policy through the shared loop and refuses the
   training seeds, also for a model loaded from disk), :func:`evaluate_policy`.
@@ -24,6 +25,7 @@ stable-baselines3 and torch (``pip install -e '.[rl]'``), imported lazily.
 """
 
 from agents.rl.checkpoint import CheckpointMismatch, CheckpointStore
+from agents.rl.config import ALGORITHMS, RLConfig
 from agents.rl.session import (
     TrainingSeeds,
     TuningSessionWrapper,
@@ -32,7 +34,7 @@ from agents.rl.session import (
     reduce_action,
     squash_errors,
 )
-from agents.rl.tuner import ALGORITHMS, METADATA_KEY, RLConfig, RLTuner, evaluate_policy, read_model_metadata
+from agents.rl.tuner import METADATA_KEY, RLTuner, evaluate_policy, read_model_metadata
 
 __all__ = [
     "ALGORITHMS",
