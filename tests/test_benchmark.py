@@ -214,3 +214,62 @@ def test_rl_is_trained_on_training_seeds_and_never_evaluated_on_one(tmp_path):
                        budget=3, log_path=str(tmp_path / "cheat.jsonl"), offline=data["offline"]["rl"])
     with pytest.raises(ValueError, match="training seed"):
         run_episode(task)
+
+
+class VictimTuner(TinyTuner):
+    """TinyTuner whose first attempt, at its third repetition, writes its pid and waits to be killed."""
+
+    def tell(self, action: np.ndarray, obs: np.ndarray, reward: float, info: dict[str, Any]) -> None:
+        self.told = getattr(self, "told", 0) + 1
+        marker = Path(os.environ["TW_VICTIM_DIR"]) / "victim.pid"
+        if self.told == 3 and not info.get("replayed"):
+            try:
+                fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                return  # the retry: carry on
+            os.write(fd, f"{os.getpid()}\n".encode())
+            os.close(fd)
+            time.sleep(120)  # SIGKILLed here
+
+
+def test_an_episode_whose_worker_is_killed_is_retried_and_logged_once(tmp_path, monkeypatch):
+    import threading
+
+    from agents.benchmark.protocol import EpisodeTask, run_episode
+    from agents.runlog import RunLog
+    from winding_env.parallel import make_executor, run_tasks
+
+    monkeypatch.setenv("TW_VICTIM_DIR", str(tmp_path))
+    env = {"layers": 1, "edges": 2}
+
+    def tasks(d: Path) -> list[EpisodeTask]:
+        return [EpisodeTask(tuner="test_benchmark:VictimTuner", scenario=s, seed=i, env_kwargs=env, budget=5,
+                            log_path=str(d / f"{s}.jsonl")) for i, s in enumerate(("tension", "wear"))]
+
+    (tmp_path / "victim.pid").write_text("0\n")  # no victim in the serial reference run
+    with make_executor("serial") as ex:
+        reference = run_tasks(ex, run_episode, tasks(tmp_path / "serial"))
+    (tmp_path / "victim.pid").unlink()
+
+    def kill() -> int:
+        start = time.monotonic()
+        while time.monotonic() - start < 120:
+            marker = tmp_path / "victim.pid"
+            if marker.exists() and marker.read_text().strip():
+                pid = int(marker.read_text())
+                os.kill(pid, signal.SIGKILL)
+                return pid
+            time.sleep(0.05)
+        raise TimeoutError("the victim never started")
+
+    killer = threading.Thread(target=kill, daemon=True)
+    killer.start()
+    with make_executor("process", workers=2) as ex:
+        results = run_tasks(ex, run_episode, tasks(tmp_path / "pool"))
+    killer.join(timeout=5)
+    assert [[(e["purpose"], e["kpi"], e["e"]) for e in r.evaluations] for r in results] == \
+        [[(e["purpose"], e["kpi"], e["e"]) for e in r.evaluations] for r in reference]
+    for task in tasks(tmp_path / "pool"):
+        logged = RunLog(task.log_path, task.header).evaluations()
+        assert [r["index"] for r in logged] == [1, 2, 3, 4, 5]  # the killed attempt's records kept, none twice
+    assert sum(r.replayed for r in results) >= 2  # the retry replayed what the killed attempt had logged
