@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from script_loader import load_script as _script
+from standin import FakeWindingEnv
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Evaluation, Tuner
@@ -92,50 +93,6 @@ def test_sensitivity_storage_round_trip(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- a stand-in env
-class FakeWindingEnv(gym.Env):
-    """Analytic stand-in with the env's API: KPIs are smooth functions of x = log10(Q/R) (mean over joints).
-
-    RMSE = 30 * 10^(-1.2 x) mm below the instability at x ~ 4.5; ``fail_at`` makes the n-th
-    repetition report solver failures and a saturated, degraded run.
-    """
-
-    def __init__(self, fail_at: int | None = None) -> None:
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (9,), np.float32)
-        self.observation_space = gym.spaces.Box(-1.0, 1e4, (4,), np.float32)
-        self.fail_at = fail_at
-        self.n = 0
-
-    def _run(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        self.n += 1
-        x = float(np.mean(np.log10(q)) - np.mean(np.log10(r)))
-        unstable = max(x - 4.5, 0.0)
-        rmse = 30.0 * 10 ** (-1.2 * x) + 0.1 + 20 * unstable
-        kpi = {"rmse_mm": rmse, "max_error_mm": 2.2 * rmse, "mean_error_mm": 0.8 * rmse,
-               "rms_du": 0.005 + 0.2 * unstable, "sat_ratio": min(1.0, unstable), "control_effort": 70.0,
-               "solve_time_ms_mean": 1.0, "solve_time_ms_p99": 2.0, "solve_time_ms_max": 3.0,
-               "solver_failures": 0, "n_steps": 100}
-        if self.fail_at is not None and self.n == self.fail_at:
-            kpi.update(solver_failures=37, sat_ratio=0.4, rmse_mm=8.0, max_error_mm=20.0, rms_du=0.3)
-        tgt = np.array([1.0, 0.025, 0.01, 2.0])
-        e = (np.array([kpi["rmse_mm"], kpi["rms_du"], kpi["sat_ratio"], kpi["max_error_mm"]]) - tgt) / tgt
-        info = {"kpi": kpi, "weights": {"Q": q.tolist(), "R": r.tolist()}, "targets_met": bool(np.all(e <= 0)),
-                "reward_terms": {k: -float(v**2) for k, v in zip(("e_rmse", "e_du", "e_sat", "e_max"), e, strict=True)},
-                "trajectory": {}}
-        return e.astype(np.float32), info
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        q, r = np.ones(3), np.ones(6)
-        if options:
-            q, r = np.asarray(options.get("Q", q), float), np.asarray(options.get("R", r), float)
-        return self._run(q, r)
-
-    def step(self, action):
-        q, r = wmap.action_to_weights(np.clip(np.asarray(action, np.float64), -1, 1))
-        e, info = self._run(q, r)
-        return e, float(sum(info["reward_terms"].values())), info["targets_met"], False, info
-
-
 def test_ilc_on_the_stand_in_counts_every_run_and_holds_the_weights():
     env = gym.wrappers.TimeLimit(FakeWindingEnv(), 10)
     res = ILCTuner(ILCConfig()).run(env, seed=0)

@@ -11,10 +11,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from script_loader import load_script as _script
+from standin import FakeWindingEnv
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Tuner
@@ -66,51 +66,17 @@ def test_episode_metrics_by_hand():
 
 
 # ---------------------------------------------------------------------------------------------- the re-arming ILC
-class ShiftingEnv(gym.Env):
-    """Analytic stand-in: the RMSE falls with x = log10(Q/R); after repetition ``shift_at`` the plant needs
-    half a decade more x for the same RMSE (a change the held weights cannot absorb)."""
-
-    def __init__(self, shift_at: int | None) -> None:
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (9,), np.float32)
-        self.observation_space = gym.spaces.Box(-1.0, 1e4, (4,), np.float32)
-        self.shift_at = shift_at
-        self.n = 0
-
-    def _run(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        self.n += 1
-        x = float(np.mean(np.log10(q)) - np.mean(np.log10(r)))
-        if self.shift_at is not None and self.n > self.shift_at:
-            x -= 1.0
-        rmse = 30.0 * 10 ** (-1.2 * x) + 0.1
-        target = np.array([1.0, 0.025, 0.01, 2.0])
-        e = (np.array([rmse, 0.005, 0.0, 1.8 * rmse]) - target) / target
-        info = {"kpi": {"rmse_mm": rmse, "control_effort": 1.0}, "weights": {"Q": q.tolist(), "R": r.tolist()},
-                "targets_met": bool(np.all(e <= 0)), "reward_terms": {"e_rmse": -float(np.sum(e**2))}}
-        return e.astype(np.float32), info
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        q, r = np.ones(3), np.ones(6)
-        if options:
-            q, r = np.asarray(options.get("Q", q), float), np.asarray(options.get("R", r), float)
-        return self._run(q, r)
-
-    def step(self, action):
-        q, r = wmap.action_to_weights(np.clip(np.asarray(action, np.float64), -1, 1))
-        e, info = self._run(q, r)
-        return e, float(sum(info["reward_terms"].values())), False, False, info
-
-
 @pytest.mark.parametrize("param", ["tied", "ratio"])
 def test_monitoring_ilc_holds_while_met_and_rearms_after_a_change(param):
     budget = 16
-    calm = ILCTuner(ILCConfig(monitor=True, param=param)).run(ShiftingEnv(None), budget=budget, seed=0)
+    calm = ILCTuner(ILCConfig(monitor=True, param=param)).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
     purposes = [ev.purpose for ev in calm.evaluations]
     first = calm.converged_at_evaluation
     assert first is not None and set(purposes[first:]) == {"hold"}  # met once: held, watched, never retuned
     assert purposes[1:1 + (2 if param == "tied" else 1)] == ["sensitivity"] * (2 if param == "tied" else 1)
     shift_at = first + 3
-    moved = ILCTuner(ILCConfig(monitor=True, param=param)).run(ShiftingEnv(shift_at), budget=budget, seed=0)
+    shifting = FakeWindingEnv(shift_at=shift_at, terminate=False)
+    moved = ILCTuner(ILCConfig(monitor=True, param=param)).run(shifting, budget=budget, seed=0)
     ev = moved.evaluations
     assert [e.purpose for e in ev[:shift_at]] == purposes[:shift_at]
     assert ev[shift_at].purpose == "hold" and not ev[shift_at].targets_met  # the change shows on a held part
@@ -119,7 +85,8 @@ def test_monitoring_ilc_holds_while_met_and_rearms_after_a_change(param):
     assert all(e.purpose == "hold" and e.targets_met for e in ev[again + 1:])  # met again: held again
     assert moved.summary["n_rearms"] == 1
     # the paper's rule holds forever: after the change it never recovers
-    paper = ILCTuner(ILCConfig(param=param)).run(ShiftingEnv(shift_at), budget=budget, seed=0, hold=True)
+    shifting = FakeWindingEnv(shift_at=shift_at, terminate=False)
+    paper = ILCTuner(ILCConfig(param=param)).run(shifting, budget=budget, seed=0, hold=True)
     assert [e.purpose for e in paper.evaluations[first:]] == ["hold"] * (budget - first)
     assert not any(e.targets_met for e in paper.evaluations[shift_at:])
 

@@ -44,7 +44,7 @@ Example (the main module must be import-safe: workers are spawned)::
         with make_executor("process", workers=2) as executor:   # or "serial", or "dask"
             results = run_tasks(executor, run_repetition_task, tasks,
                                 on_result=lambda i, res: print(i, res.info["kpi"]["rmse_mm"]))
-        print([res.reward for res in results])
+        rewards = [res.reward for res in results]
 
         from winding_env.parallel import WeightEvaluator
         with WeightEvaluator(env_kwargs, workers=2) as pool:    # several batches, one start-up
