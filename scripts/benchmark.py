@@ -190,13 +190,13 @@ def main(argv: list[str] | None = None) -> int:
     if len(set(args.seeds)) != len(args.seeds):
         parser.error("--seeds must not repeat")
     config = _config(args, tuners)
-    out = _prepare_dir(parser, args, config)
     env_kwargs = config["env"]
-    print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
-          "about 30 s for the default task; every product a scenario uses is planned once; cached on disk)",
-          flush=True)
     try:
-        with executor_from_arguments(args) as executor:
+        with executor_from_arguments(args, parser) as executor:  # an unreachable scheduler: before any file
+            out = _prepare_dir(parser, args, config)
+            print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
+                  "about 30 s for the default task; every product a scenario uses is planned once; cached on disk)",
+                  flush=True)
             off = _offline(args, [t for t in tuners if t != "rl-model"], out, executor)
             if args.model is not None:
                 off["rl-model"] = {"model": str(args.model), "repetitions": 0}

@@ -292,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
     bar = tqdm(total=len(tasks), desc="tuning runs (" + ", ".join(t.name for t in tasks) + ")", unit="run",
                dynamic_ncols=True)
-    with executor_from_arguments(args) as executor:
+    with executor_from_arguments(args, parser) as executor:
         done = run_tasks(executor, run_tuning_task, tasks, progress=lambda: bar.update(1))
     bar.close()
     results: dict[str, TuningResult] = {d["name"]: TuningResult.from_dict(d["result"]) for d in done}

@@ -305,7 +305,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
     env = gym.make("TetraWinding-v0", **_env_kwargs(args))
     try:
-        with executor_from_arguments(args) as executor:
+        with executor_from_arguments(args, parser) as executor:
             evaluator = ExecutorEvaluator(executor, _env_kwargs(args), seed=args.seed) if _batched(args) else None
             if args.agent == "ilc":
                 res, _ = _ilc(args, env, out, evaluator)

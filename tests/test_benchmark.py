@@ -240,3 +240,13 @@ def test_an_episode_whose_worker_is_killed_is_retried_and_logged_once(tmp_path, 
         logged = RunLog(task.log_path, task.header).evaluations()
         assert [r["index"] for r in logged] == [1, 2, 3, 4, 5]  # the killed attempt's records kept, none twice
     assert sum(r.replayed for r in results) >= 2  # the retry replayed what the killed attempt had logged
+
+
+def test_an_unreachable_scheduler_fails_fast_with_one_message(tmp_path, capsys):
+    bench = _script("benchmark")
+    start = time.monotonic()
+    with pytest.raises(SystemExit) as err:
+        bench.main([*ARGV[:-2], "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x")])
+    assert err.value.code == 2 and time.monotonic() - start < 30
+    assert "tcp://127.0.0.1:9" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # nothing written before the executor is up

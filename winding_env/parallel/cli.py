@@ -42,10 +42,19 @@ def check_executor_arguments(parser: argparse.ArgumentParser, args: argparse.Nam
         parser.error("--scheduler needs --executor dask")
 
 
-def executor_from_arguments(args: argparse.Namespace) -> Executor:
-    """The executor the flags ask for (a context manager that releases what it started)."""
-    if args.executor == "serial":
-        return make_executor("serial")
-    if args.executor == "process":
-        return make_executor("process", workers=args.workers)
-    return make_executor("dask", workers=args.workers, scheduler=args.scheduler)
+def executor_from_arguments(args: argparse.Namespace, parser: argparse.ArgumentParser | None = None) -> Executor:
+    """The executor the flags ask for (a context manager that releases what it started).
+
+    With ``parser``, a scheduler that cannot be reached (or a missing dask) ends the script with
+    one error line (exit status 2) instead of a traceback.
+    """
+    try:
+        if args.executor == "serial":
+            return make_executor("serial")
+        if args.executor == "process":
+            return make_executor("process", workers=args.workers)
+        return make_executor("dask", workers=args.workers, scheduler=args.scheduler)
+    except (ConnectionError, ImportError) as exc:
+        if parser is None:
+            raise
+        parser.error(str(exc))
