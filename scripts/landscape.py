@@ -45,15 +45,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from gymnasium.utils import seeding
-from tqdm import tqdm
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, also in the workers
 
-import winding_env  # noqa: F401  (registers TetraWinding-v0)
-from winding_env.conditions import PER_JOINT_FIELDS, Conditions
-from winding_env.envs.config import config_from_kwargs
-from winding_env.kpi import WINDING_KPIS
-from winding_env.parallel import (
+import numpy as np  # noqa: E402
+from gymnasium.utils import seeding  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+import winding_env  # noqa: E402,F401  (registers TetraWinding-v0)
+from winding_env.conditions import PER_JOINT_FIELDS, Conditions  # noqa: E402
+from winding_env.envs.config import config_from_kwargs  # noqa: E402
+from winding_env.kpi import WINDING_KPIS  # noqa: E402
+from winding_env.parallel import (  # noqa: E402
     RepetitionResult,
     RepetitionTask,
     env_key,
@@ -61,7 +63,8 @@ from winding_env.parallel import (
     run_repetition_task,
     run_tasks,
 )
-from winding_env.scenarios import PRESETS, Scenario, get_scenario
+from winding_env.products import get_product  # noqa: E402
+from winding_env.scenarios import PRESETS, Scenario, get_scenario  # noqa: E402
 
 DEFAULT_SETTINGS = ["1,1", "10,1", "100,1", "100,0.1", "10,0.01", "100,0.01", "100,0.001", "1000,0.01", "1e6,1e-6"]
 COLUMNS = ["rmse_mm", "max_error_mm", "mean_error_mm", "rms_du", "sat_ratio", "control_effort",
@@ -394,7 +397,10 @@ def main(argv: list[str] | None = None) -> int:
     base: dict[str, Any] = {"layers": args.layers, "edges": args.edges, "wall_clock_kpis": True}
     if args.solver:
         base["solver"] = args.solver
+    names: list[str] = []
     try:
+        if args.product is not None:
+            get_product(args.product)
         if args.calibrate:
             if any(x is None for _, _, x in settings):
                 parser.error("--calibrate evaluates tied weights only: give --x, not --setting")
@@ -414,7 +420,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         parser.error(str(exc))
     rows = evaluate(points, settings, base, args.workers)
-    extra: dict[str, Any] = {"scenario": args.scenario, "overrides": {k: _compact(v) for k, v in overrides.items()}}
+    extra: dict[str, Any] = {"scenario": names if args.calibrate else args.scenario,
+                             "overrides": {k: _compact(v) for k, v in overrides.items()}, "product": args.product}
     if args.calibrate:
         xs = [x for _, _, x in settings if x is not None]
         cal = calibration(rows, xs)
