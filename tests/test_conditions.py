@@ -65,7 +65,7 @@ def test_preset_schedules_do_what_their_names_say():
     ups = np.flatnonzero(np.diff(spool) > 0)
     assert spool[0] == 6.0 and ups.size == 1 and np.all(np.diff(spool)[np.diff(spool) <= 0] < 0)
     tension = np.array([c.thread_tension for c, _ in PRESETS["tension"].schedule(rng)])
-    assert tension[0] == 15.0 and np.all((tension >= 5.0) & (tension <= 40.0)) and np.ptp(tension) > 3.0
+    assert tension[0] == 15.0 and np.all((tension >= 5.0) & (tension <= 20.0)) and np.ptp(tension) > 3.0
     rnd = [PRESETS["random"].schedule(np.random.default_rng(s)) for s in range(3)]
     assert all(len({c for c, _ in r}) == 1 for r in rnd)  # drawn once per reset, then constant
     assert len({r[0][0] for r in rnd}) == 3
@@ -75,8 +75,8 @@ def test_preset_schedules_do_what_their_names_say():
     before, after = shift[changes[0] - 1][0], shift[changes[0]][0]
     assert after.servo_bandwidth[0] < before.servo_bandwidth[0] and after.payload_mass > before.payload_mass
     products = [p for _, p in PRESETS["changeover"].schedule(rng)]
-    k = products.index("tetra120")
-    assert 5 <= k <= 15 and set(products[:k]) == {"tetra80"} and set(products[k:]) == {"tetra120"}
+    k = products.index("tetra80-fast")
+    assert 5 <= k <= 15 and set(products[:k]) == {"tetra80"} and set(products[k:]) == {"tetra80-fast"}
 
 
 def test_scenarios_are_data_users_write_without_code(tmp_path):

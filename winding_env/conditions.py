@@ -9,37 +9,45 @@ Nominal values are those of ``TetraWinding-v0``'s plant (the paper reproduction)
 results bit-identical. The ranges the scenario presets use (:mod:`winding_env.scenarios`) are
 documented per field below, with where they come from. They are orders of magnitude chosen to be
 physical for a UR10e (12.5 kg payload, 330/150/56 N m joint torques) and material for the KPIs, not
-identified on one robot; the README's Conditions section shows what they do to the KPIs.
+identified on one robot; the README's "Conditions, scenarios and products" shows what they do to
+the KPIs of the default task (``python scripts/landscape.py --calibrate``).
 
 Fields (SI units):
 
 * ``payload_mass`` (kg, nominal 1.0): unmodelled mass at the TCP, the thread-guide nozzle and
-  the spool feed. Range 0.5-7 kg: a nozzle alone (0.5 kg) up to a nozzle carrying a full
-  carbon-fibre bobbin (4-6 kg bobbins are common for 12k tow), well inside the UR10e's 12.5 kg.
-  It hangs as a vertical force ``-m g`` at the TCP.
+  the spool feed. Range 0.5-7 kg (presets: 0.5-6 kg): a nozzle alone (0.5 kg) up to a nozzle
+  carrying a full carbon-fibre bobbin (4-6 kg bobbins are common for 12k tow), well inside the
+  UR10e's 12.5 kg. It hangs as a vertical force ``-m g`` at the TCP.
 * ``thread_tension`` (N, nominal 0): the pull of the thread on the nozzle, a force at the TCP
   along the free span, from the nozzle toward the core vertex the thread is wrapped around (the
   anchor of the current edge). Fibre winding runs at roughly 5-50 N per tow; the nominal is 0
-  because the paper's plant has none (the reproduction keeps it), and the presets drift around an
+  because the paper's plant has none (the reproduction keeps it), and the presets work around an
   operating point of 15 N (a typical setting for a 12k carbon tow on a light robot cell: high
   enough to keep the tow straight in the groove, low enough not to crush it at the vertices),
-  between 5 and 40 N.
+  between 5 and 20 N (0-20 N when drawn at random): the lower part of the 5-50 N band, around
+  the operating point. The upper bound is also a measured one: on the default task, 20 N is about
+  where the last tied weights still meet the max-error target (the pull is a lag error that
+  stiffer weights reduce only until they excite the servo; README), so a tension preset reaching
+  further would test the targets rather than the tuning.
 * ``viscous_friction`` (N m s/rad per joint, nominal 0): joint friction proportional to the
   joint speed, ``tau_f = -b qd``. Strain-wave (harmonic drive) joints of UR-class arms identify
   at a few N m s/rad on the base, shoulder and elbow and below 1 on the wrists (published
   identifications of UR5/UR5e/UR10 arms, e.g. Raviola et al., Robotics 10(3) 83, 2021;
   Clochiatti et al., Robotica, 2024). It rises with wear and falls as the joints warm up (cold
-  joints show up to 2-3 times the warm friction; Bittencourt et al., IROS 2010).
+  joints show up to 2-3 times the warm friction; Bittencourt et al., IROS 2010). Presets: 0 up to
+  a worn level of 6, 6, 4, 1, 1, 1 N m s/rad (base to wrist 3).
 * ``coulomb_friction`` (N m per joint, nominal 0): speed-independent friction opposing motion,
   ``|tau_f| <= F_c``; a few N m on the large joints, about 1 N m on the wrists in the same
-  identifications; same wear and temperature trends.
+  identifications; same wear and temperature trends. Presets: 0 up to 8, 8, 5, 1.5, 1.5, 1.5 N m.
 * ``servo_bandwidth`` (rad/s per joint, nominal 250): the bandwidth ``omega_v`` of each joint's
   velocity loop (:mod:`winding_env.plant`). Drive retuning, a replaced drive or compliance from
-  worn gears lowers it; 150 rad/s is where the nominal-best weights stop meeting the targets on
-  this task, 120 rad/s about the lowest at which any tied weights still meet them (README).
+  worn gears lowers it; presets: 130-300 rad/s. Without friction or tension, the nominal-best tied
+  weights of the default task stop meeting the targets below about 200 rad/s (195 misses), at
+  140 rad/s only the softest still do and at 125 rad/s none; friction damps the loop and lowers
+  both bounds (README).
 * ``joint_noise_std`` (rad, nominal 0): standard deviation of the joint-position measurement
   noise seen by the controller (not by the plant); an encoder of 20 bits per turn resolves
-  6e-6 rad, so 1e-5 to 1e-4 rad covers quantisation plus electrical noise.
+  6e-6 rad, so 1e-5 to 1e-4 rad covers quantisation plus electrical noise (presets: 0-5e-5 rad).
 
 The winding speed is not a condition: it changes the reference, so it belongs to the product
 (:class:`winding_env.products.Product`), whose references are planned and cached.

@@ -25,20 +25,37 @@ drawn uniformly once per episode (``a``/``b`` numbers or six-lists, drawn joint 
 an integer or ``{"low": a, "high": b}``: an integer drawn uniformly in ``[a, b]``. Per-joint fields
 (friction, servo bandwidth) accept a number for all joints. ``Scenario.from_dict`` reads this
 format (e.g. from JSON), so users define scenarios without code; :data:`PRESETS` holds the named
-ones, calibrated on this task (README, Conditions):
+ones, calibrated on the default task (README, "Conditions, scenarios and products"): each
+drifting preset stays within the ranges documented in :mod:`winding_env.conditions`, makes the
+weights that are best at the nominal plant miss the targets at some repetition, and leaves other
+tied weights that meet them there (where it does not, the README says so):
 
 * ``nominal``: the paper's plant, unchanged, 10 repetitions (``TetraWinding-v0``'s default);
 * ``wear``: joint friction rises and the servo bandwidth falls, monotonically, over the episode
-  (to a wear level drawn per episode);
+  (to a wear level drawn per episode: friction at 50-100 % of the worn levels, bandwidth
+  130-160 rad/s). Friction damps the servo loop, so the worn arm still winds at bandwidths
+  where the friction-free one would not; the nominal-best weights fail near the end of the
+  episodes whose bandwidth ends lowest;
 * ``spool``: the robot carries the fibre spool: the payload falls as thread is laid (from a full
   5 kg bobbin on the 1 kg nozzle toward empty), then steps back up at a spool change at a random
-  repetition (time-compressed: an episode of 20 parts stands for a spool's life);
+  repetition (time-compressed: an episode of 20 parts stands for a spool's life); the nominal-best
+  weights fail with a nearly full spool (above about 5.6 kg), stiffer ones meet the targets;
 * ``tension``: the thread tension drifts around its 15 N operating point and jumps (tensioner
-  adjustments, snags) at random repetitions, within 5-40 N;
-* ``random``: every condition drawn once per ``reset`` from its range (domain randomisation);
-* ``shift``: one abrupt change of several conditions at a random repetition (a drive replaced and
-  retuned softer, a heavier nozzle fitted, the tension raised);
-* ``changeover``: the line changes product (80 mm to 120 mm core) at a random repetition.
+  adjustments, snags) at random repetitions, within 5-20 N. 20 N is the top of the documented
+  operating range and, on this task, about where the last tied weights still meet the max-error
+  target (the tension's pull is a lag error that stiffer weights reduce only so far, and stiffer
+  weights soon excite the servo); the nominal-best ones fail above about 17 N;
+* ``random``: every condition drawn once per ``reset`` from its range (domain randomisation):
+  payload 0.5-6 kg, tension 0-20 N, friction up to the worn levels, servo 180-300 rad/s, noise
+  up to 5e-5 rad. Servo loss and tension close the window of good weights from opposite sides,
+  so some draws (a soft servo with a strong pull) leave no tied weights that meet the targets;
+* ``shift``: one abrupt change at a random repetition: a drive replaced and commissioned softer
+  (72-78 % of the bandwidth, 180-195 rad/s) and a heavier nozzle fitted (+0.5-2 kg). The tension
+  is left alone: combined with a soft servo it closes the window altogether;
+* ``changeover``: the line changes product at a random repetition, from the paper's core to the
+  same core wound 1.5 times faster (``tetra80-fast``, a shorter cycle), under the cell's 15 N
+  operating tension. At the nominal plant (no tension) every product's window contains the
+  nominal-best weights; a faster cycle under tension does not.
 """
 
 from __future__ import annotations
@@ -345,7 +362,11 @@ def _r(low: Any, high: Any) -> dict[str, Any]:
 _WORN_VISCOUS = (6.0, 6.0, 4.0, 1.0, 1.0, 1.0)
 _WORN_COULOMB = (8.0, 8.0, 5.0, 1.5, 1.5, 1.5)
 
-#: The named scenarios (see the module docstring; calibrated in the README's Conditions section).
+#: Operating thread tension of the cell, N, and the band the tensioner keeps it in (winding_env.conditions).
+_TENSION = 15.0
+_TENSION_BAND = (5.0, 20.0)
+
+#: The named scenarios (see the module docstring; calibrated in the README's "Conditions, scenarios and products").
 PRESETS: dict[str, Scenario] = {
     "nominal": Scenario("nominal", episode_length=10, description="the paper's plant, unchanged"),
     "wear": Scenario(
@@ -370,23 +391,24 @@ PRESETS: dict[str, Scenario] = {
     ),
     "tension": Scenario(
         "tension",
-        base=Conditions(thread_tension=15.0),
+        base=Conditions(thread_tension=_TENSION),
         changes=(
-            Change("walk", {"field": "thread_tension", "sigma": 1.5, "low": 5.0, "high": 40.0}),
-            Change("jumps", {"field": "thread_tension", "probability": 0.2, "size": _r(-15.0, 20.0),
-                             "low": 5.0, "high": 40.0}),
+            Change("walk", {"field": "thread_tension", "sigma": 1.5, "low": _TENSION_BAND[0],
+                            "high": _TENSION_BAND[1]}),
+            Change("jumps", {"field": "thread_tension", "probability": 0.2, "size": _r(-8.0, 8.0),
+                             "low": _TENSION_BAND[0], "high": _TENSION_BAND[1]}),
         ),
-        description="thread tension drifts and jumps around 15 N",
+        description="thread tension drifts and jumps around 15 N, within 5-20 N",
     ),
     "random": Scenario(
         "random",
         changes=(
             Change("step", {"at": 0, "set": {
                 "payload_mass": _r(0.5, 6.0),
-                "thread_tension": _r(0.0, 30.0),
+                "thread_tension": _r(0.0, _TENSION_BAND[1]),
                 "viscous_friction": _r([0.0] * 6, list(_WORN_VISCOUS)),
                 "coulomb_friction": _r([0.0] * 6, list(_WORN_COULOMB)),
-                "servo_bandwidth": _r(140.0, 300.0),
+                "servo_bandwidth": _r(180.0, 300.0),
                 "joint_noise_std": _r(0.0, 5e-5),
             }}),
         ),
@@ -395,15 +417,16 @@ PRESETS: dict[str, Scenario] = {
     "shift": Scenario(
         "shift",
         changes=(
-            Change("step", {"at": _r(5, 15), "scale": {"servo_bandwidth": _r(0.5, 0.65)},
-                            "add": {"payload_mass": _r(2.0, 4.0)}, "set": {"thread_tension": _r(10.0, 25.0)}}),
+            Change("step", {"at": _r(5, 15), "scale": {"servo_bandwidth": _r(0.72, 0.78)},
+                            "add": {"payload_mass": _r(0.5, 2.0)}}),
         ),
-        description="one abrupt change of servo, payload and tension at a random repetition",
+        description="a drive replaced and tuned softer, a heavier nozzle, at a random repetition",
     ),
     "changeover": Scenario(
         "changeover",
-        changes=(Change("step", {"at": _r(5, 15), "product": "tetra120"}),),
-        description="the line changes product (80 -> 120 mm core) at a random repetition",
+        base=Conditions(thread_tension=_TENSION),
+        changes=(Change("step", {"at": _r(5, 15), "product": "tetra80-fast"}),),
+        description="the line changes product (0.2 -> 0.3 m/s) at a random repetition, at 15 N",
     ),
 }
 
