@@ -32,10 +32,11 @@ ABORT_ERROR_MM = 500.0
 class WindingTargets:
     """Targets of the winding KPIs when they enter the error vector (``winding_errors=True``).
 
-    Ours (the paper has no such KPIs), set from what the default task measures with weights that
-    meet the paper's targets (README, KPIs): the position-only NMPC lets the nozzle tilt up to
-    about 12 degrees from the reference orientation, and the planned path itself has an RMS thread
-    misalignment of 9 degrees.
+    Ours (the paper has no such KPIs). The alignment target sits above what the planned path itself
+    gives (9 degrees RMS on the default task). The tilt target is a requirement, not a measurement:
+    the position-only NMPC lets the nozzle drift within the arm's redundancy, 12 degrees at most on
+    the short task but 50-78 on the default task whatever the tied weights (README, Conditions), so
+    on the default task no tied weights meet it: with ``winding_errors=True`` that is what e says.
 
     Attributes:
         tilt_max_deg: Largest nozzle tilt from the reference orientation, degrees.
