@@ -96,8 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="winding layers (default: the products')")
     p.add_argument("--edges", type=_positive("--edges", 1, 160), default=None,
                    help="keep only the first n edges (quick runs)")
-    p.add_argument("--bo-offline-budget", type=_positive("--bo-offline-budget", 2, 10_000), default=50,
-                   help="evaluations of offline BO on the nominal plant (default 50)")
+    p.add_argument("--bo-offline-budget", type=_positive("--bo-offline-budget", 2, 10_000), default=100,
+                   help="evaluations of offline BO on the nominal plant (default 100, the paper's)")
     p.add_argument("--rl-budget", type=_positive("--rl-budget", 2, 1_000_000), default=400,
                    help="training repetitions of the RL policy, domain-randomised (default 400)")
     p.add_argument("--out", type=Path, default=Path("runs") / "benchmark",
