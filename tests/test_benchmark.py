@@ -91,6 +91,24 @@ def test_monitoring_ilc_holds_while_met_and_rearms_after_a_change(param):
     assert not any(e.targets_met for e in paper.evaluations[shift_at:])
 
 
+def test_the_warm_monitoring_ilc_starts_from_the_offline_weights_and_rearms_only_on_a_miss():
+    from agents.benchmark.protocol import make_tuner
+
+    budget = 12
+    calm = ILCTuner(ILCConfig(monitor=True)).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
+    met = calm.final_weights
+    offline = {"weights": {"Q": list(met["Q"]), "R": list(met["R"])}}
+    warm = make_tuner("ilc-monitor-warm", offline).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
+    assert warm.evaluations[0].purpose == "initial" and warm.evaluations[0].targets_met
+    np.testing.assert_array_equal(warm.evaluations[0].weights["Q"], met["Q"])
+    assert [e.purpose for e in warm.evaluations[1:]] == ["hold"] * (budget - 1)  # nothing to probe, nothing lost
+    moved = make_tuner("ilc-monitor-warm", offline).run(FakeWindingEnv(shift_at=4, terminate=False), budget=budget,
+                                                       seed=0)
+    assert moved.summary["n_rearms"] == 1 and moved.evaluations[5].purpose in ("update", "sensitivity")
+    with pytest.raises(ValueError, match="nominal-best"):
+        make_tuner("ilc-monitor-warm")
+
+
 # ---------------------------------------------------------------------------------------------- end to end
 ARGV = ["--layers", "1", "--edges", "2", "--episode-length", "3", "--seeds", "0", "1", "--scenarios", "nominal",
         "tension", "--tuners", "fixed-identity", "ilc-monitor", "--executor", "serial"]

@@ -16,8 +16,10 @@ Controller 1, in the 9-D diag and the 2-D tied space), ``bo-online`` and ``bo-on
 in the episode, every repetition one evaluation), ``ilc`` (the paper's law with its stop rule:
 hold once met, forever), ``ilc-monitor`` (re-armed whenever a held repetition misses a target),
 ``ilc-monitor-ratio`` (the same law on log10(Q/R) alone: one sensitivity probe instead of two),
-``rl`` (an SB3 policy trained offline with domain randomisation on training seeds), and any
-third-party :class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``.
+``ilc-monitor-warm`` (the monitoring law started from the nominal-best weights instead of identity:
+commissioned offline, then kept inside the targets as the plant changes), ``rl`` (an SB3 policy
+trained offline with domain randomisation on training seeds), and any third-party
+:class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``.
 
 *Offline* work (the nominal-best sweep, offline BO, RL training) runs once, on seeds disjoint from
 the held-out ones, and its repetitions are reported separately for each tuner that uses it.
@@ -40,13 +42,13 @@ from agents.runlog import RunLog
 #: The built-in tuners (see the module docstring), in table order.
 BUILTIN: tuple[str, ...] = (
     "fixed-identity", "fixed-nominal-best", "bo-offline", "bo-offline-tied", "bo-online", "bo-online-tied",
-    "ilc", "ilc-monitor", "ilc-monitor-ratio", "rl",
+    "ilc", "ilc-monitor", "ilc-monitor-ratio", "ilc-monitor-warm", "rl",
 )
 
 #: What each built-in tuner needs from the offline phase.
 NEEDS_OFFLINE: dict[str, str] = {
-    "fixed-nominal-best": "nominal-best", "bo-offline": "bo-offline", "bo-offline-tied": "bo-offline-tied",
-    "rl": "rl",
+    "fixed-nominal-best": "nominal-best", "ilc-monitor-warm": "nominal-best", "bo-offline": "bo-offline",
+    "bo-offline-tied": "bo-offline-tied", "rl": "rl",
 }
 
 #: Held-out seeds of the episodes by default; offline work uses seeds from :data:`OFFLINE_SEED` on.
@@ -83,7 +85,8 @@ def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
         name: A name of :data:`BUILTIN`, or a plug-in ``"package.module:ClassName"`` (built with no
             arguments).
         offline: The offline results the tuner needs (:data:`NEEDS_OFFLINE`): ``{"weights": {"Q",
-            "R"}}`` for the fixed ones, ``{"model": path}`` for RL.
+            "R"}}`` for the fixed ones and ``ilc-monitor-warm`` (its first weights), ``{"model": path}``
+            for RL.
 
     Raises:
         ValueError: On an unknown name or a missing offline result.
@@ -102,10 +105,14 @@ def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
         from agents.bo import BOConfig, BOTuner
 
         tuner: Tuner = BOTuner(BOConfig(param="tied" if name.endswith("tied") else "diag"))
-    elif name in ("ilc", "ilc-monitor", "ilc-monitor-ratio"):
+    elif name in ("ilc", "ilc-monitor", "ilc-monitor-ratio", "ilc-monitor-warm"):
         from agents.ilc import ILCConfig, ILCTuner
 
-        cfg = ILCConfig(monitor=name != "ilc", param="ratio" if name.endswith("ratio") else "tied")
+        start: dict[str, Any] = {}
+        if name == "ilc-monitor-warm":
+            assert offline is not None
+            start = {"initial_q": tuple(offline["weights"]["Q"]), "initial_r": tuple(offline["weights"]["R"])}
+        cfg = ILCConfig(monitor=name != "ilc", param="ratio" if name.endswith("ratio") else "tied", **start)
         tuner = ILCTuner(cfg)
     elif name == "rl":
         from dataclasses import replace
