@@ -118,7 +118,8 @@ def plot_scenario(path: Path, scenario: str, episodes: Sequence[dict[str, Any]],
         for ax, col, tgt in ((axes[0], 0, rmse_target_mm), (axes[1], 3, max_error_target_mm)):
             values = np.array([[(ev["e"][col] + 1.0) * tgt for ev in ep["evaluations"]] for ep in eps])
             reps = np.arange(1, values.shape[1] + 1)
-            ax.plot(reps, np.median(values, axis=0), "-o", ms=3, color=f"C{k % 10}", label=tuner, lw=1.2)
+            style = "-o" if k < 10 else "--s"  # ten colours in the cycle: the next tuners get another line style
+            ax.plot(reps, np.median(values, axis=0), style, ms=3, color=f"C{k % 10}", label=tuner, lw=1.2)
             if len(eps) > 1:
                 ax.fill_between(reps, values.min(axis=0), values.max(axis=0), color=f"C{k % 10}", alpha=0.12)
     for ax, tgt, label in ((axes[0], rmse_target_mm, "RMSE [mm]"), (axes[1], max_error_target_mm, "max error [mm]")):
