@@ -132,8 +132,16 @@ def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
     assert (out / "repetitions.csv").read_text().count("\n") == 4 * len(episodes) + 1
     for s in ("nominal", "tension"):
         assert (out / f"benchmark_{s}.png").stat().st_size > 10_000
-    table = (out / "table.md").read_text()
+    marker = "\nyield (fraction of the repetitions meeting every target):\n\n"
+    table, matrix = (out / "table.md").read_text().split(marker)
     assert table.count("\n") == 2 + 2 * 3 and "ilc-monitor" in table
+    lines = matrix.strip().splitlines()
+    assert lines[0] == "| tuner | nominal | tension | mean | offline reps |" and len(lines) == 2 + 3
+    for line in lines[2:]:
+        tuner, *cells = [c.strip() for c in line.strip("|").split("|")]
+        per = [np.mean([ep["metrics"]["yield"] for ep in episodes if ep["tuner"] == tuner and ep["scenario"] == s])
+               for s in ("nominal", "tension")]
+        assert cells == [f"{per[0]:.2f}", f"{per[1]:.2f}", f"{np.mean(per):.2f}", "0"]
     with pytest.raises(SystemExit):  # the directory holds a run now: refused without --resume or --force
         bench.main([*ARGV, "--out", str(out)])
 

@@ -58,6 +58,23 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def yield_matrix(rows: Sequence[dict[str, Any]]) -> str:
+    """The yields at a glance: one row per tuner, one column per scenario (mean over the seeds), the mean
+    over the scenarios, and the repetitions the tuner's offline work cost."""
+    scenarios = list(dict.fromkeys(row["scenario"] for row in rows))
+    tuners = list(dict.fromkeys(row["tuner"] for row in rows))
+    cell = {(row["tuner"], row["scenario"]): row for row in rows}
+    head = ["tuner", *scenarios, "mean", "offline reps"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for tuner in tuners:
+        yields = [cell[(tuner, s)]["stats"]["yield"]["mean"] if (tuner, s) in cell else None for s in scenarios]
+        known = [y for y in yields if y is not None]
+        offline = next(cell[(tuner, s)]["offline_repetitions"] for s in scenarios if (tuner, s) in cell)
+        lines.append("| " + " | ".join([tuner, *("-" if y is None else f"{y:.2f}" for y in yields),
+                                        f"{np.mean(known):.2f}" if known else "-", str(offline)]) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_csvs(out: Path, episodes: Sequence[dict[str, Any]]) -> tuple[Path, Path]:
     """``episodes.csv`` (one row per episode, its metrics) and ``repetitions.csv`` (one row per repetition)."""
     keys = ("yield", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm", "max_rmse_mm", "mean_max_error_mm",
