@@ -9,11 +9,11 @@ training) runs first, on the nominal plant or on training seeds from 1000 on, ne
 held-out seeds, and its repetitions are reported beside the tuners that use it.
 
 Writes to ``--out`` (default ``runs/benchmark``): ``benchmark.json`` (every episode, every
-evaluation, the aggregates), ``episodes.csv``, ``repetitions.csv``, ``table.md`` (printed too) and
-``benchmark_<scenario>.png`` (KPIs per repetition for each tuner, the changing conditions on a
-second axis, the targets as lines). Every evaluation is appended to a JSON-lines log as it
-completes (``offline/``, ``episodes/``): ``--resume DIR`` continues a killed run without rerunning
-what finished.
+evaluation, the aggregates), ``episodes.csv``, ``repetitions.csv``, ``table.md`` (printed
+too; it ends with the yield matrix, tuner x scenario) and ``benchmark_<scenario>.png`` (KPIs per
+repetition for each tuner, the changing conditions on a second axis, the targets as lines).
+Every evaluation is appended to a JSON-lines log as it completes (``offline/``, ``episodes/``):
+``--resume DIR`` continues a killed run without rerunning what finished.
 
 Examples:
     python scripts/benchmark.py                                           # every tuner and preset, 5 seeds
