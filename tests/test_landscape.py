@@ -2,33 +2,21 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from script_loader import load_script
 
 import winding_env  # noqa: F401  (registers the id)
 from winding_env.scenarios import PRESETS
 
-ROOT = Path(__file__).resolve().parents[1]
 SHORT = {"layers": 1, "edges": 2}
 
 
-def _script() -> Any:
-    spec = importlib.util.spec_from_file_location("_script_landscape", ROOT / "scripts" / "landscape.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-ls = _script()
+ls = load_script("landscape")
 
 
 @pytest.mark.parametrize(("name", "overrides"), [("tension", {}), ("wear", {"payload_mass": 3.0})])

@@ -11,23 +11,19 @@ a small scale, and a planted leak that they must see.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import logging
 import math
-import sys
-from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
 import pytest
+from script_loader import load_script
 
 import winding_env  # noqa: F401  (registers the id)
 from winding_env.plant import PlantError
 
-ROOT = Path(__file__).resolve().parents[1]
 SHORT = {"layers": 1, "edges": 2}
 IDENTITY = ([1.0] * 3, [1.0] * 6)
 GOOD = ([100.0] * 3, [0.01] * 6)
@@ -256,21 +252,12 @@ def test_a_pybullet_error_with_a_live_client_is_not_retried_forever(env, monkeyp
 
 
 # ---------------------------------------------------------------------------------------------- long runs
-def _soak_script() -> Any:
-    spec = importlib.util.spec_from_file_location("_reliability_soak", ROOT / "scripts" / "soak.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_soak_at_a_small_scale_leaks_nothing(tmp_path):
     """``scripts/soak.py`` at a tenth of its scale (the full 50 cycles and 500 repetitions take about 40 s).
 
     The RSS bound is the full run's 20 MB scaled to 60 repetitions.
     """
-    soak = _soak_script()
+    soak = load_script("soak")
     out = tmp_path / "soak.json"
     status = soak.main(["--cycles", "10", "--repetitions", "60", "--warmup", "5", "--rss-limit-mb", "2.4",
                         "--json", str(out)])
@@ -286,7 +273,7 @@ def test_soak_at_a_small_scale_leaks_nothing(tmp_path):
 
 def test_the_soak_check_sees_a_leaked_client(monkeypatch):
     """The lifecycle check is not blind: envs whose close() leaves the client connected are reported."""
-    soak = _soak_script()
+    soak = load_script("soak")
     from winding_env.envs.tetra_winding import TetraWindingEnv
 
     leaked: list[int] = []
