@@ -52,6 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.base import Tuner
+from agents.optional import require
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
@@ -59,14 +60,8 @@ logger = logging.getLogger(__name__)
 
 
 def _require_skopt() -> Any:
-    try:
-        import skopt
-    except ImportError as exc:  # pragma: no cover - depends on the installation
-        raise ImportError(
-            "the BO tuner needs scikit-optimize: pip install scikit-optimize "
-            "(or the 'bo' extra: pip install -e '.[bo]')"
-        ) from exc
-    return skopt
+    return require("skopt", "the BO tuner needs scikit-optimize: pip install scikit-optimize "
+                            "(or the 'bo' extra: pip install -e '.[bo]')")
 
 
 #: skopt's generators of the initial points, and its acquisition optimisers.

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.base import Callback, EvaluationRecorder, Tuner, TuningResult, jsonable
+from agents.optional import require
 from agents.rl.checkpoint import CheckpointStore, capture_rng, restore_model
 from agents.rl.config import RLConfig, is_int_in
 from agents.rl.session import TrainingSeeds, TuningSessionWrapper, check_seed, expand_action, policy_observation
@@ -28,14 +29,8 @@ METADATA_KEY = "tetrawinding"
 
 
 def _require_sb3() -> Any:
-    try:
-        import stable_baselines3
-    except ImportError as exc:  # pragma: no cover - depends on the installation
-        raise ImportError(
-            "the RL tuner needs stable-baselines3 and torch: pip install -e '.[rl]' "
-            "(torch==2.13.0 CPU build, then stable-baselines3)"
-        ) from exc
-    return stable_baselines3
+    return require("stable_baselines3", "the RL tuner needs stable-baselines3 and torch: pip install -e '.[rl]' "
+                                        "(torch==2.13.0 CPU build, then stable-baselines3)")
 
 
 def read_model_metadata(path: str | Path) -> dict[str, Any] | None:
