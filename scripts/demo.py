@@ -27,7 +27,7 @@ import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation  # noqa: E402
 from agents.ilc import ILCConfig, ILCTuner  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
-from scripts import _cli  # noqa: E402
+from agents.cli import args as _cli  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:

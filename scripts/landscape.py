@@ -52,7 +52,7 @@ from gymnasium.utils import seeding  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers TetraWinding-v0)
-from scripts import _cli  # noqa: E402
+from agents.cli import args as _cli  # noqa: E402
 from winding_env.conditions import LIMITS, PER_JOINT_FIELDS, Conditions  # noqa: E402
 from winding_env.envs.config import config_from_kwargs  # noqa: E402
 from winding_env.kpi import WINDING_KPIS  # noqa: E402

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from scripts import _cli  # noqa: E402
+from agents.cli import args as _cli  # noqa: E402
 from winding_env import robot  # noqa: E402
 from winding_env.planner import PlannerConfig, plan_with_report  # noqa: E402
 from winding_env.reference import Reference, TaskConfig, build_reference  # noqa: E402

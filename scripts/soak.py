@@ -40,7 +40,7 @@ import pybullet as pb  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers the id)
-from scripts import _cli  # noqa: E402
+from agents.cli import args as _cli  # noqa: E402
 
 #: PyBullet's client ids run from 0 to its MAX_PHYSICS_CLIENTS (1024) - 1.
 MAX_CLIENTS = 1024

@@ -35,7 +35,7 @@ from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
 from agents.batch import ExecutorEvaluator  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
 from agents.runlog import RunLog, open_run_log  # noqa: E402
-from scripts import _cli  # noqa: E402
+from agents.cli import args as _cli  # noqa: E402
 from winding_env.conditions import LIMITS  # noqa: E402
 from winding_env.parallel.cli import (  # noqa: E402
     add_executor_arguments,

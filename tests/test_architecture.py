@@ -99,7 +99,8 @@ def test_no_import_cycle_in_the_packages():
 
 
 #: Layer (module prefix) -> project modules it may import (with their sub-modules; the bare root package
-#: ``winding_env``, which only registers the ids, stands for itself). Everything else is forbidden.
+#: ``winding_env``, which only registers the ids, stands for itself; ``winding_env.*`` is any of its modules).
+#: Everything else is forbidden.
 #: The table of docs/architecture.md, "what each package owns and knows nothing of".
 ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.robot": ("winding_env.robot",),
@@ -127,6 +128,8 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.parallel": ("winding_env", "winding_env.parallel"),
     # the tuners use the Gymnasium API and the env's documented helpers only
     "agents": ("agents", "winding_env", "winding_env.envs.weights", "winding_env.kpi", "winding_env.parallel"),
+    # the command-line front ends sit on top of everything
+    "agents.cli": ("agents", "winding_env", "winding_env.*"),
 }
 
 
@@ -144,7 +147,8 @@ def test_layer_imports_only_what_it_may_know(layer):
     assert members, f"no module in layer {layer}: update the table"
     bad = sorted(
         (m, dep) for m in members for dep in graph[m]
-        if not any(dep == a or (a != "winding_env" and dep.startswith(a + ".")) for a in ALLOWED[layer])
+        if not any(dep == a or (a.endswith(".*") and dep.startswith(a[:-1]))
+                   or (a != "winding_env" and dep.startswith(a + ".")) for a in ALLOWED[layer])
     )
     assert not bad, f"{layer} imports what it must not know: {bad}"
 

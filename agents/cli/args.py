@@ -64,6 +64,37 @@ def float_in(lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = Fal
 
 #: A seed: an integer in [0, MAX_SEED].
 seed = int_in(0, MAX_SEED)
+
+
+def seed_items(lo: int = 0, hi: int = MAX_SEED) -> Callable[[str], list[int]]:
+    """One item of a seed list, the one syntax of every script's seed flags: ``"7"``, ``"0-4"`` or ``"0,2,5"``.
+
+    Used with ``nargs="+"`` (``--seeds 0-4 7``); :func:`flatten` joins the items, keeping their order.
+    """
+
+    def parse(text: str) -> list[int]:
+        seeds: list[int] = []
+        for part in text.split(","):
+            first, sep, last = part.strip().partition("-")
+            try:
+                seeds += list(range(int(first), int(last) + 1)) if sep else [int(first)]
+            except ValueError:
+                raise argparse.ArgumentTypeError(
+                    f"a seed list is integers and ranges 'a-b', e.g. '0-4 7' or '0,2,5'; got {text!r}") from None
+            if sep and int(last) < int(first):
+                raise argparse.ArgumentTypeError(f"empty seed range {part!r} (write it low-high)")
+        bad = [s for s in seeds if not lo <= s <= hi]
+        if bad:
+            raise argparse.ArgumentTypeError(f"seeds must be integers in [{lo}, {hi}], got {bad[0]} in {text!r}")
+        return seeds
+
+    parse.__name__ = "seed list"
+    return parse
+
+
+def flatten(items: Sequence[Sequence[int]]) -> list[int]:
+    """The seeds of a ``nargs="+"`` list of :func:`seed_items`, in order, each once."""
+    return list(dict.fromkeys(s for item in items for s in item))
 #: Finite numbers > 0 and >= 0.
 positive = float_in(0.0, math.inf, lo_open=True)
 non_negative = float_in(0.0, math.inf)
