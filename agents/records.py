@@ -3,7 +3,9 @@
 Shared by every tuner (:mod:`agents.base` re-exports these names): the run loop records each
 repetition with an :class:`EvaluationRecorder`, the scripts write them out (:mod:`agents.report`).
 Wall-clock figures (``solve_time_ms_*``) are kept apart (``Evaluation.timing``) so that records
-compare exactly run to run.
+compare exactly run to run. The error-vector names (:data:`ERROR_NAMES`, owned by
+:mod:`winding_env.kpi`) and :func:`jsonable` (owned by :mod:`winding_env.cache_paths`) are
+re-exported here for the tuners.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
+from winding_env.cache_paths import jsonable
 from winding_env.envs import weights as wmap
-from winding_env.kpi import WALL_CLOCK_KPIS
+from winding_env.kpi import ERROR_NAMES, WALL_CLOCK_KPIS
 
 logger = logging.getLogger(__name__)
 
@@ -26,9 +29,6 @@ logger = logging.getLogger(__name__)
 #: The reasons a tuner may run a repetition (``hold``: the tuner's weights, kept after it stopped tuning;
 #: ``fixed``: a baseline that never tunes).
 PURPOSES: frozenset[str] = frozenset({"initial", "sensitivity", "update", "bo", "rl", "hold", "fixed"})
-
-#: Names of the error-vector components, in the order of the observation.
-ERROR_NAMES: tuple[str, str, str, str] = ("e_rmse", "e_du", "e_sat", "e_max")
 
 #: KPIs measured in wall-clock time (not reproducible run to run); any ``solve_time_ms_*`` key counts.
 TIMING_KPIS: frozenset[str] = frozenset(WALL_CLOCK_KPIS)
@@ -182,23 +182,6 @@ class TuningResult:
 Callback = Callable[[Evaluation, dict[str, Any]], "bool | None"]
 
 
-def jsonable(x: Any) -> Any:
-    """Recursively convert numpy scalars/arrays and tuples so that ``json.dumps`` accepts them."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, np.bool_):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.floating):
-        return float(x)
-    return x
-
-
 def weights_of(action: ArrayLike) -> dict[str, list[float]]:
     """``{"Q": [...], "R": [...]}`` selected by an action (clipped into the box)."""
     q, r = wmap.action_to_weights(np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0))
@@ -256,3 +239,20 @@ class EvaluationRecorder:
         self.evaluations.append(ev)
         logger.debug("evaluation %d (%s): e=%s", ev.index, purpose, np.round(ev.e, 3))
         return ev
+
+
+__all__ = [
+    "ERROR_NAMES",
+    "KEPT_INFO",
+    "PURPOSES",
+    "TIMING_KPIS",
+    "Callback",
+    "Evaluation",
+    "EvaluationRecorder",
+    "TuningResult",
+    "env_timing",
+    "is_timing_kpi",
+    "jsonable",
+    "split_timing",
+    "weights_of",
+]

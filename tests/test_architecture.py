@@ -127,7 +127,8 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     # independent repetitions through gym.make: knows the env only by its registered id
     "winding_env.parallel": ("winding_env", "winding_env.parallel"),
     # the tuners use the Gymnasium API and the env's documented helpers only
-    "agents": ("agents", "winding_env", "winding_env.envs.weights", "winding_env.kpi", "winding_env.parallel"),
+    "agents": ("agents", "winding_env", "winding_env.cache_paths", "winding_env.envs.weights", "winding_env.kpi",
+               "winding_env.parallel"),
     # the command-line front ends sit on top of everything
     "agents.cli": ("agents", "winding_env", "winding_env.*"),
 }

@@ -25,9 +25,9 @@ from agents.rl import RLConfig, RLTuner
 from agents.space import WeightSpace
 from winding_env.conditions import Conditions
 from winding_env.envs import tetra_winding
-from winding_env.envs.config import EnvConfig, WindingTargets
+from winding_env.envs.config import EnvConfig, config_from_kwargs
 from winding_env.geometry import TetrahedralCore
-from winding_env.kpi import KpiTargets
+from winding_env.kpi import KpiTargets, WindingTargets, target_keywords
 from winding_env.nmpc import ControllerConfig
 from winding_env.plant import PlantConfig
 from winding_env.products import Product, get_product, register_product
@@ -66,10 +66,10 @@ ENV_KWARGS = _cases([
     ("edge_length", [NAN, INF, -0.08, 0, 5, "0.08", True, [0.08]]),
     ("core_center", [[NAN, 0, 0], [0, 0], "abc", [INF, 0, 0], [[1, 2, 3]], 5.0, [2, 0, 0], [True, 0, 0]]),
     ("tcp_speed", [NAN, -1, 0, 5, "fast", True]),
-    ("rmse_target_mm", [NAN, -1, 0, INF, "1", True]),
-    ("rms_du_target", [NAN, -1, 0, INF]),
-    ("sat_target", [NAN, 0, 2.0, -0.1]),
-    ("max_error_target_mm", [NAN, 0, -2]),
+    ("rmse_target_mm", [NAN, -1, 0, INF, "1", True, 1e6, 1e-4]),
+    ("rms_du_target", [NAN, -1, 0, INF, 11.0, 1e-6]),
+    ("sat_target", [NAN, 0, 2.0, -0.1, 1e-5]),
+    ("max_error_target_mm", [NAN, 0, -2, 1e4]),
     ("tilt_target_deg", [NAN, 0, 100]),
     ("alignment_target_deg", [NAN, -5, 91]),
     ("initial_q", [[NAN] * 3, [1] * 2, [0] * 3, [1e7] * 3, "abc", [-1] * 3, 1.0, [[1, 1, 1]], [True] * 3]),
@@ -106,6 +106,43 @@ def test_env_kwarg_is_rejected_before_planning(name, value, no_planning):
     make = tetra_winding.TetraWindingEnv if name == "render_mode" else lambda **kw: gym.make("TetraWinding-v0", **kw)
     with pytest.raises(ValueError, match=name):
         make(**kwargs, **{name: value})
+
+
+def _dataclass_path(name: str) -> Any:
+    """How the value of keyword ``name`` is given without keywords: the dataclass field that holds it (or None)."""
+    for cls, owner in ((KpiTargets, "targets"), (WindingTargets, "winding_targets")):
+        field_of = {kw: f for f, kw in target_keywords(cls).items()}
+        if name in field_of:
+            return lambda v: EnvConfig(**{owner: cls(**{field_of[name]: v})})
+    if name in ("edge_length", "core_center", "tcp_speed"):
+        return lambda v: Product(**{name: v})
+    if name in Conditions.__dataclass_fields__:
+        return lambda v: Conditions(**{name: v})
+    if name in ("solver", "ipopt_compiled"):
+        return lambda v: ControllerConfig(**{name: v})
+    if name in EnvConfig.__dataclass_fields__ and name not in ("product", "scenario"):  # those take names here
+        return lambda v: EnvConfig(**{name: v})
+    return None
+
+
+@pytest.mark.parametrize(("name", "value"), [p for p in ENV_KWARGS if _dataclass_path(p.values[0]) is not None])
+def test_a_value_refused_as_a_keyword_is_refused_in_its_dataclass(name, value):
+    """One validation path: the dataclass that holds a keyword's value refuses what the keyword refuses."""
+    with pytest.raises(ValueError, match=name):
+        _dataclass_path(name)(value)
+
+
+def test_every_condition_field_is_a_keyword_and_every_target_keyword_sets_its_field():
+    import inspect
+    from dataclasses import fields
+
+    keywords = inspect.signature(config_from_kwargs).parameters
+    assert {f.name for f in fields(Conditions)} <= set(keywords)
+    changed = {"payload_mass": 2.5, "rmse_target_mm": 0.5, "sat_target": 0.02, "tilt_target_deg": 20.0}
+    config = config_from_kwargs(**changed)
+    assert config.scenario.base.payload_mass == 2.5
+    assert (config.targets.rmse_mm, config.targets.sat_ratio, config.winding_targets.tilt_max_deg) == (0.5, 0.02, 20.0)
+    assert config_from_kwargs() == EnvConfig()  # the keywords' defaults are the dataclasses' own
 
 
 ENV_COMBINATIONS = [

@@ -328,3 +328,47 @@ def test_a_waiter_locks_the_new_lock_file_when_the_holder_deleted_the_old_one(tm
         thread.join(TIMEOUT)
     with exclusive_lock(path, blocking=False) as held_here:
         assert held_here
+
+
+# ----------------------------------------------------------------------------- the key's JSON
+
+
+def _planner_jsonable_before_the_merge(obj: Any) -> Any:
+    """The planner cache's own converter, replaced by the shared ``cache_paths.jsonable`` (the reference here)."""
+    if isinstance(obj, dict):
+        return {str(k): _planner_jsonable_before_the_merge(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_planner_jsonable_before_the_merge(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+@pytest.mark.parametrize("layers", [None, 1], ids=["default-task", "one-layer"])
+def test_the_shared_jsonable_keeps_every_byte_of_the_planner_cache_key(layers):
+    import hashlib
+    from dataclasses import asdict
+
+    from winding_env import robot
+    from winding_env.cache_paths import jsonable
+    from winding_env.envs import EnvConfig
+
+    config = EnvConfig(layers=layers)
+    dump = {"sort_keys": True, "separators": (",", ":"), "allow_nan": True}
+    for part in (asdict(config.task), asdict(config.planner)):
+        assert json.dumps(jsonable(part), **dump) == json.dumps(_planner_jsonable_before_the_merge(part), **dump)
+    doc = {"format": plan_cache.FORMAT_VERSION, "task": _planner_jsonable_before_the_merge(asdict(config.task)),
+           "planner": _planner_jsonable_before_the_merge(asdict(config.planner)),
+           "urdf_sha256": hashlib.sha256(Path(robot.URDF_PATH).read_bytes()).hexdigest()}
+    expected = hashlib.sha256(json.dumps(doc, **dump).encode()).hexdigest()
+    assert plan_cache.cache_key(config.task, config.planner) == expected
+
+
+def test_jsonable_turns_numpy_values_into_the_python_numbers_they_hold():
+    from winding_env.cache_paths import jsonable
+
+    doc = {1: (np.float32(0.5), np.int64(3), np.bool_(True)), "a": np.arange(3), "s": np.str_("x")}
+    out = jsonable(doc)
+    assert out == {"1": [0.5, 3, True], "a": [0, 1, 2], "s": "x"}
+    assert [type(v) for v in out["1"]] == [float, int, bool] and type(out["a"][0]) is int
+    assert json.dumps(out) == '{"1": [0.5, 3, true], "a": [0, 1, 2], "s": "x"}'

@@ -3,7 +3,19 @@
 import numpy as np
 import pytest
 
-from winding_env.kpi import KpiTargets, compute_kpis, error_vector, targets_met, weighted_cost
+from winding_env.kpi import (
+    ERROR_NAMES,
+    WINDING_ERROR_NAMES,
+    KpiTargets,
+    WindingTargets,
+    abort_error_vector,
+    compute_kpis,
+    error_names,
+    error_upper_bounds,
+    error_vector,
+    targets_met,
+    weighted_cost,
+)
 from winding_env.trajectory import RepetitionLog
 
 
@@ -74,3 +86,23 @@ def test_log_shapes_are_checked():
             tau=np.zeros((2, 6)), saturated=np.zeros(2, bool), solve_time_s=np.zeros(2),
             solver_failed=np.zeros(2, bool),
         )
+
+
+def test_the_winding_components_follow_the_four_and_are_named_after_them():
+    kpi = {"rmse_mm": 2.0, "rms_du": 0.0125, "sat_ratio": 0.0, "max_error_mm": 2.0,
+           "tilt_max_deg": 30.0, "alignment_rms_deg": 6.0}
+    e = error_vector(kpi, KpiTargets(), WindingTargets(tilt_max_deg=15.0, alignment_rms_deg=12.0))
+    np.testing.assert_allclose(e, [1.0, -0.5, -1.0, 0.0, 1.0, -0.5])
+    assert error_names(True) == ERROR_NAMES + WINDING_ERROR_NAMES == ("e_rmse", "e_du", "e_sat", "e_max",
+                                                                      "e_tilt", "e_align")
+    assert error_names() == ERROR_NAMES and len(error_vector(kpi, KpiTargets())) == 4
+
+
+def test_upper_bounds_and_the_abort_vector_by_hand():
+    high = error_upper_bounds(KpiTargets(), qd_max=2.0)  # distances below 4 m, increments below 2 * 2 rad/s
+    np.testing.assert_allclose(high, [3999.0, (4.0 - 0.025) / 0.025, 99.0, 1999.0])
+    wide = error_upper_bounds(KpiTargets(), 2.0, WindingTargets(tilt_max_deg=15.0, alignment_rms_deg=12.0))
+    np.testing.assert_allclose(wide, [*high, 11.0, 14.0])  # angles below 180 degrees
+    aborted = abort_error_vector(wide, 500.0, KpiTargets())  # rmse and max at the bound, the rest at their maxima
+    np.testing.assert_allclose(aborted, [499.0, high[1], 99.0, 249.0, 11.0, 14.0])
+    assert wide[0] == 3999.0  # the bounds it started from are left as they were

@@ -13,6 +13,7 @@ epsilon ``EPS`` where they come from rounding alone; each one says why it is the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -365,9 +366,8 @@ def test_sat_ratio_is_the_fraction_of_saturated_steps(log: RepetitionLog) -> Non
 
 
 kpi_values = st.floats(0.0, 1e6)
-target_values = st.floats(1e-6, 1e6)
-targets = st.builds(
-    KpiTargets, rmse_mm=target_values, rms_du=target_values, sat_ratio=target_values, max_error_mm=target_values
+targets = st.builds(  # every target over the whole range it accepts
+    KpiTargets, **{f.name: st.floats(*f.metadata["range"]) for f in dataclasses.fields(KpiTargets)}
 )
 
 

@@ -21,6 +21,10 @@ The caches share three tools, so that a cache can cost time but never a wrong or
   work may be done twice).
 * :func:`atomic_write`: a temporary file in the same directory, flushed and fsynced, then
   :func:`os.replace`: a reader sees the old file or the new one, never a part.
+
+What the caches key and describe their entries with is JSON: :func:`jsonable` turns configs
+(``dataclasses.asdict``) and reports into documents ``json.dumps`` accepts; the tuners' records
+and result files use the same function.
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 logger = logging.getLogger(__name__)
 
@@ -160,3 +167,28 @@ def atomic_write(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def jsonable(x: Any) -> Any:
+    """``x`` with numpy scalars and arrays, tuples and non-string keys made JSON-ready, recursively.
+
+    Dicts keep their order (keys become ``str``), tuples and arrays become lists, numpy scalars
+    the Python numbers they hold; anything else is returned as it is. The planner cache key is the
+    hash of ``json.dumps`` of such a document, so a change here that altered the bytes of a
+    document of plain Python numbers, strings, lists and dicts would change every key.
+    """
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating):
+        return float(x)
+    if isinstance(x, np.generic):
+        return x.item()
+    return x

@@ -14,15 +14,21 @@ simulator or a solver. Definitions (k runs over the control steps of the repetit
 * ``solve_time_ms_mean`` / ``_median`` / ``_p99`` / ``_max``: NMPC wall time per
   control step, ms; ``solver_failures``: steps whose solve failed and used the fallback.
 
-The error vector is ``e = (KPI - target) / target`` for ``[rmse, rms_du, sat_ratio, max_error]``
-in that order (the observation of the environment).
+The error vector (the observation of the environment) is owned here as a whole: its component
+names (:data:`ERROR_NAMES`, and :data:`WINDING_ERROR_NAMES` appended with ``winding_errors=True``),
+its targets (:class:`KpiTargets`, :class:`WindingTargets`), its values
+``e = (KPI - target) / target`` (:func:`error_vector`, for ``[rmse, rms_du, sat_ratio, max_error]``
+in that order, then ``[tilt_max, alignment_rms]``), the largest value each component can take
+(:func:`error_upper_bounds`, the bounds of the observation space) and the vector reported for an
+aborted repetition (:func:`abort_error_vector`).
 """
 
 from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,38 +38,104 @@ from winding_env.trajectory import RepetitionLog
 #: Order of the components of the error vector e.
 ERROR_NAMES: tuple[str, str, str, str] = ("e_rmse", "e_du", "e_sat", "e_max")
 
+#: Names of the two optional winding components of e (``winding_errors=True``), after :data:`ERROR_NAMES`.
+WINDING_ERROR_NAMES: tuple[str, str] = ("e_tilt", "e_align")
+
+#: No TCP of a UR10e (reach 1.3 m) can be further than this from a reference inside its workspace, mm.
+MAX_DISTANCE_MM = 4000.0
+
 #: KPIs measured in wall-clock time: they depend on the machine, not only on the repetition.
 WALL_CLOCK_KPIS: frozenset[str] = frozenset(
     {"solve_time_ms_mean", "solve_time_ms_median", "solve_time_ms_p99", "solve_time_ms_max"}
 )
 
 
+def _target(default: float, keyword: str, lo: float, hi: float, unit: str) -> Any:
+    """A target field: its default, the env keyword that sets it, and the range both accept."""
+    return field(default=default, metadata={"keyword": keyword, "range": (lo, hi), "unit": unit})
+
+
+def _check_targets(obj: Any) -> None:
+    """Validate and convert (to float) every target field of ``obj``, a :class:`KpiTargets` or :class:`WindingTargets`.
+
+    The message names the env keyword first (what ``gym.make`` users typed), then the field.
+    """
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        lo, hi = f.metadata["range"]
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
+                or not lo <= float(value) <= hi:
+            unit = f" {f.metadata['unit']}" if f.metadata["unit"] else ""
+            raise ValueError(f"{f.metadata['keyword']} ({type(obj).__name__}.{f.name}) must be a number in "
+                             f"[{lo:g}, {hi:g}]{unit}, got {value!r}")
+        object.__setattr__(obj, f.name, float(value))
+
+
+def target_keywords(cls: type[KpiTargets] | type[WindingTargets]) -> dict[str, str]:
+    """Field name -> the ``gym.make`` keyword that sets it, for :class:`KpiTargets` or :class:`WindingTargets`."""
+    return {f.name: f.metadata["keyword"] for f in fields(cls)}
+
+
 @dataclass(frozen=True)
 class KpiTargets:
     """Target values of the KPIs (the paper's defaults).
 
+    Each field is set by a keyword of the env (``rmse_target_mm`` ...: :func:`target_keywords`)
+    and accepts the same range whichever way it is given.
+
     Attributes:
-        rmse_mm: Tracking RMSE target, mm (paper: 1 mm).
-        rms_du: RMS of the control increments target, rad/s (paper: 0.025 rad/s).
+        rmse_mm: Tracking RMSE target, mm (paper: 1 mm), in [1e-3, 1e3].
+        rms_du: RMS of the control increments target, rad/s (paper: 0.025 rad/s), in [1e-5, 10].
         sat_ratio: Saturation ratio target (ours: 0.01, i.e. at most 1 % of the steps at a limit;
-            the paper gives no value and a target of zero would make e undefined).
-        max_error_mm: Maximum tracking error target, mm (paper: 2 mm).
+            the paper gives no value and a target of zero would make e undefined), in [1e-4, 1].
+        max_error_mm: Maximum tracking error target, mm (paper: 2 mm), in [1e-3, 1e3].
+
+    Raises:
+        ValueError: If a target is not a finite number in its range, naming its env keyword and field.
     """
 
-    rmse_mm: float = 1.0
-    rms_du: float = 0.025
-    sat_ratio: float = 0.01
-    max_error_mm: float = 2.0
+    rmse_mm: float = _target(1.0, "rmse_target_mm", 1e-3, 1e3, "mm")
+    rms_du: float = _target(0.025, "rms_du_target", 1e-5, 10.0, "rad/s")
+    sat_ratio: float = _target(0.01, "sat_target", 1e-4, 1.0, "")
+    max_error_mm: float = _target(2.0, "max_error_target_mm", 1e-3, 1e3, "mm")
 
     def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
-                    or float(value) <= 0.0:
-                raise ValueError(f"target {name} must be a positive finite number, got {value!r}")
+        _check_targets(self)
 
     def as_array(self) -> NDArray[np.float64]:
         """Targets in the order of the error vector."""
         return np.array([self.rmse_mm, self.rms_du, self.sat_ratio, self.max_error_mm])
+
+
+@dataclass(frozen=True)
+class WindingTargets:
+    """Targets of the winding KPIs when they enter the error vector (``winding_errors=True``).
+
+    Ours (the paper has no such KPIs). The alignment target sits above what the planned path itself
+    gives (9 degrees RMS on the default task). The tilt target is a requirement, not a measurement:
+    the position-only NMPC lets the nozzle drift within the arm's redundancy, 12 degrees at most on
+    the short task but 50-78 on the default task whatever the tied weights (README, Conditions), so
+    on the default task no tied weights meet it: with ``winding_errors=True`` that is what e says.
+
+    Attributes:
+        tilt_max_deg: Largest nozzle tilt from the reference orientation, degrees, in [1e-3, 90]
+            (env keyword ``tilt_target_deg``).
+        alignment_rms_deg: RMS thread misalignment angle, degrees, in [1e-3, 90] (env keyword
+            ``alignment_target_deg``).
+
+    Raises:
+        ValueError: If a target is not a finite number in its range, naming its env keyword and field.
+    """
+
+    tilt_max_deg: float = _target(15.0, "tilt_target_deg", 1e-3, 90.0, "deg")
+    alignment_rms_deg: float = _target(12.0, "alignment_target_deg", 1e-3, 90.0, "deg")
+
+    def __post_init__(self) -> None:
+        _check_targets(self)
+
+    def as_array(self) -> NDArray[np.float64]:
+        """Targets in the order of the extra error components ``[e_tilt, e_align]``."""
+        return np.array([self.tilt_max_deg, self.alignment_rms_deg])
 
 
 def tracking_errors_mm(log: RepetitionLog) -> NDArray[np.float64]:
@@ -158,15 +230,71 @@ def winding_kpis(
     }
 
 
-def error_vector(kpi: dict[str, float], targets: KpiTargets) -> NDArray[np.float64]:
+def error_names(winding_errors: bool = False) -> tuple[str, ...]:
+    """Names of the components of e, in order: :data:`ERROR_NAMES`, then :data:`WINDING_ERROR_NAMES` if asked."""
+    return ERROR_NAMES + (WINDING_ERROR_NAMES if winding_errors else ())
+
+
+def error_vector(
+    kpi: dict[str, float], targets: KpiTargets, winding_targets: WindingTargets | None = None
+) -> NDArray[np.float64]:
     """Normalised error vector ``e = (KPI - target) / target`` of eq:ek:definition.
 
+    Args:
+        kpi: The KPIs of the repetition (:func:`compute_kpis`, and :func:`winding_kpis` when
+            ``winding_targets`` is given).
+        targets: The targets of the four tracking components.
+        winding_targets: If given, ``[e_tilt, e_align]`` (``tilt_max_deg``,
+            ``alignment_rms_deg``) are appended.
+
     Returns:
-        ``[e_rmse, e_du, e_sat, e_max]``; positive means worse than the target.
+        ``[e_rmse, e_du, e_sat, e_max]`` (then ``e_tilt, e_align``); positive means worse than the target.
     """
     values = np.array([kpi["rmse_mm"], kpi["rms_du"], kpi["sat_ratio"], kpi["max_error_mm"]])
     tgt = targets.as_array()
-    return (values - tgt) / tgt
+    e = (values - tgt) / tgt
+    if winding_targets is not None:
+        wt = winding_targets.as_array()
+        extra = (np.array([kpi["tilt_max_deg"], kpi["alignment_rms_deg"]]) - wt) / wt
+        e = np.concatenate([e, extra])
+    return e
+
+
+def error_upper_bounds(
+    targets: KpiTargets, qd_max: float, winding_targets: WindingTargets | None = None
+) -> NDArray[np.float64]:
+    """Largest value each component of e can take (so that the observation space is bounded).
+
+    Errors are below :data:`MAX_DISTANCE_MM`; an increment ``u_k - u_{k-1}`` of a joint is at
+    most twice its velocity limit; a ratio is at most 1; an angle at most 180 degrees.
+
+    Args:
+        targets: The targets of the four tracking components.
+        qd_max: The largest joint velocity limit of the arm, rad/s.
+        winding_targets: If given, the bounds of ``[e_tilt, e_align]`` are appended.
+    """
+    kpi_max = [MAX_DISTANCE_MM, 2.0 * qd_max, 1.0, MAX_DISTANCE_MM]
+    tgt = list(targets.as_array())
+    if winding_targets is not None:
+        kpi_max += [180.0, 180.0]
+        tgt += list(winding_targets.as_array())
+    return (np.array(kpi_max) - np.array(tgt)) / np.array(tgt)
+
+
+def abort_error_vector(
+    upper: NDArray[np.float64], abort_error_mm: float, targets: KpiTargets
+) -> NDArray[np.float64]:
+    """The error vector of an aborted repetition: the tracking errors at the abort bound, the rest at their maxima.
+
+    Args:
+        upper: :func:`error_upper_bounds` of the configuration.
+        abort_error_mm: The TCP error bound past which the repetition was aborted, mm.
+        targets: The targets of the four tracking components.
+    """
+    e = np.array(upper, dtype=float)
+    e[ERROR_NAMES.index("e_rmse")] = (abort_error_mm - targets.rmse_mm) / targets.rmse_mm
+    e[ERROR_NAMES.index("e_max")] = (abort_error_mm - targets.max_error_mm) / targets.max_error_mm
+    return e
 
 
 def targets_met(e: NDArray[np.float64]) -> bool:

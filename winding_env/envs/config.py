@@ -1,14 +1,18 @@
 """The environment's configuration: one frozen :class:`EnvConfig`, built from ``gym.make`` keyword arguments.
 
-Every keyword argument of ``TetraWinding-v0`` is validated here, before anything is planned,
-compiled or simulated: a bad value raises ``ValueError`` naming the argument and what it accepts.
+Every keyword argument of ``TetraWinding-v0`` is validated before anything is planned, compiled or
+simulated: a bad value raises ``ValueError`` naming the argument and what it accepts. There is one
+validation path: each dataclass (:class:`EnvConfig` and its parts: ``Product``, ``Scenario``,
+``Conditions``, ``KpiTargets``, ``WindingTargets``, ``ControllerConfig``...) validates itself when
+it is built, and :func:`config_from_kwargs` only builds them, so a value refused as a keyword is
+refused in a dataclass too.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -16,45 +20,17 @@ from numpy.typing import ArrayLike
 
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
-from winding_env.kpi import KpiTargets
-from winding_env.nmpc import SOLVERS, ControllerConfig
+from winding_env.kpi import KpiTargets, WindingTargets, target_keywords
+from winding_env.nmpc import ControllerConfig
 from winding_env.planner import PlannerConfig
 from winding_env.plant import PlantConfig
 from winding_env.products import DEFAULT_PRODUCT, Product, get_product
 from winding_env.reference import TaskConfig
+from winding_env.rollout import ABORT_ERROR
 from winding_env.scenarios import PRESETS, Scenario, get_scenario
 
-#: Default bound on the TCP error beyond which a repetition is aborted, mm (see winding_env.rollout).
-ABORT_ERROR_MM = 500.0
-
-
-@dataclass(frozen=True)
-class WindingTargets:
-    """Targets of the winding KPIs when they enter the error vector (``winding_errors=True``).
-
-    Ours (the paper has no such KPIs). The alignment target sits above what the planned path itself
-    gives (9 degrees RMS on the default task). The tilt target is a requirement, not a measurement:
-    the position-only NMPC lets the nozzle drift within the arm's redundancy, 12 degrees at most on
-    the short task but 50-78 on the default task whatever the tied weights (README, Conditions), so
-    on the default task no tied weights meet it: with ``winding_errors=True`` that is what e says.
-
-    Attributes:
-        tilt_max_deg: Largest nozzle tilt from the reference orientation, degrees.
-        alignment_rms_deg: RMS thread misalignment angle, degrees.
-    """
-
-    tilt_max_deg: float = 15.0
-    alignment_rms_deg: float = 12.0
-
-    def __post_init__(self) -> None:
-        for name in ("tilt_max_deg", "alignment_rms_deg"):
-            value = getattr(self, name)
-            if not (isinstance(value, numbers.Real) and math.isfinite(value) and 0.0 < float(value) <= 90.0):
-                raise ValueError(f"{name} must lie in (0, 90] degrees, got {value!r}")
-
-    def as_array(self) -> np.ndarray:
-        """Targets in the order of the extra error components ``[e_tilt, e_align]``."""
-        return np.array([self.tilt_max_deg, self.alignment_rms_deg])
+#: Default bound on the TCP error beyond which a repetition is aborted, mm: :data:`winding_env.rollout.ABORT_ERROR`.
+ABORT_ERROR_MM = 1e3 * ABORT_ERROR
 
 
 @dataclass(frozen=True)
@@ -111,6 +87,9 @@ class EnvConfig:
     def __post_init__(self) -> None:
         """Validate the configuration as a whole (each part validated itself when it was built).
 
+        Numbers are converted as they are checked: ``layers``, ``edges`` and ``episode_length`` to
+        int, the weights to tuples of floats, the flags to bool, ``abort_error_mm`` to float.
+
         Raises:
             ValueError: Naming the field and what it accepts; also when the parts disagree (TCP
                 offset, sampling time) or ``abort_error_mm`` does not exceed the max-error target.
@@ -120,23 +99,25 @@ class EnvConfig:
                           ("winding_targets", WindingTargets)):
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name} must be a {cls.__module__}.{cls.__name__}, got {getattr(self, name)!r}")
-        if self.reference not in ("planned", "interpolated"):
+        if not isinstance(self.reference, str) or self.reference not in ("planned", "interpolated"):
             raise ValueError(f"reference must be 'planned' or 'interpolated', got {self.reference!r}")
-        _optional_int("layers", self.layers, 1, 20)
-        _optional_int("edges", self.edges, 1, 8 * 20)
-        _optional_int("episode_length", self.episode_length, 1, 10_000)
+        set_ = object.__setattr__  # frozen: the converted values replace the given ones
+        set_(self, "layers", _optional_int("layers", self.layers, 1, 20))
+        set_(self, "edges", _optional_int("edges", self.edges, 1, 8 * 20))
+        set_(self, "episode_length", _optional_int("episode_length", self.episode_length, 1, 10_000))
         for name in ("winding_errors", "wall_clock_kpis"):
-            _flag(name, getattr(self, name))
+            set_(self, name, _flag(name, getattr(self, name)))
         if self.terminate_on_targets is not None:
-            _flag("terminate_on_targets", self.terminate_on_targets, "None, ")
-        _weights("initial_q", self.initial_q, wmap.N_Q, wmap.Q_BOUNDS)
-        _weights("initial_r", self.initial_r, wmap.N_R, wmap.R_BOUNDS)
-        n_e = 6 if self.winding_errors else 4
+            set_(self, "terminate_on_targets", _flag("terminate_on_targets", self.terminate_on_targets, "None, "))
+        set_(self, "initial_q", _weights("initial_q", self.initial_q, wmap.N_Q, wmap.Q_BOUNDS))
+        set_(self, "initial_r", _weights("initial_r", self.initial_r, wmap.N_R, wmap.R_BOUNDS))
+        n_e = self.n_errors
         rw = _weights("reward_weights", self.reward_weights, n_e)
         if not all(math.isfinite(w) and w >= 0.0 for w in rw):
             raise ValueError(f"reward_weights must be {n_e} finite non-negative numbers (one per component of e), "
                              f"got {self.reward_weights}")
-        _number("abort_error_mm", self.abort_error_mm, 10.0, 4000.0, "mm")
+        set_(self, "reward_weights", rw)
+        set_(self, "abort_error_mm", _number("abort_error_mm", self.abort_error_mm, 10.0, 4000.0, "mm"))
         if self.abort_error_mm <= self.targets.max_error_mm:
             raise ValueError(f"abort_error_mm ({self.abort_error_mm:g} mm) must exceed the max-error target "
                              f"max_error_target_mm ({self.targets.max_error_mm:g} mm)")
@@ -241,10 +222,10 @@ def config_from_kwargs(
     episode_length: int | None = None,
     terminate_on_targets: bool | None = None,
     reference: str = "planned",
-    rmse_target_mm: float = 1.0,
-    rms_du_target: float = 0.025,
-    sat_target: float = 0.01,
-    max_error_target_mm: float = 2.0,
+    rmse_target_mm: float = KpiTargets.rmse_mm,
+    rms_du_target: float = KpiTargets.rms_du,
+    sat_target: float = KpiTargets.sat_ratio,
+    max_error_target_mm: float = KpiTargets.max_error_mm,
     winding_errors: bool = False,
     tilt_target_deg: float = WindingTargets.tilt_max_deg,
     alignment_target_deg: float = WindingTargets.alignment_rms_deg,
@@ -265,73 +246,45 @@ def config_from_kwargs(
     """An :class:`EnvConfig` from the env's keyword arguments (see the env's docstring).
 
     Product geometry keywords (``edge_length``, ``core_center``, ``tcp_speed``) modify the chosen
-    product; plant keywords (``payload_mass`` ... ``joint_noise_std``) replace the scenario's base
-    conditions.
+    product; plant keywords (one per field of :class:`~winding_env.conditions.Conditions`,
+    ``payload_mass`` ... ``joint_noise_std``) replace the scenario's base conditions; target
+    keywords set the fields of :class:`~winding_env.kpi.KpiTargets` and
+    :class:`~winding_env.kpi.WindingTargets` (:func:`~winding_env.kpi.target_keywords`). Nothing
+    is validated here: the dataclasses built from the keywords validate themselves.
 
     Raises:
         ValueError: On any invalid argument, naming it and the accepted values.
     """
-    for name, flag in (("winding_errors", winding_errors), ("wall_clock_kpis", wall_clock_kpis),
-                       ("ipopt_compiled", ipopt_compiled)):
-        _flag(name, flag)
-    if terminate_on_targets is not None:
-        _flag("terminate_on_targets", terminate_on_targets, "None, ")
-    if not isinstance(solver, str) or solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {', '.join(map(repr, SOLVERS))}, got {solver!r}")
-    if not isinstance(reference, str) or reference not in ("planned", "interpolated"):
-        raise ValueError(f"reference must be 'planned' or 'interpolated', got {reference!r}")
+    given = dict(locals())  # the keywords by name: the dataclasses' field names pick theirs
+    geometry = {name: given[name] for name in ("edge_length", "core_center", "tcp_speed") if given[name] is not None}
     prod = get_product(product)
-    changes: dict[str, Any] = {}
-    if edge_length is not None:
-        changes["edge_length"] = _number("edge_length", edge_length, 0.02, 0.3, "m")
-    if core_center is not None:
-        center = _weights("core_center", core_center, 3)
-        if not all(math.isfinite(c) and abs(c) <= 1.5 for c in center):
-            raise ValueError(f"core_center must be three finite coordinates in m, each within 1.5 m of the robot "
-                             f"base, got {core_center!r}")
-        changes["core_center"] = center
-    if tcp_speed is not None:
-        changes["tcp_speed"] = _number("tcp_speed", tcp_speed, 0.02, 1.0, "m/s")
-    if changes:
-        prod = replace(prod, **changes)
-    layers_ = _optional_int("layers", layers, 1, 20)
-    edges_ = _optional_int("edges", edges, 1, 8 * 20)
+    if geometry:
+        prod = replace(prod, **geometry)  # Product validates them
     try:
         scen = get_scenario(scenario)
     except ValueError as exc:
         raise ValueError(f"scenario: {exc}") from exc
-    plant_values = {k: v for k, v in (("payload_mass", payload_mass), ("thread_tension", thread_tension),
-                                      ("viscous_friction", viscous_friction), ("coulomb_friction", coulomb_friction),
-                                      ("servo_bandwidth", servo_bandwidth), ("joint_noise_std", joint_noise_std))
-                    if v is not None}
+    plant_values = {f.name: given[f.name] for f in fields(Conditions) if given[f.name] is not None}
     if plant_values:  # Conditions validates them (and names them): numbers, or six for a per-joint value
-        values = {k: (tuple(v) if isinstance(v, list | tuple | np.ndarray) else v) for k, v in plant_values.items()}
-        scen = replace(scen, base=Conditions(**{**scen.base.to_dict(), **values}))
-    targets = KpiTargets(
-        rmse_mm=_number("rmse_target_mm", rmse_target_mm, 1e-3, 1e3, "mm"),
-        rms_du=_number("rms_du_target", rms_du_target, 1e-5, 10.0, "rad/s"),
-        sat_ratio=_number("sat_target", sat_target, 1e-4, 1.0, ""),
-        max_error_mm=_number("max_error_target_mm", max_error_target_mm, 1e-3, 1e3, "mm"),
-    )
-    task = prod.task(edges=edges_, layers=layers_)
-    n_e = 6 if winding_errors else 4
-    rw = (1.0,) * n_e if reward_weights is None else _weights("reward_weights", reward_weights, n_e)
+        scen = replace(scen, base=Conditions(**{**scen.base.to_dict(), **plant_values}))
+    task = prod.task()  # its sampling time and TCP offset, which layers and edges do not change
+    n_e = 6 if _plain_bool(winding_errors) is True else 4  # the default reward weights: one per component of e
     return EnvConfig(
-        product=prod, layers=layers_, edges=edges_, scenario=scen,
-        episode_length=_optional_int("episode_length", episode_length, 1, 10_000),
-        terminate_on_targets=None if terminate_on_targets is None else bool(terminate_on_targets),
-        reference=reference,
+        product=prod, layers=layers, edges=edges, scenario=scen, episode_length=episode_length,
+        terminate_on_targets=terminate_on_targets, reference=reference,
         controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver,
-                                    ipopt_compiled=bool(ipopt_compiled)),
-        targets=targets,
-        winding_errors=bool(winding_errors),
-        winding_targets=WindingTargets(
-            tilt_max_deg=_number("tilt_target_deg", tilt_target_deg, 1e-3, 90.0, "deg"),
-            alignment_rms_deg=_number("alignment_target_deg", alignment_target_deg, 1e-3, 90.0, "deg"),
-        ),
-        initial_q=_weights("initial_q", initial_q, wmap.N_Q, wmap.Q_BOUNDS),
-        initial_r=_weights("initial_r", initial_r, wmap.N_R, wmap.R_BOUNDS),
-        reward_weights=rw,
-        wall_clock_kpis=bool(wall_clock_kpis),
-        abort_error_mm=_number("abort_error_mm", abort_error_mm, 10.0, 4000.0, "mm"),
+                                    ipopt_compiled=_plain_bool(ipopt_compiled)),
+        targets=KpiTargets(**{name: given[kw] for name, kw in target_keywords(KpiTargets).items()}),
+        winding_errors=winding_errors,
+        winding_targets=WindingTargets(**{name: given[kw] for name, kw in target_keywords(WindingTargets).items()}),
+        initial_q=initial_q,  # type: ignore[arg-type]  # EnvConfig converts (and checks) any flat sequence
+        initial_r=initial_r,  # type: ignore[arg-type]
+        reward_weights=(1.0,) * n_e if reward_weights is None else reward_weights,  # type: ignore[arg-type]
+        wall_clock_kpis=wall_clock_kpis,
+        abort_error_mm=abort_error_mm,
     )
+
+
+def _plain_bool(value: Any) -> Any:
+    """A numpy bool as a Python bool (the keyword accepts both); anything else as it is, for its owner to check."""
+    return bool(value) if isinstance(value, np.bool_) else value

@@ -17,9 +17,11 @@ from winding_env.envs import weights as wmap
 from winding_env.envs.config import EnvConfig, checked_weights, config_from_kwargs
 from winding_env.envs.task import TaskData, task_data
 from winding_env.kpi import (
-    ERROR_NAMES,
     WALL_CLOCK_KPIS,
+    abort_error_vector,
     compute_kpis,
+    error_names,
+    error_upper_bounds,
     error_vector,
     targets_met,
     weighted_cost,
@@ -35,31 +37,15 @@ from winding_env.trajectory import RepetitionLog
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
-#: Names of the two optional winding components of e (``winding_errors=True``).
-WINDING_ERROR_NAMES: tuple[str, str] = ("e_tilt", "e_align")
-
 #: Version of :meth:`TetraWindingEnv.snapshot`'s format.
 SNAPSHOT_VERSION = 1
 
-#: No TCP of a UR10e (reach 1.3 m) can be further than this from a reference inside its workspace, mm.
-_MAX_DISTANCE_MM = 4000.0
-
-
 def _error_upper_bounds(config: EnvConfig) -> NDArray[np.float64]:
-    """Largest value each component of e can take (so that the observation space is bounded).
-
-    Errors are below :data:`_MAX_DISTANCE_MM`; an increment ``u_k - u_{k-1}`` of a joint is at
-    most twice its velocity limit; a ratio is at most 1; an angle at most 180 degrees.
-    """
+    """:func:`winding_env.kpi.error_upper_bounds` of ``config`` (the bounds of the observation space)."""
     from winding_env import robot
 
-    du_max = 2.0 * float(np.max(robot.joint_limits().qd_max))
-    kpi_max = [_MAX_DISTANCE_MM, du_max, 1.0, _MAX_DISTANCE_MM]
-    tgt = list(config.targets.as_array())
-    if config.winding_errors:
-        kpi_max += [180.0, 180.0]
-        tgt += list(config.winding_targets.as_array())
-    return (np.array(kpi_max) - np.array(tgt)) / np.array(tgt)
+    return error_upper_bounds(config.targets, float(np.max(robot.joint_limits().qd_max)),
+                              config.winding_targets if config.winding_errors else None)
 
 
 class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -345,19 +331,16 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             del trajectory["solve_time_s"]
         w = np.array(self.config.reward_weights)
         if abort is None:
-            e = error_vector(kpi, self.config.targets)
-            if self.config.winding_errors:
-                wt = self.config.winding_targets.as_array()
-                extra = (np.array([kpi["tilt_max_deg"], kpi["alignment_rms_deg"]]) - wt) / wt
-                e = np.concatenate([e, extra])
+            e = error_vector(kpi, self.config.targets,
+                             self.config.winding_targets if self.config.winding_errors else None)
             e = np.minimum(e, self._high)
             reward = -weighted_cost(e, w)
         else:
-            e = self._abort_errors()
+            e = abort_error_vector(self._high, self.config.abort_error_mm, self.config.targets)
             # a completed repetition has every e_i in [-1, e_abort_i]: sum_i w_i max(e_abort_i^2, 1) bounds its cost
             reward = -(weighted_cost(np.maximum(np.abs(e), 1.0), w) + 1.0)
             logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
-        names = ERROR_NAMES + (WINDING_ERROR_NAMES if self.config.winding_errors else ())
+        names = error_names(self.config.winding_errors)
         h = e if abort is None else np.maximum(np.abs(e), 1.0)
         terms = {name: float(-wi * v**2) for name, wi, v in zip(names, w, h, strict=True)}
         if abort is not None:
@@ -378,14 +361,6 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         }
         self._last_obs = e.astype(np.float32)
         return e, info, float(reward)
-
-    def _abort_errors(self) -> FloatArray:
-        """The error vector of an aborted repetition: tracking errors at the abort bound, the rest at their maxima."""
-        bound = self.config.abort_error_mm
-        e = self._high.copy()
-        e[0] = (bound - self.config.targets.rmse_mm) / self.config.targets.rmse_mm
-        e[3] = (bound - self.config.targets.max_error_mm) / self.config.targets.max_error_mm
-        return e
 
     # ------------------------------------------------------------------ snapshots (resumable runs)
     def snapshot(self) -> dict[str, Any]:

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from winding_env import robot
-from winding_env.cache_paths import atomic_write, cache_root
+from winding_env.cache_paths import atomic_write, cache_root, jsonable
 from winding_env.reference import Reference, TaskConfig
 
 logger = logging.getLogger(__name__)
@@ -61,22 +61,12 @@ def default_cache_dir() -> Path:
     return cache_root() / "planner"
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def cache_key(task: TaskConfig, planner: Any) -> str:
     """SHA-256 hex digest identifying a (task, planner config, URDF, format version) combination."""
     doc = {
         "format": FORMAT_VERSION,
-        "task": _jsonable(asdict(task)),
-        "planner": _jsonable(asdict(planner)),
+        "task": jsonable(asdict(task)),
+        "planner": jsonable(asdict(planner)),
         "urdf_sha256": hashlib.sha256(Path(robot.URDF_PATH).read_bytes()).hexdigest(),
     }
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=True)
@@ -106,7 +96,7 @@ def store(cache_dir: Path, key: str, reference: Reference, report: dict[str, Any
         "npz_sha256": hashlib.sha256(data).hexdigest(),
         "shapes": {name: list(arr.shape) for name, arr in arrays.items()},
         "tcp_speed": float(reference.tcp_speed),
-        "report": _jsonable(report),
+        "report": jsonable(report),
     }
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
