@@ -13,7 +13,6 @@ from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from winding_env.kpi import WALL_CLOCK_KPIS
@@ -21,10 +20,8 @@ from winding_env.parallel import (
     RepetitionResult,
     RepetitionTask,
     SerialExecutor,
-    WeightEvaluator,
     WorkerLostError,
     clear_env_cache,
-    evaluate_weights,
     make_executor,
     run_repetition_task,
     run_tasks,
@@ -218,25 +215,5 @@ def test_bad_arguments_raise_value_errors_naming_them():
         make_executor("dask", scheduler="tcp://127.0.0.1:8786", timeout=0)
     with SerialExecutor() as executor, pytest.raises(ValueError, match="retries must be >= 0"):
         run_tasks(executor, abs, [1], retries=-1)
-    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
-        evaluate_weights(WEIGHTS, SHORT, workers=0)
     with pytest.raises(ValueError, match="seed must be None or an integer >= 0"):
         RepetitionTask(SHORT, *WEIGHTS[0], seed=-1)
-
-
-def test_weight_evaluator_matches_serial_runs(dask_executor):
-    weights = [(np.asarray(q), np.asarray(r)) for q, r in (WEIGHTS[1], WEIGHTS[3], WEIGHTS[2])]
-    serial = evaluate_weights(weights, SHORT, workers=1)
-    with WeightEvaluator(SHORT, workers=2) as pool:
-        parallel = pool.evaluate(weights)
-        assert pool.evaluate(weights[:1])[0][1] == parallel[0][1]  # a second batch on the same workers
-    on_dask = evaluate_weights(weights, SHORT, executor=dask_executor)
-    assert len(serial) == len(parallel) == len(on_dask) == 3
-    for (obs_s, info_s), (obs_p, info_p), (obs_d, info_d) in zip(serial, parallel, on_dask, strict=True):
-        assert obs_s.dtype == np.float32
-        np.testing.assert_array_equal(obs_s, obs_p)
-        np.testing.assert_array_equal(obs_s, obs_d)
-        assert info_s == info_p == info_d
-        assert "trajectory" not in info_p
-    assert serial[0][1]["kpi"]["rmse_mm"] < serial[1][1]["kpi"]["rmse_mm"]  # Q=100 tracks better than identity
-    dask_executor.submit(abs, -1).result()  # the evaluator left the executor it was given running

@@ -10,14 +10,10 @@ from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
 
-#: Steps per episode of the default scenario (``nominal``): the paper's l_max. The env truncates its
-#: episodes itself (``episode_length``, which depends on the scenario), so no ``TimeLimit`` is registered.
-MAX_REPETITIONS = 10
-
 _ENV_IDS = {"TetraWinding-v0": "winding_env.envs.tetra_winding:TetraWindingEnv"}
 
 for _env_id, _entry_point in _ENV_IDS.items():
     if _env_id not in registry:
         register(id=_env_id, entry_point=_entry_point)
 
-__all__ = ["MAX_REPETITIONS", "__version__"]
+__all__ = ["__version__"]

@@ -29,10 +29,8 @@ task whose worker was lost (process killed) resubmitted up to ``retries`` times 
 :data:`DEFAULT_RETRIES`) before :class:`WorkerLostError`. An exception raised by a task itself is
 not retried.
 
-:class:`WeightEvaluator` and :func:`evaluate_weights` evaluate ``(diag Q, diag R)`` settings and
-return ``(obs, info)`` pairs; they start their own serial or process executor, or use the one
-passed as ``executor=``. :func:`measure.task_overhead` and :func:`measure.repetition_throughput`
-measure what an executor costs.
+:func:`measure.task_overhead` and :func:`measure.repetition_throughput` measure what an executor
+costs.
 
 Example (the main module must be import-safe: workers are spawned)::
 
@@ -45,14 +43,8 @@ Example (the main module must be import-safe: workers are spawned)::
             results = run_tasks(executor, run_repetition_task, tasks,
                                 on_result=lambda i, res: print(i, res.info["kpi"]["rmse_mm"]))
         rewards = [res.reward for res in results]
-
-        from winding_env.parallel import WeightEvaluator
-        with WeightEvaluator(env_kwargs, workers=2) as pool:    # several batches, one start-up
-            batch_1 = pool.evaluate([((100.0,) * 3, (1e-2,) * 6), ((300.0,) * 3, (1e-2,) * 6)])
-            batch_2 = pool.evaluate([((30.0,) * 3, (1e-3,) * 6)])   # [(obs, info)]
 """
 
-from winding_env.parallel.evaluator import WeightEvaluator, evaluate_weights
 from winding_env.parallel.executors import (
     DEFAULT_CONNECT_TIMEOUT,
     KINDS,
@@ -82,11 +74,9 @@ __all__ = [
     "RepetitionResult",
     "RepetitionTask",
     "SerialExecutor",
-    "WeightEvaluator",
     "WorkerLostError",
     "clear_env_cache",
     "env_key",
-    "evaluate_weights",
     "is_worker_lost",
     "make_executor",
     "run_repetition_task",

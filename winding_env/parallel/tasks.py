@@ -283,20 +283,3 @@ def run_repetition_task(task: RepetitionTask) -> RepetitionResult:
     reward = float(sum(info["reward_terms"].values()))
     return RepetitionResult(obs=np.asarray(obs).tolist(), reward=reward, info=info, worker=worker_name(),
                             timing=timing)
-
-
-def prepare_env(env_kwargs: Mapping[str, Any]) -> None:
-    """Build this process's env for ``env_kwargs`` now (if it is not warm yet)."""
-    with_warm_env(dict(env_kwargs), lambda env: None)
-
-
-def warm_up(env_kwargs: Mapping[str, Any]) -> None:
-    """:func:`prepare_env`, logging (not raising) a failure.
-
-    Meant as a process-pool initializer: a failure there would break the pool; the task that
-    needs the env raises the real error instead.
-    """
-    try:
-        prepare_env(env_kwargs)
-    except Exception:  # noqa: BLE001 - reported by the first task that needs this env
-        logger.exception("worker %s: could not build the env for %s", worker_name(), dict(env_kwargs))
