@@ -44,8 +44,8 @@ class ExecutorEvaluator:
 
     def __call__(self, weights: list[dict[str, list[float]]]) -> list[Outcome]:
         """One repetition per ``{"Q": [...], "R": [...]}``, outcomes in input order."""
-        from winding_env.parallel import RepetitionTask, run_repetition_task, run_tasks
+        from winding_env.parallel import RepetitionJob, run_jobs, run_repetition_job
 
-        tasks = [RepetitionTask.from_weights(self.env_kwargs, w["Q"], w["R"], seed=self.seed) for w in weights]
-        results = run_tasks(self.executor, run_repetition_task, tasks)
+        jobs = [RepetitionJob.from_weights(self.env_kwargs, w["Q"], w["R"], seed=self.seed) for w in weights]
+        results = run_jobs(self.executor, run_repetition_job, jobs)
         return [(res.obs, res.reward, res.info, res.timing) for res in results]

@@ -1,111 +1,23 @@
-"""A whole tuning run as a small, picklable task: independent runs (ILC variants, BO seeds) on any executor.
+"""Deprecated: the module is :mod:`agents.jobs` (an executor's unit of work is a *job*).
 
-:func:`run_tuning_task` builds the tuner a :class:`TuningTask` names, runs it on the worker's warm
-env for the task's configuration (:func:`winding_env.parallel.with_warm_env`), appends every
-evaluation to the task's run log (created, and checked against an older one, by the caller with
-:func:`agents.runlog.open_run_log`; a log with records is replayed first) and saves the trajectories
-the caller will draw to ``.npz`` files (``<trajectories>/<index>.npz``). It returns the result as
-a dict (:meth:`agents.base.TuningResult.to_dict`), small enough to travel back from a worker.
+Every name of :mod:`agents.jobs` is still importable from here, and the old names ``TuningTask``
+and ``run_tuning_task`` too, with a ``DeprecationWarning``; both go in the next version.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
+import warnings
 from typing import Any
 
-import numpy as np
+from agents import jobs
 
-from agents.records import Evaluation
-from agents.runlog import RunLog
-
-#: What a task may keep the trajectories of: every law repetition but probes ("candidates"), the
-#: best evaluation ("best"), the last one but probes ("last_candidate").
-KEEP = ("candidates", "best", "last_candidate")
+#: Old name -> new name.
+RENAMED: dict[str, str] = {"TuningTask": "TuningJob", "run_tuning_task": "run_tuning_job"}
 
 
-@dataclass(frozen=True)
-class TuningTask:
-    """One tuning run.
-
-    Attributes:
-        name: Label of the run (results, file names).
-        tuner: ``"ilc"`` or ``"bo"``.
-        config: Keyword arguments of the tuner's config (``ILCConfig`` / ``BOConfig``).
-        env_kwargs: ``gym.make`` keyword arguments of the env.
-        seed: Seed of the run.
-        budget: Evaluations (None: the tuner's own stopping rule).
-        log_path: The run log (with ``log_header``), or None.
-        log_header: The header the log was opened with.
-        trajectories: Directory for the kept trajectories, or None.
-        keep: Which trajectories to keep (:data:`KEEP`).
-    """
-
-    name: str
-    tuner: str
-    config: dict[str, Any]
-    env_kwargs: dict[str, Any]
-    seed: int
-    budget: int | None = None
-    log_path: str | None = None
-    log_header: dict[str, Any] = field(default_factory=dict)
-    trajectories: str | None = None
-    keep: str = "candidates"
-
-    def __post_init__(self) -> None:
-        if self.tuner not in ("ilc", "bo"):
-            raise ValueError(f"tuner must be 'ilc' or 'bo', got {self.tuner!r}")
-        if self.keep not in KEEP:
-            raise ValueError(f"keep must be one of {KEEP}, got {self.keep!r}")
-
-
-class _Keeper:
-    """Saves the trajectories of the evaluations a run keeps (a replayed one's is already on disk)."""
-
-    def __init__(self, keep: str, store: Path | None) -> None:
-        self.keep, self.store = keep, store
-        self.kept: dict[int, str] = {}
-        self._best: tuple[int, float] | None = None
-        if store is not None:
-            store.mkdir(parents=True, exist_ok=True)
-
-    def _save(self, ev: Evaluation, info: dict[str, Any]) -> None:
-        if self.store is None:
-            return
-        path = self.store / f"{ev.index}.npz"
-        if "trajectory" in info:
-            np.savez_compressed(path, **info["trajectory"])
-        self.kept[ev.index] = str(path)
-
-    def __call__(self, ev: Evaluation, info: dict[str, Any]) -> bool:
-        if self.keep == "best":
-            key = (0 if ev.targets_met else 1, ev.cost)
-            if self._best is None or key < self._best:
-                self._best = key
-                self.kept.clear()
-                self._save(ev, info)
-        elif ev.purpose != "sensitivity":
-            if self.keep == "last_candidate":
-                self.kept.clear()
-            self._save(ev, info)
-        return True
-
-
-def run_tuning_task(task: TuningTask) -> dict[str, Any]:
-    """Run ``task`` (module docstring); ``{"name", "result", "trajectories": {index: npz path}}``."""
-    from agents.bo import BOConfig, BOTuner
-    from agents.ilc import ILCConfig, ILCTuner
-    from winding_env.parallel import with_warm_env
-
-    tuner = ILCTuner(ILCConfig(**task.config)) if task.tuner == "ilc" else BOTuner(BOConfig(**task.config))
-    log = None if task.log_path is None else RunLog(task.log_path, task.log_header)
-    keeper = _Keeper(task.keep, None if task.trajectories is None else Path(task.trajectories))
-    result = with_warm_env(task.env_kwargs, lambda env: tuner.run(env, budget=task.budget, seed=task.seed, log=log,
-                                                                  callback=keeper))
-    return {"name": task.name, "result": result.to_dict(), "trajectories": dict(keeper.kept)}
-
-
-def load_trajectory(path: str | Path) -> dict[str, np.ndarray]:
-    """A trajectory saved by a task."""
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
+def __getattr__(name: str) -> Any:
+    new = RENAMED.get(name, name)
+    if not hasattr(jobs, new):
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    warnings.warn(f"{__name__}.{name} is deprecated: use agents.jobs.{new}", DeprecationWarning, stacklevel=2)
+    return getattr(jobs, new)

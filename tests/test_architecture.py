@@ -7,9 +7,12 @@ so a lazy import that would close a cycle or cross a layer counts as much as a t
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
+
+import winding_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("winding_env", "agents")
@@ -33,6 +36,12 @@ def _resolve(name: str, known: dict[str, Path]) -> str | None:
     return name or None
 
 
+def _defining_module(target: str) -> str:
+    """``target`` (``module.name``), with a name the root package re-exports lazily replaced by its module."""
+    head, _, name = target.rpartition(".")
+    return winding_env.EXPORTS[name] if head == "winding_env" and name in winding_env.EXPORTS else target
+
+
 def import_graph() -> dict[str, set[str]]:
     """Module -> the project modules it imports (a package's ``__init__`` importing its own children excluded)."""
     known = _modules()
@@ -51,7 +60,7 @@ def import_graph() -> dict[str, set[str]]:
             else:
                 continue
             for target in targets:
-                dep = _resolve(target, known)
+                dep = _resolve(_defining_module(target), known)
                 if dep is None or dep == module:
                     continue
                 if module.startswith(dep + ".") and known[dep].name == "__init__.py":
@@ -99,7 +108,8 @@ def test_no_import_cycle_in_the_packages():
 
 
 #: Layer (module prefix) -> project modules it may import (with their sub-modules; the bare root package
-#: ``winding_env``, which only registers the ids, stands for itself; ``winding_env.*`` is any of its modules).
+#: ``winding_env``, which registers the ids, stands for itself, and a name it re-exports for the module that
+#: defines it; ``winding_env.*`` is any of its modules).
 #: Everything else is forbidden.
 #: The table of docs/architecture.md, "what each package owns and knows nothing of".
 ALLOWED: dict[str, tuple[str, ...]] = {
@@ -154,19 +164,49 @@ def test_layer_imports_only_what_it_may_know(layer):
     assert not bad, f"{layer} imports what it must not know: {bad}"
 
 
+def test_a_name_the_root_package_re_exports_counts_as_its_module():
+    assert _defining_module("winding_env.TetraWindingEnv") == "winding_env.envs.tetra_winding"
+    assert _defining_module("winding_env.kpi") == "winding_env.kpi"
+    for name, module in winding_env.EXPORTS.items():
+        assert getattr(winding_env, name) is getattr(__import__(module, fromlist=[name]), name)
+
+
+#: A relative path climbing out of its directory: one or more parent steps, a name, maybe more of the path.
+_PARENT_PATH = re.compile(r"((?:\.\./)+)([\w.-]+)(?:/[\w./-]*)?")
+
+
+def outside_references(text: str, directory: Path) -> list[str]:
+    """The relative paths in ``text`` whose first name after the parent steps, resolved from ``directory``, is
+    nothing inside the repository (what follows it may be a file yet to be written)."""
+    found = []
+    for match in _PARENT_PATH.finditer(text):
+        target = (directory / match.group(1) / match.group(2)).resolve()
+        if not (target.is_relative_to(ROOT) and target.exists()):
+            found.append(match.group(0))
+    return found
+
+
+def test_outside_references_are_found_and_paths_inside_are_not():
+    docs, tests = ROOT / "docs", ROOT / "tests"
+    assert outside_references("see [the paper](../shared/paper/x.tex)", docs) == ["../shared/paper/x.tex"]
+    assert outside_references("cd ../other-repo && make", ROOT) == ["../other-repo"]
+    assert outside_references("open ../../x/y.md", tests) == ["../../x/y.md"]
+    assert outside_references("[readme](../README.md), ../winding_env/kpi.py", docs) == []
+    assert outside_references("a/b, ./c, .. and `../`", ROOT) == []
+
+
 def test_the_repository_refers_to_nothing_outside_it():
     """No text in the repository points into a directory beside it (a clone has only the repository)."""
     offenders = []
     for path in ROOT.rglob("*"):
         if any(part.startswith(".") for part in path.relative_to(ROOT).parts) or not path.is_file():
             continue
-        if path == Path(__file__).resolve():  # this test names what it looks for
-            continue
         if path.suffix not in {".py", ".md", ".toml", ".txt", ".cfg", ".yaml", ".yml"} and path.name != "Makefile":
             continue
-        text = path.read_text(errors="replace")
-        if "../shared" in text or "steering repository" in text:
-            offenders.append(str(path.relative_to(ROOT)))
+        if path == Path(__file__).resolve():  # its planted cases refer outside on purpose
+            continue
+        found = outside_references(path.read_text(errors="replace"), path.parent)
+        offenders += [f"{path.relative_to(ROOT)}: {ref}" for ref in found]
     assert not offenders, f"files referring outside the repository: {offenders}"
 
 
@@ -184,7 +224,7 @@ def test_readme_layout_lists_the_package_tree():
         elif inside and line and not line.startswith(" "):
             inside = False
     actual = {p.name + "/" if p.is_dir() else p.name for p in (ROOT / "winding_env").iterdir()
-              if p.name not in ("__init__.py", "__pycache__")}
+              if p.name not in ("__init__.py", "__pycache__") and (p.is_dir() or p.suffix == ".py")}
     assert listed == actual, f"README lists {sorted(listed - actual)} not in the tree; misses {sorted(actual - listed)}"
     for entry in ("agents/", "scripts/", "tests/", "docs/"):
         assert f"\n{entry}" in block, f"README layout misses {entry}"

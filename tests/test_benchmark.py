@@ -114,6 +114,74 @@ ARGV = ["--layers", "1", "--edges", "2", "--episode-length", "3", "--seeds", "0"
         "tension", "--tuners", "fixed-identity", "ilc-monitor", "--executor", "serial"]
 
 
+def test_each_builtin_tuner_is_one_row_of_the_table():
+    from agents.benchmark.protocol import BUILTIN, NEEDS_OFFLINE, TUNERS, make_tuner
+    from agents.bo import BOTuner
+    from agents.fixed import FixedWeightsTuner
+    from agents.ilc import ILCTuner
+
+    assert tuple(TUNERS) == BUILTIN and all(entry.name == name for name, entry in TUNERS.items())
+    assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "bo-offline": "bo-offline",
+                             "bo-offline-tied": "bo-offline-tied", "ilc-monitor-warm": "nominal-best", "rl": "rl"}
+    offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}}
+    expected = {  # name -> (class, what its configuration or weights say)
+        "fixed-identity": (FixedWeightsTuner, {"Q": [1.0] * 3}),
+        "fixed-nominal-best": (FixedWeightsTuner, {"Q": [50.0] * 3}),
+        "bo-offline": (FixedWeightsTuner, {"Q": [50.0] * 3}),
+        "bo-offline-tied": (FixedWeightsTuner, {"Q": [50.0] * 3}),
+        "bo-online": (BOTuner, {"param": "diag"}),
+        "bo-online-tied": (BOTuner, {"param": "tied"}),
+        "ilc": (ILCTuner, {"monitor": False, "param": "tied", "initial_q": None}),
+        "ilc-monitor": (ILCTuner, {"monitor": True, "param": "tied"}),
+        "ilc-monitor-ratio": (ILCTuner, {"monitor": True, "param": "ratio"}),
+        "ilc-monitor-warm": (ILCTuner, {"monitor": True, "param": "tied", "initial_q": (50.0,) * 3}),
+    }
+    assert set(expected) == set(BUILTIN) - {"rl"}  # rl needs a trained model (test_rl_is_trained_...)
+    for name, (cls, facts) in expected.items():
+        tuner = make_tuner(name, offline if name in NEEDS_OFFLINE else None)
+        assert type(tuner) is cls and tuner.name == name
+        for key, value in facts.items():
+            if cls is FixedWeightsTuner:
+                np.testing.assert_allclose(tuner.initial_weights()[key], value, rtol=1e-12)
+            else:
+                assert getattr(tuner.config, key) == value
+    for name in NEEDS_OFFLINE:
+        with pytest.raises(ValueError, match=f"needs the offline result '{NEEDS_OFFLINE[name]}'"):
+            make_tuner(name)
+    with pytest.raises(ValueError, match="unknown tuner 'ilc-typo'"):
+        make_tuner("ilc-typo")
+
+
+def test_the_previous_job_names_still_work_with_a_deprecation_warning():
+    import agents.benchmark
+    import agents.benchmark.protocol
+    import agents.jobs
+    import agents.tasks
+    import winding_env.parallel
+    import winding_env.parallel.jobs
+    import winding_env.parallel.tasks
+
+    renamed = [(winding_env.parallel, "RepetitionTask", winding_env.parallel.RepetitionJob),
+               (winding_env.parallel, "run_repetition_task", winding_env.parallel.run_repetition_job),
+               (winding_env.parallel, "run_tasks", winding_env.parallel.run_jobs),
+               (winding_env.parallel.tasks, "RepetitionTask", winding_env.parallel.jobs.RepetitionJob),
+               (winding_env.parallel.tasks, "with_warm_env", winding_env.parallel.jobs.with_warm_env),
+               (agents.tasks, "TuningTask", agents.jobs.TuningJob),
+               (agents.tasks, "run_tuning_task", agents.jobs.run_tuning_job),
+               (agents.tasks, "load_trajectory", agents.jobs.load_trajectory),
+               (agents.benchmark, "EpisodeTask", agents.benchmark.protocol.EpisodeJob),
+               (agents.benchmark.protocol, "EpisodeTask", agents.benchmark.protocol.EpisodeJob)]
+    for module, old, new in renamed:
+        with pytest.warns(DeprecationWarning, match=old):
+            assert getattr(module, old) is new
+    for module in (winding_env.parallel, winding_env.parallel.tasks, agents.tasks, agents.benchmark):
+        with pytest.raises(AttributeError):
+            module.NoSuchName  # noqa: B018
+    result = agents.benchmark.protocol.EpisodeResult(job="a job", evaluations=[], metrics={})  # type: ignore[arg-type]
+    with pytest.warns(DeprecationWarning, match="EpisodeResult.task"):
+        assert result.task == "a job"
+
+
 def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
     bench = _script("benchmark")
     out = tmp_path / "bench"
@@ -187,7 +255,7 @@ def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path):
 
 
 def test_rl_is_trained_on_training_seeds_and_never_evaluated_on_one(tmp_path):
-    from agents.benchmark.protocol import EpisodeTask, make_tuner, run_episode
+    from agents.benchmark.protocol import EpisodeJob, make_tuner, run_episode
 
     bench = _script("benchmark")
     out = tmp_path / "rl"
@@ -203,10 +271,10 @@ def test_rl_is_trained_on_training_seeds_and_never_evaluated_on_one(tmp_path):
     assert all(len(ep["evaluations"]) == 3 for ep in episodes)  # the policy acts at every repetition
     tuner = make_tuner("rl", data["offline"]["rl"])
     assert set(tuner.train_seeds) == train
-    task = EpisodeTask(tuner="rl", scenario="random", seed=min(train), env_kwargs={"layers": 1, "edges": 2},
-                       budget=3, log_path=str(tmp_path / "cheat.jsonl"), offline=data["offline"]["rl"])
+    job = EpisodeJob(tuner="rl", scenario="random", seed=min(train), env_kwargs={"layers": 1, "edges": 2},
+                     budget=3, log_path=str(tmp_path / "cheat.jsonl"), offline=data["offline"]["rl"])
     with pytest.raises(ValueError, match="training seed"):
-        run_episode(task)
+        run_episode(job)
 
 
 class VictimTuner(TinyTuner):
@@ -228,20 +296,20 @@ class VictimTuner(TinyTuner):
 def test_an_episode_whose_worker_is_killed_is_retried_and_logged_once(tmp_path, monkeypatch):
     import threading
 
-    from agents.benchmark.protocol import EpisodeTask, run_episode
+    from agents.benchmark.protocol import EpisodeJob, run_episode
     from agents.runlog import RunLog
-    from winding_env.parallel import make_executor, run_tasks
+    from winding_env.parallel import make_executor, run_jobs
 
     monkeypatch.setenv("TW_VICTIM_DIR", str(tmp_path))
     env = {"layers": 1, "edges": 2}
 
-    def tasks(d: Path) -> list[EpisodeTask]:
-        return [EpisodeTask(tuner="test_benchmark:VictimTuner", scenario=s, seed=i, env_kwargs=env, budget=5,
-                            log_path=str(d / f"{s}.jsonl")) for i, s in enumerate(("tension", "wear"))]
+    def jobs(d: Path) -> list[EpisodeJob]:
+        return [EpisodeJob(tuner="test_benchmark:VictimTuner", scenario=s, seed=i, env_kwargs=env, budget=5,
+                           log_path=str(d / f"{s}.jsonl")) for i, s in enumerate(("tension", "wear"))]
 
     (tmp_path / "victim.pid").write_text("0\n")  # no victim in the serial reference run
     with make_executor("serial") as ex:
-        reference = run_tasks(ex, run_episode, tasks(tmp_path / "serial"))
+        reference = run_jobs(ex, run_episode, jobs(tmp_path / "serial"))
     (tmp_path / "victim.pid").unlink()
 
     def kill() -> int:
@@ -258,12 +326,12 @@ def test_an_episode_whose_worker_is_killed_is_retried_and_logged_once(tmp_path, 
     killer = threading.Thread(target=kill, daemon=True)
     killer.start()
     with make_executor("process", workers=2) as ex:
-        results = run_tasks(ex, run_episode, tasks(tmp_path / "pool"))
+        results = run_jobs(ex, run_episode, jobs(tmp_path / "pool"))
     killer.join(timeout=5)
     assert [[(e["purpose"], e["kpi"], e["e"]) for e in r.evaluations] for r in results] == \
         [[(e["purpose"], e["kpi"], e["e"]) for e in r.evaluations] for r in reference]
-    for task in tasks(tmp_path / "pool"):
-        logged = RunLog(task.log_path, task.header).evaluations()
+    for job in jobs(tmp_path / "pool"):
+        logged = RunLog(job.log_path, job.header).evaluations()
         assert [r["index"] for r in logged] == [1, 2, 3, 4, 5]  # the killed attempt's records kept, none twice
     assert sum(r.replayed for r in results) >= 2  # the retry replayed what the killed attempt had logged
 

@@ -17,21 +17,21 @@ import pytest
 
 from winding_env.kpi import WALL_CLOCK_KPIS
 from winding_env.parallel import (
+    RepetitionJob,
     RepetitionResult,
-    RepetitionTask,
     SerialExecutor,
     WorkerLostError,
     clear_env_cache,
     make_executor,
-    run_repetition_task,
-    run_tasks,
+    run_jobs,
+    run_repetition_job,
 )
-from winding_env.parallel.tasks import warm_env_count
+from winding_env.parallel.jobs import warm_env_count
 
 SHORT = {"layers": 1, "edges": 2, "wall_clock_kpis": False}
 WEIGHTS = [((30.0,) * 3, (1e-2,) * 6), ((100.0,) * 3, (1e-2,) * 6), ((300.0,) * 3, (1e-3,) * 6),
            ((1.0,) * 3, (1.0,) * 6)]
-TASKS = [RepetitionTask(SHORT, q, r, seed=i) for i, (q, r) in enumerate(WEIGHTS)]
+JOBS = [RepetitionJob(SHORT, q, r, seed=i) for i, (q, r) in enumerate(WEIGHTS)]
 VICTIM = 1  # seed of the task whose worker is killed
 
 
@@ -39,9 +39,9 @@ VICTIM = 1  # seed of the task whose worker is killed
 # Module-level, so that spawned workers import them: pytest puts tests/ on sys.path, and spawned
 # processes (the pool's and dask's) start with their parent's sys.path.
 
-def hang_once(marker_dir: str, task: RepetitionTask) -> RepetitionResult:
+def hang_once(marker_dir: str, job: RepetitionJob) -> RepetitionResult:
     """The victim's first attempt writes its pid and waits to be killed; every other run is normal."""
-    if task.seed == VICTIM:
+    if job.seed == VICTIM:
         try:
             fd = os.open(Path(marker_dir) / "victim.pid", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         except FileExistsError:
@@ -50,7 +50,7 @@ def hang_once(marker_dir: str, task: RepetitionTask) -> RepetitionResult:
             os.write(fd, f"{os.getpid()}\n".encode())
             os.close(fd)
             time.sleep(120)  # SIGKILLed here
-    return run_repetition_task(task)
+    return run_repetition_job(job)
 
 
 def _kill_victim(marker: Path, timeout: float = 120.0) -> int:
@@ -69,7 +69,7 @@ def _kill_victim(marker: Path, timeout: float = 120.0) -> int:
 @pytest.fixture(scope="module")
 def serial_results() -> list[RepetitionResult]:
     with SerialExecutor() as executor:
-        return run_tasks(executor, run_repetition_task, TASKS)
+        return run_jobs(executor, run_repetition_job, JOBS)
 
 
 @pytest.fixture(scope="module")
@@ -111,13 +111,13 @@ def _assert_same_as_serial(results, serial_results):
 # ---------------------------------------------------------------- tests
 
 def test_serial_runs_inline_and_reuses_one_env_per_configuration(serial_results):
-    assert len({r.info["kpi"]["rmse_mm"] for r in serial_results}) == len(TASKS)  # the tasks differ
+    assert len({r.info["kpi"]["rmse_mm"] for r in serial_results}) == len(JOBS)  # the jobs differ
     assert all(_pid(r.worker) == os.getpid() for r in serial_results)
     clear_env_cache()
     with SerialExecutor() as executor:
-        again = run_tasks(executor, run_repetition_task, [*reversed(TASKS), TASKS[0]])
+        again = run_jobs(executor, run_repetition_job, [*reversed(JOBS), JOBS[0]])
         assert warm_env_count() == 1
-        with_trajectory = executor.submit(run_repetition_task, RepetitionTask(SHORT, *WEIGHTS[0], trajectory=True))
+        with_trajectory = executor.submit(run_repetition_job, RepetitionJob(SHORT, *WEIGHTS[0], trajectory=True))
         assert "trajectory" in with_trajectory.result().info
     assert warm_env_count() == 0  # shutdown closed it
     assert again == [*reversed(serial_results), serial_results[0]]  # independent of what ran before
@@ -128,9 +128,9 @@ def test_serial_runs_inline_and_reuses_one_env_per_configuration(serial_results)
 def test_executors_give_the_serial_results_in_input_order(kind, executor_of, serial_results):
     executor = executor_of(kind)
     delivered: list[int] = []
-    results = run_tasks(executor, run_repetition_task, TASKS, on_result=lambda i, _: delivered.append(i))
+    results = run_jobs(executor, run_repetition_job, JOBS, on_result=lambda i, _: delivered.append(i))
     _assert_same_as_serial(results, serial_results)
-    assert delivered == list(range(len(TASKS)))
+    assert delivered == list(range(len(JOBS)))
     assert os.getpid() not in {_pid(r.worker) for r in results}  # ran in worker processes
 
 
@@ -140,11 +140,11 @@ def test_a_worker_killed_mid_task_is_survived(kind, executor_of, serial_results,
     delivered: list[int] = []
     with ThreadPoolExecutor(1) as killer_thread, caplog.at_level(logging.WARNING, "winding_env.parallel"):
         killer = killer_thread.submit(_kill_victim, tmp_path / "victim.pid")
-        results = run_tasks(executor, functools.partial(hang_once, str(tmp_path)), TASKS,
+        results = run_jobs(executor, functools.partial(hang_once, str(tmp_path)), JOBS,
                             on_result=lambda i, _: delivered.append(i))
         killed = killer.result(timeout=10)
     _assert_same_as_serial(results, serial_results)
-    assert delivered == list(range(len(TASKS)))  # each result delivered once
+    assert delivered == list(range(len(JOBS)))  # each result delivered once
     assert _pid(results[VICTIM].worker) != killed  # it ran again, elsewhere
     if kind == "process":
         assert executor.restarts == 1
@@ -161,13 +161,13 @@ def test_worker_losses_cost_retries_and_task_errors_are_not_retried():
         return x * x
 
     with SerialExecutor() as executor:
-        assert run_tasks(executor, functools.partial(flaky, 2), range(3), retries=2) == [0, 1, 4]
+        assert run_jobs(executor, functools.partial(flaky, 2), range(3), retries=2) == [0, 1, 4]
         assert sorted(calls) == [0, 0, 0, 1, 1, 1, 2, 2, 2]
         calls.clear()
         with pytest.raises(WorkerLostError, match="item 0 of 3 lost its worker 2 times"):
-            run_tasks(executor, functools.partial(flaky, 2), range(3), retries=1)
+            run_jobs(executor, functools.partial(flaky, 2), range(3), retries=1)
         with pytest.raises(ValueError, match="action|Q|weights") as err:
-            run_tasks(executor, run_repetition_task, [TASKS[0], RepetitionTask(SHORT, (1.0, 1.0), (1.0,) * 6)])
+            run_jobs(executor, run_repetition_job, [JOBS[0], RepetitionJob(SHORT, (1.0, 1.0), (1.0,) * 6)])
         assert "raised by item 1 of 2" in "".join(err.value.__notes__)
 
 
@@ -175,14 +175,14 @@ def test_a_cold_disk_cache_is_reported_once_naming_the_worker(monkeypatch, tmp_p
     monkeypatch.setenv("TETRAWINDING_CACHE", str(tmp_path))
     clear_env_cache()
     with caplog.at_level(logging.INFO, "winding_env.parallel"), SerialExecutor() as executor:
-        run_tasks(executor, run_repetition_task, TASKS[:2])
+        run_jobs(executor, run_repetition_job, JOBS[:2])
         cold = [r for r in caplog.records if "cold disk cache" in r.getMessage()]
         assert len(cold) == 1 and cold[0].levelno == logging.WARNING
         assert "planned the reference" in cold[0].getMessage()
         assert f"{socket.gethostname()}/{os.getpid()}" in cold[0].getMessage()
         clear_env_cache()
         caplog.clear()
-        run_tasks(executor, run_repetition_task, TASKS[:1])  # a new env, the disk cache now warm
+        run_jobs(executor, run_repetition_job, JOBS[:1])  # a new env, the disk cache now warm
         assert "cold disk cache" not in caplog.text and "built the env" in caplog.text
 
 
@@ -214,6 +214,6 @@ def test_bad_arguments_raise_value_errors_naming_them():
     with pytest.raises(ValueError, match="timeout must be > 0"):
         make_executor("dask", scheduler="tcp://127.0.0.1:8786", timeout=0)
     with SerialExecutor() as executor, pytest.raises(ValueError, match="retries must be >= 0"):
-        run_tasks(executor, abs, [1], retries=-1)
+        run_jobs(executor, abs, [1], retries=-1)
     with pytest.raises(ValueError, match="seed must be None or an integer >= 0"):
-        RepetitionTask(SHORT, *WEIGHTS[0], seed=-1)
+        RepetitionJob(SHORT, *WEIGHTS[0], seed=-1)

@@ -42,14 +42,14 @@ def nominal_best(
     Returns:
         ``{"weights": {"Q", "R"}, "x": x, "repetitions": len(grid), "rows": [...]}``.
     """
-    from winding_env.parallel import RepetitionTask, run_repetition_task, run_tasks
+    from winding_env.parallel import RepetitionJob, run_jobs, run_repetition_job
 
     kwargs = _nominal(env_kwargs)
     log = RunLog(log_path, {"kind": "nominal-best", "env": kwargs, "grid": list(grid)})
     done = {r["x"]: r for r in log.evaluations()}
     todo = [x for x in grid if x not in done]
-    tasks = [RepetitionTask.from_weights(kwargs, [10 ** (x / 2)] * 3, [10 ** (-x / 2)] * 6, seed=OFFLINE_SEED)
-             for x in todo]
+    jobs = [RepetitionJob.from_weights(kwargs, [10 ** (x / 2)] * 3, [10 ** (-x / 2)] * 6, seed=OFFLINE_SEED)
+            for x in todo]
 
     def keep(i: int, res: Any) -> None:
         row = {"type": "evaluation", "x": todo[i], "obs": res.obs, "targets_met": bool(res.info["targets_met"]),
@@ -60,7 +60,7 @@ def nominal_best(
     for _ in range(len(grid) - len(todo)):
         if progress is not None:
             progress()
-    run_tasks(executor, run_repetition_task, tasks, progress=progress, on_result=keep)
+    run_jobs(executor, run_repetition_job, jobs, progress=progress, on_result=keep)
     rows = [done[x] for x in grid]
     met = [r for r in rows if r["targets_met"]]
     best = min(met or rows, key=lambda r: (r["kpi"]["rmse_mm"], r["x"]))

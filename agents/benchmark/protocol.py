@@ -3,14 +3,15 @@
 An *episode* is one env episode of ``TetraWinding-v0`` under a scenario, reset with a held-out
 seed, ``episode_length + 1`` repetitions long (the reset's and every step's: the budget). The
 tuner runs it with ``hold=True``: once its own stopping rule fires it keeps its weights, and every
-repetition counts, whatever it was for. An episode is an importable, picklable task
-(:class:`EpisodeTask`, :func:`run_episode`), so episodes run on any executor of
+repetition counts, whatever it was for. An episode is an importable, picklable job
+(:class:`EpisodeJob`, :func:`run_episode`), so episodes run on any executor of
 :mod:`winding_env.parallel`; each writes its evaluations to its own :class:`~agents.runlog.RunLog`
 as they complete (on a cluster, the run directory must be on a filesystem the workers share), and
 an episode whose log holds evaluations already is replayed and continued (a killed run resumes, a
 finished episode is not simulated again).
 
-Tuners (:data:`BUILTIN`): ``fixed-identity`` and ``fixed-nominal-best`` (baselines), ``bo-offline``
+Tuners (:data:`TUNERS`, one row each: name, factory, offline need; :data:`BUILTIN` their names):
+``fixed-identity`` and ``fixed-nominal-best`` (baselines), ``bo-offline``
 and ``bo-offline-tied`` (BO on the nominal plant before the episodes, then fixed: the paper's
 Controller 1, in the 9-D diag and the 2-D tied space), ``bo-online`` and ``bo-online-tied`` (BO
 in the episode, every repetition one evaluation), ``ilc`` (the paper's law with its stop rule:
@@ -23,12 +24,17 @@ trained offline with domain randomisation on training seeds), and any third-part
 
 *Offline* work (the nominal-best sweep, offline BO, RL training) runs once, on seeds disjoint from
 the held-out ones, and its repetitions are reported separately for each tuner that uses it.
+
+``EpisodeTask`` (the previous name of :class:`EpisodeJob`) still works, with a
+``DeprecationWarning``, until the next version.
 """
 
 from __future__ import annotations
 
 import importlib
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,18 +44,6 @@ import numpy as np
 from agents.base import Tuner, TuningResult
 from agents.benchmark.metrics import episode_metrics
 from agents.runlog import RunLog
-
-#: The built-in tuners (see the module docstring), in table order.
-BUILTIN: tuple[str, ...] = (
-    "fixed-identity", "fixed-nominal-best", "bo-offline", "bo-offline-tied", "bo-online", "bo-online-tied",
-    "ilc", "ilc-monitor", "ilc-monitor-ratio", "ilc-monitor-warm", "rl",
-)
-
-#: What each built-in tuner needs from the offline phase.
-NEEDS_OFFLINE: dict[str, str] = {
-    "fixed-nominal-best": "nominal-best", "ilc-monitor-warm": "nominal-best", "bo-offline": "bo-offline",
-    "bo-offline-tied": "bo-offline-tied", "rl": "rl",
-}
 
 #: Held-out seeds of the episodes by default; offline work uses seeds from :data:`OFFLINE_SEED` on.
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -78,11 +72,96 @@ def load_plugin(spec: str) -> type[Tuner]:
     return cls
 
 
+Offline = dict[str, Any] | None
+
+
+def _fixed(offline: Offline) -> Tuner:
+    from agents.fixed import FixedWeightsTuner
+
+    if offline is None:  # fixed-identity
+        return FixedWeightsTuner()
+    return FixedWeightsTuner(offline["weights"]["Q"], offline["weights"]["R"])
+
+
+def _bo_online(param: str) -> Callable[[Offline], Tuner]:
+    def build(offline: Offline) -> Tuner:
+        from agents.bo import BOConfig, BOTuner
+
+        return BOTuner(BOConfig(param=param))
+
+    return build
+
+
+def _ilc(monitor: bool, param: str = "tied", warm: bool = False) -> Callable[[Offline], Tuner]:
+    def build(offline: Offline) -> Tuner:
+        from agents.ilc import ILCConfig, ILCTuner
+
+        start: dict[str, Any] = {}
+        if warm:
+            assert offline is not None
+            start = {"initial_q": tuple(offline["weights"]["Q"]), "initial_r": tuple(offline["weights"]["R"])}
+        return ILCTuner(ILCConfig(monitor=monitor, param=param, **start))
+
+    return build
+
+
+def _rl(offline: Offline) -> Tuner:
+    from dataclasses import replace
+
+    from agents.rl import RLConfig, RLTuner, read_model_metadata
+
+    assert offline is not None
+    meta = read_model_metadata(offline["model"])
+    saved = RLConfig.from_dict(meta["config"]) if meta is not None else RLConfig()
+    # in an episode the policy acts at every repetition: under a changing plant, meeting the targets once
+    # does not end the job (the RL tuner refuses the model's training seeds)
+    return RLTuner.load(offline["model"], replace(saved, stop_on_targets=False))
+
+
+@dataclass(frozen=True)
+class TunerEntry:
+    """One built-in tuner of the benchmark.
+
+    Attributes:
+        name: Its name (in results, on the command line).
+        build: ``build(offline)`` -> a fresh tuner; ``offline`` is the result of the offline work
+            it needs (None when it needs none).
+        offline: The offline work it needs (``"nominal-best"``, ``"bo-offline"``,
+            ``"bo-offline-tied"``, ``"rl"``: :mod:`agents.benchmark.offline`), or None.
+    """
+
+    name: str
+    build: Callable[[Offline], Tuner]
+    offline: str | None = None
+
+
+#: The built-in tuners (see the module docstring), in table order: a new tuner is one row.
+TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
+    TunerEntry("fixed-identity", _fixed),
+    TunerEntry("fixed-nominal-best", _fixed, offline="nominal-best"),
+    TunerEntry("bo-offline", _fixed, offline="bo-offline"),
+    TunerEntry("bo-offline-tied", _fixed, offline="bo-offline-tied"),
+    TunerEntry("bo-online", _bo_online("diag")),
+    TunerEntry("bo-online-tied", _bo_online("tied")),
+    TunerEntry("ilc", _ilc(monitor=False)),
+    TunerEntry("ilc-monitor", _ilc(monitor=True)),
+    TunerEntry("ilc-monitor-ratio", _ilc(monitor=True, param="ratio")),
+    TunerEntry("ilc-monitor-warm", _ilc(monitor=True, warm=True), offline="nominal-best"),
+    TunerEntry("rl", _rl, offline="rl"),
+)}
+
+#: The built-in tuners' names, in table order.
+BUILTIN: tuple[str, ...] = tuple(TUNERS)
+
+#: What each built-in tuner needs from the offline phase (the tuners that need something).
+NEEDS_OFFLINE: dict[str, str] = {name: e.offline for name, e in TUNERS.items() if e.offline is not None}
+
+
 def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
     """A fresh tuner for one episode.
 
     Args:
-        name: A name of :data:`BUILTIN`, or a plug-in ``"package.module:ClassName"`` (built with no
+        name: A name of :data:`TUNERS`, or a plug-in ``"package.module:ClassName"`` (built with no
             arguments).
         offline: The offline results the tuner needs (:data:`NEEDS_OFFLINE`): ``{"weights": {"Q",
             "R"}}`` for the fixed ones and ``ilc-monitor-warm`` (its first weights), ``{"model": path}``
@@ -91,40 +170,11 @@ def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
     Raises:
         ValueError: On an unknown name or a missing offline result.
     """
-    from agents.fixed import FixedWeightsTuner
-
-    need = NEEDS_OFFLINE.get(name)
-    if need is not None and not offline:
-        raise ValueError(f"tuner {name!r} needs the offline result {need!r}")
-    if name == "fixed-identity":
-        return FixedWeightsTuner(name=name)
-    if name in ("fixed-nominal-best", "bo-offline", "bo-offline-tied"):
-        assert offline is not None
-        return FixedWeightsTuner(offline["weights"]["Q"], offline["weights"]["R"], name=name)
-    if name in ("bo-online", "bo-online-tied"):
-        from agents.bo import BOConfig, BOTuner
-
-        tuner: Tuner = BOTuner(BOConfig(param="tied" if name.endswith("tied") else "diag"))
-    elif name in ("ilc", "ilc-monitor", "ilc-monitor-ratio", "ilc-monitor-warm"):
-        from agents.ilc import ILCConfig, ILCTuner
-
-        start: dict[str, Any] = {}
-        if name == "ilc-monitor-warm":
-            assert offline is not None
-            start = {"initial_q": tuple(offline["weights"]["Q"]), "initial_r": tuple(offline["weights"]["R"])}
-        cfg = ILCConfig(monitor=name != "ilc", param="ratio" if name.endswith("ratio") else "tied", **start)
-        tuner = ILCTuner(cfg)
-    elif name == "rl":
-        from dataclasses import replace
-
-        from agents.rl import RLConfig, RLTuner, read_model_metadata
-
-        assert offline is not None
-        meta = read_model_metadata(offline["model"])
-        saved = RLConfig.from_dict(meta["config"]) if meta is not None else RLConfig()
-        # in an episode the policy acts at every repetition: under a changing plant, meeting the targets once
-        # does not end the job (the RL tuner refuses the model's training seeds)
-        tuner = RLTuner.load(offline["model"], replace(saved, stop_on_targets=False))
+    entry = TUNERS.get(name)
+    if entry is not None:
+        if entry.offline is not None and not offline:
+            raise ValueError(f"tuner {name!r} needs the offline result {entry.offline!r}")
+        tuner = entry.build(offline if entry.offline is not None else None)
     elif ":" in name:
         tuner = load_plugin(name)()
     else:
@@ -134,7 +184,7 @@ def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
 
 
 @dataclass(frozen=True)
-class EpisodeTask:
+class EpisodeJob:
     """One episode: small, picklable data.
 
     Attributes:
@@ -174,7 +224,7 @@ class EpisodeResult:
     """What an episode returns (small: no trajectories).
 
     Attributes:
-        task: The task.
+        job: The episode's job.
         evaluations: ``Evaluation.to_dict()`` of every repetition.
         metrics: :func:`agents.benchmark.metrics.episode_metrics`.
         summary: The tuner's own summary.
@@ -182,34 +232,40 @@ class EpisodeResult:
         replayed: Evaluations taken from the log instead of simulated.
     """
 
-    task: EpisodeTask
+    job: EpisodeJob
     evaluations: list[dict[str, Any]]
     metrics: dict[str, Any]
     summary: dict[str, Any] = field(default_factory=dict)
     wall_time_s: float = 0.0
     replayed: int = 0
 
+    @property
+    def task(self) -> EpisodeJob:
+        """Deprecated: :attr:`job`."""
+        warnings.warn("EpisodeResult.task is deprecated: use EpisodeResult.job", DeprecationWarning, stacklevel=2)
+        return self.job
 
-def _episode_env_kwargs(task: EpisodeTask) -> dict[str, Any]:
-    return {**task.env_kwargs, "scenario": task.scenario, "episode_length": task.budget - 1}
+
+def _episode_env_kwargs(job: EpisodeJob) -> dict[str, Any]:
+    return {**job.env_kwargs, "scenario": job.scenario, "episode_length": job.budget - 1}
 
 
-def run_episode(task: EpisodeTask) -> EpisodeResult:
+def run_episode(job: EpisodeJob) -> EpisodeResult:
     """Run (or resume, or replay) one episode on this process's warm env for its configuration."""
     from winding_env.parallel import with_warm_env
 
-    log = RunLog(task.log_path, task.header)
+    log = RunLog(job.log_path, job.header)
     replayed = len(log.evaluations())
-    tuner = make_tuner(task.tuner, task.offline)
+    tuner = make_tuner(job.tuner, job.offline)
     start = time.perf_counter()
     result: TuningResult = with_warm_env(
-        _episode_env_kwargs(task), lambda env: tuner.run(env, budget=task.budget, seed=task.seed, log=log, hold=True)
+        _episode_env_kwargs(job), lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log, hold=True)
     )
     evaluations = [ev.to_dict() for ev in result.evaluations]
-    targets = task.env_kwargs
+    targets = job.env_kwargs
     metrics = episode_metrics(evaluations, float(targets.get("rmse_target_mm", 1.0)),
                               float(targets.get("max_error_target_mm", 2.0)))
-    return EpisodeResult(task=task, evaluations=evaluations, metrics=metrics, summary=result.summary,
+    return EpisodeResult(job=job, evaluations=evaluations, metrics=metrics, summary=result.summary,
                          wall_time_s=time.perf_counter() - start, replayed=min(replayed, len(evaluations)))
 
 
@@ -217,3 +273,11 @@ def episode_log_path(out: Path, tuner: str, scenario: str, seed: int) -> Path:
     """Where an episode's log lives in a run directory."""
     safe = tuner.replace(":", "_").replace("/", "_")
     return out / "episodes" / f"{safe}__{scenario}__s{seed}.jsonl"
+
+
+def __getattr__(name: str) -> Any:
+    if name == "EpisodeTask":
+        warnings.warn("agents.benchmark.protocol.EpisodeTask is deprecated: use EpisodeJob", DeprecationWarning,
+                      stacklevel=2)
+        return EpisodeJob
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -20,7 +20,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from agents.benchmark.protocol import EpisodeTask, run_episode
+from agents.benchmark.protocol import EpisodeJob, run_episode
 
 #: The episode mix: (tuner, scenario); seeds are distinct per episode.
 EPISODE_MIX: tuple[tuple[str, str], ...] = (
@@ -29,10 +29,10 @@ EPISODE_MIX: tuple[tuple[str, str], ...] = (
 )
 
 
-def episode_tasks(env_kwargs: dict[str, Any], episode_length: int, log_dir: Path) -> list[EpisodeTask]:
-    """The mix as tasks, logging into ``log_dir``."""
-    return [EpisodeTask(tuner=t, scenario=s, seed=i, env_kwargs=env_kwargs, budget=episode_length + 1,
-                        log_path=str(log_dir / f"{t}__{s}__{i}.jsonl"))
+def episode_jobs(env_kwargs: dict[str, Any], episode_length: int, log_dir: Path) -> list[EpisodeJob]:
+    """The mix as jobs, logging into ``log_dir``."""
+    return [EpisodeJob(tuner=t, scenario=s, seed=i, env_kwargs=env_kwargs, budget=episode_length + 1,
+                       log_path=str(log_dir / f"{t}__{s}__{i}.jsonl"))
             for i, (t, s) in enumerate(EPISODE_MIX)]
 
 
@@ -53,26 +53,26 @@ def measure_scaling(
         round's figure, the speed-ups, dask against the pool, the per-task overheads, whether all
         configurations gave the serial KPIs, and the projection.
     """
-    from winding_env.parallel import make_executor, run_tasks
+    from winding_env.parallel import make_executor, run_jobs
     from winding_env.parallel.measure import task_overhead
 
     configs = [("process", 1), ("process", 2), ("dask", 1), ("dask", 2)]
     with tempfile.TemporaryDirectory(prefix="tetrawinding-scaling-") as tmp:
         root = Path(tmp)
         with make_executor("serial") as serial:
-            reference = run_tasks(serial, run_episode, episode_tasks(env_kwargs, episode_length, root / "serial"))
+            reference = run_jobs(serial, run_episode, episode_jobs(env_kwargs, episode_length, root / "serial"))
         expected = _fingerprint(reference)
         executors = {c: make_executor(c[0], workers=c[1]) for c in configs}
         times: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
         same = True
         try:
             for c, ex in executors.items():  # warm-up: workers up, envs built, functions imported
-                run_tasks(ex, run_episode, episode_tasks(env_kwargs, episode_length, root / f"warm-{c[0]}-{c[1]}"))
+                run_jobs(ex, run_episode, episode_jobs(env_kwargs, episode_length, root / f"warm-{c[0]}-{c[1]}"))
             for r in range(rounds):
                 for c, ex in executors.items():
-                    tasks = episode_tasks(env_kwargs, episode_length, root / f"r{r}-{c[0]}-{c[1]}")
+                    jobs = episode_jobs(env_kwargs, episode_length, root / f"r{r}-{c[0]}-{c[1]}")
                     start = time.perf_counter()
-                    results = run_tasks(ex, run_episode, tasks)
+                    results = run_jobs(ex, run_episode, jobs)
                     times[c].append(time.perf_counter() - start)
                     same = same and _fingerprint(results) == expected
                     if progress is not None:

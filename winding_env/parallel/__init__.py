@@ -16,34 +16,41 @@ Executors (:func:`make_executor`; each is a context manager that releases what i
   :data:`DEFAULT_CONNECT_TIMEOUT`, with a ``ConnectionError`` naming the address). Needs the
   optional extra: ``pip install 'tetrawinding[distributed]'``.
 
-Tasks carry only small data: a frozen :class:`RepetitionTask` ``(env_kwargs, q, r, seed,
-trajectory)``; :func:`run_repetition_task` runs one in whatever process it lands in and returns a
+An executor's unit of work is a *job* (the winding *task* is something else: what the robot
+winds). Jobs carry only small data: a frozen :class:`RepetitionJob` ``(env_kwargs, q, r, seed,
+trajectory)``; :func:`run_repetition_job` runs one in whatever process it lands in and returns a
 :class:`RepetitionResult` ``(obs, reward, info, worker)`` (the info without the trajectory unless
 asked). Each process keeps one warm env per configuration (keyed by the canonical JSON of
 ``env_kwargs``, :func:`env_key`), built on first use; a first build that had to plan the reference
 or compile the NMPC (a cold disk cache on that machine) logs a WARNING naming the worker.
 
-:func:`run_tasks` is the ordered map: results in input order, an optional ``on_result(index,
+:func:`run_jobs` is the ordered map: results in input order, an optional ``on_result(index,
 result)`` called once per item in input order (to append to a log as results come in), and a
-task whose worker was lost (process killed) resubmitted up to ``retries`` times (default
-:data:`DEFAULT_RETRIES`) before :class:`WorkerLostError`. An exception raised by a task itself is
+job whose worker was lost (process killed) resubmitted up to ``retries`` times (default
+:data:`DEFAULT_RETRIES`) before :class:`WorkerLostError`. An exception raised by a job itself is
 not retried.
 
 :func:`measure.task_overhead` and :func:`measure.repetition_throughput` measure what an executor
 costs.
 
+The names of the previous version (``RepetitionTask``, ``run_repetition_task``, ``run_tasks``, the
+module ``winding_env.parallel.tasks``) still work, with a ``DeprecationWarning``, until the next.
+
 Example (the main module must be import-safe: workers are spawned)::
 
-    from winding_env.parallel import RepetitionTask, make_executor, run_repetition_task, run_tasks
+    from winding_env.parallel import RepetitionJob, make_executor, run_jobs, run_repetition_job
 
     if __name__ == "__main__":
         env_kwargs = {"layers": 1, "wall_clock_kpis": False}
-        tasks = [RepetitionTask(env_kwargs, q=(100.0,) * 3, r=(r,) * 6) for r in (1e-3, 1e-2, 1e-1)]
+        jobs = [RepetitionJob(env_kwargs, q=(100.0,) * 3, r=(r,) * 6) for r in (1e-3, 1e-2, 1e-1)]
         with make_executor("process", workers=2) as executor:   # or "serial", or "dask"
-            results = run_tasks(executor, run_repetition_task, tasks,
-                                on_result=lambda i, res: print(i, res.info["kpi"]["rmse_mm"]))
+            results = run_jobs(executor, run_repetition_job, jobs,
+                               on_result=lambda i, res: print(i, res.info["kpi"]["rmse_mm"]))
         rewards = [res.reward for res in results]
 """
+
+import warnings
+from typing import Any
 
 from winding_env.parallel.executors import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -53,16 +60,29 @@ from winding_env.parallel.executors import (
     SerialExecutor,
     make_executor,
 )
-from winding_env.parallel.runner import DEFAULT_RETRIES, WorkerLostError, is_worker_lost, run_tasks
-from winding_env.parallel.tasks import (
+from winding_env.parallel.jobs import (
     MAX_WARM_ENVS,
+    RepetitionJob,
     RepetitionResult,
-    RepetitionTask,
     clear_env_cache,
     env_key,
-    run_repetition_task,
+    run_repetition_job,
     with_warm_env,
 )
+from winding_env.parallel.runner import DEFAULT_RETRIES, WorkerLostError, is_worker_lost, run_jobs
+
+#: Names of the previous version -> their new names (importable, with a DeprecationWarning, until the next).
+RENAMED: dict[str, str] = {"RepetitionTask": "RepetitionJob", "run_repetition_task": "run_repetition_job",
+                           "run_tasks": "run_jobs"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in RENAMED:
+        warnings.warn(f"winding_env.parallel.{name} is deprecated: use {RENAMED[name]}", DeprecationWarning,
+                      stacklevel=2)
+        return globals()[RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "DEFAULT_CONNECT_TIMEOUT",
@@ -71,15 +91,15 @@ __all__ = [
     "MAX_WARM_ENVS",
     "DaskExecutor",
     "ProcessExecutor",
+    "RepetitionJob",
     "RepetitionResult",
-    "RepetitionTask",
     "SerialExecutor",
     "WorkerLostError",
     "clear_env_cache",
     "env_key",
     "is_worker_lost",
     "make_executor",
-    "run_repetition_task",
-    "run_tasks",
+    "run_jobs",
+    "run_repetition_job",
     "with_warm_env",
 ]

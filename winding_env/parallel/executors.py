@@ -21,7 +21,7 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from winding_env.parallel.tasks import clear_env_cache
+from winding_env.parallel.jobs import clear_env_cache
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ def _check_workers(workers: int) -> int:
 class SerialExecutor(Executor):
     """Runs every call in this process, inside ``submit``; the future it returns is already done.
 
-    ``shutdown`` closes the warm environments of this process (:func:`tasks.clear_env_cache`).
+    ``shutdown`` closes the warm environments of this process (:func:`jobs.clear_env_cache`).
     """
 
     def __init__(self) -> None:
@@ -71,7 +71,7 @@ class ProcessExecutor(Executor):
 
     A worker killed mid-task fails every task in flight with ``BrokenProcessPool`` (the pool
     cannot tell which one it was running); the next ``submit`` starts a fresh pool, so that
-    :func:`winding_env.parallel.run_tasks` can resubmit them. Workers are spawned, not forked
+    :func:`winding_env.parallel.run_jobs` can resubmit them. Workers are spawned, not forked
     (PyBullet clients and CasADi solvers do not survive a fork): the caller's main module must be
     import-safe (``if __name__ == "__main__":``).
 
@@ -196,7 +196,7 @@ class DaskExecutor(Executor):
 def make_executor(
     kind: str, workers: int = 2, scheduler: str | None = None, *, timeout: float = DEFAULT_CONNECT_TIMEOUT
 ) -> Executor:
-    """An executor for batches of independent tasks (see :func:`winding_env.parallel.run_tasks`).
+    """An executor for batches of independent jobs (see :func:`winding_env.parallel.run_jobs`).
 
     Args:
         kind: ``"serial"`` (in this process), ``"process"`` (local spawned process pool) or

@@ -8,8 +8,8 @@ from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
 
-from winding_env.parallel.runner import run_tasks
-from winding_env.parallel.tasks import RepetitionTask, run_repetition_task
+from winding_env.parallel.jobs import RepetitionJob, run_repetition_job
+from winding_env.parallel.runner import run_jobs
 
 
 def trivial_task(x: int) -> int:
@@ -23,7 +23,7 @@ class Overhead:
 
     Attributes:
         round_trip_s: Median time of one trivial task submitted alone and waited for.
-        batch_s_per_task: Wall time of a batch of trivial tasks through :func:`run_tasks`,
+        batch_s_per_task: Wall time of a batch of trivial tasks through :func:`run_jobs`,
             divided by its size (submission, transport and bookkeeping, pipelined).
     """
 
@@ -39,32 +39,32 @@ def task_overhead(executor: Executor, n: int = 100) -> Overhead:
     """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
-    run_tasks(executor, trivial_task, range(n))  # workers started and the function imported
+    run_jobs(executor, trivial_task, range(n))  # workers started and the function imported
     trips = []
     for i in range(n):
         start = time.perf_counter()
         executor.submit(trivial_task, i).result()
         trips.append(time.perf_counter() - start)
     start = time.perf_counter()
-    run_tasks(executor, trivial_task, range(n))
+    run_jobs(executor, trivial_task, range(n))
     return Overhead(round_trip_s=statistics.median(trips), batch_s_per_task=(time.perf_counter() - start) / n)
 
 
-def repetition_throughput(executor: Executor, tasks: Sequence[RepetitionTask], rounds: int = 1) -> float:
-    """Repetitions per second of ``tasks`` on ``executor``: median over ``rounds``, after a warm-up round.
+def repetition_throughput(executor: Executor, jobs: Sequence[RepetitionJob], rounds: int = 1) -> float:
+    """Repetitions per second of ``jobs`` on ``executor``: median over ``rounds``, after a warm-up round.
 
     The warm-up round builds the workers' environments, so the number is the steady state of a
     long run (a cold disk cache is paid in the warm-up).
 
     Raises:
-        ValueError: If ``tasks`` is empty or ``rounds < 1``.
+        ValueError: If ``jobs`` is empty or ``rounds < 1``.
     """
-    if not tasks or rounds < 1:
-        raise ValueError(f"need tasks and rounds >= 1, got {len(tasks)} tasks and rounds={rounds}")
-    run_tasks(executor, run_repetition_task, tasks)
+    if not jobs or rounds < 1:
+        raise ValueError(f"need jobs and rounds >= 1, got {len(jobs)} jobs and rounds={rounds}")
+    run_jobs(executor, run_repetition_job, jobs)
     times = []
     for _ in range(rounds):
         start = time.perf_counter()
-        run_tasks(executor, run_repetition_task, tasks)
+        run_jobs(executor, run_repetition_job, jobs)
         times.append(time.perf_counter() - start)
-    return len(tasks) / statistics.median(times)
+    return len(jobs) / statistics.median(times)

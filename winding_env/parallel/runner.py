@@ -1,6 +1,6 @@
 """An ordered map over any ``concurrent.futures.Executor`` that survives lost workers.
 
-:func:`run_tasks` submits every item, returns the results in input order and resubmits an item
+:func:`run_jobs` submits every item (a *job*), returns the results in input order and resubmits an item
 whose worker was lost (a killed process breaks a local process pool: ``BrokenExecutor``; dask
 gives up on a task with ``KilledWorker``), at most ``retries`` times per item. An exception raised
 by the function itself is not retried (a repetition is deterministic: it would fail again); it
@@ -19,7 +19,7 @@ from typing import TypeVar
 
 logger = logging.getLogger(__name__)
 
-#: Times an item is resubmitted after losing its worker before :func:`run_tasks` gives up.
+#: Times an item is resubmitted after losing its worker before :func:`run_jobs` gives up.
 DEFAULT_RETRIES = 2
 
 T = TypeVar("T")
@@ -31,7 +31,7 @@ class WorkerLostError(RuntimeError):
 
 
 def is_worker_lost(exc: BaseException) -> bool:
-    """Whether ``exc`` means that the worker running the task died (rather than the task failing)."""
+    """Whether ``exc`` means that the worker running the job died (rather than the job failing)."""
     if isinstance(exc, BrokenProcessPool | BrokenThreadPool):
         return True
     if sys.modules.get("distributed") is not None:  # imported (and not blocked) here
@@ -41,7 +41,7 @@ def is_worker_lost(exc: BaseException) -> bool:
     return False
 
 
-def run_tasks(
+def run_jobs(
     executor: Executor,
     fn: Callable[[T], R],
     items: Iterable[T],
@@ -58,7 +58,7 @@ def run_tasks(
             ``process`` executor replaces its broken pool, dask reschedules by itself (a task it
             gave up on counts one retry here); a plain ``ProcessPoolExecutor`` cannot.
         fn: A picklable (module-level) function of one item.
-        items: The inputs; each one is a task.
+        items: The inputs; each one is a job.
         retries: Resubmissions allowed per item after its worker was lost (every item in flight
             in a local pool that broke counts one).
         progress: Called with no argument each time an item completes (in completion order),
