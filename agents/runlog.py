@@ -14,6 +14,12 @@ an uninterrupted one.
 
 A log refuses to be mixed with another configuration: opening an existing file whose header
 differs from the run's raises :class:`RunLogMismatch` naming the first difference.
+
+A log two processes wrote at once (evaluations twice or out of order, a second header, a torn line
+in the middle) is refused as damaged, :class:`RunLogDamaged`, naming the file and the lines;
+:func:`repair_log` (the command ``python -m agents.cli.repair RUN_DIR_OR_LOG``) keeps the first
+complete copy of each evaluation, and the repaired run resumes. A run holds its directory
+(:mod:`agents.runlock`), so that a second writer cannot damage a log in the first place.
 """
 
 from __future__ import annotations
@@ -21,8 +27,10 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +42,147 @@ FORMAT = 1
 
 class RunLogMismatch(ValueError):
     """The log on disk belongs to a run of another configuration."""
+
+
+class RunLogDamaged(ValueError):
+    """The log on disk is damaged: evaluations twice or out of order, a second header, a torn line.
+
+    Two processes writing one log at once leave it so (before runs held their directory, see
+    :mod:`agents.runlock`). :func:`repair_log` keeps the first complete copy of each evaluation.
+
+    Attributes:
+        path: The log.
+        problems: ``(line number, what is wrong)`` of each damaged line.
+    """
+
+    def __init__(self, path: Path, problems: list[tuple[int, str]]) -> None:
+        self.path, self.problems = path, problems
+        shown = "; ".join(f"line {n}: {what}" for n, what in problems[:6])
+        more = f"; and {len(problems) - 6} more" if len(problems) > 6 else ""
+        super().__init__(
+            f"{path} is a damaged run log ({shown}{more}): two processes wrote it at once. Nothing was changed; "
+            f"`python -m agents.cli.repair {path}` keeps the first complete copy of each evaluation (the damaged "
+            "file is kept beside it), then --resume continues the run"
+        )
+
+    def __reduce__(self) -> tuple[Any, ...]:  # raised on a worker: it travels back pickled
+        return (type(self), (self.path, self.problems))
+
+
+@dataclass
+class LogScan:
+    """A run log read line by line (:func:`scan_log`).
+
+    Attributes:
+        header: The header (without ``type``).
+        records: ``(line number, record)`` of the records a repair keeps, in order.
+        problems: ``(line number, what is wrong)`` of the lines that make the log damaged.
+        cut: Bytes of a last line cut short (no newline; a kill in mid-write), 0 if none.
+        size: Bytes of the file.
+    """
+
+    header: dict[str, Any]
+    records: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
+    problems: list[tuple[int, str]] = field(default_factory=list)
+    cut: int = 0
+    size: int = 0
+
+
+def scan_log(path: str | Path) -> LogScan:
+    """Read a run log, keeping the first complete copy of each evaluation and naming every damaged line.
+
+    Evaluation records carry ``index`` 1, 2, 3, ... in order; a record whose index was seen already
+    (a second copy), one that skips ahead (out of order: it and every later one are unusable), a
+    second header, and a line that does not parse (other than the last, which a kill may cut short)
+    are problems.
+
+    Raises:
+        ValueError: If the file is not a run log (no header on its first line).
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    complete = lines[:-1]  # the part after the last newline is a line a kill cut short (or empty)
+    try:
+        head = json.loads(complete[0]) if complete else None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not a run log (first line: {exc})") from exc
+    if not isinstance(head, dict) or head.get("type") != "header":
+        raise ValueError(f"{path} is not a run log (no header line)")
+    scan = LogScan({k: v for k, v in head.items() if k != "type"}, cut=len(lines[-1]) if lines[-1].strip() else 0,
+                   size=len(data))
+    seen: dict[int, int] = {}
+    gap: int | None = None
+    for n, line in enumerate(complete[1:], start=2):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            scan.problems.append((n, "a torn record (it does not parse)"))
+            continue
+        if not isinstance(record, dict):
+            scan.problems.append((n, "not a record"))
+        elif record.get("type") == "header":
+            scan.problems.append((n, "a second header (the first is line 1)"))
+        elif record.get("type") == "evaluation" and isinstance(record.get("index"), int):
+            index = record["index"]
+            if index in seen:
+                scan.problems.append((n, f"evaluation {index} again (first on line {seen[index]})"))
+            elif gap is not None or index != len(seen) + 1:
+                gap = n if gap is None else gap
+                scan.problems.append((n, f"evaluation {index} out of order (expected {len(seen) + 1})"))
+            else:
+                seen[index] = n
+                scan.records.append((n, record))
+        else:
+            scan.records.append((n, record))
+    return scan
+
+
+@dataclass(frozen=True)
+class RepairReport:
+    """What :func:`repair_log` did.
+
+    Attributes:
+        path: The log.
+        kept: Records kept.
+        dropped: ``(line number, what was wrong)`` of each line dropped.
+        aside: Where the damaged file was kept (None: the log was intact and left as it was).
+    """
+
+    path: Path
+    kept: int
+    dropped: tuple[tuple[int, str], ...] = ()
+    aside: Path | None = None
+
+
+def repair_log(path: str | Path) -> RepairReport:
+    """Rewrite a damaged log with the first complete copy of each evaluation, in order (:func:`scan_log`).
+
+    The damaged file is kept beside it as ``<name>.damaged-<UTC time>``; an intact log is left as it
+    is. The caller must hold the log (:mod:`agents.runlock`): :mod:`agents.cli.repair` does.
+    """
+    path = Path(path)
+    scan = scan_log(path)
+    if not scan.problems:
+        return RepairReport(path, len(scan.records))
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    aside = path.with_name(f"{path.name}.damaged-{stamp}")
+    tmp = path.with_name(f".{path.name}.repair")
+    with tmp.open("w") as fh:
+        for record in [{"type": "header", **scan.header}, *(r for _, r in scan.records)]:
+            fh.write(json.dumps(record, allow_nan=True) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    try:
+        os.link(path, aside)
+    except OSError:  # no hard links on this file system
+        shutil.copy2(path, aside)
+    os.replace(tmp, path)
+    logger.warning("%s: repaired (%d records kept, %d lines dropped); the damaged file is %s", path,
+                   len(scan.records), len(scan.problems), aside)
+    return RepairReport(path, len(scan.records), tuple(scan.problems), aside)
 
 
 def first_difference(a: Any, b: Any, old: str = "on disk", new: str = "now", path: str = "") -> str | None:
@@ -64,6 +213,7 @@ class RunLog:
 
     Raises:
         RunLogMismatch: If the file exists with another header.
+        RunLogDamaged: If the file is damaged (:func:`scan_log`): two processes wrote it at once.
         ValueError: If the file exists but is not a run log.
     """
 
@@ -78,34 +228,22 @@ class RunLog:
             self._write_line({"type": "header", **self.header}, mode="w")
 
     def _read(self) -> None:
-        lines = self.path.read_bytes().split(b"\n")
-        complete = lines[:-1]  # the part after the last newline is a line a kill cut short (or empty)
-        if lines[-1].strip():
+        scan = scan_log(self.path)
+        if scan.cut:
             logger.warning("%s: dropping a truncated last line (%d bytes) left by an interrupted run",
-                           self.path, len(lines[-1]))
-        try:
-            head = json.loads(complete[0]) if complete else None
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{self.path} is not a run log (first line: {exc})") from exc
-        if not isinstance(head, dict) or head.get("type") != "header":
-            raise ValueError(f"{self.path} is not a run log (no header line)")
-        head = {k: v for k, v in head.items() if k != "type"}
-        diff = first_difference(head, self.header)
+                           self.path, scan.cut)
+        diff = first_difference(scan.header, self.header)
         if diff is not None:
             raise RunLogMismatch(
                 f"{self.path} holds the log of a run with another configuration ({diff}); "
                 "resume it with the same settings, or write this run to another directory"
             )
-        for i, line in enumerate(complete[1:], start=2):
-            if not line.strip():
-                continue
-            try:
-                self.records.append(json.loads(line))
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{self.path}, line {i}: corrupted record ({exc})") from exc
-        if lines[-1].strip():  # rewrite without the partial line, so that appends start on a fresh line
+        if scan.problems:
+            raise RunLogDamaged(self.path, scan.problems)
+        self.records = [record for _, record in scan.records]
+        if scan.cut:  # rewrite without the partial line, so that appends start on a fresh line
             with self.path.open("r+b") as fh:
-                fh.truncate(sum(len(x) + 1 for x in complete))
+                fh.truncate(scan.size - scan.cut)
 
     def _write_line(self, record: dict[str, Any], mode: str = "a") -> None:
         with self.path.open(mode) as fh:
@@ -157,3 +295,46 @@ def open_run_log(directory: str | Path, name: str, header: dict[str, Any], resum
         path.rename(kept)
         logger.warning("kept the earlier run's log as %s", kept)
     return RunLog(path, header)
+
+
+def _is_run_log(path: Path) -> bool:
+    try:
+        with path.open("rb") as fh:
+            head = json.loads(fh.readline())
+    except (OSError, ValueError):
+        return False
+    return isinstance(head, dict) and head.get("type") == "header"
+
+
+def repair_run(path: str | Path) -> list[RepairReport]:
+    """Repair every damaged run log of a run directory, or the one log ``path`` (:func:`repair_log`).
+
+    Holds what a run holds while it repairs (:mod:`agents.runlock`): the directory (for a log, every
+    directory above it that has a run's lock file) and each log, so a live run is never repaired
+    under its feet.
+
+    Raises:
+        agents.runlock.RunDirBusy: If a live run holds the directory or a log.
+        ValueError: If ``path`` is missing, or a file that is not a run log.
+    """
+    import contextlib
+
+    from agents.runlock import LOCK_NAME, hold_log, hold_run_dir
+
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"no run directory or run log {p}")
+    with contextlib.ExitStack() as stack:
+        if p.is_dir():
+            stack.enter_context(hold_run_dir(p, "repair"))
+            logs = sorted(q for q in p.rglob("*.jsonl") if _is_run_log(q))
+        else:
+            for parent in reversed(p.resolve().parents):
+                if (parent / LOCK_NAME).exists():
+                    stack.enter_context(hold_run_dir(parent, "repair"))
+            logs = [p]
+        reports = []
+        for log in logs:
+            with hold_log(log, "repair", wait=0.0):
+                reports.append(repair_log(log))
+    return reports
