@@ -10,6 +10,7 @@ a dict (:meth:`agents.base.TuningResult.to_dict`), small enough to travel back f
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from agents.records import Evaluation
+from agents.runlock import hold_log
 from agents.runlog import RunLog
 
 #: What a task may keep the trajectories of: every law repetition but probes ("candidates"), the
@@ -98,10 +100,11 @@ def run_tuning_task(task: TuningTask) -> dict[str, Any]:
     from winding_env.parallel import with_warm_env
 
     tuner = ILCTuner(ILCConfig(**task.config)) if task.tuner == "ilc" else BOTuner(BOConfig(**task.config))
-    log = None if task.log_path is None else RunLog(task.log_path, task.log_header)
     keeper = _Keeper(task.keep, None if task.trajectories is None else Path(task.trajectories))
-    result = with_warm_env(task.env_kwargs, lambda env: tuner.run(env, budget=task.budget, seed=task.seed, log=log,
-                                                                  callback=keeper))
+    with nullcontext() if task.log_path is None else hold_log(task.log_path, "tuning run"):  # one writer per log
+        log = None if task.log_path is None else RunLog(task.log_path, task.log_header)
+        result = with_warm_env(task.env_kwargs, lambda env: tuner.run(env, budget=task.budget, seed=task.seed,
+                                                                      log=log, callback=keeper))
     return {"name": task.name, "result": result.to_dict(), "trajectories": dict(keeper.kept)}
 
 

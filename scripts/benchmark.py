@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -51,7 +50,8 @@ from agents.benchmark.protocol import (  # noqa: E402
     load_plugin,
     run_episode,
 )
-from agents.runlog import RunLogMismatch  # noqa: E402
+from agents.runlock import hold_run_dir, move_aside  # noqa: E402
+from agents.runlog import RunLogDamaged, RunLogMismatch  # noqa: E402
 from winding_env.parallel import run_tasks  # noqa: E402
 from winding_env.parallel.cli import (  # noqa: E402
     add_executor_arguments,
@@ -132,8 +132,7 @@ def _prepare_dir(parser: argparse.ArgumentParser, args: argparse.Namespace, conf
         if not args.force:
             parser.error(f"{out} holds a benchmark run: continue it with --resume {out}, write elsewhere with --out, "
                          "or start over with --force (the old run is kept beside it)")
-        aside = out.with_name(f"{out.name}.{time.strftime('%Y%m%d-%H%M%S')}")
-        shutil.move(str(out), str(aside))
+        aside = move_aside(out, out.with_name(f"{out.name}.{time.strftime('%Y%m%d-%H%M%S')}"))  # not the lock
         print(f"moved the earlier run to {aside}")
     out.mkdir(parents=True, exist_ok=True)
     marker.write_text(json.dumps(jsonable(config), indent=1))
@@ -191,8 +190,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--seeds must not repeat")
     config = _config(args, tuners)
     env_kwargs = config["env"]
-    try:
-        with executor_from_arguments(args, parser) as executor:  # an unreachable scheduler: before any file
+    out: Path = args.resume if args.resume is not None else args.out
+    try:  # an unreachable scheduler: before any file; then one writer per run directory
+        with executor_from_arguments(args, parser) as executor, hold_run_dir(out, "benchmark", on_busy=parser.error):
             out = _prepare_dir(parser, args, config)
             print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
                   "about 30 s for the default task; every product a scenario uses is planned once; cached on disk)",
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             bar = tqdm(total=len(tasks), desc="episodes", unit="episode", dynamic_ncols=True)
             results = run_tasks(executor, run_episode, tasks, progress=lambda: bar.update(1))
             bar.close()
-    except RunLogMismatch as exc:
+    except (RunLogMismatch, RunLogDamaged) as exc:
         parser.error(str(exc))
     episodes = []
     for task, res in zip(tasks, results, strict=True):

@@ -46,6 +46,7 @@ from tqdm import tqdm  # noqa: E402
 import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+from agents.runlock import hold_run_dir  # noqa: E402
 from agents.runlog import open_run_log  # noqa: E402
 from agents.tasks import TuningTask, load_trajectory, run_tuning_task  # noqa: E402
 from agents.cli import args as _cli  # noqa: E402
@@ -256,9 +257,6 @@ def convergence_plot(out: Path, results: dict[str, TuningResult]) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison; returns the exit status (0)."""
-    from agents.bo import BOConfig
-    from agents.ilc import ILCConfig
-
     parser = build_parser()
     args = parser.parse_args(argv)
     check_executor_arguments(parser, args)
@@ -266,7 +264,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume is not None and args.out != args.resume and args.out != parser.get_default("out"):
         parser.error("--resume DIR continues the run in DIR: do not give another --out")
     out: Path = args.resume or args.out
-    out.mkdir(parents=True, exist_ok=True)
+    with hold_run_dir(out, "compare", on_busy=parser.error):  # one writer per run directory
+        return _run(parser, args, out)
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace, out: Path) -> int:
+    """Run the tuners and write the tables and figures (the caller holds ``out``)."""
+    from agents.bo import BOConfig
+    from agents.ilc import ILCConfig
+
     base = {"script": "compare", "seed": args.seed, "env": {"layers": args.layers, "edges": args.edges}}
 
     env_kwargs = {"layers": args.layers, "edges": args.edges}

@@ -53,6 +53,7 @@ from tqdm import tqdm  # noqa: E402
 
 import winding_env  # noqa: E402,F401  (registers TetraWinding-v0)
 from agents.cli import args as _cli  # noqa: E402
+from agents.runlock import hold_run_dir  # noqa: E402
 from winding_env.conditions import LIMITS, PER_JOINT_FIELDS, Conditions  # noqa: E402
 from winding_env.envs.config import config_from_kwargs  # noqa: E402
 from winding_env.kpi import WINDING_KPIS  # noqa: E402
@@ -461,23 +462,24 @@ def main(argv: list[str] | None = None) -> int:
             points = points_of(scenario, args.seed, repetitions, overrides, args.product)
     except (ValueError, OSError) as exc:
         parser.error(str(exc))
-    with executor_from_arguments(args, parser) as executor:
-        rows = evaluate(points, settings, base, executor)
-    extra: dict[str, Any] = {"scenario": names if args.calibrate else args.scenario,
-                             "overrides": {k: _compact(v) for k, v in overrides.items()}, "product": args.product}
-    if args.calibrate:
-        xs = [x for _, _, x in settings if x is not None]
-        cal = calibration(rows, xs)
-        command = "python scripts/landscape.py " + " ".join(sys.argv[1:] if argv is None else argv)
-        text = calibration_markdown(cal, xs, command)
-        print(text)
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "calibration.md").write_text(text + "\n")
-        extra["calibration"] = cal
-    else:
-        print_table(rows)
-    print(f"wall time per repetition: median {np.median([r['wall_s'] for r in rows]):.2f} s")
-    write_files(args.out, base, rows, extra)
+    with hold_run_dir(args.out, "landscape", on_busy=parser.error):  # one writer per run directory
+        with executor_from_arguments(args, parser) as executor:
+            rows = evaluate(points, settings, base, executor)
+        extra: dict[str, Any] = {"scenario": names if args.calibrate else args.scenario,
+                                 "overrides": {k: _compact(v) for k, v in overrides.items()}, "product": args.product}
+        if args.calibrate:
+            xs = [x for _, _, x in settings if x is not None]
+            cal = calibration(rows, xs)
+            command = "python scripts/landscape.py " + " ".join(sys.argv[1:] if argv is None else argv)
+            text = calibration_markdown(cal, xs, command)
+            print(text)
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "calibration.md").write_text(text + "\n")
+            extra["calibration"] = cal
+        else:
+            print_table(rows)
+        print(f"wall time per repetition: median {np.median([r['wall_s'] for r in rows]):.2f} s")
+        write_files(args.out, base, rows, extra)
     return 0
 
 

@@ -34,6 +34,7 @@ import winding_env  # noqa: E402,F401  (registers the id)
 from agents.base import Evaluation, TuningResult, jsonable  # noqa: E402
 from agents.batch import ExecutorEvaluator  # noqa: E402
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json  # noqa: E402
+from agents.runlock import hold_run_dir  # noqa: E402
 from agents.runlog import RunLog, open_run_log  # noqa: E402
 from agents.cli import args as _cli  # noqa: E402
 from winding_env.conditions import LIMITS  # noqa: E402
@@ -300,7 +301,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.resume is not None and args.out is not None and args.out != args.resume:
         parser.error("--resume DIR continues the run in DIR: do not give another --out")
     out: Path = args.resume or args.out or Path("runs") / f"tune_{args.agent}"
-    out.mkdir(parents=True, exist_ok=True)
+    with hold_run_dir(out, "tune", on_busy=parser.error):  # one writer per run directory
+        return _run(parser, args, out)
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    """Tune and write the results (the caller holds ``out``)."""
     print("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
           "about 30 s for the default task; cached on disk afterwards)", flush=True)
     env = gym.make("TetraWinding-v0", **_env_kwargs(args))

@@ -37,6 +37,7 @@ import numpy as np
 
 from agents.base import Tuner, TuningResult
 from agents.benchmark.metrics import episode_metrics
+from agents.runlock import hold_log
 from agents.runlog import RunLog
 
 #: The built-in tuners (see the module docstring), in table order.
@@ -198,13 +199,15 @@ def run_episode(task: EpisodeTask) -> EpisodeResult:
     """Run (or resume, or replay) one episode on this process's warm env for its configuration."""
     from winding_env.parallel import with_warm_env
 
-    log = RunLog(task.log_path, task.header)
-    replayed = len(log.evaluations())
-    tuner = make_tuner(task.tuner, task.offline)
-    start = time.perf_counter()
-    result: TuningResult = with_warm_env(
-        _episode_env_kwargs(task), lambda env: tuner.run(env, budget=task.budget, seed=task.seed, log=log, hold=True)
-    )
+    with hold_log(task.log_path, "benchmark episode"):  # a worker its client outlived, or a lost one, may still run it
+        log = RunLog(task.log_path, task.header)
+        replayed = len(log.evaluations())
+        tuner = make_tuner(task.tuner, task.offline)
+        start = time.perf_counter()
+        result: TuningResult = with_warm_env(
+            _episode_env_kwargs(task), lambda env: tuner.run(env, budget=task.budget, seed=task.seed, log=log,
+                                                             hold=True)
+        )
     evaluations = [ev.to_dict() for ev in result.evaluations]
     targets = task.env_kwargs
     metrics = episode_metrics(evaluations, float(targets.get("rmse_target_mm", 1.0)),
