@@ -157,7 +157,7 @@ def test_benchmark_flags_are_validated(bad, tmp_path, capsys):
     assert bad[0] in capsys.readouterr().err or "scheduler" in bad[0]
 
 
-def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path):
+def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path, caplog):
     bench = _script("benchmark")
     whole = tmp_path / "whole"
     assert bench.main([*ARGV, "--out", str(whole)]) == 0
@@ -177,7 +177,10 @@ def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert not (run / "benchmark.json").exists()  # it did not finish
+    assert json.loads((run / "run.lock").read_text())["pid"] == proc.pid  # the killed run's lock is left
     assert bench.main([*ARGV, "--resume", str(run)]) == 0
+    assert f"taking over the lock of PID {proc.pid}" in caplog.text and "is gone" in caplog.text  # stale: taken over
+    assert not (run / "run.lock").exists()
     a, b = (json.loads((d / "benchmark.json").read_text()) for d in (whole, run))
     strip = [[{k: v for k, v in ev.items() if k != "timing"} for ev in ep["evaluations"]] for ep in a["episodes"]]
     assert strip == [[{k: v for k, v in ev.items() if k != "timing"} for ev in ep["evaluations"]]
