@@ -51,9 +51,8 @@ def test_a_live_holder_refuses_a_second_process_naming_itself(tmp_path):
         assert other.returncode == 1 and "got it" not in other.stdout
         assert f"PID {os.getpid()} on host " in other.stderr and "started " in other.stderr
         assert "(first: " in other.stderr and "--resume" in other.stderr  # what it runs, and what to do
-        with pytest.raises(RunDirBusy):  # this process again: still a second writer
-            with hold_run_dir(run, "again"):
-                pass
+        with pytest.raises(RunDirBusy), hold_run_dir(run, "again"):  # this process again: still a second writer
+            pass
         assert sorted(p.name for p in run.iterdir()) == [LOCK_NAME]  # the refused ones left nothing
     assert not run.exists()  # released; the directory the run created and left empty is gone
 
@@ -76,9 +75,8 @@ def test_a_lock_whose_process_died_is_taken_over_with_a_warning(tmp_path, caplog
 def test_another_hosts_lock_is_stale_only_once_its_heartbeat_stops(tmp_path, caplog):
     lock = tmp_path / LOCK_NAME
     _forge(lock, host="elsewhere", pid=1)
-    with pytest.raises(RunDirBusy, match="PID 1 on host elsewhere"):
-        with hold_run_dir(tmp_path, "mine", stale_after_s=30):
-            pass
+    with pytest.raises(RunDirBusy, match="PID 1 on host elsewhere"), hold_run_dir(tmp_path, "mine", stale_after_s=30):
+        pass
     old = time.time() - 45
     os.utime(lock, (old, old))
     with hold_run_dir(tmp_path, "mine", stale_after_s=30):
