@@ -10,6 +10,7 @@ a dict (:meth:`agents.base.TuningResult.to_dict`), small enough to travel back f
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from agents.records import Evaluation
+from agents.runlock import hold_log
 from agents.runlog import RunLog
 
 #: What a job may keep the trajectories of: every law repetition but probes ("candidates"), the
@@ -98,10 +100,11 @@ def run_tuning_job(job: TuningJob) -> dict[str, Any]:
     from winding_env.parallel import with_warm_env
 
     tuner = ILCTuner(ILCConfig(**job.config)) if job.tuner == "ilc" else BOTuner(BOConfig(**job.config))
-    log = None if job.log_path is None else RunLog(job.log_path, job.log_header)
     keeper = _Keeper(job.keep, None if job.trajectories is None else Path(job.trajectories))
-    result = with_warm_env(job.env_kwargs, lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log,
-                                                                callback=keeper))
+    with nullcontext() if job.log_path is None else hold_log(job.log_path, "tuning run"):  # one writer per log
+        log = None if job.log_path is None else RunLog(job.log_path, job.log_header)
+        result = with_warm_env(job.env_kwargs, lambda env: tuner.run(env, budget=job.budget, seed=job.seed,
+                                                                     log=log, callback=keeper))
     return {"name": job.name, "result": result.to_dict(), "trajectories": dict(keeper.kept)}
 
 

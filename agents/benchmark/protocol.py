@@ -43,6 +43,7 @@ import numpy as np
 
 from agents.base import Tuner, TuningResult
 from agents.benchmark.metrics import episode_metrics
+from agents.runlock import hold_log
 from agents.runlog import RunLog
 
 #: Held-out seeds of the episodes by default; offline work uses seeds from :data:`OFFLINE_SEED` on.
@@ -254,13 +255,15 @@ def run_episode(job: EpisodeJob) -> EpisodeResult:
     """Run (or resume, or replay) one episode on this process's warm env for its configuration."""
     from winding_env.parallel import with_warm_env
 
-    log = RunLog(job.log_path, job.header)
-    replayed = len(log.evaluations())
-    tuner = make_tuner(job.tuner, job.offline)
-    start = time.perf_counter()
-    result: TuningResult = with_warm_env(
-        _episode_env_kwargs(job), lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log, hold=True)
-    )
+    with hold_log(job.log_path, "benchmark episode"):  # a worker its client outlived, or a lost one, may still run it
+        log = RunLog(job.log_path, job.header)
+        replayed = len(log.evaluations())
+        tuner = make_tuner(job.tuner, job.offline)
+        start = time.perf_counter()
+        result: TuningResult = with_warm_env(
+            _episode_env_kwargs(job), lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log,
+                                                            hold=True)
+        )
     evaluations = [ev.to_dict() for ev in result.evaluations]
     targets = job.env_kwargs
     metrics = episode_metrics(evaluations, float(targets.get("rmse_target_mm", 1.0)),
