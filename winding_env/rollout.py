@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +41,98 @@ class Abort:
     value: float
 
 
+@dataclass(frozen=True)
+class StepTiming:
+    """Wall times of one control step of :func:`run_repetition`, s (``time.perf_counter``).
+
+    Attributes:
+        step: The control step (0-based).
+        nmpc_s: The whole ``TrackingNMPC.solve`` call: its parameters (the mass matrix ``M`` and the
+            bias ``h`` from pinocchio, the shifted warm start) and the backend's solve.
+        solve_s: The backend's solve within it (``SolveResult.solve_time_s``).
+        plant_s: The plant: ``PybulletPlant.step`` and the measurements after it (TCP position, tool
+            axis, the finiteness check).
+        total_s: The whole step, from the end of the previous one (the loop's own work included).
+    """
+
+    step: int
+    nmpc_s: float
+    solve_s: float
+    plant_s: float
+    total_s: float
+
+    @property
+    def parameters_s(self) -> float:
+        """The NMPC's time outside the backend's solve (M, h, warm start), s."""
+        return self.nmpc_s - self.solve_s
+
+    @property
+    def loop_s(self) -> float:
+        """The loop's own work (noise, logging, the abort check), s."""
+        return self.total_s - self.nmpc_s - self.plant_s
+
+
+#: A timing hook of :func:`run_repetition`: called with the :class:`StepTiming` of every control step.
+StepHook = Callable[[StepTiming], Any]
+
+
+@dataclass
+class TimingProfile:
+    """A :data:`StepHook` that sums the step timings of the repetitions it sees.
+
+    Attributes:
+        steps: Control steps seen.
+        nmpc_s, solve_s, plant_s, total_s: Sums of the :class:`StepTiming` fields, s.
+    """
+
+    steps: int = 0
+    nmpc_s: float = 0.0
+    solve_s: float = 0.0
+    plant_s: float = 0.0
+    total_s: float = 0.0
+
+    def __call__(self, timing: StepTiming) -> None:
+        """Add one step."""
+        self.steps += 1
+        self.nmpc_s += timing.nmpc_s
+        self.solve_s += timing.solve_s
+        self.plant_s += timing.plant_s
+        self.total_s += timing.total_s
+
+    def split(self) -> dict[str, float]:
+        """Where the control loop's time went, s: ``plant``, ``nmpc_solve``, ``nmpc_parameters`` (M, h, warm
+        start) and ``loop`` (the rest); they sum to ``total_s``."""
+        return {"plant": self.plant_s, "nmpc_solve": self.solve_s, "nmpc_parameters": self.nmpc_s - self.solve_s,
+                "loop": self.total_s - self.nmpc_s - self.plant_s}
+
+
+class _StepTimer:
+    """The clocks of a timed repetition: wraps the controller's and the plant's calls, reports each step."""
+
+    def __init__(self, hook: StepHook) -> None:
+        self._hook = hook
+        self._acc = [0.0, 0.0]  # nmpc, plant
+        self._lap = time.perf_counter()
+
+    def timed(self, fn: Callable[..., Any], part: int) -> Callable[..., Any]:
+        acc, clock = self._acc, time.perf_counter
+
+        def call(*args: Any) -> Any:
+            start = clock()
+            out = fn(*args)
+            acc[part] += clock() - start
+            return out
+
+        return call
+
+    def lap(self, step: int, solve_s: float) -> None:
+        now = time.perf_counter()
+        nmpc, plant = self._acc
+        self._acc[:] = [0.0, 0.0]
+        total, self._lap = now - self._lap, now
+        self._hook(StepTiming(step=step, nmpc_s=nmpc, solve_s=solve_s, plant_s=plant, total_s=total))
+
+
 def horizon_reference(p: FloatArray, k: int, horizon: int) -> FloatArray:
     """Reference positions for the predicted samples ``k+1 .. k+N``, held at the last sample."""
     idx = np.minimum(np.arange(k + 1, k + 1 + horizon), p.shape[0] - 1)
@@ -55,6 +150,7 @@ def run_repetition(
     conditions: Conditions = NOMINAL,
     anchors: FloatArray | None = None,
     abort_error: float = ABORT_ERROR,
+    on_step: StepHook | None = None,
 ) -> tuple[RepetitionLog, Abort | None]:
     """Execute the whole reference once with the weights ``(diag Q, diag R)``.
 
@@ -78,6 +174,9 @@ def run_repetition(
         anchors: (K, 3) the point the thread runs to at each sample (the vertex it is wrapped
             around), for the thread tension; None: no tension is applied.
         abort_error: Bound on the TCP error, m.
+        on_step: A timing hook, called after every control step with its :class:`StepTiming` (e.g. a
+            :class:`TimingProfile`). None (the default) times nothing; the results are bit-identical
+            either way (the same calls in the same order).
 
     Returns:
         The repetition log, and the reason it stopped early (None when it ran to the end).
@@ -117,16 +216,26 @@ def run_repetition(
     p_meas[0], axis[0], q_log[0], qd_log[0] = plant.tcp_position(), plant.tool_axis(), q, qd
     abort: Abort | None = None
     done = n_steps
+    solve, plant_step, tcp_position, tool_axis, state_is_finite = (
+        controller.solve, plant.step, plant.tcp_position, plant.tool_axis, plant.state_is_finite)
+    timer = None if on_step is None else _StepTimer(on_step)
+    if timer is not None:
+        solve = timer.timed(solve, 0)
+        plant_step, tcp_position, tool_axis, state_is_finite = (
+            timer.timed(f, 1) for f in (plant_step, tcp_position, tool_axis, state_is_finite))
     for k in range(n_steps):
         q_seen = q + rng.normal(0.0, noise, nq) if noisy else q  # type: ignore[union-attr]
-        result = controller.solve(q_seen, qd, u_prev, p_padded[k + 1 : k + 1 + horizon])
-        step = plant.step(result.u, anchors[k] if tension else None)  # type: ignore[index]
+        result = solve(q_seen, qd, u_prev, p_padded[k + 1 : k + 1 + horizon])
+        step = plant_step(result.u, anchors[k] if tension else None)  # type: ignore[index]
         q, qd = step.q, step.qd
         u_log[k], tau_log[k] = result.u, step.tau
         saturated[k], solve_time[k], failed[k] = step.saturated, result.solve_time_s, result.failed
-        p_meas[k + 1], axis[k + 1], q_log[k + 1], qd_log[k + 1] = plant.tcp_position(), plant.tool_axis(), q, qd
+        p_meas[k + 1], axis[k + 1], q_log[k + 1], qd_log[k + 1] = tcp_position(), tool_axis(), q, qd
         u_prev = result.u
-        if not plant.state_is_finite():
+        finite = state_is_finite()
+        if timer is not None:
+            timer.lap(k, result.solve_time_s)
+        if not finite:
             abort, done = Abort("non_finite_state", k, math.nan), k + 1
             break
         error = float(np.linalg.norm(p_meas[k + 1] - p_ref[k + 1]))

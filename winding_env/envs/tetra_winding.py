@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -29,7 +30,7 @@ from winding_env.nmpc import TrackingNMPC
 from winding_env.plant import PlantError, PybulletPlant
 from winding_env.products import PRODUCTS, get_product
 from winding_env.reference import Reference
-from winding_env.rollout import Abort, run_repetition
+from winding_env.rollout import Abort, StepHook, TimingProfile, run_repetition
 from winding_env.trajectory import RepetitionLog
 
 FloatArray = NDArray[np.float64]
@@ -155,7 +156,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     that reads them cheats), ``product``, ``abrupt_change`` (a step, jump or product switch of the
     scenario took effect at this repetition; hidden too), ``aborted`` (None or ``{"reason", "step", "error_mm"}``),
     ``action_clipped`` and ``trajectory``. The NMPC's wall times are in
-    :attr:`last_timing`.
+    :attr:`last_timing`; :meth:`timing_hook` times every control step (plant, NMPC, loop).
 
     ## Version History
 
@@ -192,6 +193,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._last_log: RepetitionLog | None = None
         self._last_obs: NDArray[np.float32] | None = None
         self._last_timing: dict[str, float] = {}
+        self._on_step: StepHook | None = None
         self._repetition = 0
         self._steps = 0
         self._schedule: list[tuple[Conditions, str]] = []
@@ -239,6 +241,25 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         ``wall_clock_kpis=True``.
         """
         return dict(self._last_timing)
+
+    @contextlib.contextmanager
+    def timing_hook(self, hook: StepHook | None = None) -> Iterator[StepHook]:
+        """In the ``with`` block, call ``hook`` after every control step with its
+        :class:`~winding_env.rollout.StepTiming` (None: a new :class:`~winding_env.rollout.TimingProfile`, which
+        sums them); yields it. Observations and infos stay bit-identical (the same calls in the same order)."""
+        used: StepHook = TimingProfile() if hook is None else hook
+        saved, self._on_step = self._on_step, used
+        try:
+            yield used
+        finally:
+            self._on_step = saved
+
+    @property
+    def last_solver_stats(self) -> dict[str, Any]:
+        """CasADi's ``Function.stats()`` of the NMPC's last solve (IPOPT: ``iter_count``, ``t_wall_nlp_*``, ...)."""
+        with contextlib.suppress(RuntimeError):  # rti, called through Function.buffer, has none: {}
+            return dict(self._controller.solver_function.stats())
+        return {}
 
     @property
     def episode_length(self) -> int:
@@ -313,7 +334,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return run_repetition(
             task.reference, self._controller, self._plant, q_diag, r_diag, rng=self.np_random,
             conditions=cond, anchors=task.anchor if cond.thread_tension > 0.0 else None,
-            abort_error=1e-3 * self.config.abort_error_mm,
+            abort_error=1e-3 * self.config.abort_error_mm, on_step=self._on_step,
         )
 
     def _run(self, q_diag: FloatArray, r_diag: FloatArray) -> tuple[FloatArray, dict[str, Any], float]:

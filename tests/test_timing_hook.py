@@ -1,0 +1,90 @@
+"""The rollout's timing hook: it sees every control step, and leaves every result bit-identical."""
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import data_equivalence
+
+import winding_env  # noqa: F401
+from winding_env.nmpc import ControllerConfig, TrackingNMPC
+from winding_env.plant import PlantConfig, PybulletPlant
+from winding_env.reference import TaskConfig, build_reference
+from winding_env.rollout import StepTiming, TimingProfile, run_repetition
+
+SHORT = {"layers": 1, "edges": 1}
+GOOD = {"Q": np.full(3, 100.0), "R": np.full(6, 0.01)}
+
+
+@pytest.fixture(scope="module")
+def parts():
+    task = TaskConfig(**SHORT)
+    plant = PybulletPlant(PlantConfig(), np.array(task.tcp_offset))
+    yield build_reference(task), TrackingNMPC(ControllerConfig(tcp_offset=task.tcp_offset)), plant
+    plant.close()
+
+
+def _logs_equal(a, b):
+    for f in dataclasses.fields(a):
+        if f.name != "solve_time_s":  # the only wall-clock field
+            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
+
+
+def test_the_hook_sees_every_control_step_and_changes_nothing(parts):
+    ref, ctrl, plant = parts
+    plain, abort = run_repetition(ref, ctrl, plant, GOOD["Q"], GOOD["R"])
+    seen: list[StepTiming] = []
+    timed, abort_timed = run_repetition(ref, ctrl, plant, GOOD["Q"], GOOD["R"], on_step=seen.append)
+    assert abort is None and abort_timed is None
+    _logs_equal(plain, timed)
+    assert [t.step for t in seen] == list(range(ref.n_samples - 1))
+    for t in seen:
+        assert 0.0 < t.solve_s <= t.nmpc_s and t.plant_s > 0.0
+        assert t.nmpc_s + t.plant_s <= t.total_s and t.parameters_s >= 0.0 and t.loop_s >= 0.0
+    # the hook's solve times are the log's
+    np.testing.assert_array_equal([t.solve_s for t in seen], timed.solve_time_s)
+
+
+def test_the_hook_sees_the_step_of_an_abort(parts):
+    ref, ctrl, plant = parts
+    seen: list[StepTiming] = []
+    log, abort = run_repetition(ref, ctrl, plant, np.ones(3), np.ones(6), abort_error=1e-6, on_step=seen.append)
+    assert abort is not None and abort.reason == "tcp_error"
+    assert [t.step for t in seen] == list(range(abort.step + 1)) == list(range(len(log.u)))
+
+
+def test_timing_profile_sums_the_steps():
+    prof = TimingProfile()
+    prof(StepTiming(step=0, nmpc_s=3.0, solve_s=2.0, plant_s=4.0, total_s=10.0))
+    prof(StepTiming(step=1, nmpc_s=1.0, solve_s=0.5, plant_s=1.0, total_s=3.0))
+    assert prof.steps == 2
+    assert prof.split() == {"plant": 5.0, "nmpc_solve": 2.5, "nmpc_parameters": 1.5, "loop": 4.0}
+    assert sum(prof.split().values()) == prof.total_s
+
+
+def test_env_timing_hook_leaves_observations_and_infos_bit_identical():
+    env = gym.make("TetraWinding-v0", **SHORT)
+    try:
+        plain = env.reset(seed=0, options=GOOD)
+        with env.unwrapped.timing_hook() as profile:
+            timed = env.reset(seed=0, options=GOOD)
+        assert env.unwrapped.last_solver_stats == {}  # rti evaluates through Function.buffer: no stats
+        after = env.reset(seed=0, options=GOOD)
+    finally:
+        env.close()
+    assert data_equivalence(plain, timed) and data_equivalence(plain, after)
+    assert isinstance(profile, TimingProfile)
+    assert profile.steps == len(plain[1]["trajectory"]["u"])  # one repetition, every step; none after the block
+    assert sum(profile.split().values()) == pytest.approx(profile.total_s)
+
+
+def test_ipopt_solver_stats_can_be_read_at_every_step():
+    env = gym.make("TetraWinding-v0", solver="ipopt", **SHORT)
+    try:
+        iterations: list[int] = []
+        with env.unwrapped.timing_hook(lambda t: iterations.append(env.unwrapped.last_solver_stats["iter_count"])):
+            _, info = env.reset(options=GOOD)
+    finally:
+        env.close()
+    assert len(iterations) == len(info["trajectory"]["u"]) and min(iterations) >= 1
