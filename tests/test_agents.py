@@ -1,5 +1,5 @@
 """The tuners: the ILC law and its secant refresh by hand, the shared loop on an analytic stand-in env,
-and every tuner end-to-end on the short task (``layers=1, edges=2``) through ``scripts/tune.py``."""
+and every tuner end-to-end on the short task (``layers=1, edges=2``) through the ``tune`` command."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from script_loader import load_script as _script
 from standin import FakeWindingEnv
+from tune_cli import tune_result
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Evaluation, Tuner
@@ -200,11 +201,6 @@ def _strip(evs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [Evaluation.from_dict(d).without_timing() for d in evs]
 
 
-@pytest.fixture(scope="module")
-def tune():
-    return _script("tune")
-
-
 def _check_json(path: Path, agent: str) -> dict[str, Any]:
     data = json.loads(path.read_text())
     for key in ("agent", "seed", "evaluations", "converged_at_evaluation", "best", "wall_time_s"):
@@ -217,21 +213,21 @@ def _check_json(path: Path, agent: str) -> dict[str, Any]:
     return data
 
 
-def test_tune_ilc_end_to_end_and_repeatable(tune, tmp_path):
+def test_tune_ilc_end_to_end_and_repeatable(tmp_path):
     argv = ["--agent", "ilc", "--layers", "1", "--edges", "2", "--budget", "4", "--seed", "3"]
-    a = tune.main([*argv, "--out", str(tmp_path / "a")])
+    a = tune_result([*argv, "--out", str(tmp_path / "a")])
     data = _check_json(tmp_path / "a" / "result.json", "ilc")
     assert [ev["purpose"] for ev in data["evaluations"]] == ["initial", "sensitivity", "sensitivity", "update"]
-    b = tune.main([*argv, "--out", str(tmp_path / "b")])
+    b = tune_result([*argv, "--out", str(tmp_path / "b")])
     assert _strip(a["evaluations"]) == _strip(b["evaluations"])
 
 
-def test_tune_bo_end_to_end_and_repeatable(tune, tmp_path):
+def test_tune_bo_end_to_end_and_repeatable(tmp_path):
     argv = ["--agent", "bo", "--layers", "1", "--edges", "2", "--budget", "4", "--n-initial-points", "2", "--seed", "5"]
-    a = tune.main([*argv, "--out", str(tmp_path / "a")])
+    a = tune_result([*argv, "--out", str(tmp_path / "a")])
     data = _check_json(tmp_path / "a" / "result.json", "bo")
     assert [ev["purpose"] for ev in data["evaluations"]] == ["initial", "bo", "bo", "bo"]
-    b = tune.main([*argv, "--out", str(tmp_path / "b")])
+    b = tune_result([*argv, "--out", str(tmp_path / "b")])
     assert _strip(a["evaluations"]) == _strip(b["evaluations"])
 
 

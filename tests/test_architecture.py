@@ -153,6 +153,67 @@ def test_layer_imports_only_what_it_may_know(layer):
     assert not bad, f"{layer} imports what it must not know: {bad}"
 
 
+def test_nothing_below_the_command_line_imports_it():
+    """agents.cli sits on top: no module of winding_env or agents outside it imports it."""
+    bad = sorted((m, dep) for m, deps in import_graph().items() if _layer(m) != "agents.cli"
+                 for dep in deps if _layer(dep) == "agents.cli")
+    assert not bad, f"modules importing the command-line front ends: {bad}"
+
+
+#: The scripts that are not front ends of agents.cli (kpi_digest.py stays byte-identical: it pins the digest).
+NOT_THIN = ("kpi_digest.py",)
+#: Most lines of a script.
+SCRIPT_LINES = 150
+
+
+def _script_imports(path: Path) -> list[str]:
+    names = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            names.append("." * node.level + (node.module or ""))
+    return names
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "scripts").glob("*.py") if p.name not in NOT_THIN))
+def test_script_is_a_thin_front_end_of_agents_cli(name):
+    """``scripts/<name>.py`` imports only agents.cli (and the standard library), and is short."""
+    import sys
+
+    path = ROOT / "scripts" / name
+    bad = [n for n in _script_imports(path) if not (n == "agents.cli" or n.startswith("agents.cli.")
+                                                  or n.split(".")[0] in sys.stdlib_module_names)]
+    assert not bad, f"scripts/{name} imports {bad}: its logic belongs in the package, behind agents.cli"
+    lines = len(path.read_text().splitlines())
+    assert lines <= SCRIPT_LINES, f"scripts/{name} has {lines} lines (at most {SCRIPT_LINES})"
+
+
+def test_the_script_checks_see_a_fat_script(tmp_path):
+    fat = tmp_path / "fat.py"
+    fat.write_text("import sys\nimport numpy as np\nfrom agents.base import Tuner\nfrom . import x\n"
+                   "from agents.cli.tune import main\n")
+    assert _script_imports(fat) == ["sys", "numpy", "agents.base", ".", "agents.cli.tune"]
+
+
+def _entry_points() -> dict[str, str]:
+    import tomllib
+
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+
+
+@pytest.mark.parametrize("entry", sorted(_entry_points()))
+def test_console_entry_point_is_the_command_of_its_script(entry):
+    """``tetrawinding-<name>`` runs ``agents.cli.<name>:main``, the command of ``scripts/<name>.py``."""
+    import importlib
+
+    name = entry.removeprefix("tetrawinding-").replace("-", "_")
+    assert _entry_points()[entry] == f"agents.cli.{name}:main"
+    module = importlib.import_module(f"agents.cli.{name}")
+    assert callable(module.main) and callable(module.build_parser)
+    assert f"from agents.cli.{name} import main" in (ROOT / "scripts" / f"{name}.py").read_text()
+
+
 def test_the_repository_refers_to_nothing_outside_it():
     """No text in the repository points into a directory beside it (a clone has only the repository)."""
     offenders = []

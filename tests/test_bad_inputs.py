@@ -29,6 +29,7 @@ from winding_env.envs.config import EnvConfig, WindingTargets
 from winding_env.geometry import TetrahedralCore
 from winding_env.kpi import KpiTargets
 from winding_env.nmpc import ControllerConfig
+from winding_env.planner import plots
 from winding_env.plant import PlantConfig
 from winding_env.products import Product, get_product, register_product
 from winding_env.reference import TaskConfig
@@ -411,7 +412,10 @@ def test_every_tuner_config_field_has_a_case():
 
 @pytest.fixture(scope="module")
 def scripts():
-    return {name: _script(name) for name in ("tune", "compare", "landscape", "demo", "plot_path", "soak")}
+    from agents.cli import demo, plot_path, solver_bench, tune
+
+    commands = {"tune": tune, "demo": demo, "plot_path": plot_path, "solver_bench": solver_bench}
+    return {**commands, **{name: _script(name) for name in ("compare", "landscape", "soak")}}
 
 
 @pytest.fixture(scope="module")
@@ -548,6 +552,10 @@ SCRIPT_CASES = [
     ("soak", ["--seed", "-1"], "--seed"),
     ("soak", ["--json", "soak.txt"], "--json"),
     ("soak", ["--json", FILE + "/soak.json"], "--json"),
+    ("solver_bench", ["--layers", "0"], "--layers"),
+    ("solver_bench", ["--scale-layers", "x"], "--scale-layers"),
+    ("solver_bench", ["--scale-episode-length", "0"], "--scale-episode-length"),
+    ("solver_bench", ["--rounds", "0"], "--rounds"),
 ]
 
 
@@ -561,8 +569,9 @@ def test_script_flag_is_an_argparse_error_before_anything_runs(script, argv, fla
         raise AssertionError(f"{script}: a bad flag got past argparse")
 
     monkeypatch.setattr(gym, "make", forbidden)
-    if hasattr(mod, "plan_with_report"):
-        monkeypatch.setattr(mod, "plan_with_report", forbidden)
+    for planning in (mod, plots):  # plot_path plans through winding_env.planner.plots
+        if hasattr(planning, "plan_with_report"):
+            monkeypatch.setattr(planning, "plan_with_report", forbidden)
     argv = [a.replace(FILE, str(a_file)) for a in argv]
     with pytest.raises(SystemExit) as exit_info:
         mod.main(argv)

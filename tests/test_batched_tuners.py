@@ -12,6 +12,7 @@ from script_loader import load_script as _script
 import winding_env  # noqa: F401  (registers the id)
 from agents.batch import ExecutorEvaluator
 from agents.bo import BOConfig, BOTuner
+from agents.cli import tune
 from agents.ilc import ILCConfig, ILCTuner
 from agents.runlog import RunLog
 from winding_env.parallel import make_executor
@@ -71,11 +72,11 @@ def test_batches_refuse_a_plant_that_changes_between_repetitions():
                                         (["--executor", "dask", "--scheduler", "h"], "--scheduler")])
 def test_executor_flags_are_parsed_and_validated(script, extra, bad, needle, tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
-        _script(script).main([*extra, *bad, "--out", str(tmp_path / "x")])
+        (tune.main if script == "tune" else _script(script).main)([*extra, *bad, "--out", str(tmp_path / "x")])
     assert err.value.code == 2 and needle in capsys.readouterr().err
 
 
 def test_tune_batch_size_needs_bo(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        _script("tune").main(["--agent", "ilc", "--batch-size", "2", "--out", str(tmp_path)])
+        tune.main(["--agent", "ilc", "--batch-size", "2", "--out", str(tmp_path)])
     assert "--batch-size" in capsys.readouterr().err

@@ -18,10 +18,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from script_loader import load_script as _script
+from tune_cli import tune_result
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Evaluation
+from agents.cli import tune
 from agents.rl import (
     CheckpointMismatch,
     RLConfig,
@@ -151,12 +152,11 @@ def test_stop_on_targets_holds_or_keeps_the_policy_acting(stop):
     np.testing.assert_array_equal(policy.seen[0], policy_observation(ev0.e, ev0.weights, "tied"))  # e and weights only
 
 
-# ---------------------------------------------------------------------------------------------- scripts/tune.py
+# ---------------------------------------------------------------------------------------------- the tune command
 def test_tune_rl_end_to_end_on_the_nominal_task(tmp_path):
-    data = _script("tune").main(["--agent", "rl", "--layers", "1", "--edges", "1", "--budget", "6",
-                                 "--eval-seeds", "1", "--out", str(tmp_path)])
-    on_disk = json.loads((tmp_path / "result.json").read_text())
-    assert on_disk["agent"] == "rl" and _strip(on_disk["evaluations"]) == _strip(data["evaluations"])
+    data = tune_result(["--agent", "rl", "--layers", "1", "--edges", "1", "--budget", "6",
+                        "--eval-seeds", "1", "--out", str(tmp_path)])
+    assert data["agent"] == "rl"
     assert (tmp_path / "evaluations.csv").read_text().count("\n") == len(data["evaluations"]) + 1
     assert read_model_metadata(tmp_path / "model.zip")["train_seeds"] == list(range(1000, 1100))  # the default
     assert (tmp_path / "rl_checkpoints" / "LATEST").is_file()  # the finished run's checkpoint
@@ -166,8 +166,8 @@ def test_tune_rl_end_to_end_on_the_nominal_task(tmp_path):
     assert {ev["purpose"] for ev in data["evaluations"]} <= {"initial", "rl"}
     assert len(data["summary"]["policy_evaluation"]["repetitions_to_targets"]) == 1
     with pytest.raises(SystemExit):  # a training seed as an evaluation seed
-        _script("tune").main(["--agent", "rl", "--layers", "1", "--edges", "1", "--eval-seeds", "1", "1042",
-                              "--out", str(tmp_path / "x")])
+        tune.main(["--agent", "rl", "--layers", "1", "--edges", "1", "--eval-seeds", "1", "1042",
+                   "--out", str(tmp_path / "x")])
 
 
 ARGV = ["--agent", "rl", "--scenario", "random", "--train-seeds", "1000-1004", "--eval-seeds", "0", "--budget", "50",
@@ -201,14 +201,13 @@ def _kill_after_first_checkpoint(out: Path, more: int, timeout_s: float = 240.0)
 
 
 def test_a_killed_training_run_resumes_to_the_uninterrupted_result(tmp_path, capsys):
-    tune = _script("tune")
-    ref = tune.main([*ARGV, "--out", str(tmp_path / "ref")])  # uninterrupted (in this process)
+    ref = tune_result([*ARGV, "--out", str(tmp_path / "ref")])  # uninterrupted (in this process)
     out = tmp_path / "killed"
     at = _kill_after_first_checkpoint(out, more=3)
     assert at == 37  # 35 steps and 2 resets (episodes of 21 evaluations): the checkpoint is in the second episode
     assert not (out / "result.json").exists()
     capsys.readouterr()
-    resumed = tune.main([*ARGV, "--resume", str(out)])
+    resumed = tune_result([*ARGV, "--resume", str(out)])
     printed = capsys.readouterr().out
     assert "continuing from the checkpoint at step 35 (37 evaluations)" in printed
     info = resumed["summary"]["resumed"]
@@ -219,7 +218,7 @@ def test_a_killed_training_run_resumes_to_the_uninterrupted_result(tmp_path, cap
     assert len(resumed["evaluations"]) == len(ref["evaluations"]) >= 50 + 21
     assert _strip(resumed["evaluations"]) == _strip(ref["evaluations"])
     # a finished run resumed again: no training, the same record and the same policy
-    again = tune.main([*ARGV, "--resume", str(out)])
+    again = tune_result([*ARGV, "--resume", str(out)])
     assert "had finished" in capsys.readouterr().out
     assert _strip(again["evaluations"]) == _strip(ref["evaluations"])
     # another configuration's checkpoint is refused, and an earlier run is not overwritten without --force

@@ -15,9 +15,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from script_loader import load_script as _script
+from tune_cli import tune_result
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.bo import BOConfig, BOTuner
+from agents.cli import tune
 from agents.ilc import ILCConfig, ILCTuner
 from agents.runlog import RunLog, RunLogMismatch, open_run_log
 from winding_env.envs import TetraWindingEnv
@@ -110,10 +112,9 @@ def _wait_for_records(path: Path, n: int, proc: subprocess.Popen, timeout: float
 
 
 def test_tune_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_path):
-    tune = _script("tune")
     argv = ["--agent", "bo", "--param", "tied", "--n-initial-points", "2", *("--layers", "1", "--edges", "2"),
             "--budget", "10", "--seed", "5"]
-    reference = tune.main([*argv, "--out", str(tmp_path / "whole")])
+    reference = tune_result([*argv, "--out", str(tmp_path / "whole")])
     run = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "tune.py"), *argv, "--out", str(run)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=os.environ.copy())
@@ -131,7 +132,7 @@ def test_tune_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_path):
         tune.main([*argv, "--out", str(run)])
     with pytest.raises(SystemExit):  # and a resume with other flags
         tune.main([*argv[:-1], "6", "--resume", str(run)])
-    resumed = tune.main([*argv, "--resume", str(run)])
+    resumed = tune_result([*argv, "--resume", str(run)])
     assert _strip(resumed["evaluations"]) == _strip(reference["evaluations"])
     assert len([ln for ln in (run / "evaluations.jsonl").read_text().splitlines() if '"evaluation"' in ln]) == 10
 

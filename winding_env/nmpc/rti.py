@@ -13,7 +13,7 @@ with ``J = dr/dU(U_i)``; ``A`` and ``g0`` describe the same position and torque 
 the IPOPT backend, exactly (they are linear). A fixed point of the iteration is a KKT point of
 the NLP, i.e. the same minimiser; warm-started from the shifted plan the residual of the first
 step is already within the tolerance of the reference solver on non-chaotic closed loops (see
-``scripts/bench.py``).
+``scripts/solver_bench.py``).
 
 Implementation:
 

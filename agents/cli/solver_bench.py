@@ -1,0 +1,74 @@
+"""Time the NMPC backends on one repetition of the winding task and print one JSON object (``solver_bench``).
+
+The measurements are :mod:`agents.solver_bench`'s: three backends at four weight settings, where
+IPOPT's time goes, IPOPT against a 100x tighter IPOPT, a profile of the default backend's
+repetition, and the scale-out of benchmark episodes on the process pool and dask.
+``--profile`` only profiles one repetition of the default backend and prints its time split
+(plant, NMPC solve, NMPC parameters, loop).
+
+Usage::
+
+    python scripts/solver_bench.py [--layers 4] [--json] [--rounds 3] [--skip-scale-out]
+    python scripts/solver_bench.py --profile [--layers 4] [--json]
+
+The first run compiles IPOPT's NLP functions (tens of seconds, cached on disk), before the timed
+repetitions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from agents.cli import args as _cli
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers of the task (default 4)")
+    p.add_argument("--scale-layers", type=_cli.layers, default=1,
+                   help="layers of the task of the scale-out measurement's benchmark episodes (default 1)")
+    p.add_argument("--scale-episode-length", type=_cli.int_in(1, 10_000), default=20,
+                   help="steps of each of those episodes (default 20, the benchmark's)")
+    p.add_argument("--rounds", type=_cli.int_in(1, 1000), default=3,
+                   help="alternating rounds of the scale-out measurement")
+    p.add_argument("--skip-scale-out", action="store_true", help="measure the backends only")
+    p.add_argument("--profile", action="store_true",
+                   help="only profile one repetition of the default backend (good setting) and print its time split")
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the bench (or the profile) and print it; returns the exit status (0)."""
+    from tqdm import tqdm
+
+    from agents import solver_bench as bench
+
+    args = build_parser().parse_args(argv)
+    if args.profile:
+        profile = bench.run_profile(layers=args.layers)
+        print(json.dumps(profile, indent=2) if args.json else bench.profile_text(profile))
+        return 0
+    scale_out = not args.skip_scale_out
+    progress = tqdm(total=bench.progress_steps(args.rounds, scale_out), disable=args.json, desc="bench",
+                    file=sys.stderr)
+    try:
+        result = bench.run_solver_bench(layers=args.layers, scale_layers=args.scale_layers,
+                                        scale_episode_length=args.scale_episode_length, rounds=args.rounds,
+                                        scale_out=scale_out, progress=lambda: progress.update(1))
+    finally:
+        progress.close()
+    print(json.dumps(result, indent=None if args.json else 2))
+    if not args.json:
+        print("\n" + bench.markdown_table(result))
+        print("\n" + bench.summary_text(result))
+        if result["scale_out"] is not None:
+            print("\n" + bench.scale_out_text(result["scale_out"], args.scale_layers))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,325 @@
+"""The solver bench: the NMPC backends timed on one repetition of the winding task, in one process.
+
+Not the tuner benchmark of :mod:`agents.benchmark`: this measures the controller. It runs, on the
+same reference and in one process (so that timings compare as ratios within one run on a shared
+machine):
+
+* three backends: IPOPT (the paper's reference) with its NLP functions evaluated in CasADi's
+  virtual machine (``ipopt``) and compiled to C (``ipopt_compiled``: the honest baseline, the
+  headline speed-up is against it), and the default fast backend, at four weight settings
+  (:data:`SETTINGS`): identity, good (Q=100, R=0.01), aggressive-stable (Q=200, R=0.01: past the
+  servo's stability margin but not chaotic) and aggressive (Q=1e3, R=1e-2: chaotic closed loop);
+* where IPOPT's solve time goes (good setting, both IPOPT backends): CasADi's NLP functions
+  (objective, constraints, gradient, Jacobian, Lagrangian Hessian; IPOPT's own timers) against
+  the rest (IPOPT's linear algebra and iterations, CasADi's call overhead);
+* IPOPT against itself with a 100x tighter tolerance at the aggressive setting, which measures
+  how much the chaotic closed loop amplifies solver round-off (the floor of any agreement claim);
+* a profile of the default backend's repetition (:func:`profile_repetition`: plant, NMPC solve,
+  NMPC parameters, the loop's own work, and the env's work outside the loop);
+* scale-out (:func:`agents.benchmark.scaling.measure_scaling`): a mix of benchmark episodes
+  with 1 and 2 workers on the local process pool and on a local dask cluster, in alternating
+  rounds; the per-task overhead of each executor; and from those measured figures a projection of
+  a 1000-episode benchmark on 1, 2, 8 and 32 workers (Amdahl's law), labelled as a projection.
+
+Everything goes through ``gym.make`` and the env's documented helpers (``last_log``,
+``timing_hook``, ``last_solver_stats``, ``config``); nothing of the env is patched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import resource
+import time
+from collections.abc import Callable
+from typing import Any
+
+import casadi
+import gymnasium as gym
+import numpy as np
+
+import winding_env  # noqa: F401  (registers the id)
+from agents.benchmark.scaling import markdown as scaling_markdown
+from agents.benchmark.scaling import measure_scaling
+
+SETTINGS: dict[str, tuple[float, float]] = {
+    "identity": (1.0, 1.0),
+    "good": (100.0, 0.01),
+    "aggressive_stable": (200.0, 0.01),
+    "aggressive": (1e3, 1e-2),
+}
+AGREEMENT_SETTINGS = ("identity", "good", "aggressive_stable")
+#: Label of the compiled IPOPT backend in the results (``solver="ipopt", ipopt_compiled=True``).
+IPOPT_COMPILED = "ipopt_compiled"
+COMPARED = ("rmse_mm", "max_error_mm", "rms_du")
+KPI_KEYS = ("rmse_mm", "max_error_mm", "rms_du", "sat_ratio", "solver_failures")
+#: The parts of a profile (:func:`profile_repetition`), in the order they are printed.
+PROFILE_PARTS = ("plant", "nmpc_solve", "nmpc_parameters", "loop", "outside_loop")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; else ``platform.processor()``)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _weights(q: float, r: float) -> dict[str, np.ndarray]:
+    return {"Q": np.full(3, q), "R": np.full(6, r)}
+
+
+def time_repetition(env: Any, q: float, r: float) -> dict[str, Any]:
+    """One repetition (``reset``) at ``Q = q I``, ``R = r I``: solve times, wall time, real-time factor, KPIs."""
+    start = time.perf_counter()
+    _, info = env.reset(options=_weights(q, r))
+    wall = time.perf_counter() - start
+    solve_ms = 1e3 * env.unwrapped.last_log.solve_time_s  # wall-clock figures are kept out of info
+    traj = info["trajectory"]
+    sim_time = float(traj["t"][-1] - traj["t"][0])
+    return {
+        "solve_ms_median": float(np.median(solve_ms)),
+        "solve_ms_p99": float(np.percentile(solve_ms, 99)),
+        "solve_ms_max": float(np.max(solve_ms)),
+        "repetition_s": wall,
+        "rtf": sim_time / wall,
+        "n_steps": int(solve_ms.size),
+        "kpi": {k: info["kpi"][k] for k in KPI_KEYS},
+    }
+
+
+def _rel(a: float, b: float) -> float:
+    return abs(a - b) / max(abs(b), 1e-12)
+
+
+def profile_repetition(env: Any, q: float, r: float) -> dict[str, Any]:
+    """Where one repetition's wall time goes, through the env's timing hook.
+
+    Returns:
+        ``repetition_s`` (the whole ``reset``), ``steps``, ``seconds`` of each of :data:`PROFILE_PARTS`
+        (the control loop's plant, NMPC solve, NMPC parameters (M, h, warm start) and its own work,
+        and the env's work outside the loop: resets, KPIs, info), which sum to ``repetition_s``.
+    """
+    with env.unwrapped.timing_hook() as profile:
+        start = time.perf_counter()
+        env.reset(options=_weights(q, r))
+        total = time.perf_counter() - start
+    seconds = {**profile.split(), "outside_loop": total - profile.total_s}
+    return {"repetition_s": total, "steps": profile.steps, "seconds": seconds}
+
+
+def profile_fractions(profile: dict[str, Any]) -> dict[str, float]:
+    """A profile as fractions of the repetition: ``nmpc`` (the solve), ``nmpc_glue`` (its parameters),
+    ``plant`` and ``glue`` (the loop's own work and the env's outside it)."""
+    s, total = profile["seconds"], profile["repetition_s"]
+    return {"repetition_s": total, "nmpc": s["nmpc_solve"] / total, "nmpc_glue": s["nmpc_parameters"] / total,
+            "plant": s["plant"] / total, "glue": (s["loop"] + s["outside_loop"]) / total}
+
+
+def ipopt_split(env: Any, q: float, r: float) -> dict[str, float]:
+    """Mean per solve: solve time, time in the NLP functions (IPOPT's stats), IPOPT iterations."""
+    nlp_s: list[float] = []
+    iterations: list[int] = []
+
+    def after_step(_: Any) -> None:
+        stats = env.unwrapped.last_solver_stats
+        nlp_s.append(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_")))
+        iterations.append(int(stats.get("iter_count", 0)))
+
+    with env.unwrapped.timing_hook(after_step):
+        env.reset(options=_weights(q, r))
+    solve_ms = 1e3 * float(np.mean(env.unwrapped.last_log.solve_time_s))
+    nlp_ms = 1e3 * float(np.mean(nlp_s))
+    return {"solve_ms_mean": solve_ms, "nlp_functions_ms_mean": nlp_ms, "rest_ms_mean": solve_ms - nlp_ms,
+            "iterations_mean": float(np.mean(iterations))}
+
+
+def machine(load_start: tuple[float, float, float]) -> dict[str, Any]:
+    """The machine and the versions a timing depends on, with the load averages at the start and now."""
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "casadi": getattr(casadi, "__version__", "?"),
+        "numpy": np.__version__,
+        "gymnasium": gym.__version__,
+        "platform": platform.platform(),
+        "loadavg_start": load_start,
+        "loadavg_end": os.getloadavg(),
+    }
+
+
+def progress_steps(rounds: int, scale_out: bool = True) -> int:
+    """How many times :func:`run_solver_bench` calls its ``progress``."""
+    return 3 * len(SETTINGS) + 2 + 1 + 1 + (4 * rounds if scale_out else 0)
+
+
+def run_solver_bench(layers: int = 4, scale_layers: int = 1, scale_episode_length: int = 20, rounds: int = 3,
+                     scale_out: bool = True, progress: Callable[[], object] | None = None) -> dict[str, Any]:
+    """Run the whole bench (module docstring); returns its JSON-ready result.
+
+    Args:
+        layers: Winding layers of the timed task.
+        scale_layers: Layers of the task of the scale-out measurement's benchmark episodes.
+        scale_episode_length: Steps of each of those episodes.
+        rounds: Alternating rounds of the scale-out measurement.
+        scale_out: Measure the scale-out (False: the backends only).
+        progress: Called after each measured part (:func:`progress_steps` times in all).
+    """
+    tick = progress or (lambda: None)
+    load_start = os.getloadavg()
+    base: Any = gym.make("TetraWinding-v0", layers=layers)
+    default = base.unwrapped.config.controller.solver
+    envs: dict[str, Any] = {"ipopt": gym.make("TetraWinding-v0", layers=layers, solver="ipopt"),
+            IPOPT_COMPILED: gym.make("TetraWinding-v0", layers=layers, solver="ipopt", ipopt_compiled=True),
+            default: base}
+    backends = list(envs)
+    per_setting: dict[str, dict[str, Any]] = {name: {} for name in SETTINGS}
+    try:
+        for name, (q, r) in SETTINGS.items():
+            for b in backends:  # interleaved, so that load changes hit every backend alike
+                per_setting[name][b] = time_repetition(envs[b], q, r)
+                tick()
+        split = {b: ipopt_split(envs[b], *SETTINGS["good"]) for b in ("ipopt", IPOPT_COMPILED)}
+        tick(), tick()
+        # The chaos floor: IPOPT against IPOPT with a 100x tighter tolerance (its own env, in place of the first).
+        config = envs["ipopt"].unwrapped.config
+        envs.pop("ipopt").close()
+        envs["ipopt_tol1e-10"] = gym.make("TetraWinding-v0", config=dataclasses.replace(
+            config, controller=dataclasses.replace(config.controller, tol=1e-10)))
+        chaos = time_repetition(envs["ipopt_tol1e-10"], *SETTINGS["aggressive"])
+        tick()
+        profile = profile_fractions(profile_repetition(envs[default], *SETTINGS["good"]))
+        tick()
+    finally:
+        for env in envs.values():
+            env.close()
+    parallel = measure_scaling({"layers": scale_layers}, episode_length=scale_episode_length, rounds=rounds,
+                               progress=tick) if scale_out else None
+
+    def rel_diff(names: tuple[str, ...], a: str = default, b: str = "ipopt") -> dict[str, float]:
+        return {k: max(_rel(per_setting[n][a]["kpi"][k], per_setting[n][b]["kpi"][k]) for n in names) for k in COMPARED}
+
+    def speedup(slow: str, fast: str, setting: str) -> float:
+        return per_setting[setting][slow]["solve_ms_median"] / per_setting[setting][fast]["solve_ms_median"]
+
+    return {
+        "default_backend": default,
+        "compared_backends": backends,
+        "layers": layers,
+        "primary_setting": "good",
+        "headline": f"{default} vs {IPOPT_COMPILED}",
+        "speedup_vs_ipopt_compiled": speedup(IPOPT_COMPILED, default, "good"),
+        "speedup_vs_ipopt": speedup("ipopt", default, "good"),
+        "ipopt_compiled_speedup_vs_ipopt": speedup("ipopt", IPOPT_COMPILED, "good"),
+        "backends": {b: per_setting["good"][b] for b in backends},
+        "speedup_vs_ipopt_compiled_per_setting": {n: speedup(IPOPT_COMPILED, default, n) for n in SETTINGS},
+        "speedup_vs_ipopt_per_setting": {n: speedup("ipopt", default, n) for n in SETTINGS},
+        "ipopt_compiled_speedup_vs_ipopt_per_setting": {n: speedup("ipopt", IPOPT_COMPILED, n) for n in SETTINGS},
+        "solve_ms_max_over_settings": {b: max(per_setting[n][b]["solve_ms_max"] for n in SETTINGS) for b in backends},
+        "kpi_rel_diff": rel_diff(AGREEMENT_SETTINGS),
+        "kpi_rel_diff_vs_ipopt_compiled": rel_diff(AGREEMENT_SETTINGS, b=IPOPT_COMPILED),
+        "kpi_rel_diff_settings": list(AGREEMENT_SETTINGS),
+        "kpi_rel_diff_aggressive": rel_diff(("aggressive",)),
+        "ipopt_compiled_vs_ipopt_kpi_rel_diff": rel_diff(tuple(SETTINGS), a=IPOPT_COMPILED),
+        "ipopt_compiled_same_kpis_as_ipopt": all(
+            per_setting[n][IPOPT_COMPILED]["kpi"] == per_setting[n]["ipopt"]["kpi"] for n in SETTINGS
+        ),
+        "ipopt_time_split_good": split,
+        "ipopt_vs_ipopt_tol1e-10_aggressive": {
+            k: _rel(chaos["kpi"][k], per_setting["aggressive"]["ipopt"]["kpi"][k]) for k in COMPARED
+        },
+        "settings": {n: {"Q": q, "R": r, **per_setting[n]} for n, (q, r) in SETTINGS.items()},
+        "profile_fractions": profile,
+        "scale_out": parallel,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_rss_mb_note": "this process holds three environments (IPOPT, compiled IPOPT, default backend)",
+        "machine": machine(load_start),
+    }
+
+
+def run_profile(layers: int = 4, setting: str = "good") -> dict[str, Any]:
+    """Profile one repetition of the default backend (:func:`profile_repetition`) at a setting of :data:`SETTINGS`."""
+    if setting not in SETTINGS:
+        raise ValueError(f"unknown setting {setting!r}; one of {', '.join(SETTINGS)}")
+    load_start = os.getloadavg()
+    env: Any = gym.make("TetraWinding-v0", layers=layers)
+    try:
+        q, r = SETTINGS[setting]
+        time_repetition(env, q, r)  # once untimed: first-call costs stay out of the profile
+        profile = profile_repetition(env, q, r)
+        backend = env.unwrapped.config.controller.solver
+    finally:
+        env.close()
+    return {"backend": backend, "layers": layers, "setting": setting, "Q": q, "R": r, **profile,
+            "machine": machine(load_start)}
+
+
+def profile_text(profile: dict[str, Any]) -> str:
+    """The split of a :func:`run_profile` as a small table."""
+    labels = {"plant": "plant (step, TCP, tool axis)", "nmpc_solve": "NMPC solve (backend)",
+              "nmpc_parameters": "NMPC parameters (M, h, warm start)", "loop": "loop (noise, logging, checks)",
+              "outside_loop": "env outside the loop (reset, KPIs)"}
+    total, steps = profile["repetition_s"], profile["steps"]
+    m = profile["machine"]
+    lines = [f"profile: one repetition of {profile['backend']} ({profile['setting']}: Q={profile['Q']:g}, "
+             f"R={profile['R']:g}; layers={profile['layers']}): {steps} control steps, {total:.3f} s",
+             f"{'part':<38} {'s':>8} {'share':>7} {'ms/step':>8}"]
+    for part in PROFILE_PARTS:
+        sec = profile["seconds"][part]
+        lines.append(f"{labels[part]:<38} {sec:8.3f} {100 * sec / total:6.1f}% {1e3 * sec / max(steps, 1):8.4f}")
+    lines.append(f"load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at the start, "
+                 f"{' '.join(f'{x:.2f}' for x in m['loadavg_end'])} at the end ({m['cores']} cores)")
+    return "\n".join(lines)
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    """The per-setting results as the Markdown table of the Performance page."""
+    lines = [
+        "| setting (Q, R) | backend | solve ms median / p99 / max | repetition s | real-time factor "
+        "| RMSE mm | max mm | RMS du rad/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, entry in result["settings"].items():
+        for backend in result["compared_backends"]:
+            b = entry[backend]
+            k = b["kpi"]
+            lines.append(
+                f"| {name} ({entry['Q']:g}, {entry['R']:g}) | {backend} | {b['solve_ms_median']:.3f} / "
+                f"{b['solve_ms_p99']:.3f} / {b['solve_ms_max']:.2f} | {b['repetition_s']:.2f} | {b['rtf']:.1f} "
+                f"| {k['rmse_mm']:.4f} | {k['max_error_mm']:.4f} | {k['rms_du']:.5f} |"
+            )
+    return "\n".join(lines)
+
+
+def summary_text(result: dict[str, Any]) -> str:
+    """The headline speed-ups and IPOPT's time split, in words."""
+    default, good, split = result["default_backend"], result["backends"], result["ipopt_time_split_good"]
+    lines = [
+        f"{default} per solve (median, good setting): {result['speedup_vs_ipopt_compiled']:.0f}x faster than "
+        f"compiled IPOPT ({good[default]['solve_ms_median']:.3f} ms against "
+        f"{good[IPOPT_COMPILED]['solve_ms_median']:.3f} ms), {result['speedup_vs_ipopt']:.0f}x faster than "
+        f"plain IPOPT ({good['ipopt']['solve_ms_median']:.3f} ms); compiling makes IPOPT "
+        f"{result['ipopt_compiled_speedup_vs_ipopt']:.2f}x faster, same KPIs: "
+        f"{result['ipopt_compiled_same_kpis_as_ipopt']}"
+    ]
+    for b, entry in split.items():
+        lines.append(
+            f"{b}: mean solve {entry['solve_ms_mean']:.3f} ms = NLP functions "
+            f"{entry['nlp_functions_ms_mean']:.3f} ms + IPOPT and call overhead {entry['rest_ms_mean']:.3f} ms "
+            f"({entry['iterations_mean']:.2f} iterations)"
+        )
+    return "\n".join(lines)
+
+
+def scale_out_text(parallel: dict[str, Any], scale_layers: int) -> str:
+    """The scale-out measurement (``result["scale_out"]``) in words and its Markdown tables."""
+    return (f"scale-out, {parallel['episodes']} benchmark episodes of {parallel['episode_length'] + 1} "
+            f"repetitions (layers={scale_layers}), median of {parallel['rounds']} alternating rounds; "
+            f"same KPIs as serial: {parallel['same_kpis_as_serial']}; dask 2 workers / process 2 workers: "
+            f"{parallel['dask_2_vs_process_2']:.3f}\n\n" + scaling_markdown(parallel))

@@ -1,0 +1,185 @@
+"""Tuning runs as the ``tune`` and ``demo`` commands make them: one tuner on one env, its results on disk.
+
+:func:`run_tune` builds the env, runs the tuner of its configuration (:class:`~agents.ilc.ILCConfig`,
+:class:`~agents.bo.BOConfig` or :class:`~agents.rl.RLConfig`) with a resumable evaluation log (ILC and
+BO: ``<out>/evaluations.jsonl``; RL: its checkpoints, :mod:`agents.rl.runner`), and writes
+``<out>/result.json`` and ``<out>/evaluations.csv``; :func:`tune_report` is the text the command prints.
+:func:`run_demo` is the paper's iterative law from identity weights with its defaults.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from concurrent.futures import Executor
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+import winding_env  # noqa: F401  (registers the id)
+from agents.base import Callback, TuningResult, jsonable
+from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json
+from agents.runlog import RunLog, open_run_log
+
+logger = logging.getLogger(__name__)
+
+#: ``(total or None, label) -> (callback per evaluation, close)``: a progress display of a run.
+Progress = Callable[[int | None, str], tuple[Callback, Callable[[], object]]]
+
+BUILDING = ("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
+            "about 30 s for the default task; cached on disk afterwards)")
+
+
+def _agent(config: Any) -> str:
+    from agents.bo import BOConfig
+    from agents.ilc import ILCConfig
+    from agents.rl import RLConfig
+
+    for name, cls in (("ilc", ILCConfig), ("bo", BOConfig), ("rl", RLConfig)):
+        if isinstance(config, cls):
+            return name
+    raise ValueError(f"not a tuner configuration (ILCConfig, BOConfig or RLConfig): {config!r}")
+
+
+def _no_progress(total: int | None, label: str) -> tuple[Callback | None, Callable[[], object]]:
+    return None, lambda: None
+
+
+def run_tune(
+    config: Any,
+    out: Path,
+    *,
+    env_kwargs: dict[str, Any],
+    seed: int = 0,
+    budget: int | None = None,
+    executor: Executor | None = None,
+    resume: bool = False,
+    force: bool = False,
+    save_sensitivity: Path | None = None,
+    rl: Mapping[str, Any] | None = None,
+    progress: Progress | None = None,
+    notify: Callable[[str], object] | None = None,
+) -> TuningResult:
+    """Run one tuner on ``TetraWinding-v0`` and write its results into ``out``.
+
+    Args:
+        config: An :class:`~agents.ilc.ILCConfig`, :class:`~agents.bo.BOConfig` or :class:`~agents.rl.RLConfig`.
+        out: The run directory (created).
+        env_kwargs: ``layers``, ``edges``, ``joint_noise_std`` of the env (also written into ``result.json``).
+        seed: Seed of the env and the tuner.
+        budget: Most evaluations (None: the tuner's default; BO ``config.budget``, RL 300).
+        executor: Where independent proposals (ILC probes, BO batches) run; None: in this env, one by one.
+        resume: Continue the killed run in ``out`` (its log replayed, or RL's last checkpoint).
+        force: Start over where an earlier run left its log (kept beside it).
+        save_sensitivity: ILC: store the final sensitivity matrix S there (.npy/.json).
+        rl: RL: keyword arguments of :func:`agents.rl.runner.run_rl` (``scenario``, ``train_seeds``,
+            ``eval_seeds``, ``checkpoint_every``, ``model``).
+        progress: Shows the run's progress.
+        notify: Receives what an RL resume does (default: logged).
+
+    Raises:
+        ValueError: An earlier run's log in the way, a log of another configuration, a bad batch, or an RL
+            run refused (:func:`agents.rl.runner.run_rl`).
+    """
+    agent = _agent(config)
+    out.mkdir(parents=True, exist_ok=True)
+    env = gym.make("TetraWinding-v0", **env_kwargs)
+    try:
+        from agents.batch import ExecutorEvaluator
+
+        evaluator = None if executor is None else ExecutorEvaluator(executor, env_kwargs, seed=seed)
+        if agent == "rl":
+            from agents.rl.runner import run_rl
+
+            res = run_rl(env, config, out, seed=seed, budget=budget, env_kwargs=env_kwargs, resume=resume,
+                         force=force, progress=progress, notify=notify or logger.info, **dict(rl or {}))
+        else:
+            tuner = _tuner(config)
+            header = {"script": "tune", "agent": agent, "seed": seed, "budget": budget, "env": env_kwargs,
+                      "config": jsonable(asdict(config)), "batched": executor is not None}
+            log: RunLog = open_run_log(out, "evaluations.jsonl", header, resume=resume, force=force)
+            n = (budget or config.budget) if agent == "bo" else budget
+            callback, close = (progress or _no_progress)(n, agent.upper())
+            try:
+                res = tuner.run(env, budget=n, callback=callback, seed=seed, log=log, evaluator=evaluator)
+            finally:
+                close()
+            if agent == "ilc" and save_sensitivity is not None and tuner.S is not None:
+                from agents.ilc import save_sensitivity as save
+
+                save(save_sensitivity, tuner.S, {"parameters": tuner.space.names if tuner.space else None})
+    finally:
+        env.close()
+    data = res.to_dict()
+    data["env"] = env_kwargs
+    write_json(out / "result.json", data)
+    write_evaluations_csv(out / "evaluations.csv", res.evaluations, {"agent": res.agent})
+    return res
+
+
+def _tuner(config: Any) -> Any:
+    from agents.bo import BOConfig, BOTuner
+    from agents.ilc import ILCTuner
+
+    return BOTuner(config) if isinstance(config, BOConfig) else ILCTuner(config)
+
+
+def tune_report(res: TuningResult, out: Path) -> str:
+    """What ``tune`` prints after a run: the KPIs per repetition, the stop, the best and final weights."""
+    lines = [kpi_table(res.evaluations),
+             f"\nagent {res.agent}: {len(res.evaluations)} evaluations, "
+             f"targets first met at evaluation {res.converged_at_evaluation}, stopped by {res.stopped_by}, "
+             f"{res.wall_time_s:.1f} s"]
+    s = res.summary
+    if res.agent == "ilc":
+        lines.append(f"ILC: {s['n_sensitivity_runs']} sensitivity runs + {s['n_update_repetitions']} update "
+                     f"repetitions; targets met at update {s['converged_at_update']} (stop: {s['stop_reason']})")
+    if res.agent == "rl":
+        lines.append(f"RL policy from the initial weights: repetitions to meet the targets per seed "
+                     f"{s['policy_evaluation']['repetitions_to_targets']}")
+    if res.best is not None:
+        lines.append(f"best: evaluation {res.best.index} (cost {res.best.cost:.4g}, targets met "
+                     f"{res.best.targets_met})")
+    lines.append("final weights:\n" + weights_text(res.final_weights))
+    lines.append(f"results: {out / 'result.json'}, {out / 'evaluations.csv'}")
+    return "\n".join(lines)
+
+
+def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int = 0,
+             progress: Progress | None = None) -> TuningResult:
+    """The ILC tuner with its defaults from identity weights; writes ``result.json`` and ``evaluations.csv``."""
+    from agents.ilc import ILCConfig, ILCTuner
+
+    env = gym.make("TetraWinding-v0", layers=layers, edges=edges)
+    tuner = ILCTuner(ILCConfig())
+    callback, close = (progress or _no_progress)(None, "ILC repetitions")
+    try:
+        res = tuner.run(env, callback=callback, seed=seed)
+    finally:
+        close()
+        env.close()
+    data = res.to_dict()
+    data["env"] = {"layers": layers, "edges": edges}
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "result.json", data)
+    write_evaluations_csv(out / "evaluations.csv", res.evaluations, {"agent": res.agent})
+    return res
+
+
+def demo_report(res: TuningResult, out: Path, *, layers: int = 4, edges: int | None = None) -> str:
+    """What ``demo`` prints after its run."""
+    s = res.summary
+    met = s["converged_at_update"]
+    return "\n".join([
+        f"TetraWinding-v0 (layers={layers}, edges={edges}): ILC from identity weights",
+        "purpose: initial = identity weights, sensitivity = perturbation probe (counted), update = the law's step",
+        kpi_table(res.evaluations),
+        f"\n{s['n_sensitivity_runs']} sensitivity runs + {s['n_update_repetitions']} update repetitions "
+        f"= {len(res.evaluations)} repetitions in all; "
+        + (f"all targets met after update {met} (evaluation {res.converged_at_evaluation})"
+           if met is not None else f"targets NOT met (stop: {s['stop_reason']})"),
+        "final (held) weights:\n" + weights_text(res.final_weights),
+        f"results: {out / 'result.json'}",
+    ])
