@@ -1,6 +1,7 @@
 """The rollout's timing hook: it sees every control step, and leaves every result bit-identical."""
 
 import dataclasses
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import data_equivalence
 
 import winding_env  # noqa: F401
+from agents.solver_bench import profile_fractions, profile_text
 from winding_env.nmpc import ControllerConfig, TrackingNMPC
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
@@ -88,3 +90,18 @@ def test_ipopt_solver_stats_can_be_read_at_every_step():
     finally:
         env.close()
     assert len(iterations) == len(info["trajectory"]["u"]) and min(iterations) >= 1
+
+
+def test_solver_bench_profile_splits_one_repetition(capsys):
+    from agents.cli import solver_bench
+
+    assert solver_bench.main(["--profile", "--layers", "1", "--json"]) == 0
+    out = capsys.readouterr().out
+    profile = json.loads(out[out.find("{"):])  # under pytest, qpOASES' banner can land in the captured stdout
+    assert profile["backend"] == "rti" and profile["steps"] == 591  # the 1-layer task's control steps
+    assert set(profile["seconds"]) == {"plant", "nmpc_solve", "nmpc_parameters", "loop", "outside_loop"}
+    assert min(profile["seconds"].values()) > 0.0
+    assert sum(profile["seconds"].values()) == pytest.approx(profile["repetition_s"])
+    fractions = profile_fractions(profile)
+    assert sum(v for k, v in fractions.items() if k != "repetition_s") == pytest.approx(1.0)
+    assert "NMPC parameters (M, h, warm start)" in profile_text(profile)
