@@ -128,6 +128,11 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.parallel": ("winding_env", "winding_env.parallel"),
     # the tuners use the Gymnasium API and the env's documented helpers only
     "agents": ("agents", "winding_env", "winding_env.envs.weights", "winding_env.kpi", "winding_env.parallel"),
+    # the landscape and calibration (no tuner) draw the schedules reset draws, without an env: the scenarios,
+    # their conditions and the config that validates overrides as gym.make does
+    **{layer: ("agents", "winding_env", "winding_env.kpi", "winding_env.parallel", "winding_env.conditions",
+               "winding_env.scenarios", "winding_env.envs.config")
+       for layer in ("agents.benchmark.calibration", "agents.benchmark.landscape")},
     # the command-line front ends sit on top of everything
     "agents.cli": ("agents", "winding_env", "winding_env.*"),
 }

@@ -1,4 +1,5 @@
-"""scripts/landscape.py under conditions: the schedules it evaluates are the env's, and its calibration reading."""
+"""The landscape under conditions (agents.benchmark.calibration, agents.cli.landscape): the schedules it evaluates are
+the env's, and its calibration reading."""
 
 from __future__ import annotations
 
@@ -8,15 +9,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from script_loader import load_script
 
 import winding_env  # noqa: F401  (registers the id)
+from agents.benchmark import calibration as cal
+from agents.cli import landscape as cli
 from winding_env.scenarios import PRESETS
 
 SHORT = {"layers": 1, "edges": 2}
-
-
-ls = load_script("landscape")
 
 
 @pytest.mark.parametrize(("name", "overrides"), [("tension", {}), ("wear", {"payload_mass": 3.0})])
@@ -24,7 +23,7 @@ def test_schedule_is_the_one_reset_draws(name, overrides):
     env = gym.make("TetraWinding-v0", scenario=name, **SHORT, **overrides)
     for seed in (0, 7):
         env.reset(seed=seed)
-        assert ls.scenario_schedule(PRESETS[name], seed, overrides) == env.unwrapped.schedule
+        assert cal.scenario_schedule(PRESETS[name], seed, overrides) == env.unwrapped.schedule
     env.close()
 
 
@@ -38,12 +37,12 @@ def test_a_repetition_of_the_schedule_is_evaluated_under_its_conditions():
     for _ in range(2):
         _, _, _, _, info = env.step(action)
     env.close()
-    points = ls.points_of(PRESETS["wear"], [4], [0, 2], {}, None)
+    points = cal.points_of(PRESETS["wear"], [4], [0, 2], {}, None)
     assert points[1].conditions == env.unwrapped.schedule[2][0] != points[0].conditions
     from winding_env.parallel import make_executor
 
     with make_executor("serial") as executor:
-        rows = ls.evaluate(points, [(q, r, x)], {**SHORT, "wall_clock_kpis": True}, executor)
+        rows = cal.evaluate(points, [(q, r, x)], {**SHORT, "wall_clock_kpis": True}, executor)
     assert rows[1]["conditions"] == info["conditions"]
     np.testing.assert_allclose(rows[1]["rmse_mm"], info["kpi"]["rmse_mm"], rtol=1e-9)
     np.testing.assert_allclose(rows[1]["max_error_mm"], info["kpi"]["max_error_mm"], rtol=1e-9)
@@ -51,19 +50,49 @@ def test_a_repetition_of_the_schedule_is_evaluated_under_its_conditions():
 
 
 def test_argument_parsers():
-    assert ls.parse_x("2:3:0.25") == [2.0, 2.25, 2.5, 2.75, 3.0]
-    assert ls.parse_x("1.5,4") == [1.5, 4.0]
-    assert ls.parse_ints("0-3", "--seed") == [0, 1, 2, 3] and ls.parse_ints("5,1", "--seed") == [5, 1]
-    viscous = ls.per_joint("viscous_friction")
+    assert cli.parse_x("2:3:0.25") == [2.0, 2.25, 2.5, 2.75, 3.0]
+    assert cli.parse_x("1.5,4") == [1.5, 4.0]
+    assert cli.parse_ints("0-3", "--seed") == [0, 1, 2, 3] and cli.parse_ints("5,1", "--seed") == [5, 1]
+    viscous = cli.per_joint("viscous_friction")
     assert viscous("2") == 2.0 and viscous("1,2,3,4,5,6") == (1, 2, 3, 4, 5, 6)
-    assert ls.parse_layers("product") is None and ls.parse_layers("4") == 4
+    assert cli.parse_layers("product") is None and cli.parse_layers("4") == 4
     for bad in ("3:2:0.5", "1:2:0", "13", "a,b"):
         with pytest.raises(Exception, match="x"):
-            ls.parse_x(bad)
+            cli.parse_x(bad)
     with pytest.raises(Exception, match="six"):
         viscous("1,2")
     with pytest.raises(Exception, match="lie in"):
         viscous("1000")
+
+
+def test_seeds_flag_and_its_former_name():
+    parser = cli.build_parser()
+    for flag in ("--seeds", "--seed"):
+        assert _flatten(parser.parse_args([flag, "0-2", "5"]).seeds) == [0, 1, 2, 5]
+    assert _flatten(parser.parse_args([]).seeds) == [0]
+    assert "--seeds" in parser.format_help() and "--seed " not in parser.format_help()  # the old name is hidden
+
+
+def test_every_condition_has_a_flag():
+    # the overrides are read from the flags named after the fields of Conditions
+    flags = {opt for action in cli.build_parser()._actions for opt in action.option_strings}
+    missing = [f for f in cal.CONDITION_FIELDS if "--" + f.replace("_", "-") not in flags]
+    assert cal.CONDITION_FIELDS[0] == "payload_mass" and not missing, missing
+
+
+def test_nominal_best_rule():
+    assert cal.nominal_best_x([(2.0, False, 0.1), (3.0, True, 0.4), (4.0, True, 0.3)]) == 4.0  # not the lowest RMSE
+    assert cal.nominal_best_x([(4.0, True, 0.3), (2.5, True, 0.3), (3.0, True, 0.5)]) == 2.5  # a tie: the smaller x
+    assert cal.nominal_best_x([(2.0, False, 0.1)]) is None and cal.nominal_best_x([]) is None
+    q, r = cal.tied_weights(3.0)
+    assert len(q) == 3 and len(r) == 6 and np.isclose(q[0] / r[0], 1e3) and np.isclose(q[0] * r[0], 1.0)
+    assert cal.tied_setting(3.0) == (q[0], r[0], 3.0)
+
+
+def _flatten(items: list[list[int]]) -> list[int]:
+    from agents.cli.args import flatten
+
+    return flatten(items)
 
 
 def _row(scenario: str, seed: int, rep: int, x: float, met: bool, rmse: float) -> dict[str, Any]:
@@ -80,21 +109,21 @@ def test_calibration_reads_the_nominal_best_and_where_it_misses():
     pattern = {0: (False, True, True), 1: (False, True, False), 2: (False, False, False)}
     rows += [_row("drift", 0, rep, x, met, 0.5 + rep) for rep, mets in pattern.items()
              for x, met in zip(xs, mets, strict=True)]
-    cal = ls.calibration(rows, xs)
-    assert cal["nominal_meeting"] == [3.0, 4.0] and cal["nominal_best"] == 4.0
-    s = cal["summary"]["drift"]
+    result = cal.calibration(rows, xs)
+    assert result["nominal_meeting"] == [3.0, 4.0] and result["nominal_best"] == 4.0
+    s = result["summary"]["drift"]
     assert s["misses"] == 2 and s["miss_at"] == [(0, 1), (0, 2)] and s["misses_no_x_meets"] == 1
     assert s["meet_at_some_miss"] == [3.0] and s["meet_at_every_miss"] == [] and s["meet_everywhere"] == []
     assert s["worst_miss"]["repetition"] == 2 and s["worst_miss"]["meeting_x"] == []
-    assert cal["table"]["drift"]["3"] == {"rmse_mm": 2.5, "max_error_mm": 5.0, "met": 2, "n": 3}
-    text = ls.calibration_markdown(cal, xs, "cmd")
+    assert result["table"]["drift"]["3"] == {"rmse_mm": 2.5, "max_error_mm": 5.0, "met": 2, "n": 3}
+    text = cal.calibration_markdown(result, xs, "cmd")
     assert "| nominal | 1.50/3.00 0/1 | 0.40/0.80* | 0.30/0.60* |" in text
     assert "| drift | 3 | 2 |" in text
 
 
 def test_calibrate_end_to_end_writes_conditions(tmp_path):
     out = tmp_path / "cal"
-    assert ls.main(["--layers", "1", "--edges", "2", "--calibrate", "--scenarios", "shift", "--seed", "1",
+    assert cli.main(["--layers", "1", "--edges", "2", "--calibrate", "--scenarios", "shift", "--seed", "1",
                     "--x", "2,3.5", "--out", str(out)]) == 0
     data = json.loads((out / "landscape.json").read_text())
     rows = data["rows"]

@@ -6,8 +6,9 @@ Each job runs once per benchmark on seeds disjoint from the held-out ones (from
 cost in repetitions, which the benchmark reports next to the tuners that use it:
 
 * :func:`nominal_best`: a sweep of tied weights over x = log10(Q/R) on the nominal plant; the
-  setting with the smallest RMSE among those that meet every target (the lowest RMSE overall if
-  none does): the "fixed nominal-best" baseline;
+  setting of the nominal-best rule (:func:`~agents.benchmark.calibration.nominal_best_x`: the
+  smallest RMSE among those that meet every target; the lowest RMSE overall if none does): the
+  "fixed nominal-best" baseline;
 * :func:`bo_offline`: Bayesian optimisation on the nominal plant (the paper's Controller 1),
   its best evaluation's weights.
 """
@@ -22,6 +23,7 @@ from typing import Any
 import gymnasium as gym
 
 from agents.base import Callback
+from agents.benchmark.calibration import nominal_best_x, tied_weights
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
 from agents.runlog import RunLog
 
@@ -48,8 +50,7 @@ def nominal_best(
     log = RunLog(log_path, {"kind": "nominal-best", "env": kwargs, "grid": list(grid)})
     done = {r["x"]: r for r in log.evaluations()}
     todo = [x for x in grid if x not in done]
-    tasks = [RepetitionTask.from_weights(kwargs, [10 ** (x / 2)] * 3, [10 ** (-x / 2)] * 6, seed=OFFLINE_SEED)
-             for x in todo]
+    tasks = [RepetitionTask.from_weights(kwargs, *tied_weights(x), seed=OFFLINE_SEED) for x in todo]
 
     def keep(i: int, res: Any) -> None:
         row = {"type": "evaluation", "x": todo[i], "obs": res.obs, "targets_met": bool(res.info["targets_met"]),
@@ -63,7 +64,8 @@ def nominal_best(
     run_tasks(executor, run_repetition_task, tasks, progress=progress, on_result=keep)
     rows = [done[x] for x in grid]
     met = [r for r in rows if r["targets_met"]]
-    best = min(met or rows, key=lambda r: (r["kpi"]["rmse_mm"], r["x"]))
+    x = nominal_best_x((r["x"], r["targets_met"], r["kpi"]["rmse_mm"]) for r in rows)
+    best = done[x] if x is not None else min(rows, key=lambda r: (r["kpi"]["rmse_mm"], r["x"]))  # none meets
     return {"weights": best["weights"], "x": best["x"], "repetitions": len(grid),
             "met": [r["x"] for r in met], "rows": [{k: r[k] for k in ("x", "targets_met", "kpi")} for r in rows]}
 

@@ -1,0 +1,278 @@
+"""Tied weights over plant conditions: the schedules an episode draws, their repetitions, and the calibration.
+
+With tied weights ``diag(Q) = 10^(x/2) I3`` and ``diag(R) = 10^(-x/2) I6`` (:func:`tied_weights`) the
+KPIs depend on ``x = log10(Q/R)`` only, so a sweep over x is a one-dimensional picture of a plant.
+
+* :func:`scenario_schedule` is the schedule of conditions and products that ``env.reset(seed=...)``
+  draws for a scenario, and :func:`points_of` its repetitions as :class:`Point` (one plant each).
+* :func:`evaluate` runs every (point, setting) as one repetition on an executor (identical ones
+  once; :func:`timed_repetition` is what the workers run) and returns one row of KPIs each.
+* :func:`calibration` reads rows of the nominal scenario and of drifting ones: per scenario and x
+  the worst RMSE/max error, how many repetitions meet every target, and where the *nominal-best*
+  weights miss; :func:`calibration_markdown` writes it as Markdown.
+* :func:`nominal_best_x` is the nominal-best rule, shared with the benchmark's offline sweep
+  (:func:`agents.benchmark.offline.nominal_best`): the smallest RMSE among the x that meet every
+  target at the nominal plant (ties: the smallest x).
+
+``python scripts/landscape.py --calibrate`` (:mod:`agents.benchmark.landscape`) is the command line.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+from gymnasium.utils import seeding
+
+from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from winding_env.conditions import Conditions
+from winding_env.envs.config import config_from_kwargs
+from winding_env.kpi import WINDING_KPIS
+from winding_env.parallel import RepetitionResult, RepetitionTask, env_key, run_repetition_task, run_tasks
+from winding_env.scenarios import Scenario
+
+#: KPIs of a row, in table order.
+COLUMNS = ["rmse_mm", "max_error_mm", "mean_error_mm", "rms_du", "sat_ratio", "control_effort",
+           "solve_time_ms_mean", "solve_time_ms_median", "solve_time_ms_p99", "solver_failures", "n_steps",
+           *WINDING_KPIS]
+#: The plant conditions, in the order of :class:`~winding_env.conditions.Conditions`.
+CONDITION_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Conditions))
+#: The presets whose conditions change within an episode: the calibration's default scenarios.
+DRIFTING = ("wear", "spool", "tension", "random", "shift", "changeover")
+
+#: A weight setting: (diag Q value, diag R value, x = log10(Q/R) if tied else None).
+Setting = tuple[float, float, float | None]
+
+
+def tied_weights(x: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """diag(Q) and diag(R) of the tied setting ``x = log10(Q/R)``: ``Q = 10^(x/2)``, ``R = 10^(-x/2)``."""
+    return (10 ** (x / 2),) * 3, (10 ** (-x / 2),) * 6
+
+
+def tied_setting(x: float) -> Setting:
+    """The tied setting ``x`` as a :data:`Setting`."""
+    return 10 ** (x / 2), 10 ** (-x / 2), x
+
+
+def nominal_best_x(sweep: Iterable[tuple[float, bool, float]]) -> float | None:
+    """The nominal-best x of a sweep given as ``(x, targets_met, rmse_mm)``: the smallest RMSE among the x that
+    meet every target (ties: the smallest x); None if none does."""
+    best = min(((rmse, x) for x, met, rmse in sweep if met), default=None)
+    return None if best is None else best[1]
+
+
+# ---------------------------------------------------------------------------------------------- conditions
+@dataclass(frozen=True)
+class Point:
+    """One repetition's plant: the scenario, seed and repetition it comes from, its conditions and product."""
+
+    scenario: str
+    seed: int
+    repetition: int
+    conditions: Conditions
+    product: str
+
+
+def scenario_schedule(scenario: Scenario, seed: int, overrides: dict[str, Any]) -> list[tuple[Conditions, str]]:
+    """The schedule ``env.reset(seed=seed)`` draws for ``scenario`` (its base replaced by ``overrides``).
+
+    Raises:
+        ValueError: If an override is refused (as ``gym.make`` would refuse it).
+    """
+    config = config_from_kwargs(scenario=scenario, **overrides)  # validates the overrides as gym.make does
+    rng, _ = seeding.np_random(seed)
+    return config.scenario.schedule(rng, config.episode_steps + 1)
+
+
+def points_of(scenario: Scenario, seeds: Sequence[int], repetitions: Sequence[int] | None,
+              overrides: dict[str, Any], product: str | None) -> list[Point]:
+    """The points of ``scenario`` for every seed and the given repetitions (None: all).
+
+    ``product`` replaces the scenario's base product (not the ones a changeover switches to).
+
+    Raises:
+        ValueError: If a repetition lies past the schedule, or an override is refused.
+    """
+    points = []
+    for seed in seeds:
+        schedule = scenario_schedule(scenario, seed, overrides)
+        reps = range(len(schedule)) if repetitions is None else repetitions
+        for rep in reps:
+            if rep >= len(schedule):
+                raise ValueError(f"--repetition {rep}: scenario {scenario.name!r} has repetitions "
+                                 f"0-{len(schedule) - 1}")
+            cond, prod = schedule[rep]
+            if product is not None and prod == scenario.product:
+                prod = product
+            points.append(Point(scenario.name, seed, rep, cond, prod))
+    return points
+
+
+def compact(value: Any) -> Any:
+    """A per-joint tuple whose joints agree as one number (shorter keys and tables)."""
+    if isinstance(value, tuple):
+        return value[0] if len(set(value)) == 1 else list(value)
+    return value
+
+
+def env_kwargs_of(point: Point, base: dict[str, Any]) -> dict[str, Any]:
+    """``gym.make`` keywords of an env whose plant is ``point``'s (under the nominal scenario)."""
+    return {**base, "product": point.product,
+            **{f: compact(getattr(point.conditions, f)) for f in CONDITION_FIELDS}}
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+def timed_repetition(task: RepetitionTask) -> tuple[RepetitionResult, float]:
+    """:func:`~winding_env.parallel.run_repetition_task` and its wall time, s (importable: runs in the workers)."""
+    start = time.perf_counter()
+    result = run_repetition_task(task)
+    return result, time.perf_counter() - start
+
+
+def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[str, Any], executor: Any,
+             echo: Echo = log_line, bar: BarFactory = no_bar) -> list[dict[str, Any]]:
+    """One row per (point, setting): KPIs, e, conditions, wall time; identical repetitions run once.
+
+    Args:
+        points: The plants.
+        settings: The weight settings, each applied at every point.
+        base: ``gym.make`` keywords every repetition shares (layers, edges, solver, ...).
+        executor: Where the repetitions run (:func:`winding_env.parallel.make_executor`).
+        echo: Where the count of distinct repetitions goes.
+        bar: The progress bar of the repetitions.
+
+    Returns:
+        Rows in the order point-major, setting-minor.
+    """
+    keys: list[int] = []
+    tasks: list[RepetitionTask] = []
+    index: dict[tuple[str, float, float, int | None], int] = {}
+    for point in points:
+        kwargs = env_kwargs_of(point, base)
+        noisy = point.conditions.joint_noise_std > 0.0  # only then does the seed change the result
+        for q, r, _ in settings:
+            key = (env_key(kwargs), q, r, point.seed if noisy else None)
+            if key not in index:
+                index[key] = len(tasks)
+                tasks.append(RepetitionTask(kwargs, (q,) * 3, (r,) * 6, seed=point.seed))
+            keys.append(index[key])
+    echo(f"{len(points)} condition(s) x {len(settings)} setting(s): {len(tasks)} distinct repetition(s)")
+    with bar(total=len(tasks), desc="repetitions", unit="rep") as progress:
+        results = run_tasks(executor, timed_repetition, tasks, progress=progress.update)
+    rows = []
+    k = 0
+    for point in points:
+        for q, r, x in settings:
+            result, wall = results[keys[k]]
+            k += 1
+            info = result.info
+            rows.append({
+                "scenario": point.scenario, "seed": point.seed, "repetition": point.repetition,
+                "product": point.product, "x": x, "Q": q, "R": r, "wall_s": wall,
+                "targets_met": bool(info["targets_met"]), "aborted": info["aborted"] is not None, "e": result.obs,
+                **{c: info["kpi"][c] for c in COLUMNS},
+                "conditions": point.conditions.to_dict(),
+            })
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------- calibration
+def _fmt_x(x: float) -> str:
+    return f"{x:g}"
+
+
+def _describe(cond: dict[str, Any], product: str) -> str:
+    bits = [f"{cond['payload_mass']:.1f} kg", f"{cond['thread_tension']:.0f} N",
+            f"b<={max(cond['viscous_friction']):.1f}", f"Fc<={max(cond['coulomb_friction']):.1f}",
+            f"{min(cond['servo_bandwidth']):.0f} rad/s"]
+    if cond["joint_noise_std"] > 0:
+        bits.append(f"noise {cond['joint_noise_std']:.0e}")
+    return ", ".join(bits) + ("" if product == "tetra80" else f", {product}")
+
+
+def calibration(rows: list[dict], xs: Sequence[float]) -> dict[str, Any]:
+    """The calibration table and its summary, from tied rows of the nominal scenario and the others.
+
+    The nominal-best x (:func:`nominal_best_x`) is read at the nominal scenario's first point (its
+    repetition 0).
+
+    Returns:
+        ``{"nominal_meeting": [x], "nominal_best": x or None, "table": {scenario: {x: cell}},
+        "summary": {scenario: {...}}}``; a cell is the worst RMSE and max error over the scenario's
+        points and how many of them meet every target.
+    """
+    by: dict[tuple[str, int, int], dict[float, dict]] = {}
+    for row in rows:
+        by.setdefault((row["scenario"], row["seed"], row["repetition"]), {})[row["x"]] = row
+    nominal = next(v for k, v in by.items() if k[0] == "nominal")
+    meeting = [x for x in xs if nominal[x]["targets_met"]]
+    best = nominal_best_x((x, nominal[x]["targets_met"], nominal[x]["rmse_mm"]) for x in xs)
+    scenarios = list(dict.fromkeys(k[0] for k in by))
+    table, summary = {}, {}
+    for name in scenarios:
+        pts = [v for k, v in by.items() if k[0] == name]
+        cells = {}
+        for x in xs:
+            cell = [p[x] for p in pts]
+            cells[_fmt_x(x)] = {"rmse_mm": max(c["rmse_mm"] for c in cell), "max_error_mm": max(c["max_error_mm"]
+                                for c in cell), "met": sum(c["targets_met"] for c in cell), "n": len(cell)}
+        table[name] = cells
+        # the points where the nominal-best x misses, with their row at that x
+        misses = [] if best is None else [(p, p[best]) for p in pts if not p[best]["targets_met"]]
+        rescue = [{x for x in xs if p[x]["targets_met"]} for p, _ in misses]
+        worst = max(misses, key=lambda m: m[1]["max_error_mm"]) if misses else None
+        summary[name] = {
+            "points": len(pts), "misses": len(misses),
+            "miss_at": [(row["seed"], row["repetition"]) for _, row in misses],
+            "meet_at_every_miss": sorted(set.intersection(*rescue)) if rescue else [],
+            "meet_at_some_miss": sorted(set.union(*rescue)) if rescue else [],
+            "misses_no_x_meets": sum(1 for s in rescue if not s),
+            "meet_everywhere": [x for x in xs if cells[_fmt_x(x)]["met"] == len(pts)],
+            "worst_miss": None if worst is None else {
+                "seed": worst[1]["seed"], "repetition": worst[1]["repetition"],
+                "conditions": _describe(worst[1]["conditions"], worst[1]["product"]),
+                "rmse_mm": worst[1]["rmse_mm"], "max_error_mm": worst[1]["max_error_mm"],
+                "meeting_x": sorted(x for x in xs if worst[0][x]["targets_met"])},
+        }
+    return {"nominal_meeting": meeting, "nominal_best": best, "table": table, "summary": summary}
+
+
+def _xs_text(values: Sequence[float]) -> str:
+    return ", ".join(map(_fmt_x, values)) or "none"
+
+
+def calibration_markdown(cal: dict[str, Any], xs: Sequence[float], command: str) -> str:
+    """The calibration table and summary of :func:`calibration` as Markdown, under the ``command`` that made it."""
+    lines = [f"`{command}`", "",
+             "Cells: worst RMSE/max error (mm) over every seed and repetition; `*` all of them meet every "
+             "target, else how many do.", "",
+             "| scenario | " + " | ".join(f"x={_fmt_x(x)}" for x in xs) + " |",
+             "|---|" + "---|" * len(xs)]
+    for name, cells in cal["table"].items():
+        out = []
+        for x in xs:
+            c = cells[_fmt_x(x)]
+            mark = "*" if c["met"] == c["n"] else f" {c['met']}/{c['n']}"
+            out.append(f"{c['rmse_mm']:.2f}/{c['max_error_mm']:.2f}{mark}")
+        lines.append(f"| {name} | " + " | ".join(out) + " |")
+    best = cal["nominal_best"]
+    lines += ["", f"Meeting every target at the nominal plant: x = {', '.join(map(_fmt_x, cal['nominal_meeting']))}; "
+              f"nominal-best (smallest RMSE among them): x = {_fmt_x(best) if best is not None else 'none'}.", ""]
+    if best is None:
+        return "\n".join(lines)
+    lines += ["| scenario | repetitions | nominal-best misses | worst miss (seed/rep: conditions, RMSE/max mm) | "
+              "x meeting there | x meeting at every miss | misses no x meets | x meeting everywhere |",
+              "|---|---|---|---|---|---|---|---|"]
+    for name, s in cal["summary"].items():
+        if name == "nominal":
+            continue
+        w = s["worst_miss"]
+        worst = "-" if w is None else (f"{w['seed']}/{w['repetition']}: {w['conditions']}, "
+                                       f"{w['rmse_mm']:.2f}/{w['max_error_mm']:.2f}")
+        every = _xs_text(s["meet_at_every_miss"]) if s["misses"] else "-"
+        lines.append(f"| {name} | {s['points']} | {s['misses']} | {worst} | "
+                     f"{'-' if w is None else _xs_text(w['meeting_x'])} | {every} "
+                     f"| {s['misses_no_x_meets']} | {_xs_text(s['meet_everywhere'])} |")
+    return "\n".join(lines)

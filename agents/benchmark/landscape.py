@@ -1,0 +1,189 @@
+"""The KPI landscape: one repetition per weight setting and plant condition, as a table and files.
+
+:func:`plan_landscape` turns a request (settings, a scenario and its seeds and repetitions, condition
+overrides, or the calibration's scenarios) into a :class:`LandscapePlan`, refusing what cannot run
+before anything runs; :func:`run_landscape` evaluates it on an executor
+(:func:`agents.benchmark.calibration.evaluate`), shows the table (or the calibration's Markdown) and
+writes ``landscape.json``, ``landscape.csv`` and, when calibrating, ``calibration.md``.
+``python scripts/landscape.py`` (:mod:`agents.cli.landscape`) is the command line.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.benchmark.calibration import (
+    CONDITION_FIELDS,
+    Point,
+    Setting,
+    calibration,
+    calibration_markdown,
+    compact,
+    evaluate,
+    points_of,
+)
+from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from winding_env.conditions import PER_JOINT_FIELDS
+from winding_env.scenarios import PRESETS, Scenario, get_scenario
+
+#: The settings (Q, R) evaluated when none is given: from the identity to the stiffest.
+DEFAULT_SETTINGS: tuple[Setting, ...] = tuple((q, r, None) for q, r in (
+    (1.0, 1.0), (10.0, 1.0), (100.0, 1.0), (100.0, 0.1), (10.0, 0.01), (100.0, 0.01), (100.0, 0.001),
+    (1000.0, 0.01), (1e6, 1e-6)))
+
+
+@dataclass(frozen=True)
+class LandscapePlan:
+    """What :func:`run_landscape` evaluates.
+
+    Attributes:
+        points: The plants (one repetition's conditions and product each).
+        settings: The weight settings, each evaluated at every point.
+        base: ``gym.make`` keywords every repetition shares.
+        calibrate: Read the rows as a calibration (tied settings, the nominal scenario first).
+        extra: What ``landscape.json`` records of the request (scenario, overrides, product).
+    """
+
+    points: tuple[Point, ...]
+    settings: tuple[Setting, ...]
+    base: dict[str, Any]
+    calibrate: bool
+    extra: dict[str, Any]
+
+
+def plan_landscape(
+    *, layers: int | None = 1, edges: int | None = None, solver: str | None = None,
+    settings: Sequence[Setting] = (), scenario: str | None = None, seeds: Sequence[int] = (0,),
+    repetitions: Sequence[int] | None = (0,), overrides: dict[str, Any] | None = None, product: str | None = None,
+    calibrate: bool = False, scenarios: Sequence[str] = (),
+) -> LandscapePlan:
+    """The plan of a landscape or calibration run.
+
+    Args:
+        layers: Winding layers (None: each product's own).
+        edges: Keep only the first ``edges`` edges (None: all).
+        solver: NMPC backend (None: the env's default).
+        settings: Weight settings (empty: :data:`DEFAULT_SETTINGS`).
+        scenario: A preset name or the path of a scenario JSON file (None: nominal).
+        seeds: Seeds of the schedules (and of the repetitions).
+        repetitions: Repetitions of each schedule (None: all of them).
+        overrides: Base conditions replacing the scenario's (``gym.make`` keywords of the conditions).
+        product: Base product replacing the scenario's.
+        calibrate: Evaluate the nominal plant (first seed, repetition 0) and every repetition of
+            ``scenarios`` instead of ``scenario``; needs tied settings only.
+        scenarios: With ``calibrate``, the presets besides nominal.
+
+    Raises:
+        ValueError: On a request that cannot run (an untied setting with ``calibrate``, a
+            repetition past the schedule, a refused override or scenario).
+        OSError: If the scenario file cannot be read.
+    """
+    overrides = dict(overrides or {})
+    chosen = tuple(settings) or DEFAULT_SETTINGS
+    base: dict[str, Any] = {"layers": layers, "edges": edges, "wall_clock_kpis": True}
+    if solver:
+        base["solver"] = solver
+    names: list[str] = []
+    if calibrate:
+        if any(x is None for _, _, x in chosen):
+            raise ValueError("--calibrate evaluates tied weights only: give --x, not --setting")
+        names = ["nominal", *(n for n in scenarios if n and n != "nominal")]
+        resolved = [get_scenario(n) for n in names]
+        points = points_of(resolved[0], [seeds[0]], [0], overrides, product)
+        for sc in resolved[1:]:
+            points += points_of(sc, seeds, None, overrides, product)
+    else:
+        if scenario is None:
+            one = PRESETS["nominal"]
+        elif scenario in PRESETS:
+            one = PRESETS[scenario]
+        else:
+            one = Scenario.from_json(scenario)
+        points = points_of(one, seeds, repetitions, overrides, product)
+    extra: dict[str, Any] = {"scenario": names if calibrate else scenario,
+                             "overrides": {k: compact(v) for k, v in overrides.items()}, "product": product}
+    return LandscapePlan(tuple(points), chosen, base, calibrate, extra)
+
+
+def _short(cond: dict[str, Any]) -> str:
+    return (f"{cond['payload_mass']:5.2f} {cond['thread_tension']:5.1f} {max(cond['viscous_friction']):5.2f} "
+            f"{max(cond['coulomb_friction']):5.2f} {min(cond['servo_bandwidth']):5.0f} {cond['joint_noise_std']:7.1e}")
+
+
+def table_text(rows: list[dict]) -> str:
+    """A fixed-width table of the rows.
+
+    Conditions: payload kg, tension N, largest viscous and Coulomb friction, smallest servo bandwidth, noise rad.
+    """
+    lines = [f"{'scenario':>10} {'seed':>4} {'rep':>3} {'product':>15} {'m kg':>5} {'T N':>5} {'b max':>5} "
+             f"{'Fcmax':>5} {'w min':>5} {'noise':>7} {'Q':>8} {'R':>8} {'RMSE':>8} {'max':>8} {'RMSdu':>8} "
+             f"{'sat':>6} {'effort':>8} {'solve med':>9} {'p99':>7} {'fail':>5} {'steps':>6} {'wall s':>7} met"]
+    for row in rows:
+        lines.append(
+            f"{row['scenario']:>10} {row['seed']:4d} {row['repetition']:3d} {row['product']:>15} "
+            f"{_short(row['conditions'])} "
+            f"{row['Q']:8.3g} {row['R']:8.3g} {row['rmse_mm']:8.3f} {row['max_error_mm']:8.3f} {row['rms_du']:8.4f} "
+            f"{row['sat_ratio']:6.3f} {row['control_effort']:8.1f} {row['solve_time_ms_median']:9.2f} "
+            f"{row['solve_time_ms_p99']:7.2f} {row['solver_failures']:5d} {row['n_steps']:6d} {row['wall_s']:7.2f} "
+            f"{'yes' if row['targets_met'] else 'no'}")
+    return "\n".join(lines)
+
+
+def write_files(out: Path, env: dict[str, Any], rows: list[dict], extra: dict[str, Any]) -> list[Path]:
+    """``landscape.json`` (everything) and ``landscape.csv`` (flat: per-joint conditions space-separated).
+
+    Returns:
+        The two paths.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "landscape.json").write_text(json.dumps({"env": env, **extra, "rows": rows}, indent=2))
+    flat = []
+    for row in rows:
+        cond = {f: (" ".join(f"{v:g}" for v in row["conditions"][f]) if f in PER_JOINT_FIELDS
+                    else row["conditions"][f]) for f in CONDITION_FIELDS}
+        flat.append({**{k: v for k, v in row.items() if k not in ("e", "conditions")}, **cond})
+    with open(out / "landscape.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(flat[0]))
+        writer.writeheader()
+        writer.writerows(flat)
+    return [out / "landscape.json", out / "landscape.csv"]
+
+
+def run_landscape(plan: LandscapePlan, executor: Any, out: Path, command: str, echo: Echo = log_line,
+                  bar: BarFactory = no_bar) -> dict[str, Any]:
+    """Evaluate ``plan`` on ``executor``, show the table or the calibration, and write the files into ``out``.
+
+    Args:
+        plan: From :func:`plan_landscape`.
+        executor: Where the repetitions run.
+        out: Output directory (created).
+        command: The command line, quoted at the top of ``calibration.md``.
+        echo: Where the table, the calibration and the written paths go.
+        bar: The progress bar of the repetitions.
+
+    Returns:
+        What ``landscape.json`` holds: ``{"env", "scenario", "overrides", "product", ["calibration"], "rows"}``.
+    """
+    rows = evaluate(plan.points, plan.settings, plan.base, executor, echo=echo, bar=bar)
+    extra = dict(plan.extra)
+    if plan.calibrate:
+        xs = [x for _, _, x in plan.settings if x is not None]
+        cal = calibration(rows, xs)
+        text = calibration_markdown(cal, xs, command)
+        echo(text)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "calibration.md").write_text(text + "\n")
+        extra["calibration"] = cal
+    else:
+        echo(table_text(rows))
+    echo(f"wall time per repetition: median {np.median([r['wall_s'] for r in rows]):.2f} s")
+    paths = write_files(out, plan.base, rows, extra)
+    echo(f"wrote {paths[0]} and {paths[1]}")
+    return {"env": plan.base, **extra, "rows": rows}
