@@ -15,6 +15,7 @@ from standin import FakeWindingEnv
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Evaluation, Tuner
+from agents.cli import compare
 from agents.ilc import ILCConfig, ILCTuner, load_sensitivity, norm_optimal_update, save_sensitivity, secant_update
 from agents.space import WeightSpace
 from winding_env.envs import weights as wmap
@@ -253,7 +254,6 @@ def test_ilc_meets_the_targets_on_the_default_task_within_4_updates():
 
 
 def test_compare_end_to_end_writes_the_tables_and_both_ilc_runs(tmp_path):
-    compare = _script("compare")
     out = tmp_path / "cmp"
     argv = ["--layers", "1", "--edges", "2", "--bo-budget", "5", "--ilc-reps", "4", "--out", str(out)]
     assert compare.main(argv) == 0

@@ -18,6 +18,7 @@ from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.bo import BOConfig, BOTuner
+from agents.cli import compare
 from agents.ilc import ILCConfig, ILCTuner
 from agents.runlog import RunLog, RunLogMismatch, open_run_log
 from winding_env.envs import TetraWindingEnv
@@ -137,7 +138,6 @@ def test_tune_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_path):
 
 
 def test_compare_resumes_and_draws_the_same_tables(tmp_path):
-    compare = _script("compare")
     argv = ["--layers", "1", "--edges", "2", "--bo-budget", "5", "--ilc-reps", "3", "--bo-param", "tied"]
     assert compare.main([*argv, "--out", str(tmp_path / "whole")]) == 0
     run = tmp_path / "cut"
