@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from script_loader import load_script as _script
 from standin import FakeWindingEnv
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.base import Tuner
 from agents.benchmark import episode_metrics
+from agents.cli import benchmark as bench
 from agents.ilc import ILCConfig, ILCTuner
 from winding_env.envs import weights as wmap
 
@@ -115,7 +115,6 @@ ARGV = ["--layers", "1", "--edges", "2", "--episode-length", "3", "--seeds", "0"
 
 
 def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
-    bench = _script("benchmark")
     out = tmp_path / "bench"
     assert bench.main([*ARGV, "--agent", "test_benchmark:TinyTuner", "--out", str(out)]) == 0
     data = json.loads((out / "benchmark.json").read_text())
@@ -150,7 +149,6 @@ def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
                                  ["--scenarios", "storm"], ["--agent", "os:path"], ["--agent", "nocolon"],
                                  ["--episode-length", "0"], ["--scheduler", "tcp://x:1"]])
 def test_benchmark_flags_are_validated(bad, tmp_path, capsys):
-    bench = _script("benchmark")
     with pytest.raises(SystemExit) as err:
         bench.main([*ARGV, *bad, "--out", str(tmp_path / "x")])
     assert err.value.code == 2
@@ -158,7 +156,6 @@ def test_benchmark_flags_are_validated(bad, tmp_path, capsys):
 
 
 def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path):
-    bench = _script("benchmark")
     whole = tmp_path / "whole"
     assert bench.main([*ARGV, "--out", str(whole)]) == 0
     run = tmp_path / "killed"
@@ -189,7 +186,6 @@ def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path):
 def test_rl_is_trained_on_training_seeds_and_never_evaluated_on_one(tmp_path):
     from agents.benchmark.protocol import EpisodeTask, make_tuner, run_episode
 
-    bench = _script("benchmark")
     out = tmp_path / "rl"
     argv = ["--layers", "1", "--edges", "2", "--episode-length", "2", "--seeds", "0", "3", "--scenarios", "random",
             "--tuners", "rl", "--rl-budget", "8", "--executor", "serial", "--out", str(out)]
@@ -269,7 +265,6 @@ def test_an_episode_whose_worker_is_killed_is_retried_and_logged_once(tmp_path, 
 
 
 def test_an_unreachable_scheduler_fails_fast_with_one_message(tmp_path, capsys):
-    bench = _script("benchmark")
     start = time.monotonic()
     with pytest.raises(SystemExit) as err:
         bench.main([*ARGV[:-2], "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x")])

@@ -5,8 +5,8 @@ Every test breaks the system the way it breaks in the field (weights past the st
 gains in the servo, exceptions from the solver, a disconnected physics server) and checks what the env promises
 afterwards: the repetition's outcome, a finite observation, the reward ordering, and that the next repetition is
 exactly what a healthy env computes. All on the short task (``layers=1, edges=2``). Last, the soak checks of
-``scripts/soak.py`` (no client, thread or file descriptor left by make/close cycles; a flat RSS over a long run) at
-a small scale, and a planted leak that they must see.
+``scripts/soak.py`` (:mod:`agents.benchmark.soak`: no client, thread or file descriptor left by make/close cycles;
+a flat RSS over a long run) at a small scale, and a planted leak that they must see.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ import gymnasium as gym
 import numpy as np
 import pybullet as pb
 import pytest
-from script_loader import load_script
 
 import winding_env  # noqa: F401  (registers the id)
+from agents.benchmark import soak
+from agents.cli import soak as soak_cli
 from winding_env.plant import PlantError
 
 SHORT = {"layers": 1, "edges": 2}
@@ -257,9 +258,8 @@ def test_soak_at_a_small_scale_leaks_nothing(tmp_path):
 
     The RSS bound is the full run's 20 MB scaled to 60 repetitions.
     """
-    soak = load_script("soak")
     out = tmp_path / "soak.json"
-    status = soak.main(["--cycles", "10", "--repetitions", "60", "--warmup", "5", "--rss-limit-mb", "2.4",
+    status = soak_cli.main(["--cycles", "10", "--repetitions", "60", "--warmup", "5", "--rss-limit-mb", "2.4",
                         "--json", str(out)])
     data = json.loads(out.read_text())
     cycles, run = data["lifecycle"], data["long_run"]
@@ -273,7 +273,6 @@ def test_soak_at_a_small_scale_leaks_nothing(tmp_path):
 
 def test_the_soak_check_sees_a_leaked_client(monkeypatch):
     """The lifecycle check is not blind: envs whose close() leaves the client connected are reported."""
-    soak = load_script("soak")
     from winding_env.envs.tetra_winding import TetraWindingEnv
 
     leaked: list[int] = []

@@ -1,0 +1,177 @@
+"""A whole benchmark run: its run directory, the offline work, every episode on an executor, the report.
+
+:func:`benchmark_config` is a run's configuration (what ``run.json`` holds and a resume must match);
+:func:`run_benchmark` prepares the run directory (:func:`prepare_dir`), runs the offline work the
+tuners need (:func:`run_offline`, :mod:`.offline`), then every (scenario, tuner, seed) episode
+(:func:`~agents.benchmark.protocol.run_episode`) on the executor, and writes ``benchmark.json``,
+``episodes.csv``, ``repetitions.csv``, ``table.md`` and one figure per scenario (:mod:`.report`).
+Every evaluation is logged as it completes, so a killed run resumes. ``python scripts/benchmark.py``
+(:mod:`agents.cli.benchmark`) is the command line.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from agents.base import jsonable
+from agents.benchmark import offline, report
+from agents.benchmark.progress import Bar, BarFactory, Echo, log_line, no_bar
+from agents.benchmark.protocol import NEEDS_OFFLINE, NOMINAL_BEST_GRID, EpisodeTask, episode_log_path, run_episode
+from winding_env.parallel import run_tasks
+
+
+class RunDirError(ValueError):
+    """The run directory cannot be used as asked (nothing to resume there, another run's, or a run to keep)."""
+
+
+def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], episode_length: int,
+                     layers: int | None = None, edges: int | None = None, bo_offline_budget: int = 100,
+                     rl_budget: int = 400, model: Path | None = None) -> dict[str, Any]:
+    """A run's configuration.
+
+    Args:
+        tuners: Built-in tuner names, plug-ins (``"package.module:Class"``) and ``"rl-model"`` (the policy
+            ``model``), in table order.
+        scenarios: Scenario presets.
+        seeds: Held-out seeds of the episodes.
+        episode_length: Steps after each episode's reset (the budget is one more).
+        layers: Winding layers (None: the products').
+        edges: Keep only the first ``edges`` edges (None: all).
+        bo_offline_budget: Evaluations of offline BO.
+        rl_budget: Training repetitions of the RL policy.
+        model: A saved SB3 policy (the tuner ``"rl-model"``), or None.
+    """
+    env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
+    return {"kind": "benchmark", "tuners": list(tuners), "scenarios": list(scenarios), "seeds": list(seeds),
+            "episode_length": episode_length, "env": env_kwargs, "bo_offline_budget": bo_offline_budget,
+            "rl_budget": rl_budget, "model": None if model is None else str(model)}
+
+
+def prepare_dir(out: Path, config: dict[str, Any], resume: bool = False, force: bool = False,
+                echo: Echo = log_line) -> Path:
+    """The run directory ``out``: checked against ``config`` (``resume``), or made (``run.json`` written).
+
+    Raises:
+        RunDirError: On a resume with nothing there or with another configuration, or when ``out`` holds a
+            run and neither ``resume`` nor ``force`` is given (``force`` moves that run aside).
+    """
+    marker = out / "run.json"
+    if resume:
+        if not marker.is_file():
+            raise RunDirError(f"--resume {out}: no benchmark run there (no run.json)")
+        held = json.loads(marker.read_text())
+        if held != jsonable(config):
+            diff = sorted(k for k in set(held) | set(config) if held.get(k) != jsonable(config).get(k))
+            raise RunDirError(f"--resume {out}: the run there has another configuration (differs in "
+                              f"{', '.join(diff)}); give the same flags, or write elsewhere with --out")
+        return out
+    if marker.exists():
+        if not force:
+            raise RunDirError(f"{out} holds a benchmark run: continue it with --resume {out}, write elsewhere with "
+                              "--out, or start over with --force (the old run is kept beside it)")
+        aside = out.with_name(f"{out.name}.{time.strftime('%Y%m%d-%H%M%S')}")
+        shutil.move(str(out), str(aside))
+        echo(f"moved the earlier run to {aside}")
+    out.mkdir(parents=True, exist_ok=True)
+    marker.write_text(json.dumps(jsonable(config), indent=1))
+    return out
+
+
+def _counter(bar: Bar) -> Any:
+    def count(*_: Any) -> None:  # a tuner's callback: None (not False) goes on
+        bar.update(1)
+
+    return count
+
+
+def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, executor: Any,
+                bar: BarFactory = no_bar) -> dict[str, dict[str, Any]]:
+    """The offline results ``tuners`` need (:data:`~agents.benchmark.protocol.NEEDS_OFFLINE`), keyed by job name.
+
+    Each job logs into ``out/offline`` and resumes from its log.
+    """
+    env_kwargs = config["env"]
+    jobs = {NEEDS_OFFLINE[t] for t in tuners if t in NEEDS_OFFLINE}
+    results: dict[str, dict[str, Any]] = {}
+    if "nominal-best" in jobs:
+        with bar(total=len(NOMINAL_BEST_GRID), desc="offline: nominal-best sweep", unit="rep") as b:
+            results["nominal-best"] = offline.nominal_best(env_kwargs, out / "offline" / "nominal_best.jsonl",
+                                                           executor, progress=_counter(b))
+    for job, param in (("bo-offline", "diag"), ("bo-offline-tied", "tied")):
+        if job in jobs:
+            with bar(total=config["bo_offline_budget"], desc=f"offline: {job}", unit="rep") as b:
+                results[job] = offline.bo_offline(env_kwargs, out / "offline" / f"{job}.jsonl", param,
+                                                  config["bo_offline_budget"], callback=_counter(b))
+    if "rl" in jobs:
+        with bar(total=config["rl_budget"], desc="offline: RL training (domain-randomised)", unit="rep") as b:
+            results["rl"] = offline.rl_offline(env_kwargs, out / "offline", config["rl_budget"], callback=_counter(b))
+    return results
+
+
+def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool = False, force: bool = False,
+                  echo: Echo = log_line, bar: BarFactory = no_bar) -> dict[str, Any]:
+    """Run the benchmark of ``config`` (:func:`benchmark_config`) on ``executor`` into ``out``; write the report.
+
+    Args:
+        config: The run's configuration.
+        executor: Where the offline sweep and the episodes run.
+        out: The run directory (see :func:`prepare_dir` for ``resume`` and ``force``).
+        resume: Continue the killed run in ``out`` (its configuration must be ``config``).
+        force: Start over in a directory holding a run (moved aside).
+        echo: Where the table, the offline cost and the written paths go.
+        bar: The progress bars (offline jobs, episodes).
+
+    Returns:
+        What ``benchmark.json`` holds: ``{"config", "offline", "summary", "episodes"}``.
+
+    Raises:
+        RunDirError: See :func:`prepare_dir`.
+        agents.runlog.RunLogMismatch: If a log in ``out`` belongs to another run.
+    """
+    tuners, env_kwargs = config["tuners"], config["env"]
+    out = prepare_dir(out, config, resume=resume, force=force, echo=echo)
+    echo("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
+         "about 30 s for the default task; every product a scenario uses is planned once; cached on disk)")
+    off = run_offline(config, [t for t in tuners if t != "rl-model"], out, executor, bar=bar)
+    if config["model"] is not None:
+        off["rl-model"] = {"model": config["model"], "repetitions": 0}
+    tasks = []
+    for scenario in config["scenarios"]:
+        for tuner in tuners:
+            job = "rl-model" if tuner == "rl-model" else NEEDS_OFFLINE.get(tuner)
+            name = "rl" if tuner == "rl-model" else tuner
+            for seed in config["seeds"]:
+                tasks.append(EpisodeTask(
+                    tuner=name, scenario=scenario, seed=seed, env_kwargs=env_kwargs,
+                    budget=config["episode_length"] + 1, log_path=str(episode_log_path(out, tuner, scenario, seed)),
+                    offline=None if job is None else jsonable(off[job]), label=tuner,
+                ))
+    with bar(total=len(tasks), desc="episodes", unit="episode") as b:
+        results = run_tasks(executor, run_episode, tasks, progress=lambda: b.update(1))
+    episodes = []
+    for task, res in zip(tasks, results, strict=True):
+        episodes.append({"tuner": task.name, "scenario": task.scenario, "seed": task.seed, "metrics": res.metrics,
+                         "evaluations": res.evaluations, "summary": res.summary, "wall_time_s": res.wall_time_s,
+                         "replayed": res.replayed})
+    offline_cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners if t in NEEDS_OFFLINE}
+    rows = report.summarise(episodes, offline_cost)
+    table = report.markdown_table(rows) + "\nyield (fraction of the repetitions meeting every target):\n\n" + \
+        report.yield_matrix(rows)
+    (out / "table.md").write_text(table)
+    report.write_csvs(out, episodes)
+    figures = [report.plot_scenario(out / f"benchmark_{s}.png", s, [ep for ep in episodes if ep["scenario"] == s])
+               for s in config["scenarios"]]
+    data = {"config": config, "offline": off, "summary": rows, "episodes": episodes}
+    (out / "benchmark.json").write_text(json.dumps(jsonable(data), allow_nan=True))
+    echo("")
+    echo(table)
+    echo("offline work: " + ", ".join(f"{job} {res['repetitions']} repetitions" for job, res in off.items())
+         if off else "no offline work")
+    echo(f"written: {out / 'benchmark.json'}, {out / 'episodes.csv'}, {out / 'repetitions.csv'}, "
+         f"{out / 'table.md'}, " + ", ".join(str(f) for f in figures))
+    return data

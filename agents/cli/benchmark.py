@@ -1,0 +1,125 @@
+"""Benchmark tuners under changing conditions: tuners x scenarios x held-out seeds, equal repetition budgets.
+
+Every episode is one env episode of TetraWinding-v0 under a scenario (``--episode-length`` steps
+after its reset, 20 by default: 21 repetitions, the budget), reset with a held-out seed
+(``--seeds``, default 0-4). Every repetition counts, whatever the tuner ran it for (a
+sensitivity probe winds a part too). Offline work (the nominal-best sweep, offline BO, RL
+training) runs first, on the nominal plant or on training seeds from 1000 on, never on the
+held-out seeds, and its repetitions are reported beside the tuners that use it.
+
+Writes to ``--out`` (default ``runs/benchmark``): ``benchmark.json`` (every episode, every
+evaluation, the aggregates), ``episodes.csv``, ``repetitions.csv``, ``table.md`` (printed
+too; it ends with the yield matrix, tuner x scenario) and ``benchmark_<scenario>.png`` (KPIs per
+repetition for each tuner, the changing conditions on a second axis, the targets as lines).
+Every evaluation is appended to a JSON-lines log as it completes (``offline/``, ``episodes/``):
+``--resume DIR`` continues a killed run without rerunning what finished.
+
+Examples:
+    python scripts/benchmark.py                                           # every tuner and preset, 5 seeds
+    python scripts/benchmark.py --tuners ilc ilc-monitor fixed-nominal-best --scenarios wear spool
+    python scripts/benchmark.py --agent mypkg.tuners:MyTuner --scenarios shift --seeds 0 1 2
+    python scripts/benchmark.py --model runs/tune_rl/model.zip            # also a saved SB3 policy
+    python scripts/benchmark.py --layers 1 --edges 3 --seeds 0 --episode-length 4 --out runs/bench_small
+"""
+
+from __future__ import annotations
+
+import argparse
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from agents.benchmark.protocol import BUILTIN, DEFAULT_SEEDS, OFFLINE_SEED, load_plugin
+from agents.benchmark.runner import RunDirError, benchmark_config, run_benchmark
+from agents.cli import args as _cli
+from agents.runlog import RunLogMismatch
+from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
+from winding_env.scenarios import PRESETS
+
+#: Tuners run when --tuners is not given.
+DEFAULT_TUNERS = BUILTIN
+
+
+def _positive(name: str, lo: int = 1, hi: int = 100_000) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from exc
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer in [{lo}, {hi}], got {value}")
+        return value
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tuners", nargs="+", default=None, metavar="NAME",
+                   help=f"built-in tuners (default all: {' '.join(BUILTIN)})")
+    p.add_argument("--agent", action="append", default=[], metavar="PACKAGE.MODULE:CLASS",
+                   help="a third-party tuner (a subclass of agents.base.Tuner built with no arguments); repeatable")
+    p.add_argument("--model", type=Path, default=None, help="a saved SB3 policy (scripts/tune.py --agent rl) to add")
+    p.add_argument("--scenarios", nargs="+", default=list(PRESETS), metavar="NAME",
+                   help=f"scenario presets (default all: {' '.join(PRESETS)})")
+    p.add_argument("--seeds", nargs="+", type=_cli.seed_items(0, OFFLINE_SEED - 1), default=[list(DEFAULT_SEEDS)],
+                   help=f"held-out seeds of the episodes, e.g. 0-4 7 or 0,2,5 (default "
+                        f"{' '.join(map(str, DEFAULT_SEEDS))}; below {OFFLINE_SEED}, where the offline seeds start)")
+    p.add_argument("--episode-length", type=_positive("--episode-length", 1, 1000), default=20,
+                   help="steps after each episode's reset (default 20: a budget of 21 repetitions)")
+    p.add_argument("--layers", type=_positive("--layers", 1, 20), default=None,
+                   help="winding layers (default: the products')")
+    p.add_argument("--edges", type=_positive("--edges", 1, 160), default=None,
+                   help="keep only the first n edges (quick runs)")
+    p.add_argument("--bo-offline-budget", type=_positive("--bo-offline-budget", 2, 10_000), default=100,
+                   help="evaluations of offline BO on the nominal plant (default 100, the paper's)")
+    p.add_argument("--rl-budget", type=_positive("--rl-budget", 2, 1_000_000), default=400,
+                   help="training repetitions of the RL policy, domain-randomised (default 400)")
+    p.add_argument("--out", type=Path, default=Path("runs") / "benchmark",
+                   help="run directory (default runs/benchmark)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the killed run in DIR")
+    p.add_argument("--force", action="store_true",
+                   help="start over in a directory that holds a run (it is moved aside)")
+    add_executor_arguments(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; returns the exit status (0)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_executor_arguments(parser, args)
+    tuners = list(args.tuners) if args.tuners is not None else list(DEFAULT_TUNERS)
+    unknown = [t for t in tuners if t not in BUILTIN]
+    if unknown:
+        parser.error(f"unknown tuner(s) {unknown}; built-in: {' '.join(BUILTIN)} (plug-ins: --agent)")
+    for spec in args.agent:
+        try:
+            load_plugin(spec)
+        except ValueError as exc:
+            parser.error(f"--agent {spec}: {exc}")
+    tuners += list(args.agent)
+    if args.model is not None:
+        if not args.model.is_file():
+            parser.error(f"--model {args.model}: no such file")
+        tuners.append("rl-model")
+    bad = [s for s in args.scenarios if s not in PRESETS]
+    if bad:
+        parser.error(f"unknown scenario(s) {bad}; presets: {' '.join(PRESETS)}")
+    seeds = [s for item in args.seeds for s in item]
+    if len(set(seeds)) != len(seeds):
+        parser.error("--seeds must not repeat")
+    config = benchmark_config(tuners=tuners, scenarios=args.scenarios, seeds=seeds, episode_length=args.episode_length,
+                              layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
+                              rl_budget=args.rl_budget, model=args.model)
+    try:
+        with executor_from_arguments(args, parser) as executor:  # an unreachable scheduler: before any file
+            run_benchmark(config, executor, args.resume if args.resume is not None else args.out,
+                          resume=args.resume is not None, force=args.force, echo=partial(print, flush=True),
+                          bar=partial(tqdm, dynamic_ncols=True))
+    except (RunLogMismatch, RunDirError) as exc:
+        parser.error(str(exc))
+    return 0
