@@ -10,6 +10,7 @@ compiled or simulated.
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import Any
 
@@ -411,7 +412,8 @@ def test_every_tuner_config_field_has_a_case():
 
 @pytest.fixture(scope="module")
 def scripts():
-    return {name: _script(name) for name in ("tune", "compare", "landscape", "demo", "plot_path", "soak")}
+    commands = {name: importlib.import_module(f"agents.cli.{name}") for name in ("compare", "landscape", "soak")}
+    return {**commands, **{name: _script(name) for name in ("tune", "demo", "plot_path")}}
 
 
 @pytest.fixture(scope="module")
@@ -501,6 +503,8 @@ SCRIPT_CASES = [
     ("landscape", ["--repetition", "-1"], "--repetition"),
     ("landscape", ["--repetition", "x"], "--repetition"),
     ("landscape", ["--seed", "a-b"], "--seed"),
+    ("landscape", ["--seeds", "-1"], "--seeds"),
+    ("landscape", ["--seeds", "3-1"], "--seeds"),
     ("landscape", ["--thread-tension", "-1"], "--thread-tension"),
     ("landscape", ["--viscous-friction", "1,2"], "--viscous-friction"),
     ("landscape", ["--coulomb-friction", "nan"], "--coulomb-friction"),
@@ -524,6 +528,7 @@ SCRIPT_CASES = [
     ("tune", ["--agent", "rl", "--checkpoint-every", "-1"], "--checkpoint-every"),
     ("compare", ["--resume", FILE], "--resume"),
     ("compare", ["--bo-seeds", "-1"], "--bo-seeds"),
+    ("compare", ["--bo-seeds", "1", "x"], "--bo-seeds"),
     ("compare", ["--executor", "threads"], "--executor"),
     ("compare", ["--workers", "x"], "--workers"),
     ("compare", ["--executor", "dask", "--scheduler", "nowhere"], "--scheduler"),

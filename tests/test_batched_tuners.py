@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,8 @@ def test_batches_refuse_a_plant_that_changes_between_repetitions():
                                         (["--executor", "dask", "--scheduler", "h"], "--scheduler")])
 def test_executor_flags_are_parsed_and_validated(script, extra, bad, needle, tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
-        _script(script).main([*extra, *bad, "--out", str(tmp_path / "x")])
+        command = _script(script) if script == "tune" else importlib.import_module(f"agents.cli.{script}")
+        command.main([*extra, *bad, "--out", str(tmp_path / "x")])
     assert err.value.code == 2 and needle in capsys.readouterr().err
 
 

@@ -1,9 +1,13 @@
-"""A held-out benchmark of tuners under changing conditions, on equal repetition budgets.
+"""A held-out benchmark of tuners under changing conditions, on equal repetition budgets, and the other readings.
 
 :mod:`.protocol` defines an episode (one scenario, one held-out seed, ``episode_length + 1``
 repetitions, every one counted) and the tuners; :mod:`.offline` the work some tuners do before
 the episodes (on the nominal plant, on other seeds); :mod:`.metrics` what an episode scores;
-:mod:`.report` the table, CSV files and pictures. ``scripts/benchmark.py`` is the command line.
+:mod:`.report` the table, CSV files and pictures; :mod:`.runner` a whole run
+(``scripts/benchmark.py``). Beside it: :mod:`.calibration` (tied weights over the schedules of the
+scenarios, the nominal-best rule) and :mod:`.landscape` (``scripts/landscape.py``), :mod:`.paper`
+(the paper's comparison, Tables 1-3 and figures: ``scripts/compare.py``), :mod:`.scaling` (scale-out)
+and :mod:`.soak` (leaks: ``scripts/soak.py``); :mod:`.progress` is how they report progress.
 """
 
 from agents.benchmark.metrics import METRICS, aggregate, episode_metrics
