@@ -10,13 +10,13 @@ compiled or simulated.
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.bo import BOConfig
@@ -449,10 +449,8 @@ def test_every_tuner_config_field_has_a_case():
 
 @pytest.fixture(scope="module")
 def scripts():
-    from agents.cli import demo, plot_path, solver_bench, tune
-
-    commands = {"tune": tune, "demo": demo, "plot_path": plot_path, "solver_bench": solver_bench}
-    return {**commands, **{name: _script(name) for name in ("compare", "landscape", "soak")}}
+    names = ("tune", "demo", "plot_path", "solver_bench", "compare", "landscape", "soak")
+    return {name: importlib.import_module(f"agents.cli.{name}") for name in names}
 
 
 @pytest.fixture(scope="module")
@@ -542,6 +540,8 @@ SCRIPT_CASES = [
     ("landscape", ["--repetition", "-1"], "--repetition"),
     ("landscape", ["--repetition", "x"], "--repetition"),
     ("landscape", ["--seed", "a-b"], "--seed"),
+    ("landscape", ["--seeds", "-1"], "--seeds"),
+    ("landscape", ["--seeds", "3-1"], "--seeds"),
     ("landscape", ["--thread-tension", "-1"], "--thread-tension"),
     ("landscape", ["--viscous-friction", "1,2"], "--viscous-friction"),
     ("landscape", ["--coulomb-friction", "nan"], "--coulomb-friction"),
@@ -565,6 +565,7 @@ SCRIPT_CASES = [
     ("tune", ["--agent", "rl", "--checkpoint-every", "-1"], "--checkpoint-every"),
     ("compare", ["--resume", FILE], "--resume"),
     ("compare", ["--bo-seeds", "-1"], "--bo-seeds"),
+    ("compare", ["--bo-seeds", "1", "x"], "--bo-seeds"),
     ("compare", ["--executor", "threads"], "--executor"),
     ("compare", ["--workers", "x"], "--workers"),
     ("compare", ["--executor", "dask", "--scheduler", "nowhere"], "--scheduler"),

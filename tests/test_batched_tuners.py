@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import pytest
-from script_loader import load_script as _script
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.batch import ExecutorEvaluator
@@ -72,7 +72,7 @@ def test_batches_refuse_a_plant_that_changes_between_repetitions():
                                         (["--executor", "dask", "--scheduler", "h"], "--scheduler")])
 def test_executor_flags_are_parsed_and_validated(script, extra, bad, needle, tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
-        (tune.main if script == "tune" else _script(script).main)([*extra, *bad, "--out", str(tmp_path / "x")])
+        importlib.import_module(f"agents.cli.{script}").main([*extra, *bad, "--out", str(tmp_path / "x")])
     assert err.value.code == 2 and needle in capsys.readouterr().err
 
 
