@@ -30,7 +30,7 @@ from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
 from winding_env.conditions import Conditions
 from winding_env.envs.config import config_from_kwargs
 from winding_env.kpi import WINDING_KPIS
-from winding_env.parallel import RepetitionResult, RepetitionTask, env_key, run_repetition_task, run_tasks
+from winding_env.parallel import RepetitionJob, RepetitionResult, env_key, run_jobs, run_repetition_job
 from winding_env.scenarios import Scenario
 
 #: KPIs of a row, in table order.
@@ -124,10 +124,10 @@ def env_kwargs_of(point: Point, base: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
-def timed_repetition(task: RepetitionTask) -> tuple[RepetitionResult, float]:
-    """:func:`~winding_env.parallel.run_repetition_task` and its wall time, s (importable: runs in the workers)."""
+def timed_repetition(task: RepetitionJob) -> tuple[RepetitionResult, float]:
+    """:func:`~winding_env.parallel.run_repetition_job` and its wall time, s (importable: runs in the workers)."""
     start = time.perf_counter()
-    result = run_repetition_task(task)
+    result = run_repetition_job(task)
     return result, time.perf_counter() - start
 
 
@@ -147,7 +147,7 @@ def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[st
         Rows in the order point-major, setting-minor.
     """
     keys: list[int] = []
-    tasks: list[RepetitionTask] = []
+    tasks: list[RepetitionJob] = []
     index: dict[tuple[str, float, float, int | None], int] = {}
     for point in points:
         kwargs = env_kwargs_of(point, base)
@@ -156,11 +156,11 @@ def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[st
             key = (env_key(kwargs), q, r, point.seed if noisy else None)
             if key not in index:
                 index[key] = len(tasks)
-                tasks.append(RepetitionTask(kwargs, (q,) * 3, (r,) * 6, seed=point.seed))
+                tasks.append(RepetitionJob(kwargs, (q,) * 3, (r,) * 6, seed=point.seed))
             keys.append(index[key])
     echo(f"{len(points)} condition(s) x {len(settings)} setting(s): {len(tasks)} distinct repetition(s)")
     with bar(total=len(tasks), desc="repetitions", unit="rep") as progress:
-        results = run_tasks(executor, timed_repetition, tasks, progress=progress.update)
+        results = run_jobs(executor, timed_repetition, tasks, progress=progress.update)
     rows = []
     k = 0
     for point in points:

@@ -2,7 +2,7 @@
 
 :func:`prepare_comparison` opens a run log per tuning run of a :class:`ComparisonConfig` (``ILC``: the
 law with its stop rule; ``ILC refined``: the law for all of its repetitions; ``BO``, and more BO seeds)
-and returns the runs as :class:`~agents.tasks.TuningTask`; :func:`run_comparison` runs them on an
+and returns the runs as :class:`~agents.jobs.TuningJob`; :func:`run_comparison` runs them on an
 executor (and a trained RL policy if one is given), then writes the tables (:func:`table1`,
 :func:`tables23`, as Markdown and CSV), the figures (:func:`figures`, :func:`convergence_plot`),
 ``compare.json`` and ``evaluations.csv``. ``python scripts/compare.py`` (:mod:`agents.cli.compare`)
@@ -20,10 +20,10 @@ import numpy as np
 
 from agents.base import Evaluation, TuningResult, jsonable
 from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from agents.jobs import TuningJob, load_trajectory, run_tuning_job
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json
 from agents.runlog import open_run_log
-from agents.tasks import TuningTask, load_trajectory, run_tuning_task
-from winding_env.parallel import run_tasks
+from winding_env.parallel import run_jobs
 
 Table = tuple[list[str], list[list[str]]]
 
@@ -234,7 +234,7 @@ class ComparisonConfig:
 
 
 def prepare_comparison(config: ComparisonConfig, out: Path, resume: bool = False,
-                       force: bool = False) -> list[TuningTask]:
+                       force: bool = False) -> list[TuningJob]:
     """Open the run log of every tuning run in ``out/logs`` (``out`` is created) and return the runs.
 
     Args:
@@ -263,7 +263,7 @@ def prepare_comparison(config: ComparisonConfig, out: Path, resume: bool = False
         header = {**base, "tuner": name, "seed": seed, "budget": budget, "config": jsonable(cfg)}
         stem = name.replace(" ", "_")
         log = open_run_log(out / "logs", f"{stem}.jsonl", header, resume=resume, force=force)
-        tasks.append(TuningTask(name=name, tuner=kind, config=cfg, env_kwargs=config.env_kwargs, seed=seed,
+        tasks.append(TuningJob(name=name, tuner=kind, config=cfg, env_kwargs=config.env_kwargs, seed=seed,
                                 budget=budget, log_path=str(log.path), log_header=header, keep=keep,
                                 trajectories=str(out / "trajectories" / stem)))
     return tasks
@@ -303,7 +303,7 @@ def _write_evaluations(path: Path, results: dict[str, TuningResult]) -> None:
             tmp.unlink()
 
 
-def run_comparison(config: ComparisonConfig, tasks: list[TuningTask], executor: Any, out: Path,
+def run_comparison(config: ComparisonConfig, tasks: list[TuningJob], executor: Any, out: Path,
                    echo: Echo = log_line, bar: BarFactory = no_bar) -> dict[str, TuningResult]:
     """Run the tuning runs of :func:`prepare_comparison` on ``executor``; write the tables, figures and results.
 
@@ -321,7 +321,7 @@ def run_comparison(config: ComparisonConfig, tasks: list[TuningTask], executor: 
     echo("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
          "about 30 s for the default task; cached on disk afterwards)")
     with bar(total=len(tasks), desc="tuning runs (" + ", ".join(t.name for t in tasks) + ")", unit="run") as b:
-        done = run_tasks(executor, run_tuning_task, tasks, progress=lambda: b.update(1))
+        done = run_jobs(executor, run_tuning_job, tasks, progress=lambda: b.update(1))
     results: dict[str, TuningResult] = {d["name"]: TuningResult.from_dict(d["result"]) for d in done}
     kept = {d["name"]: d["trajectories"] for d in done}
     trajs: dict[str, dict[str, Any]] = {}

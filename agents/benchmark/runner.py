@@ -20,9 +20,9 @@ from typing import Any
 from agents.base import jsonable
 from agents.benchmark import offline, report
 from agents.benchmark.progress import Bar, BarFactory, Echo, log_line, no_bar
-from agents.benchmark.protocol import NEEDS_OFFLINE, NOMINAL_BEST_GRID, EpisodeTask, episode_log_path, run_episode
+from agents.benchmark.protocol import NEEDS_OFFLINE, NOMINAL_BEST_GRID, EpisodeJob, episode_log_path, run_episode
 from agents.runlock import move_aside
-from winding_env.parallel import run_tasks
+from winding_env.parallel import run_jobs
 
 
 class RunDirError(ValueError):
@@ -145,13 +145,13 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
             job = "rl-model" if tuner == "rl-model" else NEEDS_OFFLINE.get(tuner)
             name = "rl" if tuner == "rl-model" else tuner
             for seed in config["seeds"]:
-                tasks.append(EpisodeTask(
+                tasks.append(EpisodeJob(
                     tuner=name, scenario=scenario, seed=seed, env_kwargs=env_kwargs,
                     budget=config["episode_length"] + 1, log_path=str(episode_log_path(out, tuner, scenario, seed)),
                     offline=None if job is None else jsonable(off[job]), label=tuner,
                 ))
     with bar(total=len(tasks), desc="episodes", unit="episode") as b:
-        results = run_tasks(executor, run_episode, tasks, progress=lambda: b.update(1))
+        results = run_jobs(executor, run_episode, tasks, progress=lambda: b.update(1))
     episodes = []
     for task, res in zip(tasks, results, strict=True):
         episodes.append({"tuner": task.name, "scenario": task.scenario, "seed": task.seed, "metrics": res.metrics,
