@@ -50,7 +50,7 @@ def load_sensitivity(path: str | Path) -> FloatArray:
 # ---------------------------------------------------------------------------------------------- the tuner
 @dataclass(frozen=True)
 class ILCConfig:
-    """Hyper-parameters of :class:`ILCTuner` (defaults chosen on the short task, see the README).
+    """Hyper-parameters of :class:`ILCTuner` (defaults chosen on the short task, see agents/README.md).
 
     Attributes:
         param: ``"tied"`` (one scale for Q, one for R) or ``"diag"`` (all 9 weights).

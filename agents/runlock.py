@@ -35,7 +35,7 @@ exists half written (and a retried ``link`` whose reply was lost is recognised, 
 advises for NFS).
 
 **What holds with Dask workers on several machines** (the run directory on a shared file system,
-as the README requires): the client holds the run directory, so a second client on the same
+as docs/cluster.md requires): the client holds the run directory, so a second client on the same
 directory, from any machine, is refused. Each episode log is held by the worker running it, so a
 task that outlives its client (Dask cannot stop a task once it runs) or that the scheduler declared
 lost while it still runs cannot be doubled by its retry: the retry waits until the first copy ends

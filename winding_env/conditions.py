@@ -9,7 +9,7 @@ Nominal values are those of ``TetraWinding-v0``'s plant (the paper reproduction)
 results bit-identical. The ranges the scenario presets use (:mod:`winding_env.scenarios`) are
 documented per field below, with where they come from. They are orders of magnitude chosen to be
 physical for a UR10e (12.5 kg payload, 330/150/56 N m joint torques) and material for the KPIs, not
-identified on one robot; the README's "Conditions, scenarios and products" shows what they do to
+identified on one robot; docs/conditions.md shows what they do to
 the KPIs of the default task (``python scripts/landscape.py --calibrate``).
 
 Fields (SI units):
@@ -27,7 +27,7 @@ Fields (SI units):
   between 5 and 20 N (0-20 N when drawn at random): the lower part of the 5-50 N band, around
   the operating point. The upper bound is also a measured one: on the default task, 20 N is about
   where the last tied weights still meet the max-error target (the pull is a lag error that
-  stiffer weights reduce only until they excite the servo; README), so a tension preset reaching
+  stiffer weights reduce only until they excite the servo; docs/conditions.md), so a tension preset reaching
   further would test the targets rather than the tuning.
 * ``viscous_friction`` (N m s/rad per joint, nominal 0): joint friction proportional to the
   joint speed, ``tau_f = -b qd``. Strain-wave (harmonic drive) joints of UR-class arms identify
@@ -44,7 +44,7 @@ Fields (SI units):
   worn gears lowers it; presets: 130-300 rad/s. Without friction or tension, the nominal-best tied
   weights of the default task stop meeting the targets below about 200 rad/s (195 misses), at
   140 rad/s only the softest still do and at 125 rad/s none; friction damps the loop and lowers
-  both bounds (README).
+  both bounds (docs/conditions.md).
 * ``joint_noise_std`` (rad, nominal 0): standard deviation of the joint-position measurement
   noise seen by the controller (not by the plant); an encoder of 20 bits per turn resolves
   6e-6 rad, so 1e-5 to 1e-4 rad covers quantisation plus electrical noise (presets: 0-5e-5 rad).

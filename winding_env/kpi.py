@@ -114,7 +114,7 @@ class WindingTargets:
     Ours (the paper has no such KPIs). The alignment target sits above what the planned path itself
     gives (9 degrees RMS on the default task). The tilt target is a requirement, not a measurement:
     the position-only NMPC lets the nozzle drift within the arm's redundancy, 12 degrees at most on
-    the short task but 50-78 on the default task whatever the tied weights (README, Conditions), so
+    the short task but 50-78 on the default task whatever the tied weights (docs/conditions.md), so
     on the default task no tied weights meet it: with ``winding_errors=True`` that is what e says.
 
     Attributes:

@@ -48,7 +48,7 @@ def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int]) 
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The table of the README: mean ± std over the seeds (a count when some seeds have no value)."""
+    """The benchmark table (docs/benchmark.md): mean ± std over the seeds (a count when some seeds have no value)."""
     head = ["scenario", "tuner", *(h for _, h, _ in TABLE), "offline reps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:

@@ -104,7 +104,7 @@ def measure_scaling(
 
 
 def markdown(result: dict[str, Any]) -> str:
-    """The README's throughput table and projection."""
+    """The throughput table and projection of docs/cluster.md."""
     lines = ["| executor | workers | episodes/s | repetitions/s | speed-up vs 1 worker | per-task overhead ms "
              "(alone / in a batch) |", "|---|---|---|---|---|---|"]
     for key, t in result["throughput"].items():

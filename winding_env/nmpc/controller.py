@@ -31,7 +31,7 @@ and keeps the solvers' tolerances meaningful across the six decades of the weigh
 * ``"ipopt"``: the paper's solver, a full interior-point NLP solve per sample
   (:mod:`winding_env.nmpc.ipopt`).
 
-``python scripts/solver_bench.py`` measures both on the same repetitions (README, Performance).
+``python scripts/solver_bench.py`` measures both on the same repetitions (docs/performance.md).
 
 Each solve is warm-started from the previous solution shifted by one step. A solve that fails
 (IPOPT status other than success/acceptable; for ``rti`` a QP answer that violates the KKT
