@@ -1,5 +1,6 @@
-"""NMPC backends: agreement with IPOPT, compiled IPOPT, compiled-artefact cache, failure fallback."""
+"""NMPC backends: their table, agreement with IPOPT, compiled IPOPT, compiled-artefact cache, failure fallback."""
 
+import dataclasses
 import logging
 import os
 
@@ -11,9 +12,10 @@ import pytest
 import winding_env  # noqa: F401
 from winding_env.cache_paths import CACHE_ENV_VAR
 from winding_env.kpi import compute_kpis
-from winding_env.nmpc import ControllerConfig, TrackingNMPC
+from winding_env.nmpc import BACKENDS, SOLVERS, ControllerConfig, TrackingNMPC
 from winding_env.nmpc import codegen as nmpc_codegen
 from winding_env.nmpc import ipopt as nmpc_ipopt
+from winding_env.nmpc.config import BACKEND_TABLE, STRUCTURE_FIELDS, backend_spec
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
 from winding_env.rollout import horizon_reference, run_repetition
@@ -25,10 +27,13 @@ SETTINGS = {
     "aggressive_stable": (np.full(3, 200.0), np.full(6, 0.01)),  # saturates, not chaotic
 }
 COMPARED = ("rmse_mm", "max_error_mm", "rms_du")
+#: Pose-aware tracking with both terms on (tests/test_pose_aware.py has the rest of its tests).
+POSE = {"pose_aware": True, "axis_weight": 0.1, "posture_weight": 0.01}
+POSE_COMPARED = (*COMPARED, "tilt_rms_deg", "tilt_max_deg")
 
 
-def _kpis(solver: str) -> dict[str, dict[str, float]]:
-    env = gym.make("TetraWinding-v0", solver=solver, **SHORT)
+def _kpis(solver: str, **kwargs) -> dict[str, dict[str, float]]:
+    env = gym.make("TetraWinding-v0", solver=solver, **SHORT, **kwargs)
     try:
         out = {}
         for name, (q, r) in SETTINGS.items():
@@ -37,6 +42,19 @@ def _kpis(solver: str) -> dict[str, dict[str, float]]:
         return out
     finally:
         env.close()
+
+
+def test_backends_are_one_table():
+    assert SOLVERS == tuple(spec.name for spec in BACKEND_TABLE) == tuple(BACKENDS)
+    for spec in BACKEND_TABLE:
+        assert BACKENDS[spec.name] is spec.load() and spec.load().name == spec.name
+        assert backend_spec(spec.name) is spec
+    # every field of ControllerConfig is the problem's structure or an option of exactly one backend
+    options = [name for spec in BACKEND_TABLE for name in spec.options]
+    assert len(options) == len(set(options))
+    assert sorted(options + list(STRUCTURE_FIELDS)) == sorted(f.name for f in dataclasses.fields(ControllerConfig))
+    with pytest.raises(ValueError, match="unknown NMPC solver 'nope'; available: 'rti', 'ipopt'"):
+        backend_spec("nope")
 
 
 def test_default_backend_is_rti():
@@ -57,6 +75,16 @@ def test_rti_agrees_with_ipopt_within_one_percent():
         for key in COMPARED:
             assert rti[name][key] == pytest.approx(ipopt[name][key], rel=0.01), (name, key)
     # The settings span the landscape: the comparison is not between three identical runs.
+    assert ipopt["identity"]["rmse_mm"] > 10 * ipopt["good"]["rmse_mm"]
+    assert ipopt["aggressive_stable"]["rms_du"] > 1.1 * ipopt["good"]["rms_du"]
+
+
+def test_rti_agrees_with_ipopt_within_one_percent_with_the_pose_terms():
+    ipopt, rti = _kpis("ipopt", **POSE), _kpis("rti", **POSE)
+    for name in SETTINGS:
+        assert rti[name]["solver_failures"] == 0
+        for key in POSE_COMPARED:
+            assert rti[name][key] == pytest.approx(ipopt[name][key], rel=0.01), (name, key)
     assert ipopt["identity"]["rmse_mm"] > 10 * ipopt["good"]["rmse_mm"]
     assert ipopt["aggressive_stable"]["rms_du"] > 1.1 * ipopt["good"]["rms_du"]
 
@@ -171,11 +199,13 @@ def test_compiled_artefact_cache_reuses_and_detects_corruption(tmp_path, monkeyp
     nmpc_codegen.clear_memo()
 
 
-def test_compiled_ipopt_gives_bit_identical_closed_loops():
+@pytest.mark.parametrize("pose", [{}, POSE], ids=["paper", "pose_aware"])
+def test_compiled_ipopt_gives_bit_identical_closed_loops(pose):
     """The compiled NLP functions perform the virtual machine's operations: same iterates, same repetition."""
     runs = {}
     for compiled in (False, True):
-        env = gym.make("TetraWinding-v0", solver="ipopt", ipopt_compiled=compiled, wall_clock_kpis=False, **SHORT)
+        env = gym.make("TetraWinding-v0", solver="ipopt", ipopt_compiled=compiled, wall_clock_kpis=False, **SHORT,
+                       **pose)
         try:
             nlp_hessian = env.unwrapped._controller.solver_function.get_function("nlp_hess_l")
             assert nlp_hessian.class_name() == ("External" if compiled else "SXFunction")
@@ -263,7 +293,8 @@ def test_ipopt_artefact_key_covers_the_problem_structure():
     base = (10, 0.008, (0.0, 0.0, 0.10))
     key = nmpc_ipopt.ipopt_fingerprint(*base)
     assert nmpc_ipopt.ipopt_fingerprint(*base) == key
-    for other in ((8, 0.008, (0.0, 0.0, 0.10)), (10, 0.004, (0.0, 0.0, 0.10)), (10, 0.008, (0.0, 0.0, 0.12))):
+    for other in ((8, 0.008, (0.0, 0.0, 0.10)), (10, 0.004, (0.0, 0.0, 0.10)), (10, 0.008, (0.0, 0.0, 0.12)),
+                  (*base, True)):
         assert nmpc_ipopt.ipopt_fingerprint(*other) != key
     with pytest.raises(ValueError, match="ipopt_compiled"):
         ControllerConfig(ipopt_compiled="yes")  # type: ignore[arg-type]

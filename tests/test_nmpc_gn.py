@@ -6,6 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+import winding_env.robot
 from winding_env.nmpc import ControllerConfig
 from winding_env.nmpc.gn import banded_cholesky_solve, increment_coefficients, unconstrained_step_function
 from winding_env.nmpc.problem import build_formulation, tcp_position_expr
@@ -35,15 +36,16 @@ _Q = ca.SX.sym("q", 6)
 _TCP = ca.Function("tcp", [_Q], [tcp_position_expr(_Q, ControllerConfig().tcp_offset)])
 
 
-@pytest.fixture(scope="module")
-def functions():
+@pytest.fixture(scope="module", params=[False, True], ids=["paper", "pose_aware"])
+def functions(request):
     cfg = ControllerConfig()
-    form = build_formulation(cfg.horizon, cfg.dt, cfg.tcp_offset)
+    form = build_formulation(cfg.horizon, cfg.dt, cfg.tcp_offset, request.param)
     qp_data = _qp_functions(form, cfg.dt, cfg.tcp_offset)[0]
     return form, qp_data, unconstrained_step_function(form, cfg.dt, cfg.tcp_offset)
 
 
 def _random_problem(form, rng, w_q_decades, w_r_decades):
+    """A random problem; with the pose terms, planned joints 0.05 rad off and both weights in 1e-3 .. 1e2."""
     sl = form.layout.slices()
     p = np.zeros(form.layout.size)
     p[sl["q0"]] = np.array([0.3, -1.4, 1.6, -1.7, -1.5, 0.2]) + 0.05 * rng.standard_normal(6)
@@ -56,6 +58,12 @@ def _random_problem(form, rng, w_q_decades, w_r_decades):
     p[sl["w_q"]] = 10.0 ** rng.uniform(*w_q_decades, 3)
     p[sl["w_r"]] = 10.0 ** rng.uniform(*w_r_decades, 6)
     p[sl["M"]] = np.eye(6).ravel()
+    if form.layout.pose_aware:
+        q_plan = q_pred + 0.05 * rng.standard_normal(q_pred.shape)
+        p[sl["q_ref"]] = q_plan.ravel()  # column-major per sample: one sample's joints after the other's
+        p[sl["z_ref"]] = np.concatenate([winding_env.robot.flange_pose(q)[:3, 2] for q in q_plan])
+        p[sl["w_axis"]] = 10.0 ** rng.uniform(-3, 2)
+        p[sl["w_posture"]] = 10.0 ** rng.uniform(-3, 2, 6)
     return p, u
 
 

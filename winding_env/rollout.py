@@ -55,6 +55,9 @@ def run_repetition(
     conditions: Conditions = NOMINAL,
     anchors: FloatArray | None = None,
     abort_error: float = ABORT_ERROR,
+    axis_weight: float = 0.0,
+    posture_weight: float | FloatArray = 0.0,
+    tool_axis_ref: FloatArray | None = None,
 ) -> tuple[RepetitionLog, Abort | None]:
     """Execute the whole reference once with the weights ``(diag Q, diag R)``.
 
@@ -78,6 +81,11 @@ def run_repetition(
         anchors: (K, 3) the point the thread runs to at each sample (the vertex it is wrapped
             around), for the thread tension; None: no tension is applied.
         abort_error: Bound on the TCP error, m.
+        axis_weight: ``w_axis`` of a pose-aware controller (``ControllerConfig.pose_aware``).
+        posture_weight: ``w_posture`` of a pose-aware controller (one value or one per joint).
+        tool_axis_ref: (K, 3) unit nozzle axes of the reference joints ``reference.q`` (computed
+            once per reference, e.g. ``TaskData.tool_axis``), given to a pose-aware controller over
+            the horizon with ``reference.q``; required for one, ignored otherwise.
 
     Returns:
         The repetition log, and the reason it stopped early (None when it ran to the end).
@@ -89,7 +97,11 @@ def run_repetition(
         raise ValueError(f"abort_error must be a positive length in m, got {abort_error}")
     if anchors is not None and np.shape(anchors) != (reference.n_samples, 3):
         raise ValueError(f"anchors must have shape ({reference.n_samples}, 3), got {np.shape(anchors)}")
-    controller.set_weights(q_diag, r_diag)
+    pose_aware = controller.config.pose_aware
+    if pose_aware and (tool_axis_ref is None or np.shape(tool_axis_ref) != (reference.n_samples, 3)):
+        raise ValueError(f"a pose-aware controller needs tool_axis_ref of shape ({reference.n_samples}, 3), "
+                         f"got {None if tool_axis_ref is None else np.shape(tool_axis_ref)}")
+    controller.set_weights(q_diag, r_diag, axis_weight=axis_weight, posture_weight=posture_weight)
     controller.reset()
     plant.reset(reference.q[0], conditions)
     n_steps = reference.n_samples - 1
@@ -108,6 +120,10 @@ def run_repetition(
 
     # The reference padded with its last sample: rows k+1 .. k+N are horizon_reference(p, k, N).
     p_padded = np.concatenate([reference.p, np.repeat(reference.p[-1:], horizon, axis=0)])
+    if pose_aware:  # the planned joints and their nozzle axes, padded the same way
+        q_star = np.concatenate([reference.q, np.repeat(reference.q[-1:], horizon, axis=0)])
+        z_ref = np.asarray(tool_axis_ref, dtype=float)
+        z_star = np.concatenate([z_ref, np.repeat(z_ref[-1:], horizon, axis=0)])
     p_ref = reference.p
     noisy = noise > 0.0 and rng is not None
     tension = conditions.thread_tension > 0.0 and anchors is not None
@@ -119,7 +135,11 @@ def run_repetition(
     done = n_steps
     for k in range(n_steps):
         q_seen = q + rng.normal(0.0, noise, nq) if noisy else q  # type: ignore[union-attr]
-        result = controller.solve(q_seen, qd, u_prev, p_padded[k + 1 : k + 1 + horizon])
+        if pose_aware:
+            window = slice(k + 1, k + 1 + horizon)
+            result = controller.solve(q_seen, qd, u_prev, p_padded[window], q_star[window], z_star[window])
+        else:
+            result = controller.solve(q_seen, qd, u_prev, p_padded[k + 1 : k + 1 + horizon])
         step = plant.step(result.u, anchors[k] if tension else None)  # type: ignore[index]
         q, qd = step.q, step.qd
         u_log[k], tau_log[k] = result.u, step.tau

@@ -87,6 +87,9 @@ class EnvConfig:
             ``info["kpi"]`` (they are always in ``env.unwrapped.last_timing``). Off by default: they
             are the only output that is not a function of the seed and the actions.
         abort_error_mm: A repetition whose TCP error exceeds this is aborted, mm.
+        axis_weight: ``w_axis`` of the pose-aware NMPC's nozzle-axis term in every repetition (needs
+            ``controller.pose_aware``; 0: off).
+        posture_weight: ``w_posture`` of its posture term, every joint (needs ``controller.pose_aware``).
     """
 
     product: Product = field(default_factory=Product)
@@ -107,6 +110,8 @@ class EnvConfig:
     reward_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     wall_clock_kpis: bool = False
     abort_error_mm: float = ABORT_ERROR_MM
+    axis_weight: float = 0.0
+    posture_weight: float = 0.0
 
     def __post_init__(self) -> None:
         """Validate the configuration as a whole (each part validated itself when it was built).
@@ -137,6 +142,7 @@ class EnvConfig:
             raise ValueError(f"reward_weights must be {n_e} finite non-negative numbers (one per component of e), "
                              f"got {self.reward_weights}")
         _number("abort_error_mm", self.abort_error_mm, 10.0, 4000.0, "mm")
+        _pose_weights(self.axis_weight, self.posture_weight, self.controller.pose_aware)
         if self.abort_error_mm <= self.targets.max_error_mm:
             raise ValueError(f"abort_error_mm ({self.abort_error_mm:g} mm) must exceed the max-error target "
                              f"max_error_target_mm ({self.targets.max_error_mm:g} mm)")
@@ -221,6 +227,20 @@ def checked_weights(q_diag: Any, r_diag: Any, q_name: str = "Q", r_name: str = "
     return np.array(q), np.array(r)
 
 
+#: Bounds of the pose-aware NMPC's weights accepted from ``gym.make``.
+POSE_WEIGHT_BOUNDS: tuple[float, float] = (0.0, 1e6)
+
+
+def _pose_weights(axis_weight: Any, posture_weight: Any, pose_aware: Any) -> tuple[float, float]:
+    """The pose-aware weights, validated: numbers in :data:`POSE_WEIGHT_BOUNDS`, non-zero only with ``pose_aware``."""
+    lo, hi = POSE_WEIGHT_BOUNDS
+    w_axis = _number("axis_weight", axis_weight, lo, hi, "")
+    w_posture = _number("posture_weight", posture_weight, lo, hi, "")
+    if not pose_aware and (w_axis or w_posture):
+        raise ValueError(f"axis_weight ({w_axis:g}) and posture_weight ({w_posture:g}) need pose_aware=True")
+    return w_axis, w_posture
+
+
 def _optional_int(name: str, value: Any, lo: int, hi: int) -> int | None:
     if value is None:
         return None
@@ -261,6 +281,9 @@ def config_from_kwargs(
     ipopt_compiled: bool = False,
     wall_clock_kpis: bool = False,
     abort_error_mm: float = ABORT_ERROR_MM,
+    pose_aware: bool = False,
+    axis_weight: float = 0.0,
+    posture_weight: float = 0.0,
 ) -> EnvConfig:
     """An :class:`EnvConfig` from the env's keyword arguments (see the env's docstring).
 
@@ -272,8 +295,9 @@ def config_from_kwargs(
         ValueError: On any invalid argument, naming it and the accepted values.
     """
     for name, flag in (("winding_errors", winding_errors), ("wall_clock_kpis", wall_clock_kpis),
-                       ("ipopt_compiled", ipopt_compiled)):
+                       ("ipopt_compiled", ipopt_compiled), ("pose_aware", pose_aware)):
         _flag(name, flag)
+    w_axis, w_posture = _pose_weights(axis_weight, posture_weight, pose_aware)
     if terminate_on_targets is not None:
         _flag("terminate_on_targets", terminate_on_targets, "None, ")
     if not isinstance(solver, str) or solver not in SOLVERS:
@@ -322,7 +346,9 @@ def config_from_kwargs(
         terminate_on_targets=None if terminate_on_targets is None else bool(terminate_on_targets),
         reference=reference,
         controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver,
-                                    ipopt_compiled=bool(ipopt_compiled)),
+                                    ipopt_compiled=bool(ipopt_compiled), pose_aware=bool(pose_aware)),
+        axis_weight=w_axis,
+        posture_weight=w_posture,
         targets=targets,
         winding_errors=bool(winding_errors),
         winding_targets=WindingTargets(

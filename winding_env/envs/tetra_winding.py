@@ -146,7 +146,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     * solver and outputs: ``solver`` (``"rti"``, the fast Gauss-Newton real-time iteration;
       ``"ipopt"``, the paper's solver), ``ipopt_compiled`` (False; with ``"ipopt"``, evaluate its
       NLP functions in compiled C instead of CasADi's virtual machine), ``wall_clock_kpis``
-      (False), ``abort_error_mm`` (500);
+      (False), ``abort_error_mm`` (500); ``pose_aware`` (False; True adds the NMPC's nozzle-axis
+      and posture terms toward the planned joints, with the fixed weights ``axis_weight`` and
+      ``posture_weight``, each in [0, 1e6], 0 by default);
     * or a complete ``config`` (:class:`EnvConfig`), which excludes the others.
 
     ``info`` of every repetition: ``kpi`` (the KPIs of :mod:`winding_env.kpi`, the winding KPIs
@@ -313,7 +315,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return run_repetition(
             task.reference, self._controller, self._plant, q_diag, r_diag, rng=self.np_random,
             conditions=cond, anchors=task.anchor if cond.thread_tension > 0.0 else None,
-            abort_error=1e-3 * self.config.abort_error_mm,
+            abort_error=1e-3 * self.config.abort_error_mm, axis_weight=self.config.axis_weight,
+            posture_weight=self.config.posture_weight, tool_axis_ref=task.tool_axis,
         )
 
     def _run(self, q_diag: FloatArray, r_diag: FloatArray) -> tuple[FloatArray, dict[str, Any], float]:

@@ -1,17 +1,70 @@
 """Configuration of the tracking NMPC: its structure and solver options, everything but the weights.
 
 It sits below both the :class:`~winding_env.nmpc.controller.TrackingNMPC` facade and the solver
-backends (:mod:`.ipopt`, :mod:`.rti`), which all read it; it imports none of them.
+backends (:mod:`.ipopt`, :mod:`.rti`), which all read it; it imports none of them: the table of
+backends, :data:`BACKEND_TABLE`, names each backend's class by its module and imports it on first
+use (:meth:`BackendSpec.load`).
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 import numbers
 from dataclasses import dataclass
 
-#: Names of the solver backends (``winding_env.nmpc.BACKENDS`` maps them to their classes).
-SOLVERS: tuple[str, ...] = ("rti", "ipopt")
+
+@dataclass(frozen=True)
+class BackendSpec:
+    """One solver backend: a row of :data:`BACKEND_TABLE`.
+
+    Attributes:
+        name: The value of ``ControllerConfig.solver`` that selects it.
+        module: Module of its class (imported by :meth:`load`).
+        class_name: Its class, with the ``Backend`` protocol of :mod:`winding_env.nmpc.controller`.
+        options: The :class:`ControllerConfig` fields only this backend reads (besides the
+            problem's structure: ``horizon``, ``dt``, ``tcp_offset``, ``pose_aware``).
+        summary: One line for tables and ``--help`` texts.
+    """
+
+    name: str
+    module: str
+    class_name: str
+    options: tuple[str, ...]
+    summary: str
+
+    def load(self) -> type:
+        """The backend's class."""
+        cls: type = getattr(importlib.import_module(self.module), self.class_name)
+        return cls
+
+
+#: The solver backends, one row each; the default first.
+BACKEND_TABLE: tuple[BackendSpec, ...] = (
+    BackendSpec("rti", "winding_env.nmpc.rti", "RtiBackend",
+                ("gn_iterations", "gn_step_tol", "qp_max_iter", "max_solve_time", "kkt_tol"),
+                "Gauss-Newton real-time iteration (banded step, qpOASES when a constraint is active), compiled C"),
+    BackendSpec("ipopt", "winding_env.nmpc.ipopt", "IpoptBackend", ("max_iter", "tol", "ipopt_compiled"),
+                "the paper's solver: a full interior-point NLP solve per sample"),
+)
+
+#: Names of the solver backends, from :data:`BACKEND_TABLE`.
+SOLVERS: tuple[str, ...] = tuple(spec.name for spec in BACKEND_TABLE)
+
+#: The :class:`ControllerConfig` fields that define the problem (every backend reads them).
+STRUCTURE_FIELDS: tuple[str, ...] = ("horizon", "dt", "tcp_offset", "pose_aware", "solver")
+
+
+def backend_spec(name: str) -> BackendSpec:
+    """The row of :data:`BACKEND_TABLE` called ``name``.
+
+    Raises:
+        ValueError: For an unknown name, listing the known ones.
+    """
+    for spec in BACKEND_TABLE:
+        if spec.name == name:
+            return spec
+    raise ValueError(f"unknown NMPC solver {name!r}; available: {', '.join(map(repr, SOLVERS))}")
 
 
 @dataclass(frozen=True)
@@ -24,6 +77,10 @@ class ControllerConfig:
         tcp_offset: TCP position in the flange frame, m.
         solver: Backend name, one of :data:`SOLVERS`: ``"rti"`` (fast, default) or
             ``"ipopt"`` (the paper's).
+        pose_aware: Add the nozzle-axis and posture terms to the problem
+            (:mod:`winding_env.nmpc.problem`); their weights are solver parameters
+            (:meth:`~winding_env.nmpc.controller.TrackingNMPC.set_weights`). False: the paper's
+            problem, its generated code and its cache keys unchanged.
         max_iter: IPOPT iteration cap per solve.
         tol: IPOPT convergence tolerance (on the scaled problem).
         ipopt_compiled: ``ipopt``: evaluate the NLP functions (objective, constraints, gradient,
@@ -41,6 +98,7 @@ class ControllerConfig:
     dt: float = 0.008
     tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.10)
     solver: str = "rti"
+    pose_aware: bool = False
     max_iter: int = 100
     tol: float = 1e-8
     ipopt_compiled: bool = False
@@ -56,7 +114,7 @@ class ControllerConfig:
         Raises:
             ValueError: Naming the field and its accepted range: ``horizon`` an integer in [1, 200],
                 ``dt`` in (0, 0.1] s, ``tcp_offset`` three finite coordinates within 0.5 m of the
-                flange, ``solver`` one of :data:`SOLVERS`, ``ipopt_compiled`` a bool, ``max_iter``,
+                flange, ``solver`` one of :data:`SOLVERS`, ``pose_aware`` and ``ipopt_compiled`` bools, ``max_iter``,
                 ``gn_iterations`` and ``qp_max_iter`` integers in [1, 1e6], ``tol`` and ``kkt_tol``
                 in (0, 1), ``gn_step_tol`` in [0, 1] rad/s, ``max_solve_time`` in (0, 10] s.
         """
@@ -71,8 +129,9 @@ class ControllerConfig:
                              f"got {offset!r}")
         if not isinstance(self.solver, str) or self.solver not in SOLVERS:
             raise ValueError(f"unknown NMPC solver {self.solver!r}; available: {', '.join(map(repr, SOLVERS))}")
-        if not isinstance(self.ipopt_compiled, bool):
-            raise ValueError(f"ipopt_compiled must be True or False, got {self.ipopt_compiled!r}")
+        for name in ("pose_aware", "ipopt_compiled"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         # name, range (as written in the message), lower bound included, upper bound included, bounds
         ranges = (("dt", "(0, 0.1] s", False, True, 0.0, 0.1), ("tol", "(0, 1)", False, False, 0.0, 1.0),
                   ("kkt_tol", "(0, 1)", False, False, 0.0, 1.0), ("gn_step_tol", "[0, 1] rad/s", True, True, 0.0, 1.0),

@@ -10,6 +10,12 @@ At every control instant, with measured joint positions ``q0`` and the previous 
 
 ``p(q)`` is the TCP position from the CasADi forward kinematics of the shipped URDF.
 
+**Pose-aware tracking** (``ControllerConfig.pose_aware``) adds, for ``k = 1..N``,
+``w_axis ||z(q_k) x z*_k||^2 + sum_j w_posture_j (q_k - q*_k)_j^2`` toward the planned joints
+``q*`` and their nozzle axes ``z*`` (:mod:`winding_env.nmpc.problem`); ``solve`` then takes the
+horizon's ``q*`` and ``z*`` and :meth:`TrackingNMPC.set_weights` the two weights, parameters like
+``Q`` and ``R``.
+
 **How the torque bound enters.** The torque of the predicted motion is its inverse dynamics,
 ``tau_k = M(q_k) a_k + h(q_k, qd_k)`` with ``a_k = (u_k - u_{k-1}) / Ts``. Over the 80 ms
 horizon the configuration moves by a few milliradians, so ``M`` and the bias ``h`` (Coriolis,
@@ -22,8 +28,9 @@ The objective is divided by ``mean(Q) 1e-6 + mean(R) 1e-4`` (the cost of a 1 mm 
 0.01 rad/s increment), a positive parameter-dependent constant that leaves the minimiser unchanged
 and keeps the solvers' tolerances meaningful across the six decades of the weight bounds.
 
-**Backends** (``ControllerConfig.solver``, see :data:`BACKENDS`), one problem
-(:mod:`winding_env.nmpc.problem`):
+**Backends** (``ControllerConfig.solver``: a row of :data:`~winding_env.nmpc.config.BACKEND_TABLE`,
+whose names are :data:`~winding_env.nmpc.config.SOLVERS` and whose classes are :data:`BACKENDS`),
+one problem (:mod:`winding_env.nmpc.problem`):
 
 * ``"rti"`` (default): Gauss-Newton SQP real-time iteration: per step the banded unconstrained
   minimiser (:mod:`winding_env.nmpc.gn`), or a dense qpOASES QP when that violates a constraint;
@@ -31,7 +38,7 @@ and keeps the solvers' tolerances meaningful across the six decades of the weigh
 * ``"ipopt"``: the paper's solver, a full interior-point NLP solve per sample
   (:mod:`winding_env.nmpc.ipopt`).
 
-``python scripts/bench.py`` measures both on the same repetitions (README, Performance).
+``python scripts/solver_bench.py`` measures both on the same repetitions (README, Performance).
 
 Each solve is warm-started from the previous solution shifted by one step. A solve that fails
 (IPOPT status other than success/acceptable; for ``rti`` a QP answer that violates the KKT
@@ -45,6 +52,7 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -54,15 +62,13 @@ import pinocchio
 from numpy.typing import NDArray
 
 from winding_env import robot
-from winding_env.nmpc.config import SOLVERS, ControllerConfig
-from winding_env.nmpc.ipopt import IpoptBackend
+from winding_env.nmpc.config import BACKEND_TABLE, ControllerConfig
 from winding_env.nmpc.problem import ParameterLayout
-from winding_env.nmpc.rti import RtiBackend
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
-__all__ = ["BACKENDS", "Backend", "SolveResult", "TrackingNMPC"]
+__all__ = ["BACKENDS", "Backend", "SolveResult", "TrackingNMPC", "pose_weights"]
 
 
 class Backend(Protocol):
@@ -84,10 +90,27 @@ class Backend(Protocol):
         ...
 
 
-#: Backend name -> class (the names of :data:`~winding_env.nmpc.config.SOLVERS`).
-BACKENDS: dict[str, type] = {"rti": RtiBackend, "ipopt": IpoptBackend}
-if tuple(BACKENDS) != SOLVERS:  # pragma: no cover - a programming error
-    raise AssertionError("BACKENDS and config.SOLVERS disagree")
+#: Backend name -> class, derived from :data:`~winding_env.nmpc.config.BACKEND_TABLE`.
+BACKENDS: dict[str, type] = {spec.name: spec.load() for spec in BACKEND_TABLE}
+
+
+def pose_weights(axis_weight: object, posture_weight: object) -> tuple[float, FloatArray]:
+    """``(w_axis, w_posture per joint)`` validated: finite and >= 0; posture one value or one per joint.
+
+    Raises:
+        ValueError: Naming the weight and what it accepts.
+    """
+    if isinstance(axis_weight, bool) or not isinstance(axis_weight, numbers.Real) \
+            or not (math.isfinite(axis_weight) and float(axis_weight) >= 0.0):
+        raise ValueError(f"axis_weight must be a finite number >= 0, got {axis_weight!r}")
+    try:
+        posture = np.asarray(posture_weight)
+        ok = posture.dtype.kind in "iuf" and posture.shape in ((), (robot.NQ,))
+    except (TypeError, ValueError):  # ragged nesting
+        ok = False
+    if not ok or isinstance(posture_weight, bool) or not (np.all(np.isfinite(posture)) and np.all(posture >= 0.0)):
+        raise ValueError(f"posture_weight must be one finite number >= 0 or {robot.NQ} of them, got {posture_weight!r}")
+    return float(axis_weight), np.broadcast_to(posture.astype(float), (robot.NQ,)).copy()
 
 
 @dataclass(frozen=True)
@@ -109,7 +132,7 @@ class TrackingNMPC:
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
         self._backend: Backend = BACKENDS[config.solver](config)
-        self._layout = ParameterLayout(horizon=config.horizon)
+        self._layout = ParameterLayout(horizon=config.horizon, pose_aware=config.pose_aware)
         self._slices = self._layout.slices()
         self._params = np.zeros(self._layout.size)
         self._x0 = np.zeros(config.horizon * robot.NQ)
@@ -123,14 +146,30 @@ class TrackingNMPC:
             self._params[self._slices[name]] for name in ("q0", "u_prev", "p_ref", "h")
         )
         self._p_m = self._params[self._slices["M"]].reshape(robot.NQ, robot.NQ)
+        if config.pose_aware:
+            self._p_q_ref, self._p_z_ref = (self._params[self._slices[name]] for name in ("q_ref", "z_ref"))
         self._qd_max = np.array(robot.joint_limits().qd_max)
         self._w_q = np.ones(3)
         self._w_r = np.ones(robot.NQ)
         self.set_weights(self._w_q, self._w_r)
         self.reset()
 
-    def set_weights(self, q_diag: FloatArray, r_diag: FloatArray) -> None:
-        """Set diag(Q) (3) and diag(R) (6); the solver is not rebuilt."""
+    def set_weights(self, q_diag: FloatArray, r_diag: FloatArray, *, axis_weight: float = 0.0,
+                    posture_weight: float | FloatArray = 0.0) -> None:
+        """Set the weights; the solver is not rebuilt.
+
+        Args:
+            q_diag: diag(Q), 3 positive values.
+            r_diag: diag(R), 6 positive values.
+            axis_weight: ``w_axis`` of the nozzle-axis term, >= 0 (pose-aware controllers only;
+                others accept 0 alone).
+            posture_weight: ``w_posture`` of the posture term, >= 0: one value for every joint
+                or 6 (pose-aware controllers only; others accept 0 alone).
+
+        Raises:
+            ValueError: On a wrong shape, a non-finite or out-of-range value, or a non-zero
+                pose weight for a controller built without ``pose_aware``.
+        """
         q_diag = np.asarray(q_diag, dtype=float).reshape(-1)
         r_diag = np.asarray(r_diag, dtype=float).reshape(-1)
         if q_diag.shape != (3,) or r_diag.shape != (robot.NQ,):
@@ -139,9 +178,16 @@ class TrackingNMPC:
             raise ValueError("weights must be finite")
         if np.any(q_diag <= 0.0) or np.any(r_diag <= 0.0):
             raise ValueError("weights must be positive")
+        w_axis, w_posture = pose_weights(axis_weight, posture_weight)
+        if not self.config.pose_aware and (w_axis != 0.0 or np.any(w_posture != 0.0)):
+            raise ValueError(f"axis_weight and posture_weight must be 0 for a controller without pose_aware, got "
+                             f"{axis_weight!r} and {posture_weight!r}")
         self._w_q, self._w_r = q_diag.copy(), r_diag.copy()
         self._params[self._slices["w_q"]] = self._w_q
         self._params[self._slices["w_r"]] = self._w_r
+        if self.config.pose_aware:
+            self._params[self._slices["w_axis"]] = w_axis
+            self._params[self._slices["w_posture"]] = w_posture
 
     @property
     def backend(self) -> str:
@@ -161,7 +207,8 @@ class TrackingNMPC:
         self._exceptions = 0
         self._backend.reset()
 
-    def solve(self, q0: FloatArray, qd0: FloatArray, u_prev: FloatArray, p_ref: FloatArray) -> SolveResult:
+    def solve(self, q0: FloatArray, qd0: FloatArray, u_prev: FloatArray, p_ref: FloatArray,
+              q_ref: FloatArray | None = None, z_ref: FloatArray | None = None) -> SolveResult:
         """Compute the command for the measured state.
 
         Args:
@@ -169,10 +216,23 @@ class TrackingNMPC:
             qd0: Measured joint velocities, rad/s (for the torque model).
             u_prev: Command applied in the previous step, rad/s.
             p_ref: (N, 3) reference TCP positions for the predicted samples 1..N, m.
+            q_ref: (N, 6) planned joint positions of those samples, rad (pose-aware only: required).
+            z_ref: (N, 3) unit nozzle axes of ``q_ref`` (pose-aware only: required).
 
         Returns:
             The command to apply, the solve wall time and whether the fallback was used.
+
+        Raises:
+            ValueError: When ``q_ref``/``z_ref`` are missing for a pose-aware controller or given to
+                one without ``pose_aware``.
         """
+        if self.config.pose_aware:
+            if q_ref is None or z_ref is None:
+                raise ValueError("a pose_aware controller needs q_ref and z_ref over the horizon")
+            self._p_q_ref[:] = np.asarray(q_ref, dtype=float).reshape(-1)
+            self._p_z_ref[:] = np.asarray(z_ref, dtype=float).reshape(-1)
+        elif q_ref is not None or z_ref is not None:
+            raise ValueError("q_ref and z_ref are for a pose_aware controller only")
         n = self.config.horizon
         q0 = np.asarray(q0, dtype=float)
         qd0 = np.asarray(qd0, dtype=float)

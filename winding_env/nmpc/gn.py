@@ -14,6 +14,11 @@ stage-wise in ``s``:
 * input increments, ``sqrt(R) (u_k - u_{k-1}) = sqrt(R) (s_k - 2 s_{k-1} + s_{k-2})``
   (``u_{-1}`` the previous command), depend on three consecutive ``s``.
 
+With pose-aware tracking the nozzle-axis residual ``sqrt(w_axis) z(q_k) x z*_k`` and the posture
+residual ``sqrt(w_posture) (q_k - q*_k)`` depend on ``s_k`` alone too; they add
+``Ts^2 (Jc^T w_axis Jc + diag(w_posture))`` to the diagonal block of stage ``k`` (``Jc`` the Jacobian
+of ``z(q) x z*`` in ``q``) and keep the band.
+
 The Gauss-Newton Hessian in ``s`` is therefore block-pentadiagonal (half-bandwidth ``3 nq - 1``)
 and its Cholesky factorisation touches only the band: about 9k multiply-adds for N = 10 instead
 of 36k for the dense 60 x 60 system in ``U``, with the Hessian assembled from ``N`` 6 x 6 blocks
@@ -31,7 +36,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from winding_env.nmpc.problem import Formulation, tcp_position_expr
+from winding_env.nmpc.problem import Formulation, tcp_position_and_axis_expr, tcp_position_expr
 
 #: Name of the compiled function.
 UNCONSTRAINED_STEP = "tracking_nmpc_gn_unconstrained"
@@ -104,8 +109,19 @@ def unconstrained_step_function(form: Formulation, dt: float, tcp_offset: tuple[
     w_q, w_r = p[sl["w_q"]], p[sl["w_r"]]
 
     q_sym = ca.SX.sym("q", nq)
-    pos = tcp_position_expr(q_sym, tcp_offset)
-    fk_jac = ca.Function("tcp_position_and_jacobian", [q_sym], [pos, ca.jacobian(pos, q_sym)])
+    pose_aware = layout.pose_aware
+    if pose_aware:
+        z_sym = ca.SX.sym("z_ref", 3)
+        pos, axis = tcp_position_and_axis_expr(q_sym, tcp_offset)
+        tilt = ca.cross(axis, z_sym)
+        pose_jac = ca.Function("tcp_position_tilt_and_jacobians", [q_sym, z_sym],
+                               [pos, ca.jacobian(pos, q_sym), tilt, ca.jacobian(tilt, q_sym)])
+        q_ref = ca.reshape(p[sl["q_ref"]], nq, n)
+        z_ref = ca.reshape(p[sl["z_ref"]], 3, n)
+        w_axis, w_posture = p[sl["w_axis"]], p[sl["w_posture"]]
+    else:
+        pos = tcp_position_expr(q_sym, tcp_offset)
+        fk_jac = ca.Function("tcp_position_and_jacobian", [q_sym], [pos, ca.jacobian(pos, q_sym)])
 
     u = ca.reshape(u_lin, nq, n)
     coeff = increment_coefficients(n)
@@ -115,9 +131,17 @@ def unconstrained_step_function(form: Formulation, dt: float, tcp_offset: tuple[
     s = ca.SX.zeros(nq)
     for k in range(n):
         s = s + u[:, k]
+        blk = slice(k * nq, (k + 1) * nq)
+        if pose_aware:
+            q_k = q0 + dt * s
+            p_k, jac_k, c_k, jac_c = pose_jac(q_k, z_ref[:, k])
+            e_k, f_k = dt * jac_k, dt * jac_c
+            hess[blk, blk] = e_k.T @ ca.diag(w_q) @ e_k + w_axis * (f_k.T @ f_k) + dt**2 * ca.diag(w_posture)
+            grad[blk] = e_k.T @ (w_q * (p_k - p_ref[:, k])) + w_axis * (f_k.T @ c_k) \
+                + dt * (w_posture * (q_k - q_ref[:, k]))
+            continue
         p_k, jac_k = fk_jac(q0 + dt * s)
         e_k = dt * jac_k
-        blk = slice(k * nq, (k + 1) * nq)
         hess[blk, blk] = e_k.T @ ca.diag(w_q) @ e_k
         grad[blk] = e_k.T @ (w_q * (p_k - p_ref[:, k]))
     ctc = coeff.T @ coeff

@@ -50,7 +50,8 @@ def _options(max_iter: int, tol: float) -> dict[str, Any]:
     }
 
 
-def ipopt_fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, float]) -> bytes:
+def ipopt_fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, float],
+                      pose_aware: bool = False) -> bytes:
     """What the generated NLP functions depend on: the problem's structure, URDF and source files.
 
     IPOPT's run-time options (``max_iter``, ``tol``, ...) are not part of the generated code; the
@@ -61,9 +62,12 @@ def ipopt_fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, f
     from winding_env.robot import symbolic, urdf
 
     files = [Path(m.__file__) for m in (problem, sys.modules[__name__], urdf, symbolic)]  # type: ignore[arg-type]
+    structure: tuple[object, ...] = (int(horizon), float(dt), tuple(float(v) for v in tcp_offset))
+    if pose_aware:  # the paper's problem keeps its key
+        structure += ("pose_aware",)
     return source_fingerprint(
         "ipopt nlp functions",
-        repr((int(horizon), float(dt), tuple(float(v) for v in tcp_offset))),
+        repr(structure),
         robot.URDF_PATH.read_bytes(),
         *(f.read_bytes() for f in files),
     )
@@ -82,7 +86,7 @@ def _generate_nlp_source(solver: ca.Function, stem: str, workdir: Path) -> Path:
 
 @functools.lru_cache(maxsize=8)
 def build_ipopt_solver(horizon: int, dt: float, tcp_offset: tuple[float, float, float], max_iter: int,
-                       tol: float, compiled: bool = False) -> ca.Function:
+                       tol: float, compiled: bool = False, pose_aware: bool = False) -> ca.Function:
     """The IPOPT ``nlpsol`` of eq:tc:nmpc (built once per structure and process).
 
     Args:
@@ -93,21 +97,22 @@ def build_ipopt_solver(horizon: int, dt: float, tcp_offset: tuple[float, float, 
         tol: IPOPT convergence tolerance.
         compiled: Evaluate the NLP functions in compiled C (cached on disk) instead of CasADi's
             virtual machine; falls back on the virtual machine, with a warning, without a C compiler.
+        pose_aware: Solve the pose-aware problem (:mod:`winding_env.nmpc.problem`).
     """
     opts = _options(max_iter, tol)
     if compiled:
-        stem = f"tracking_nmpc_ipopt_n{horizon}"
+        stem = f"tracking_nmpc_ipopt_pose_n{horizon}" if pose_aware else f"tracking_nmpc_ipopt_n{horizon}"
         solver: ca.Function | None = compiled_library(
-            lambda workdir: _generate_nlp_source(build_ipopt_solver(horizon, dt, tcp_offset, max_iter, tol), stem,
-                                                 workdir),
+            lambda workdir: _generate_nlp_source(
+                build_ipopt_solver(horizon, dt, tcp_offset, max_iter, tol, pose_aware=pose_aware), stem, workdir),
             lambda lib: ca.nlpsol(_NAME, "ipopt", lib, opts),
             stem,
-            ipopt_fingerprint(horizon, dt, tcp_offset),
+            ipopt_fingerprint(horizon, dt, tcp_offset, pose_aware),
         )
         if solver is not None:
-            logger.debug("loaded compiled IPOPT tracking NMPC (N=%d)", horizon)
+            logger.debug("loaded compiled IPOPT tracking NMPC (N=%d, pose_aware=%s)", horizon, pose_aware)
             return solver
-    form = build_formulation(horizon, dt, tcp_offset)
+    form = build_formulation(horizon, dt, tcp_offset, pose_aware)
     nlp = {"x": form.u, "p": form.p, "f": form.f, "g": form.g}
     solver = ca.nlpsol(_NAME, "ipopt", nlp, opts)
     logger.debug("built IPOPT tracking NMPC (N=%d, %d constraints)", horizon, form.lbg.size)
@@ -124,9 +129,10 @@ class IpoptBackend:
     name = "ipopt"
 
     def __init__(self, config: ControllerConfig) -> None:
-        self._form = build_formulation(config.horizon, config.dt, config.tcp_offset)
+        self._form = build_formulation(config.horizon, config.dt, config.tcp_offset, config.pose_aware)
         self._solver = build_ipopt_solver(
-            config.horizon, config.dt, config.tcp_offset, config.max_iter, config.tol, config.ipopt_compiled
+            config.horizon, config.dt, config.tcp_offset, config.max_iter, config.tol, config.ipopt_compiled,
+            config.pose_aware,
         )
         self.reset()
 

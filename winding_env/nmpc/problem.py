@@ -6,6 +6,19 @@ parameter vector ``P = [q0, u_{-1}, vec(p_ref), diag Q, diag R, vec(M), h]`` (se
 ``f(U) = sum_k ||p(q_k) - p_ref_k||_Q^2 + ||u_k - u_{k-1}||_R^2, divided by mean(Q) 1e-6 + mean(R) 1e-4``
 subject to the same linear constraints, so they share one minimiser. ``f`` is also written as a
 sum of squares ``f = ||r(U)||^2`` for Gauss-Newton methods.
+
+**Pose-aware tracking** (``pose_aware=True``, a structural switch: another problem, other
+generated code, another cache key) adds two terms per predicted sample ``k = 1..N``, and their
+residuals ``sqrt(w) (...)``::
+
+    w_axis ||z(q_k) x z*_k||^2  +  sum_j w_posture_j (q_k - q*_k)_j^2
+
+``z(q)`` is the nozzle axis (the flange z axis), ``q*_k`` the planned joints and ``z*_k = z(q*_k)``
+their axis; ``||z x z*|| = sin`` of the tilt. ``q*``, ``z*``, ``w_axis`` (1) and ``w_posture`` (6)
+are parameters appended after ``h`` (the layout of the first part is unchanged); the common scale
+stays ``mean(Q) 1e-6 + mean(R) 1e-4``, so ``w_axis = mean(Q) 1e-6 / sin^2(1 deg)`` would price one
+degree of tilt like one millimetre of error. With ``pose_aware=False`` nothing is added: the
+expressions, and so the generated code, are those of the paper's problem.
 """
 
 from __future__ import annotations
@@ -29,6 +42,12 @@ def tcp_position_expr(q: ca.SX, tcp_offset: tuple[float, float, float]) -> ca.SX
     return pose[:3, 3] + pose[:3, :3] @ ca.DM(list(tcp_offset))
 
 
+def tcp_position_and_axis_expr(q: ca.SX, tcp_offset: tuple[float, float, float]) -> tuple[ca.SX, ca.SX]:
+    """Symbolic TCP position and unit nozzle axis (the flange z axis) for ``q``, from one pose."""
+    pose = casadi_flange_pose(q)
+    return pose[:3, 3] + pose[:3, :3] @ ca.DM(list(tcp_offset)), pose[:3, 2]
+
+
 @dataclass(frozen=True)
 class ParameterLayout:
     """Slices of the parameter vector ``P``.
@@ -36,21 +55,30 @@ class ParameterLayout:
     Attributes:
         horizon: N.
         nq: Number of joints.
+        pose_aware: Append the pose-aware parameters ``q_ref`` (N * nq, planned joints of the
+            samples 1..N, column-major per sample), ``z_ref`` (3 N, their nozzle axes), ``w_axis``
+            (1) and ``w_posture`` (nq).
     """
 
     horizon: int
     nq: int = robot.NQ
+    pose_aware: bool = False
 
     @property
     def size(self) -> int:
         """Length of ``P``."""
-        n, nq = self.horizon, self.nq
-        return nq + nq + 3 * n + 3 + nq + nq * nq + nq
+        return sum(self._sizes().values())
 
-    def slices(self) -> dict[str, slice]:
-        """``{name: slice}`` for q0, u_prev, p_ref, w_q, w_r, M, h in that order."""
+    def _sizes(self) -> dict[str, int]:
         n, nq = self.horizon, self.nq
         sizes = {"q0": nq, "u_prev": nq, "p_ref": 3 * n, "w_q": 3, "w_r": nq, "M": nq * nq, "h": nq}
+        if self.pose_aware:
+            sizes.update({"q_ref": nq * n, "z_ref": 3 * n, "w_axis": 1, "w_posture": nq})
+        return sizes
+
+    def slices(self) -> dict[str, slice]:
+        """``{name: slice}`` for q0, u_prev, p_ref, w_q, w_r, M, h (then q_ref, z_ref, w_axis, w_posture)."""
+        sizes = self._sizes()
         out, start = {}, 0
         for name, size in sizes.items():
             out[name] = slice(start, start + size)
@@ -88,8 +116,16 @@ class Formulation:
 
 
 @functools.lru_cache(maxsize=8)
-def build_formulation(horizon: int, dt: float, tcp_offset: tuple[float, float, float]) -> Formulation:
-    """Symbolic eq:tc:nmpc for a horizon, sampling time and TCP offset (cached per process)."""
+def build_formulation(horizon: int, dt: float, tcp_offset: tuple[float, float, float],
+                      pose_aware: bool = False) -> Formulation:
+    """Symbolic eq:tc:nmpc for a horizon, sampling time and TCP offset (cached per process).
+
+    Args:
+        horizon: N.
+        dt: Sampling time, s.
+        tcp_offset: TCP position in the flange frame, m.
+        pose_aware: Add the nozzle-axis and posture terms (module docstring).
+    """
     n, nu = horizon, robot.NQ
     lim = robot.joint_limits()
     u = ca.SX.sym("u", nu, n)
@@ -100,6 +136,10 @@ def build_formulation(horizon: int, dt: float, tcp_offset: tuple[float, float, f
     w_r = ca.SX.sym("R", nu)
     m_mat = ca.SX.sym("M", nu, nu)
     bias = ca.SX.sym("h", nu)
+    q_ref = ca.SX.sym("q_ref", nu, n)
+    z_ref = ca.SX.sym("z_ref", 3, n)
+    w_axis = ca.SX.sym("w_axis")
+    w_posture = ca.SX.sym("w_posture", nu)
 
     cost = ca.SX(0)
     res, g_q, g_tau = [], [], []
@@ -112,13 +152,25 @@ def build_formulation(horizon: int, dt: float, tcp_offset: tuple[float, float, f
         g_tau.append(m_mat @ du / dt + bias)
         q = q + dt * u[:, k]
         g_q.append(q)
-        err = tcp_position_expr(q, tcp_offset) - p_ref[:, k]
+        if pose_aware:
+            pos, axis = tcp_position_and_axis_expr(q, tcp_offset)
+            err = pos - p_ref[:, k]
+        else:
+            err = tcp_position_expr(q, tcp_offset) - p_ref[:, k]
         cost += ca.dot(w_q, err**2)
         res.append(ca.sqrt(w_q) * err)
+        if pose_aware:
+            tilt = ca.cross(axis, z_ref[:, k])
+            dev = q - q_ref[:, k]
+            cost += w_axis * ca.dot(tilt, tilt) + ca.dot(w_posture, dev**2)
+            res.append(ca.sqrt(w_axis) * tilt)
+            res.append(ca.sqrt(w_posture) * dev)
         du_prev = u[:, k]
     scale = ca.sum1(w_q) / 3.0 * 1e-6 + ca.sum1(w_r) / nu * 1e-4
     params = ca.vertcat(q0, u_prev, ca.vec(p_ref), w_q, w_r, ca.vec(m_mat), bias)
-    layout = ParameterLayout(horizon=n)
+    if pose_aware:
+        params = ca.vertcat(params, ca.vec(q_ref), ca.vec(z_ref), w_axis, w_posture)
+    layout = ParameterLayout(horizon=n, pose_aware=pose_aware)
     if params.numel() != layout.size:
         raise AssertionError("parameter layout out of sync with the formulation")
     return Formulation(

@@ -143,30 +143,39 @@ _QP_DATA = "tracking_nmpc_qp_data"
 _KKT = "tracking_nmpc_kkt"
 
 
-def _fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, float]) -> bytes:
+def _fingerprint(horizon: int, dt: float, tcp_offset: tuple[float, float, float], pose_aware: bool = False) -> bytes:
     from winding_env import robot
     from winding_env.nmpc import gn, problem
     from winding_env.robot import symbolic, urdf
 
     files = [Path(m.__file__) for m in (problem, gn, sys.modules[__name__], urdf, symbolic)]  # type: ignore[arg-type]
+    structure: tuple[object, ...] = (horizon, float(dt), tuple(float(v) for v in tcp_offset))
+    if pose_aware:  # the paper's problem keeps its key
+        structure += ("pose_aware",)
     return source_fingerprint(
-        repr((horizon, float(dt), tuple(float(v) for v in tcp_offset))),
+        repr(structure),
         robot.URDF_PATH.read_bytes(),
         *(f.read_bytes() for f in files),
     )
 
 
+def artefact_stem(horizon: int, pose_aware: bool = False) -> str:
+    """File-name stem of the compiled RTI functions (its own per problem, so that pruning keeps both)."""
+    return f"tracking_nmpc_rti_pose_n{horizon}" if pose_aware else f"tracking_nmpc_rti_n{horizon}"
+
+
 @functools.lru_cache(maxsize=8)
-def build_rti_functions(horizon: int, dt: float, tcp_offset: tuple[float, float, float]) -> _RtiFunctions:
+def build_rti_functions(horizon: int, dt: float, tcp_offset: tuple[float, float, float],
+                        pose_aware: bool = False) -> _RtiFunctions:
     """Compiled QP data and KKT check (built once per structure and process, cached on disk)."""
-    form = build_formulation(horizon, dt, tcp_offset)
+    form = build_formulation(horizon, dt, tcp_offset, pose_aware)
     compiled = compiled_function(
         lambda: _qp_functions(form, dt, tcp_offset),
         [_QP_DATA, _KKT, UNCONSTRAINED_STEP],
-        f"tracking_nmpc_rti_n{horizon}",
-        _fingerprint(horizon, dt, tcp_offset),
+        artefact_stem(horizon, pose_aware),
+        _fingerprint(horizon, dt, tcp_offset, pose_aware),
     )
-    logger.debug("loaded RTI tracking NMPC data (N=%d)", horizon)
+    logger.debug("loaded RTI tracking NMPC data (N=%d, pose_aware=%s)", horizon, pose_aware)
     return _RtiFunctions(
         qp_data=compiled[_QP_DATA], kkt=compiled[_KKT], unconstrained=compiled[UNCONSTRAINED_STEP], form=form
     )
@@ -232,7 +241,7 @@ class RtiBackend:
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
-        self._funcs = build_rti_functions(config.horizon, config.dt, config.tcp_offset)
+        self._funcs = build_rti_functions(config.horizon, config.dt, config.tcp_offset, config.pose_aware)
         form = self._funcs.form
         n_x, n_a = form.lbx.size, form.lbg.size
         self._in = [np.zeros(n_x), np.zeros(form.layout.size), np.zeros(n_x), np.zeros(n_a), np.zeros(1)]
