@@ -86,7 +86,8 @@ def test_rti_agrees_with_ipopt_within_one_percent_with_the_pose_terms():
         for key in POSE_COMPARED:
             assert rti[name][key] == pytest.approx(ipopt[name][key], rel=0.01), (name, key)
     assert ipopt["identity"]["rmse_mm"] > 10 * ipopt["good"]["rmse_mm"]
-    assert ipopt["aggressive_stable"]["rms_du"] > 1.1 * ipopt["good"]["rms_du"]
+    assert ipopt["identity"]["tilt_max_deg"] > 10 * ipopt["good"]["tilt_max_deg"]
+    assert ipopt["aggressive_stable"]["max_error_mm"] > 1.1 * ipopt["good"]["max_error_mm"]
 
 
 def test_rti_repetition_depends_only_on_its_weights():
