@@ -116,12 +116,18 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.products": ("winding_env.geometry", "winding_env.reference"),
     "winding_env.scenarios": ("winding_env.conditions", "winding_env.products"),
     "winding_env.plant": ("winding_env.robot", "winding_env.conditions"),
+    # the clearance truth, a layer beside the plant: PyBullet bodies of the robot, the nozzle and the cores
+    "winding_env.clearance": ("winding_env.clearance", "winding_env.robot", "winding_env.geometry"),
+    # the two ways of computing clearances timed against each other: the plant's client, and the env by its id
+    "winding_env.clearance.timing": ("winding_env", "winding_env.clearance", "winding_env.geometry",
+                                     "winding_env.plant"),
     "winding_env.rollout": ("winding_env.nmpc", "winding_env.plant", "winding_env.reference",
                             "winding_env.trajectory", "winding_env.conditions"),
     "winding_env.envs": ("winding_env.envs", "winding_env.cache_paths", "winding_env.geometry", "winding_env.nmpc",
                          "winding_env.kpi", "winding_env.planner", "winding_env.plant", "winding_env.reference",
                          "winding_env.rollout", "winding_env.trajectory", "winding_env.robot", "winding_env.render",
-                         "winding_env.conditions", "winding_env.products", "winding_env.scenarios"),
+                         "winding_env.conditions", "winding_env.products", "winding_env.scenarios",
+                         "winding_env.clearance"),
     "winding_env.render": ("winding_env.robot", "winding_env.geometry", "winding_env.reference",
                            "winding_env.trajectory"),
     # independent repetitions through gym.make: knows the env only by its registered id

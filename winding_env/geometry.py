@@ -61,6 +61,22 @@ def tetrahedron_face_planes(vertices: FloatArray) -> tuple[FloatArray, FloatArra
     return normals, offsets
 
 
+def tetrahedron_directions(vertices: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """14 outward unit directions of a tetrahedron (14, 3) and its support ``max_v w . v`` along each (14,).
+
+    The 4 outward face normals, then the directions from the centroid to the 4 vertices and to
+    the 6 edge midpoints. For any unit ``w``, ``w . p - support(w)`` is a separating gap: a lower
+    bound of the distance from ``p`` to the solid (minus an upper bound of the depth inside);
+    along these directions it is exact where the closest feature lies along one of them.
+    """
+    v = np.asarray(vertices, dtype=float)
+    normals, _ = tetrahedron_face_planes(v)
+    centroid = v.mean(axis=0)
+    spokes = np.vstack([v - centroid, [0.5 * (v[i] + v[j]) - centroid for i in range(4) for j in range(i + 1, 4)]])
+    w = np.vstack([normals, spokes / np.linalg.norm(spokes, axis=1, keepdims=True)])
+    return w, np.max(w @ v.T, axis=1)
+
+
 @dataclass(frozen=True)
 class TetrahedralCore:
     """A regular tetrahedral winding core.
@@ -234,3 +250,56 @@ def time_parameterise(
     t_way = np.interp(s_way, s_grid, t_grid)
     way_samples = np.clip(np.rint(t_way / dt).astype(np.int64), 0, n_samples - 1)
     return TimedPath(t=t, p=p, waypoints=w, waypoint_samples=way_samples, dt=float(dt))
+
+
+@dataclass(frozen=True)
+class Nozzle:
+    """The winding tool between the flange and the TCP, as collision geometry.
+
+    Two coaxial cylinders on the segment from the flange to the TCP (the direction of the TCP
+    offset; 100 mm along the flange z axis by default):
+
+    * the **body**, from the flange to ``tip_length`` short of the TCP, of radius ``radius``:
+      the thread-guide tube. 10 mm (a 20 mm outer diameter) is a steel tube that carries a
+      carbon roving in a ceramic liner with room for its wall and the fitting;
+    * the **thread-contact tip**, the last ``tip_length`` before the TCP, of radius
+      ``tip_radius``: the eyelet the roving leaves through (6 mm outer diameter). The TCP
+      passes each vertex 15 mm outward (``TaskConfig.contact_offset``) and the thread wraps
+      the core from there, so the tool's last 15 mm work next to the core by design: their
+      clearance is reported, not counted as a collision.
+
+    With the default 100 mm TCP offset the body is 85 mm long.
+
+    Attributes:
+        radius: Body radius, m.
+        tip_length: Length of the thread-contact tip, m.
+        tip_radius: Tip radius, m (at most ``radius``).
+
+    Raises:
+        ValueError: If a dimension is not a positive finite length of at most 0.1 m, or the tip
+            is wider than the body.
+    """
+
+    radius: float = 0.010
+    tip_length: float = 0.015
+    tip_radius: float = 0.003
+
+    def __post_init__(self) -> None:
+        for name in ("radius", "tip_length", "tip_radius"):
+            value = getattr(self, name)
+            if not (_is_finite_real(value) and 0.0 < value <= 0.1):
+                raise ValueError(f"Nozzle.{name} must be a length in (0, 0.1] m, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.tip_radius > self.radius:
+            raise ValueError(f"Nozzle.tip_radius ({self.tip_radius} m) must not exceed radius ({self.radius} m)")
+
+    def body_length(self, tcp_offset: FloatArray | tuple[float, float, float]) -> float:
+        """Length of the body for a TCP at ``tcp_offset`` (flange frame), m.
+
+        Raises:
+            ValueError: If the TCP is not farther from the flange than the tip is long.
+        """
+        reach = float(np.linalg.norm(np.asarray(tcp_offset, dtype=float)))
+        if not reach > self.tip_length:
+            raise ValueError(f"the TCP offset ({reach} m) must be longer than the nozzle tip ({self.tip_length} m)")
+        return reach - self.tip_length

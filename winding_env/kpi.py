@@ -158,6 +158,26 @@ def winding_kpis(
     }
 
 
+#: The clearance KPIs of :func:`clearance_kpis` (reported in ``info["kpi"]``; not in e of ``TetraWinding-v0``).
+CLEARANCE_KPIS: tuple[str, str] = ("core_clearance_min_mm", "self_clearance_min_mm")
+
+
+def clearance_kpis(core_clearance: float, self_clearance: float) -> dict[str, float]:
+    """A repetition's smallest clearances as KPIs, mm; negative is a penetration depth.
+
+    Args:
+        core_clearance: Smallest signed distance over the repetition from any robot link or the
+            nozzle body to the core, m (the thread-contact tip, next to the core by design, is
+            left out); from the physics engine (:mod:`winding_env.clearance`).
+        self_clearance: Smallest signed distance between two checked links of the robot and
+            the nozzle, m.
+
+    Returns:
+        ``core_clearance_min_mm`` and ``self_clearance_min_mm``.
+    """
+    return {CLEARANCE_KPIS[0]: 1e3 * float(core_clearance), CLEARANCE_KPIS[1]: 1e3 * float(self_clearance)}
+
+
 def error_vector(kpi: dict[str, float], targets: KpiTargets) -> NDArray[np.float64]:
     """Normalised error vector ``e = (KPI - target) / target`` of eq:ek:definition.
 

@@ -12,6 +12,7 @@ import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
 
 from winding_env import geometry
+from winding_env.clearance import ClearanceReport, ClearanceScene
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
 from winding_env.envs.config import EnvConfig, checked_weights, config_from_kwargs
@@ -19,6 +20,7 @@ from winding_env.envs.task import TaskData, task_data
 from winding_env.kpi import (
     ERROR_NAMES,
     WALL_CLOCK_KPIS,
+    clearance_kpis,
     compute_kpis,
     error_vector,
     targets_met,
@@ -154,8 +156,20 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     the episode), ``conditions`` (the hidden conditions of the repetition, for analysis: a tuner
     that reads them cheats), ``product``, ``abrupt_change`` (a step, jump or product switch of the
     scenario took effect at this repetition; hidden too), ``aborted`` (None or ``{"reason", "step", "error_mm"}``),
-    ``action_clipped`` and ``trajectory``. The NMPC's wall times are in
+    ``action_clipped``, ``collision``, ``clearance`` and ``trajectory``. The NMPC's wall times are in
     :attr:`last_timing`.
+
+    Clearances come from the physics engine (:mod:`winding_env.clearance`: the core and the
+    nozzle as PyBullet collision bodies, the logged joint path replayed in a kinematic client):
+    ``info["kpi"]`` has ``core_clearance_min_mm`` (any link or the nozzle body to the core) and
+    ``self_clearance_min_mm`` (checked link pairs), negative for a penetration depth; they are
+    reported only, not in e or the targets. ``info["collision"]`` is None, or
+    ``{"first": ..., "worst": ...}``, each ``{"sample", "link", "with", "depth_mm"}``: the first
+    sample at which a link or the nozzle body penetrates the core (``"with": "core"``) or two
+    checked links overlap, and the deepest penetration. ``info["clearance"]`` details the
+    minima (``core_mm``, ``core_link``, ``core_sample``, ``tip_core_mm`` of the thread-contact
+    tip, which works next to the core by design, ``self_mm``, ``self_pair``, ``self_sample``)
+    and the same for the planned joint path under ``"planned"``.
 
     ## Version History
 
@@ -189,6 +203,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._labels[name] = next((n for n, p in PRODUCTS.items() if p == product), "custom")
         self._controller = TrackingNMPC(config.controller)
         self._plant = PybulletPlant(config.plant, np.array(config.task.tcp_offset))
+        self._clearance = ClearanceScene(config.planner.nozzle or geometry.Nozzle(), tuple(config.task.tcp_offset))
+        self._planned_clearance: dict[str, ClearanceReport] = {}
         self._last_log: RepetitionLog | None = None
         self._last_obs: NDArray[np.float32] | None = None
         self._last_timing: dict[str, float] = {}
@@ -338,6 +354,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._repetition += 1
         kpi = compute_kpis(log)
         kpi.update(winding_kpis(log, task.tool_axis, task.anchor, task.tangent, task.alignment_weight))
+        clearance = self._clearance.check(log.q, task.task.core.vertices)
+        kpi.update(clearance_kpis(clearance.core, clearance.self_clearance))
+        if product not in self._planned_clearance:
+            self._planned_clearance[product] = self._clearance.check(task.reference.q, task.task.core.vertices)
         self._last_timing = {k: kpi[k] for k in WALL_CLOCK_KPIS}
         trajectory = log.as_dict()
         if not self.config.wall_clock_kpis:
@@ -374,6 +394,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "abrupt_change": abrupt,
             "aborted": None if abort is None else {"reason": abort.reason, "step": abort.step,
                                                    "error_mm": 1e3 * abort.value},
+            "collision": None if clearance.first_collision is None or clearance.worst_collision is None else
+            {"first": clearance.first_collision.to_dict(), "worst": clearance.worst_collision.to_dict()},
+            "clearance": {**clearance.to_info(), "planned": self._planned_clearance[product].to_info()},
             "trajectory": trajectory,
         }
         self._last_obs = e.astype(np.float32)
@@ -444,9 +467,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def close(self) -> None:
         """Release the physics client."""
-        plant = getattr(self, "_plant", None)
-        if plant is not None:
-            plant.close()
+        for part in (getattr(self, "_plant", None), getattr(self, "_clearance", None)):
+            if part is not None:
+                part.close()
         super().close()
 
     # ------------------------------------------------------------------ pickling

@@ -4,6 +4,9 @@ The key is the SHA-256 of a canonical JSON document holding :data:`FORMAT_VERSIO
 the :class:`~winding_env.reference.TaskConfig` (core included) and of the
 :class:`~winding_env.planner.openloop.PlannerConfig`, and the SHA-256 of the URDF file bytes. Any
 change to the geometry, the planner settings, the robot model or the stored format gives a new key.
+The nozzle settings (``nozzle``, ``d_min_nozzle``, and :data:`NOZZLE_FORMAT`) enter it only when
+a nozzle is set: without one the planner is the one from before they existed, and its entries
+keep their keys.
 
 Entry ``<dir>/plan-<key>.npz`` holds ``t, p, q, u, waypoints, waypoint_samples``;
 ``<dir>/plan-<key>.json`` (the manifest) holds the format version, the key, the SHA-256 of the npz
@@ -55,6 +58,12 @@ FORMAT_VERSION = 1
 
 _ARRAYS = ("t", "p", "q", "u", "waypoints", "waypoint_samples")
 
+#: Planner settings that enter the key only with a nozzle (``PlannerConfig.nozzle`` not None).
+_NOZZLE_FIELDS = ("nozzle", "d_min_nozzle")
+
+#: Bumped whenever the nozzle constraint changes (enters the key of the planners with a nozzle only).
+NOZZLE_FORMAT = 1
+
 
 def default_cache_dir() -> Path:
     """``planner/`` under the package's cache root."""
@@ -73,10 +82,16 @@ def _jsonable(obj: Any) -> Any:
 
 def cache_key(task: TaskConfig, planner: Any) -> str:
     """SHA-256 hex digest identifying a (task, planner config, URDF, format version) combination."""
+    settings = asdict(planner)
+    if settings.get("nozzle", 0) is None:
+        # No nozzle constraint: the planner of before the nozzle existed, whose entries keep their keys.
+        settings = {k: v for k, v in settings.items() if k not in _NOZZLE_FIELDS}
+    else:
+        settings["nozzle_format"] = NOZZLE_FORMAT
     doc = {
         "format": FORMAT_VERSION,
         "task": _jsonable(asdict(task)),
-        "planner": _jsonable(asdict(planner)),
+        "planner": _jsonable(settings),
         "urdf_sha256": hashlib.sha256(Path(robot.URDF_PATH).read_bytes()).hexdigest(),
     }
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=True)

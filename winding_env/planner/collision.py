@@ -27,6 +27,21 @@ all checked capsule pairs are merged by a soft minimum, itself a lower bound of 
     d_self(q) = -(1 / beta_s) log sum_ij exp(-beta_s d_ij) <= min_ij d_ij
 
 with ``beta_s = SELF_SOFTNESS``. One scalar constraint per stage keeps the NLP small.
+
+**Nozzle body (optional, ``PlannerConfig.nozzle``).** The body of the
+:class:`~winding_env.geometry.Nozzle` (radius ``r``, from the flange to ``tip_length`` short of
+the TCP) is covered by spheres on its axis, spaced ``s <= NOZZLE_SPACING`` and of radius
+``sqrt(r^2 + s^2 / 4)`` (their union contains the cylinder). A sphere's clearance is bounded
+from below by the log-sum-exp of its centre's separating gaps along the core's 14 directions
+(:func:`winding_env.geometry.tetrahedron_directions`), less ``log(14) / beta`` and the radius;
+the spheres are merged by a soft minimum of sharpness ``NOZZLE_SOFTNESS``, a lower bound of the
+smallest::
+
+    d_nozzle(q) = softmin_i [ (1 / beta) log sum_w exp(beta (w . c_i - h_w)) - log(14) / beta - R ]
+                <= dist(body, core)
+
+The thread-contact tip, the last ``tip_length``, works next to the core by design and is not
+constrained (the TCP clearance ``d_min`` holds its end).
 """
 
 from __future__ import annotations
@@ -40,7 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from winding_env import robot
-from winding_env.geometry import tetrahedron_face_planes
+from winding_env.geometry import Nozzle, tetrahedron_face_planes
 
 FloatArray = NDArray[np.float64]
 
@@ -48,6 +63,10 @@ FloatArray = NDArray[np.float64]
 CORE_SOFTNESS = 2000.0
 #: Sharpness of the soft minimum over sphere-pair clearances, 1/m (log(n_pairs) / beta_s <= 3 cm).
 SELF_SOFTNESS = 200.0
+#: Largest spacing of the spheres that cover the nozzle body, m.
+NOZZLE_SPACING = 0.005
+#: Sharpness of the soft minimum over the nozzle spheres, 1/m (log(18) / beta = 1.4 mm for the default body).
+NOZZLE_SOFTNESS = 2000.0
 
 
 @dataclass(frozen=True)
@@ -248,3 +267,64 @@ def smooth_self_clearance(points: list[Any], lengths: FloatArray, beta: float = 
                 diff = ca_ - cb
                 dists.append(ca.sqrt(ca.dot(diff, diff) + 1e-12) - ra - rb)
     return -ca.logsumexp(-beta * ca.vertcat(*dists)) / beta
+
+
+# ----------------------------------------------------------------------------- nozzle body
+
+
+def nozzle_spheres(nozzle: Nozzle, tcp_offset: FloatArray | tuple[float, float, float],
+                   spacing: float = NOZZLE_SPACING) -> tuple[tuple[float, ...], float]:
+    """Sphere centres along the nozzle body, as fractions of the flange-to-TCP segment, and their radius, m."""
+    reach = float(np.linalg.norm(np.asarray(tcp_offset, dtype=float)))
+    body = nozzle.body_length(tcp_offset)
+    n = math.ceil(body / spacing) + 1
+    step = body / (n - 1)
+    return tuple(i * step / reach for i in range(n)), math.sqrt(nozzle.radius**2 + 0.25 * step**2)
+
+
+def smooth_nozzle_clearance(flange: Any, tcp: Any, fractions: tuple[float, ...], radius: float, directions: Any,
+                            supports: Any, beta: float = CORE_SOFTNESS, beta_s: float = NOZZLE_SOFTNESS) -> Any:
+    """Smooth lower bound ``d_nozzle`` of the nozzle body's clearance from the core (module docstring).
+
+    Args:
+        flange: Flange position, CasADi 3-vector.
+        tcp: TCP position, CasADi 3-vector.
+        fractions: Sphere centres as fractions of ``flange -> tcp`` (:func:`nozzle_spheres`).
+        radius: Sphere radius, m.
+        directions: (14, 3) unit directions of the core (NumPy or CasADi).
+        supports: (14,) the core's support along each.
+        beta: Sharpness of the log-sum-exp over the directions, 1/m.
+        beta_s: Sharpness of the soft minimum over the spheres, 1/m.
+    """
+    if isinstance(directions, np.ndarray):
+        directions, supports = ca.DM(directions), ca.DM(supports)
+    n_dir = int(directions.shape[0])
+    gaps = [ca.logsumexp(beta * (ca.mtimes(directions, flange + f * (tcp - flange)) - supports)) / beta
+            - math.log(n_dir) / beta - radius for f in fractions]
+    return -ca.logsumexp(-beta_s * ca.vertcat(*gaps)) / beta_s
+
+
+def nozzle_body_clearance(flange: FloatArray, tcp: FloatArray, nozzle: Nozzle, vertices: FloatArray,
+                          spacing: float = 0.001) -> FloatArray:
+    """Clearance (K,) of the nozzle body from the core at each sample, from exact point distances, m.
+
+    The smallest exact distance (:func:`point_tetrahedron_distance`) of axis points ``spacing``
+    apart, minus the radius: exact where the closest point is on the body's side, and at most
+    ``spacing / 2`` high there; low (on the safe side) where it is on the end face or its rim.
+    """
+    flange, tcp = np.atleast_2d(flange), np.atleast_2d(tcp)
+    reach = np.linalg.norm(tcp - flange, axis=1)
+    body = nozzle.body_length((0.0, 0.0, float(reach[0])))
+    frac = np.linspace(0.0, body, math.ceil(body / spacing) + 1) / reach[0]
+    normals, offsets = tetrahedron_face_planes(np.asarray(vertices, dtype=float))
+    out = np.empty(len(flange))
+    for k in range(len(flange)):
+        pts = flange[k] + frac[:, None] * (tcp[k] - flange[k])
+        lower = np.max(pts @ normals.T - offsets, axis=1)  # <= distance: skip the points that cannot be nearest
+        best = math.inf
+        for i in np.argsort(lower, kind="stable"):
+            if lower[i] >= best:
+                break
+            best = min(best, point_tetrahedron_distance(pts[i], vertices))
+        out[k] = best - nozzle.radius
+    return out

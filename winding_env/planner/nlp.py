@@ -12,7 +12,10 @@ Decision variables ``U = (u_0, ..., u_{N-1})`` (joint velocities), prediction on
          d_obs(p_j) >= d_min,              d_self(q_j) >= d_min_self,          j = 1..N
 
 ``z_j`` is the flange z axis (the nozzle direction) and ``z_down = (0, 0, -1)``; ``d_obs`` and
-``d_self`` are the smooth conservative bounds of :mod:`.collision`. ``Qbar``, ``Rbar``, ``w_align``,
+``d_self`` are the smooth conservative bounds of :mod:`.collision`. With a nozzle (``nozzle``
+argument of :func:`build_step_problem`), every stage also carries ``d_nozzle(q_j) >= d_min_nozzle``
+(:func:`.collision.smooth_nozzle_clearance`), the core's 14 directions and supports being
+parameters too; without one the problem is exactly the one above. ``Qbar``, ``Rbar``, ``w_align``,
 ``w_vertex``, ``w_ori``, the core planes and every per-stage reference are solver *parameters*,
 so one solver serves all steps, weights and cores. The objective is divided by
 ``mean(Qbar) 1e-6 + mean(Rbar) 1e-4`` (a positive constant per solve that leaves the minimiser
@@ -75,12 +78,14 @@ class StepProblem:
     n_con: int
 
 
-def _parameter_layout(horizon: int) -> dict[str, tuple[int, int]]:
+def _parameter_layout(horizon: int, with_nozzle: bool = False) -> dict[str, tuple[int, int]]:
     sizes = {
         "q0": 6, "u_prev": 6, "p_ref": 3 * horizon, "v_ref": 3 * horizon, "phi": horizon,
         "anchor": 3 * horizon, "tangent": 3 * horizon, "q_bar": 3, "r_bar": 6,
         "w_align": 1, "w_vertex": 1, "w_ori": 1, "normals": 12, "offsets": 4,
     }
+    if with_nozzle:
+        sizes.update({"directions": 42, "supports": 14})
     layout, start = {}, 0
     for name, size in sizes.items():
         layout[name] = (start, start + size)
@@ -88,12 +93,13 @@ def _parameter_layout(horizon: int) -> dict[str, tuple[int, int]]:
     return layout
 
 
-def pack_parameters(horizon: int, **values: np.ndarray | float) -> np.ndarray:
+def pack_parameters(horizon: int, with_nozzle: bool = False, **values: np.ndarray | float) -> np.ndarray:
     """Parameter vector of a step; keyword names as in the layout (``q0``, ``u_prev``, ``p_ref`` ...).
 
-    Per-stage arrays are (N, 3) or (N,), flattened row-major.
+    Per-stage arrays are (N, 3) or (N,), flattened row-major; ``with_nozzle`` adds
+    ``directions`` (14, 3) and ``supports`` (14,).
     """
-    layout = _parameter_layout(horizon)
+    layout = _parameter_layout(horizon, with_nozzle)
     out = np.empty(max(stop for _, stop in layout.values()))
     for name, (start, stop) in layout.items():
         out[start:stop] = np.asarray(values[name], dtype=float).reshape(-1)
@@ -102,10 +108,15 @@ def pack_parameters(horizon: int, **values: np.ndarray | float) -> np.ndarray:
 
 @functools.lru_cache(maxsize=4)
 def build_step_problem(
-    horizon: int, dt: float, tcp_offset: tuple[float, float, float], align_eps: float, max_iter: int, tol: float
+    horizon: int, dt: float, tcp_offset: tuple[float, float, float], align_eps: float, max_iter: int, tol: float,
+    nozzle: tuple[tuple[float, ...], float] | None = None,
 ) -> StepProblem:
-    """Build (once per process and structure) the NLP of one receding-horizon step."""
-    layout = _parameter_layout(horizon)
+    """Build (once per process and structure) the NLP of one receding-horizon step.
+
+    ``nozzle``: the body's spheres, ``(fractions, radius)`` of :func:`.collision.nozzle_spheres`,
+    to constrain its clearance at every stage; None: no nozzle constraint.
+    """
+    layout = _parameter_layout(horizon, nozzle is not None)
     n_param = max(stop for _, stop in layout.values())
     par = ca.SX.sym("par", n_param)
 
@@ -149,6 +160,9 @@ def build_step_problem(
         cons.extend([q, collision.smooth_core_clearance(p, normals, offsets)])
         if j in self_stages:
             cons.append(collision.smooth_self_clearance([points[:, i] for i in range(7)], lengths))
+        if nozzle is not None and j in nozzle_stages(n):
+            cons.append(collision.smooth_nozzle_clearance(points[:, 5], p, nozzle[0], nozzle[1],
+                                                          ca.reshape(get("directions"), 3, 14).T, get("supports")))
     scale = ca.sum1(q_bar) / 3.0 * 1e-6 + ca.sum1(r_bar) / 6.0 * 1e-4
     g = ca.vertcat(*cons)
     nlp = {"x": ca.vec(u), "p": par, "f": cost / scale, "g": g}
@@ -176,10 +190,21 @@ def self_collision_stages(horizon: int) -> tuple[int, ...]:
     return (0,)
 
 
+def nozzle_stages(horizon: int) -> tuple[int, ...]:
+    """0-based stages carrying the nozzle constraint: the first (the applied sample) and the last (look-ahead).
+
+    Every planned sample satisfies the smooth bound by construction (the first stage), the last
+    stage lets the solver see an approaching face; the stages between cost Hessian time for little
+    (the TCP clearance at every stage already shapes the approach).
+    """
+    return tuple(sorted({0, horizon - 1}))
+
+
 def constraint_bounds(
-    horizon: int, q_min: np.ndarray, q_max: np.ndarray, d_min: float, d_min_self: float
+    horizon: int, q_min: np.ndarray, q_max: np.ndarray, d_min: float, d_min_self: float,
+    d_min_nozzle: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(lbg, ubg)`` matching the constraint order of :func:`build_step_problem`."""
+    """``(lbg, ubg)`` matching the constraint order of :func:`build_step_problem` (a nozzle: ``d_min_nozzle``)."""
     lo, hi = [], []
     stages = self_collision_stages(horizon)
     for j in range(horizon):
@@ -187,5 +212,8 @@ def constraint_bounds(
         hi.extend([*q_max, np.inf])
         if j in stages:
             lo.append(d_min_self)
+            hi.append(np.inf)
+        if d_min_nozzle is not None and j in nozzle_stages(horizon):
+            lo.append(d_min_nozzle)
             hi.append(np.inf)
     return np.array(lo), np.array(hi)

@@ -21,7 +21,14 @@ with a raised-cosine taper over ``n_taper = 4`` samples either side of each wayp
 saturation length ``align_eps = 0.05 m``; nozzle-orientation weight ``w_ori = 1e-2``; TCP-core
 clearance ``d_min = 3 mm`` (the geometric path keeps >= 8.7 mm, the smooth bound loses <= 1.4 mm of
 it); capsule clearance ``d_min_self = 20 mm``; velocities within 95 % of ``qd_max`` and positions
-1e-3 rad inside the limits.
+1e-3 rad inside the limits. No nozzle body constraint (``nozzle=None``): the paper's planner.
+
+With ``nozzle=Nozzle()`` the planner also keeps the nozzle body (:class:`~winding_env.geometry.Nozzle`)
+``d_min_nozzle = 1 mm`` clear of the core (smooth bound of :mod:`.collision`; its exact check,
+:func:`.collision.nozzle_body_clearance`, is in the report as ``min_nozzle_body_clearance``).
+On the default task the planner without it brings the 10 mm body within 0.12 mm of the core
+(PyBullet, :mod:`winding_env.clearance`; the issue's "nozzle axis 11 mm clear" was measured to
+80 % of the way to the TCP).
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from winding_env import geometry, robot
+from winding_env.geometry import Nozzle
 from winding_env.planner import collision, nlp, thread
 from winding_env.reference import Q_HOME, TOOL_DOWN, Reference, TaskConfig, build_reference, tcp_to_flange
 from winding_env.robot.ik import ik_closest
@@ -63,6 +71,9 @@ class PlannerConfig:
         w_ori: Weight of ``||z_flange - (0, 0, -1)||^2`` (keeps the nozzle pointing down).
         d_min: Minimum TCP clearance from the solid core, m.
         d_min_self: Minimum clearance between checked link capsules, m.
+        nozzle: The tool whose body is kept ``d_min_nozzle`` clear of the core; None: the body is
+            not constrained (the paper's planner, ``TetraWinding-v0``).
+        d_min_nozzle: Minimum clearance of the nozzle body from the core, m (with a ``nozzle``).
         velocity_fraction: Planned ``|u|`` stays below this fraction of ``qd_max``.
         position_margin: Planned ``q`` stays this far inside the joint limits, rad.
         max_iter: IPOPT iteration cap per step.
@@ -80,6 +91,8 @@ class PlannerConfig:
     w_ori: float = 1e-2
     d_min: float = 0.003
     d_min_self: float = 0.02
+    nozzle: Nozzle | None = None
+    d_min_nozzle: float = 0.001
     velocity_fraction: float = 0.95
     position_margin: float = 1e-3
     max_iter: int = 100
@@ -93,7 +106,9 @@ class PlannerConfig:
             raise ValueError("q_bar needs 3 and r_bar 6 diagonal entries")
         if min(self.q_bar) <= 0.0 or min(self.r_bar) <= 0.0:
             raise ValueError("q_bar and r_bar must be positive")
-        for name in ("w_align", "w_vertex", "w_ori", "d_min", "d_min_self", "position_margin"):
+        if self.nozzle is not None and not isinstance(self.nozzle, Nozzle):
+            raise ValueError(f"nozzle must be None or a winding_env.geometry.Nozzle, got {self.nozzle!r}")
+        for name in ("w_align", "w_vertex", "w_ori", "d_min", "d_min_self", "d_min_nozzle", "position_margin"):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be finite and non-negative, got {getattr(self, name)}")
         if int(self.n_taper) != self.n_taper or self.n_taper < 1:
@@ -119,6 +134,8 @@ class PlannerReport:
         min_nozzle_clearance: Smallest exact distance of the nozzle axis (21 points from flange to
             TCP) to the solid core.
         min_self_distance: Smallest exact clearance over the checked capsule pairs.
+        min_nozzle_body_clearance: Smallest clearance of the nozzle body from the core
+            (:func:`.collision.nozzle_body_clearance`), None when the planner has no nozzle.
         max_velocity_ratio: Largest ``|u*| / qd_max``.
         max_tilt_deg: Largest angle of the nozzle axis from the vertical.
         alignment: Planner's alignment measure (see :func:`thread.alignment_measure`), lower is better.
@@ -151,6 +168,7 @@ class PlannerReport:
     feasible: bool
     violations: tuple[str, ...] = ()
     from_cache: bool = False
+    min_nozzle_body_clearance: float | None = None
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready dictionary."""
@@ -193,12 +211,16 @@ def _run_receding_horizon(
 ) -> tuple[FloatArray, FloatArray, int]:
     n, k_total = config.horizon, ref.n_samples
     lim = robot.joint_limits()
+    spheres = None if config.nozzle is None else collision.nozzle_spheres(config.nozzle, task.tcp_offset)
     prob = nlp.build_step_problem(n, float(task.dt), tuple(task.tcp_offset), config.align_eps,
-                                  config.max_iter, config.tol)
+                                  config.max_iter, config.tol, spheres)
     lbg, ubg = nlp.constraint_bounds(n, lim.q_min + config.position_margin, lim.q_max - config.position_margin,
-                                     config.d_min, config.d_min_self)
+                                     config.d_min, config.d_min_self,
+                                     None if config.nozzle is None else config.d_min_nozzle)
     u_bound = np.tile(config.velocity_fraction * lim.qd_max, n)
     normals, offsets = task.core.face_planes
+    extra = {} if config.nozzle is None else dict(zip(("directions", "supports"),
+                                                      geometry.tetrahedron_directions(task.core.vertices), strict=True))
     q = np.empty((k_total, robot.NQ))
     u = np.zeros((k_total, robot.NQ))
     q[0] = start_configuration(task, ref.p[0])
@@ -211,7 +233,7 @@ def _run_receding_horizon(
             n, q0=q[k], u_prev=u_prev, p_ref=ref.p[idx], v_ref=schedule.vertex[idx], phi=schedule.taper[idx],
             anchor=schedule.anchor[idx], tangent=schedule.tangent[idx], q_bar=np.array(config.q_bar),
             r_bar=np.array(config.r_bar), w_align=config.w_align, w_vertex=config.w_vertex, w_ori=config.w_ori,
-            normals=normals, offsets=offsets,
+            normals=normals, offsets=offsets, with_nozzle=config.nozzle is not None, **extra,
         )
         sol = prob.solver(x0=guess, p=par, lbx=-u_bound, ubx=u_bound, lbg=lbg, ubg=ubg)
         status = prob.solver.stats()["return_status"]
@@ -237,7 +259,8 @@ def verify_reference(
     """Exact constraint check of a planned reference.
 
     Returns:
-        ``(numbers, violations)``: min clearances, ratios, and a list of violated constraints.
+        ``(numbers, violations)``: min clearances, ratios, and a list of violated constraints
+        (``min_nozzle_body_clearance`` only with a nozzle).
     """
     lim = robot.joint_limits()
     offset = np.array(task.tcp_offset)
@@ -254,6 +277,9 @@ def verify_reference(
         "min_self_distance": float(np.min(self_d)),
         "max_velocity_ratio": vel_ratio,
     }
+    body = None if config.nozzle is None else collision.nozzle_body_clearance(flange, p, config.nozzle, verts)
+    if body is not None:
+        numbers["min_nozzle_body_clearance"] = float(np.min(body))
     violations = []
     if np.any(q < lim.q_min) or np.any(q > lim.q_max):
         violations.append("joint position limit")
@@ -264,6 +290,9 @@ def verify_reference(
                           f"{int(np.argmin(clearance))}")
     if numbers["min_nozzle_clearance"] <= 0.0:
         violations.append("nozzle intersects the core")
+    if body is not None and np.min(body) < config.d_min_nozzle:
+        violations.append(f"nozzle body clearance {1e3 * np.min(body):.2f} mm < d_min_nozzle at sample "
+                          f"{int(np.argmin(body))}")
     if numbers["min_self_distance"] < config.d_min_self:
         violations.append(f"self clearance {1e3 * numbers['min_self_distance']:.1f} mm < d_min_self at sample "
                           f"{int(np.argmin(self_d))}")
@@ -304,6 +333,7 @@ def build_plan(task: TaskConfig, config: PlannerConfig) -> tuple[Reference, Plan
         n_solves=ref.n_samples - 1, wall_time=wall, feasible=not violations, violations=tuple(violations),
         min_clearance=numbers["min_clearance"], min_nozzle_clearance=numbers["min_nozzle_clearance"],
         min_self_distance=numbers["min_self_distance"], max_velocity_ratio=numbers["max_velocity_ratio"],
+        min_nozzle_body_clearance=numbers.get("min_nozzle_body_clearance"),
     )
     logger.info("planned %d samples in %.1f s: max dev %.3f mm, RMS %.3f mm, clearance %.2f mm, self %.0f mm, "
                 "%d failed solves", report.n_samples, wall, 1e3 * report.max_deviation, 1e3 * report.rms_deviation,
