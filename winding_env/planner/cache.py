@@ -83,7 +83,7 @@ def _jsonable(obj: Any) -> Any:
 def cache_key(task: TaskConfig, planner: Any) -> str:
     """SHA-256 hex digest identifying a (task, planner config, URDF, format version) combination."""
     settings = asdict(planner)
-    if settings.get("nozzle", 0) is None:
+    if settings.get("nozzle") is None:
         # No nozzle constraint: the planner of before the nozzle existed, whose entries keep their keys.
         settings = {k: v for k, v in settings.items() if k not in _NOZZLE_FIELDS}
     else:

@@ -38,7 +38,7 @@ the spheres are merged by a soft minimum of sharpness ``NOZZLE_SOFTNESS``, a low
 smallest::
 
     d_nozzle(q) = softmin_i [ (1 / beta) log sum_w exp(beta (w . c_i - h_w)) - log(14) / beta - R ]
-                <= dist(body, core)
+                <= dist(body, core)        (and < 0 whenever the body enters the core)
 
 The thread-contact tip, the last ``tip_length``, works next to the core by design and is not
 constrained (the TCP clearance ``d_min`` holds its end).
