@@ -15,11 +15,10 @@ core (the tetrahedron of its vertices). :meth:`ClearanceScene.check` replays a j
   penetrates the core or two checked links overlap, and the deepest penetration.
 
 Only the queries that a cheap lower bound cannot rule out are made (:mod:`.shapes`,
-:mod:`.search`); the results are those of querying every sample (``tests/test_clearance.py``
-holds them equal). Accuracy: Bullet keeps a 1 mm collision margin around the core's hull, which
-is added back, so core distances are exact to the GJK tolerance (a few um); the implicit
-cylinders have their rims rounded by the same 1 mm, which reads up to 0.42 mm more clearance
-where a rim is the closest feature.
+:mod:`.search`); the results are those of querying every sample, bit for bit
+(``tests/test_clearance.py`` holds them equal). The collision margins are set to zero, so the
+shapes are the exact cylinders and tetrahedra (Bullet's default 1 mm margin would inflate the
+hull and round the cylinders' rims); the test holds hand-computed distances to 20 um.
 
 Checked pairs: every pair of links with a collision shape that are not neighbours in the
 chain, except seven pairs inside the wrist, whose coarse cylinders (60 mm housings on 0.12 m

@@ -5,17 +5,23 @@ nozzle adds two, the body and the thread-contact tip (:class:`winding_env.geomet
 links fixed to the flange ``tool0``. :func:`tool_urdf` writes that robot as URDF text for
 PyBullet, :func:`robot_cylinders` lists the same cylinders as data, :func:`segments` places
 their axes along a whole joint path at once (a vectorised forward kinematics of the URDF chain,
-no simulator), and two lower bounds of the distances PyBullet computes exactly let the search
-of :mod:`.search` skip the queries that cannot be the minimum:
+no simulator), and lower bounds of the distances PyBullet computes let the search of
+:mod:`.search` skip the queries that cannot matter. Each bound is a *separating gap*: for a unit
+direction ``w``, the lowest value of ``w . x`` over one body minus the highest over the other is
+at most their distance, and at most minus their penetration depth when they overlap. Over a
+cylinder of axis ``u`` and radius ``r`` that lowest value is its lower axis end's less
+``r sqrt(1 - (w . u)^2)``, exactly. Three tiers, each tighter and dearer, are applied in turn to
+fewer entries (:meth:`.scene.ClearanceScene.check`):
 
-* link to core, :func:`core_bounds`: for a unit direction ``w``, the gap between the
-  cylinder's lowest point along ``w`` (its lower axis end minus ``r sqrt(1 - (w.u)^2)``, exact
-  for a cylinder) and the core's highest (its top vertex) is a separating gap, a lower bound of
-  the distance (and minus an upper bound of the penetration depth). The bound is the largest
-  gap over 14 directions: the 4 face normals, the 4 vertex and 6 edge-midpoint directions from
-  the centroid (exact wherever the closest feature of the core lies along one of them);
-* link to link, :func:`pair_bounds`: the capsule of a cylinder (its axis segment swept by its
-  radius) contains it, so the distance of the axis segments minus both radii is a lower bound.
+* link to core: bounding spheres (:func:`sphere_core_bounds`); the best gap over the core's 14
+  directions, face normals and vertex and edge-midpoint directions (:func:`fixed_core_bounds`);
+  the gap along the line joining the closest points of the axis and the core, then climbed by
+  support-point steps (:func:`refined_core_bounds`);
+* link to link: bounding spheres (:func:`sphere_pair_bounds`); capsules, the axis distance
+  minus both radii (:func:`capsule_pair_bounds`); the gap along the line joining the axes'
+  closest points, climbed the same way (:func:`refined_pair_bounds`).
+
+``tests/test_clearance.py`` holds every tier below the engine's distances.
 """
 
 from __future__ import annotations

@@ -174,7 +174,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ## Version History
 
     * v0: initial version (planned reference, tracking NMPC); conditions, scenarios and products
-      added with ``nominal`` as the default, which keeps v0's results bit-identical.
+      added with ``nominal`` as the default, which keeps v0's results bit-identical; the physics
+      engine's clearances and collisions added to ``info`` (reported only: observation, reward
+      and ``targets_met`` unchanged).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
