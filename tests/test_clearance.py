@@ -69,6 +69,16 @@ def test_tool_above_the_apex_is_clear_by_the_hand_computed_distances(scene):
     assert report.self_clearance > 0.02
 
 
+def test_the_cylinders_rims_are_sharp(scene):
+    # The core moved 13 mm sideways: its apex is 3 mm outside the body's rim (radius 10 mm) and
+    # 30 mm below it, and 10 mm outside the tip's (radius 3 mm), 15 mm below its end.
+    c = CORE.center
+    moved = TetrahedralCore(center=(c[0] + 0.013, c[1], c[2]))
+    report = scene.check(Q_CLEAR[None], moved.vertices)
+    assert report.core == pytest.approx(np.hypot(0.003, 0.030), abs=2e-5)
+    assert report.tip == pytest.approx(np.hypot(0.010, 0.015), abs=2e-5)
+
+
 def test_folded_elbow_overlaps_upper_arm_and_wrist(scene):
     report = scene.check(Q_FOLDED[None], CORE.vertices)
     assert report.self_clearance < -0.02
@@ -187,6 +197,37 @@ def test_link_frames_match_pinocchio_and_the_nozzle_ends_at_the_tcp():
         np.testing.assert_allclose(seg[k, -1, 1], pose[:3, 3] + pose[:3, :3] @ np.array(TCP), atol=1e-12)
         np.testing.assert_allclose(seg[k, -2, 0], pose[:3, 3], atol=1e-12)  # the body starts at the flange
     assert Nozzle().body_length(TCP) == pytest.approx(0.085)
+
+
+def test_cylinders_sit_where_pybullet_puts_the_urdf_links(tmp_path):
+    import pybullet as pb
+
+    cylinders = shapes.robot_cylinders(Nozzle(), TCP)
+    path = tmp_path / "ur10e_nozzle.urdf"
+    path.write_text(shapes.tool_urdf(Nozzle(), TCP))
+    cid = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(path), useFixedBase=True, flags=pb.URDF_USE_IMPLICIT_CYLINDER, physicsClientId=cid)
+        n = pb.getNumJoints(body, physicsClientId=cid)
+        infos = [pb.getJointInfo(body, j, physicsClientId=cid) for j in range(n)]
+        link = {"base_link": -1} | {info[12].decode(): info[0] for info in infos}
+        joints = [info[0] for info in infos if info[1].decode() in robot.JOINT_NAMES]
+        for q in np.random.default_rng(5).uniform(-3.0, 3.0, (10, 6)):
+            for j, qj in zip(joints, q, strict=True):
+                pb.resetJointState(body, j, float(qj), physicsClientId=cid)
+            seg = shapes.segments(q[None], cylinders)[0]
+            for i, cyl in enumerate(cylinders):
+                index = link[cyl.link]
+                frame = (pb.getBasePositionAndOrientation(body, physicsClientId=cid) if index < 0 else
+                         pb.getLinkState(body, index, computeForwardKinematics=True, physicsClientId=cid)[:2])
+                shape = pb.getCollisionShapeData(body, index, physicsClientId=cid)[0]
+                centre, turn = pb.multiplyTransforms(*frame, shape[5], shape[6])
+                half = 0.5 * shape[3][0] * np.array(pb.getMatrixFromQuaternion(turn)).reshape(3, 3)[:, 2]
+                ends = np.array([np.array(centre) - half, np.array(centre) + half])
+                assert shape[2] == pb.GEOM_CYLINDER and shape[3][1] == pytest.approx(cyl.radius)
+                assert min(np.abs(ends - seg[i]).max(), np.abs(ends[::-1] - seg[i]).max()) < 1e-6
+    finally:
+        pb.disconnect(physicsClientId=cid)
 
 
 @pytest.mark.parametrize("kwargs", [{"radius": 0.0}, {"tip_length": float("nan")}, {"tip_radius": 0.02},

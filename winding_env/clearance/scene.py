@@ -1,10 +1,12 @@
 """The PyBullet kinematic scene that measures clearances along a joint path: robot, nozzle and cores.
 
-A :class:`ClearanceScene` owns its own PyBullet DIRECT client (no gravity, never stepped): the
-UR10e of the shipped URDF with the nozzle's body and tip as two more links on ``tool0``
-(:func:`.shapes.tool_urdf`), loaded with exact (implicit) cylinders, and one convex-hull body per
-core (the tetrahedron of its vertices). :meth:`ClearanceScene.check` replays a joint path with
-``resetJointStatesMultiDof`` and answers, from ``pybullet.getClosestPoints``:
+A :class:`ClearanceScene` owns its own PyBullet DIRECT client (no gravity, never stepped): one
+cylinder body per collision cylinder of the shipped URDF (base to wrist 3) and two for the
+nozzle's body and tip on ``tool0`` (:func:`.shapes.robot_cylinders`), and one convex-hull body
+per core (the tetrahedron of its vertices). :meth:`ClearanceScene.check` replays a joint path,
+putting each cylinder where the URDF's kinematics place it at a sample (:func:`.shapes.segments`,
+``resetBasePositionAndOrientation``; ``tests/test_clearance.py`` holds these placements to
+PyBullet's own of the URDF), and answers from ``pybullet.getClosestPoints``:
 
 * **core clearance**: the smallest signed distance (negative: penetration depth) from any robot
   link or the nozzle body to the core, with its sample and link;
@@ -18,7 +20,8 @@ Only the queries that a cheap lower bound cannot rule out are made (:mod:`.shape
 :mod:`.search`); the results are those of querying every sample, bit for bit
 (``tests/test_clearance.py`` holds them equal). The collision margins are set to zero, so the
 shapes are the exact cylinders and tetrahedra (Bullet's default 1 mm margin would inflate the
-hull and round the cylinders' rims); the test holds hand-computed distances to 20 um.
+hull and round the cylinders' rims, and it cannot be changed on a URDF link's shape: hence
+bodies, not a loaded robot); the test holds hand-computed distances to 20 um.
 
 Checked pairs: every pair of links with a collision shape that are not neighbours in the
 chain, except seven pairs inside the wrist, whose coarse cylinders (60 mm housings on 0.12 m
@@ -32,17 +35,14 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
-from winding_env import robot
 from winding_env.clearance import search
 from winding_env.clearance.shapes import (
     NOZZLE_LINK,
@@ -55,7 +55,6 @@ from winding_env.clearance.shapes import (
     segments,
     sphere_core_bounds,
     sphere_pair_bounds,
-    tool_urdf,
 )
 from winding_env.geometry import Nozzle
 
@@ -147,6 +146,23 @@ def _pair_bound(bound: Callable[..., FloatArray], sa: FloatArray, ra: FloatArray
     return bound(sa[where], ra[where[1]], sb[where], rb[where[1]], **extra)
 
 
+def _poses(seg: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Centres (..., 3) and quaternions (..., 4, PyBullet's x y z w) of cylinders along the axes ``seg`` (..., 2, 3).
+
+    A PyBullet cylinder lies along its z axis; the quaternion turns z onto the axis (half-way
+    vector), by half a turn about x where the axis points down.
+    """
+    u = seg[..., 1, :] - seg[..., 0, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    quat = np.stack([-u[..., 1], u[..., 0], np.zeros_like(u[..., 0]), 1.0 + u[..., 2]], axis=-1)
+    norm = np.linalg.norm(quat, axis=-1, keepdims=True)
+    flip = np.broadcast_to(np.array([1.0, 0.0, 0.0, 0.0]), quat.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        quat = np.where(norm > 1e-9, quat / norm, flip)
+    return 0.5 * (seg[..., 0, :] + seg[..., 1, :]), quat
+
+
 class ClearanceScene:
     """Robot, nozzle and cores in a PyBullet client of their own (see the module docstring).
 
@@ -185,21 +201,18 @@ class ClearanceScene:
         if cid < 0:
             raise RuntimeError("could not start a PyBullet DIRECT client for the clearance scene")
         self._client = cid
-        with tempfile.TemporaryDirectory(prefix="tetrawinding-clearance-") as tmp:
-            path = Path(tmp) / "ur10e_nozzle.urdf"
-            path.write_text(tool_urdf(self.nozzle, self.tcp_offset))
-            self._robot = pb.loadURDF(str(path), useFixedBase=True, flags=pb.URDF_USE_IMPLICIT_CYLINDER,
-                                      physicsClientId=cid)
-        index, joints = {"base_link": -1}, {}
-        for j in range(pb.getNumJoints(self._robot, physicsClientId=cid)):
-            info = pb.getJointInfo(self._robot, j, physicsClientId=cid)
-            index[info[12].decode()], joints[info[1].decode()] = j, j
-        self._joints = [joints[n] for n in robot.JOINT_NAMES]
-        self._links = [index[n] for n in self.link_names]
-        for link in self._links:  # exact shapes: no margin (Bullet's 1 mm default rounds the cylinders' rims)
-            pb.changeDynamics(self._robot, link, collisionMargin=0.0, physicsClientId=cid)
+        self._bodies = []
+        for cyl in self.cylinders:
+            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=cyl.radius,
+                                            height=float(np.linalg.norm(np.subtract(cyl.end, cyl.start))),
+                                            physicsClientId=cid)
+            body = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, physicsClientId=cid)
+            # exact shapes: Bullet's default 1 mm margin rounds a cylinder's rims (and inflates a hull)
+            pb.changeDynamics(body, -1, collisionMargin=0.0, physicsClientId=cid)
+            self._bodies.append(body)
         self._cores: dict[bytes, int] = {}
-        self._q: tuple[float, ...] | None = None
+        self._posed: list[tuple[int, int] | None] = [None] * len(self._bodies)
+        self._path = 0  # which placement the bodies' poses come from, with _poses
 
     def _require_client(self) -> int:
         if self._client is None:
@@ -222,26 +235,35 @@ class ClearanceScene:
             self._cores[key] = body
         return self._cores[key]
 
-    def set_q(self, q: FloatArray) -> None:
-        """Put the robot at the joint positions ``q`` (6,)."""
-        row = tuple(float(x) for x in np.asarray(q, dtype=float).reshape(6))
-        if row != self._q:
-            pb.resetJointStatesMultiDof(self._robot, self._joints, [[x] for x in row],
-                                        physicsClientId=self._require_client())
-            self._q = row
+    def _load_path(self, seg: FloatArray) -> None:
+        """Take the cylinders' axes ``seg`` (K, n, 2, 3) as the placements that :meth:`_place` puts bodies at."""
+        self._path += 1
+        self._centres, self._quaternions = _poses(seg)
 
-    def _closest(self, body_b: int, link_a: int, link_b: int) -> float:
-        points = pb.getClosestPoints(self._robot, body_b, FAR, linkIndexA=link_a, linkIndexB=link_b,
-                                     physicsClientId=self._require_client())
+    def _place(self, item: int, k: int) -> None:
+        if self._posed[item] != (self._path, k):
+            pb.resetBasePositionAndOrientation(self._bodies[item], self._centres[k, item].tolist(),
+                                               self._quaternions[k, item].tolist(),
+                                               physicsClientId=self._require_client())
+            self._posed[item] = (self._path, k)
+
+    def set_q(self, q: FloatArray) -> None:
+        """Put every body at the joint positions ``q`` (6,)."""
+        self._load_path(segments(np.asarray(q, dtype=float).reshape(1, 6), self.cylinders))
+        for item in range(len(self._bodies)):
+            self._place(item, 0)
+
+    def _closest(self, body_a: int, body_b: int) -> float:
+        points = pb.getClosestPoints(body_a, body_b, FAR, physicsClientId=self._require_client())
         return min(p[8] for p in points) if points else math.inf
 
     def core_distance(self, item: int, vertices: FloatArray) -> float:
-        """Signed distance from cylinder ``item`` to the core at the current joint positions, m."""
-        return self._closest(self._core(vertices), self._links[item], -1)
+        """Signed distance from cylinder ``item`` to the core at the current placement, m."""
+        return self._closest(self._bodies[item], self._core(vertices))
 
     def pair_distance(self, pair: tuple[int, int]) -> float:
-        """Signed distance between the cylinders of ``pair`` at the current joint positions, m."""
-        return self._closest(self._robot, self._links[pair[0]], self._links[pair[1]])
+        """Signed distance between the cylinders of ``pair`` at the current placement, m."""
+        return self._closest(self._bodies[pair[0]], self._bodies[pair[1]])
 
     # ------------------------------------------------------------------ joint paths
     def distances(self, q: FloatArray, vertices: FloatArray) -> dict[str, FloatArray]:
@@ -249,10 +271,11 @@ class ClearanceScene:
         q = np.atleast_2d(np.asarray(q, dtype=float))
         out = {"core": np.full((len(q), len(self.core_items)), np.nan), "tip": np.full(len(q), np.nan),
                "self": np.full((len(q), len(self.pairs)), np.nan)}
-        for k, row in enumerate(q):
-            if not np.all(np.isfinite(row)):
-                continue
-            self.set_q(row)
+        finite = np.all(np.isfinite(q), axis=1)
+        self._load_path(segments(np.where(finite[:, None], q, 0.0), self.cylinders))
+        for k in np.flatnonzero(finite).tolist():
+            for item in range(len(self._bodies)):
+                self._place(item, k)
             out["core"][k] = [self.core_distance(i, vertices) for i in self.core_items]
             out["tip"][k] = self.core_distance(self.tip_item, vertices)
             out["self"][k] = [self.pair_distance(p) for p in self.pairs]
@@ -275,6 +298,7 @@ class ClearanceScene:
         if not np.any(finite):
             raise ValueError("the joint path has no finite row")
         seg = segments(np.where(finite[:, None], q, 0.0), self.cylinders)
+        self._load_path(seg)
         seg[~finite] = np.nan  # their bounds are nan, read as +inf: never queried
         memo: dict[tuple[int, int, int], float] = {}
         items = {0: list(self.core_items), 1: [self.tip_item]}
@@ -282,7 +306,9 @@ class ClearanceScene:
         def exact(kind: int) -> Callable[[int, int], float]:
             def value(k: int, i: int) -> float:
                 if (kind, k, i) not in memo:
-                    self.set_q(q[k])
+                    bodies = self.pairs[i] if kind == 2 else (items[kind][i],)
+                    for item in bodies:
+                        self._place(item, k)
                     memo[kind, k, i] = (self.pair_distance(self.pairs[i]) if kind == 2
                                         else self.core_distance(items[kind][i], vertices))
                 return memo[kind, k, i]

@@ -2,16 +2,17 @@
 
 Every collision shape of the shipped URDF is a cylinder (one per link, base to wrist 3); the
 nozzle adds two, the body and the thread-contact tip (:class:`winding_env.geometry.Nozzle`), as
-links fixed to the flange ``tool0``. :func:`tool_urdf` writes that robot as URDF text for
-PyBullet, :func:`robot_cylinders` lists the same cylinders as data, :func:`segments` places
-their axes along a whole joint path at once (a vectorised forward kinematics of the URDF chain,
-no simulator), and lower bounds of the distances PyBullet computes let the search of
-:mod:`.search` skip the queries that cannot matter. Each bound is a *separating gap*: for a unit
-direction ``w``, the lowest value of ``w . x`` over one body minus the highest over the other is
-at most their distance, and at most minus their penetration depth when they overlap. Over a
-cylinder of axis ``u`` and radius ``r`` that lowest value is its lower axis end's less
-``r sqrt(1 - (w . u)^2)``, exactly. Three tiers, each tighter and dearer, are applied in turn to
-fewer entries (:meth:`.scene.ClearanceScene.check`):
+links fixed to the flange ``tool0``. :func:`robot_cylinders` lists them as data,
+:func:`segments` places their axes along a whole joint path at once (a vectorised forward
+kinematics of the URDF chain), :func:`tool_urdf` writes the robot with its nozzle as URDF text
+(``tests/test_clearance.py`` holds the placements to PyBullet's of that URDF), and lower
+bounds of the distances PyBullet computes let the search of :mod:`.search` skip the queries
+that cannot matter. Beyond bounding spheres and capsules, the bounds are *separating gaps*:
+for a unit direction ``w``, the lowest value of ``w . x`` over one body minus the highest over
+the other is at most their distance, and at most minus their penetration depth when they
+overlap. Over a cylinder of axis ``u`` and radius ``r`` that lowest value is its lower axis
+end's less ``r sqrt(1 - (w . u)^2)``, exactly. Three tiers, each tighter and dearer, are
+applied in turn to fewer entries (:meth:`.scene.ClearanceScene.check`):
 
 * link to core: bounding spheres (:func:`sphere_core_bounds`); the best gap over the core's 14
   directions, face normals and vertex and edge-midpoint directions (:func:`fixed_core_bounds`);
