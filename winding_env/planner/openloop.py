@@ -26,9 +26,10 @@ it); capsule clearance ``d_min_self = 20 mm``; velocities within 95 % of ``qd_ma
 With ``nozzle=Nozzle()`` the planner also keeps the nozzle body (:class:`~winding_env.geometry.Nozzle`)
 ``d_min_nozzle = 1 mm`` clear of the core (smooth bound of :mod:`.collision`; its exact check,
 :func:`.collision.nozzle_body_clearance`, is in the report as ``min_nozzle_body_clearance``).
-On the default task the planner without it brings the 10 mm body within 0.12 mm of the core
-(PyBullet, :mod:`winding_env.clearance`; the issue's "nozzle axis 11 mm clear" was measured to
-80 % of the way to the TCP).
+On the default task the planner without it runs the 10 mm body 0.14 mm into the core (sample
+2128), with it the body stays 3.99 mm clear (both the engine's distance,
+``winding_env.clearance.ClearanceScene().check(ref.q, task.core.vertices).core``; the
+nozzle axis the issue found 11 mm clear ends 80 % of the way to the TCP, the body 85 %).
 """
 
 from __future__ import annotations
