@@ -288,4 +288,5 @@ def test_the_soak_check_sees_a_leaked_client(monkeypatch):
     assert len(leaked) == 4  # the unmeasured first cycle and three measured ones
     assert not result["ok"]
     assert result["still_connected"] == sorted(leaked[1:])
-    assert len(result["clients_after"]) == len(result["clients_before"]) + 3
+    # each env holds two clients, the plant's and its clearance scene's
+    assert len(result["clients_after"]) == len(result["clients_before"]) + 2 * 3
