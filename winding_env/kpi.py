@@ -230,6 +230,26 @@ def winding_kpis(
     }
 
 
+#: The clearance KPIs of :func:`clearance_kpis` (reported in ``info["kpi"]``; not in e of ``TetraWinding-v0``).
+CLEARANCE_KPIS: tuple[str, str] = ("core_clearance_min_mm", "self_clearance_min_mm")
+
+
+def clearance_kpis(core_clearance: float, self_clearance: float) -> dict[str, float]:
+    """A repetition's smallest clearances as KPIs, mm; negative is a penetration depth.
+
+    Args:
+        core_clearance: Smallest signed distance over the repetition from any robot link or the
+            nozzle body to the core, m (the thread-contact tip, next to the core by design, is
+            left out); from the physics engine (:mod:`winding_env.clearance`).
+        self_clearance: Smallest signed distance between two checked links of the robot and
+            the nozzle, m.
+
+    Returns:
+        ``core_clearance_min_mm`` and ``self_clearance_min_mm``.
+    """
+    return {CLEARANCE_KPIS[0]: 1e3 * float(core_clearance), CLEARANCE_KPIS[1]: 1e3 * float(self_clearance)}
+
+
 def error_names(winding_errors: bool = False) -> tuple[str, ...]:
     """Names of the components of e, in order: :data:`ERROR_NAMES`, then :data:`WINDING_ERROR_NAMES` if asked."""
     return ERROR_NAMES + (WINDING_ERROR_NAMES if winding_errors else ())
