@@ -354,11 +354,13 @@ def test_the_shared_jsonable_keeps_every_byte_of_the_planner_cache_key(layers):
     from winding_env.envs import EnvConfig
 
     config = EnvConfig(layers=layers)
+    assert config.planner.nozzle is None  # without a nozzle its settings stay out of the key: the old bytes
+    planner = {k: v for k, v in asdict(config.planner).items() if k not in plan_cache._NOZZLE_FIELDS}
     dump = {"sort_keys": True, "separators": (",", ":"), "allow_nan": True}
-    for part in (asdict(config.task), asdict(config.planner)):
+    for part in (asdict(config.task), planner):
         assert json.dumps(jsonable(part), **dump) == json.dumps(_planner_jsonable_before_the_merge(part), **dump)
     doc = {"format": plan_cache.FORMAT_VERSION, "task": _planner_jsonable_before_the_merge(asdict(config.task)),
-           "planner": _planner_jsonable_before_the_merge(asdict(config.planner)),
+           "planner": _planner_jsonable_before_the_merge(planner),
            "urdf_sha256": hashlib.sha256(Path(robot.URDF_PATH).read_bytes()).hexdigest()}
     expected = hashlib.sha256(json.dumps(doc, **dump).encode()).hexdigest()
     assert plan_cache.cache_key(config.task, config.planner) == expected
