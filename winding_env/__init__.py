@@ -1,6 +1,7 @@
 """TetraWinding: learn the weights of a nonlinear MPC across repetitions of a winding task.
 
-Importing the package registers the Gymnasium id ``TetraWinding-v0``; one ``step`` of that
+Importing the package registers the Gymnasium ids ``TetraWinding-v0`` (the paper's task) and
+``TetraWinding-v1`` (the winding-complete task: :data:`ENV_VERSIONS`); one ``step`` of either
 environment is one full closed-loop repetition of carbon-fibre winding on a tetrahedral core.
 
 The public names are importable from here: the env (:class:`TetraWindingEnv`) and its
@@ -20,11 +21,29 @@ from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
 
-_ENV_IDS = {"TetraWinding-v0": "winding_env.envs.tetra_winding:TetraWindingEnv"}
+_ENTRY_POINT = "winding_env.envs.tetra_winding:TetraWindingEnv"
 
-for _env_id, _entry_point in _ENV_IDS.items():
+#: The registered versions and the keyword arguments each adds to the env's defaults.
+#: ``TetraWinding-v0`` is the paper's task; ``TetraWinding-v1`` the winding-complete one: the
+#: pose-aware NMPC (nozzle-axis and posture terms, their weights in the action, 11 elements), the
+#: nozzle-aware planner, and e = [e_rmse, e_du, e_sat, e_max, e_tilt, e_clear] with a collision
+#: never meeting the spec. Any keyword given to ``gym.make`` overrides these.
+ENV_VERSIONS: dict[str, dict[str, Any]] = {
+    "TetraWinding-v0": {},
+    "TetraWinding-v1": {
+        "pose_aware": True,
+        "pose_action": True,
+        "axis_weight": 0.1,
+        "posture_weight": 1.0,
+        "nozzle_planner": True,
+        "part_errors": True,
+        "tilt_target_deg": 5.0,
+    },
+}
+
+for _env_id, _kwargs in ENV_VERSIONS.items():
     if _env_id not in registry:
-        register(id=_env_id, entry_point=_entry_point)
+        register(id=_env_id, entry_point=_ENTRY_POINT, kwargs=dict(_kwargs))
 
 #: Public name -> the module that defines it (imported on first use).
 EXPORTS: dict[str, str] = {

@@ -15,10 +15,12 @@ simulator or a solver. Definitions (k runs over the control steps of the repetit
   control step, ms; ``solver_failures``: steps whose solve failed and used the fallback.
 
 The error vector (the observation of the environment) is owned here as a whole: its component
-names (:data:`ERROR_NAMES`, and :data:`WINDING_ERROR_NAMES` appended with ``winding_errors=True``),
-its targets (:class:`KpiTargets`, :class:`WindingTargets`), its values
-``e = (KPI - target) / target`` (:func:`error_vector`, for ``[rmse, rms_du, sat_ratio, max_error]``
-in that order, then ``[tilt_max, alignment_rms]``), the largest value each component can take
+names (:data:`ERROR_NAMES`, and :data:`WINDING_ERROR_NAMES` appended with ``winding_errors=True``
+or ``TetraWinding-v1``'s :data:`PART_ERROR_NAMES` with ``part_errors=True``), its targets
+(:class:`KpiTargets`, :class:`WindingTargets`), its values ``e = (KPI - target) / target``
+(:func:`error_vector`, for ``[rmse, rms_du, sat_ratio, max_error]`` in that order, then
+``[tilt_max, alignment_rms]`` or ``[tilt_max, core_clearance_min]``, the last by
+:func:`clearance_error`, since a clearance is a lower bound), the largest value each component can take
 (:func:`error_upper_bounds`, the bounds of the observation space) and the vector reported for an
 aborted repetition (:func:`abort_error_vector`).
 """
@@ -40,6 +42,21 @@ ERROR_NAMES: tuple[str, str, str, str] = ("e_rmse", "e_du", "e_sat", "e_max")
 
 #: Names of the two optional winding components of e (``winding_errors=True``), after :data:`ERROR_NAMES`.
 WINDING_ERROR_NAMES: tuple[str, str] = ("e_tilt", "e_align")
+
+#: Names of ``TetraWinding-v1``'s two part components of e (``part_errors=True``), after :data:`ERROR_NAMES`.
+PART_ERROR_NAMES: tuple[str, str] = ("e_tilt", "e_clear")
+
+#: ``TetraWinding-v1``'s tilt target, degrees. The nozzle body ends 15 mm above the TCP
+#: (:class:`winding_env.geometry.Nozzle`); a tilt of 5 degrees moves that end 15 mm * sin(5 deg) =
+#: 1.3 mm sideways, toward the core on an inner edge: below the 2 mm max-error target, so the tilt
+#: costs less clearance than the tracking error the spec already allows.
+V1_TILT_TARGET_DEG = 5.0
+
+#: Clearance target of the nozzle body and the links to the core, mm (``TetraWinding-v1``): the
+#: margin the nozzle-aware planner plans for (``PlannerConfig.d_min_nozzle``, 1 mm). A part is
+#: wound in up to 4 layers of a tow a few tenths of a millimetre thick, so a body that comes within
+#: 1 mm of the bare core touches the fibre already laid.
+CLEARANCE_TARGET_MM = 1.0
 
 #: No TCP of a UR10e (reach 1.3 m) can be further than this from a reference inside its workspace, mm.
 MAX_DISTANCE_MM = 4000.0
@@ -117,11 +134,17 @@ class WindingTargets:
     the short task but 50-78 on the default task whatever the tied weights (docs/conditions.md), so
     on the default task no tied weights meet it: with ``winding_errors=True`` that is what e says.
 
+    ``TetraWinding-v1`` uses ``tilt_max_deg`` and ``core_clearance_mm`` (its error components
+    ``[e_tilt, e_clear]``, :data:`PART_ERROR_NAMES`), with a tilt target of 5 degrees: see
+    :data:`V1_TILT_TARGET_DEG` and :data:`CLEARANCE_TARGET_MM` for the reasoning.
+
     Attributes:
         tilt_max_deg: Largest nozzle tilt from the reference orientation, degrees, in [1e-3, 90]
             (env keyword ``tilt_target_deg``).
         alignment_rms_deg: RMS thread misalignment angle, degrees, in [1e-3, 90] (env keyword
             ``alignment_target_deg``).
+        core_clearance_mm: Smallest clearance of every robot link and the nozzle body to the
+            core, mm, in [0.01, 100] (env keyword ``clearance_target_mm``; v1 only).
 
     Raises:
         ValueError: If a target is not a finite number in its range, naming its env keyword and field.
@@ -129,6 +152,7 @@ class WindingTargets:
 
     tilt_max_deg: float = _target(15.0, "tilt_target_deg", 1e-3, 90.0, "deg")
     alignment_rms_deg: float = _target(12.0, "alignment_target_deg", 1e-3, 90.0, "deg")
+    core_clearance_mm: float = _target(CLEARANCE_TARGET_MM, "clearance_target_mm", 1e-2, 100.0, "mm")
 
     def __post_init__(self) -> None:
         _check_targets(self)
@@ -250,55 +274,93 @@ def clearance_kpis(core_clearance: float, self_clearance: float) -> dict[str, fl
     return {CLEARANCE_KPIS[0]: 1e3 * float(core_clearance), CLEARANCE_KPIS[1]: 1e3 * float(self_clearance)}
 
 
-def error_names(winding_errors: bool = False) -> tuple[str, ...]:
-    """Names of the components of e, in order: :data:`ERROR_NAMES`, then :data:`WINDING_ERROR_NAMES` if asked."""
-    return ERROR_NAMES + (WINDING_ERROR_NAMES if winding_errors else ())
+def error_names(winding_errors: bool = False, part_errors: bool = False) -> tuple[str, ...]:
+    """Names of the components of e, in order: :data:`ERROR_NAMES`, then :data:`WINDING_ERROR_NAMES`
+    (``winding_errors``) or :data:`PART_ERROR_NAMES` (``part_errors``, ``TetraWinding-v1``).
+
+    Raises:
+        ValueError: If both are asked (the two extensions exclude each other).
+    """
+    if winding_errors and part_errors:
+        raise ValueError("winding_errors and part_errors exclude each other")
+    return ERROR_NAMES + (WINDING_ERROR_NAMES if winding_errors else ()) + (PART_ERROR_NAMES if part_errors else ())
+
+
+def clearance_error(clearance_mm: float, target_mm: float) -> float:
+    """``e_clear = (target - min(clearance, 2 target)) / target``: 0 at the target, positive below it.
+
+    A clearance is a lower bound ("at least"), so the sign is the other way round from the other
+    components; clearances past twice the target count as twice the target (``e_clear = -1``, the
+    floor every component of e shares): more room than that makes no better part. A penetration
+    (negative clearance) gives ``e_clear > 1``.
+    """
+    return (target_mm - min(float(clearance_mm), 2.0 * target_mm)) / target_mm
 
 
 def error_vector(
-    kpi: dict[str, float], targets: KpiTargets, winding_targets: WindingTargets | None = None
+    kpi: dict[str, float], targets: KpiTargets, winding_targets: WindingTargets | None = None,
+    part_errors: bool = False,
 ) -> NDArray[np.float64]:
     """Normalised error vector ``e = (KPI - target) / target`` of eq:ek:definition.
 
     Args:
-        kpi: The KPIs of the repetition (:func:`compute_kpis`, and :func:`winding_kpis` when
-            ``winding_targets`` is given).
+        kpi: The KPIs of the repetition (:func:`compute_kpis`, and :func:`winding_kpis` and
+            :func:`clearance_kpis` when ``winding_targets`` is given).
         targets: The targets of the four tracking components.
         winding_targets: If given, ``[e_tilt, e_align]`` (``tilt_max_deg``,
-            ``alignment_rms_deg``) are appended.
+            ``alignment_rms_deg``) are appended, or with ``part_errors`` ``[e_tilt, e_clear]``
+            (``tilt_max_deg``, ``core_clearance_min_mm``: :func:`clearance_error`).
+        part_errors: Append ``TetraWinding-v1``'s part components instead (needs ``winding_targets``).
 
     Returns:
-        ``[e_rmse, e_du, e_sat, e_max]`` (then ``e_tilt, e_align``); positive means worse than the target.
+        ``[e_rmse, e_du, e_sat, e_max]`` (then the two extra components); positive means worse than the target.
     """
     values = np.array([kpi["rmse_mm"], kpi["rms_du"], kpi["sat_ratio"], kpi["max_error_mm"]])
     tgt = targets.as_array()
     e = (values - tgt) / tgt
+    if part_errors and winding_targets is None:
+        raise ValueError("part_errors needs winding_targets (the tilt and clearance targets)")
     if winding_targets is not None:
-        wt = winding_targets.as_array()
-        extra = (np.array([kpi["tilt_max_deg"], kpi["alignment_rms_deg"]]) - wt) / wt
-        e = np.concatenate([e, extra])
+        wt = winding_targets
+        e_tilt = (kpi["tilt_max_deg"] - wt.tilt_max_deg) / wt.tilt_max_deg
+        if part_errors:
+            second = clearance_error(kpi["core_clearance_min_mm"], wt.core_clearance_mm)
+        else:
+            second = (kpi["alignment_rms_deg"] - wt.alignment_rms_deg) / wt.alignment_rms_deg
+        e = np.concatenate([e, [e_tilt, second]])
     return e
 
 
 def error_upper_bounds(
-    targets: KpiTargets, qd_max: float, winding_targets: WindingTargets | None = None
+    targets: KpiTargets, qd_max: float, winding_targets: WindingTargets | None = None, part_errors: bool = False,
 ) -> NDArray[np.float64]:
     """Largest value each component of e can take (so that the observation space is bounded).
 
     Errors are below :data:`MAX_DISTANCE_MM`; an increment ``u_k - u_{k-1}`` of a joint is at
-    most twice its velocity limit; a ratio is at most 1; an angle at most 180 degrees.
+    most twice its velocity limit; a ratio is at most 1; an angle at most 180 degrees; no
+    penetration is deeper than :data:`MAX_DISTANCE_MM`.
 
     Args:
         targets: The targets of the four tracking components.
         qd_max: The largest joint velocity limit of the arm, rad/s.
-        winding_targets: If given, the bounds of ``[e_tilt, e_align]`` are appended.
+        winding_targets: If given, the bounds of ``[e_tilt, e_align]`` are appended, or with
+            ``part_errors`` those of ``[e_tilt, e_clear]``.
+        part_errors: As in :func:`error_vector`.
     """
     kpi_max = [MAX_DISTANCE_MM, 2.0 * qd_max, 1.0, MAX_DISTANCE_MM]
-    tgt = list(targets.as_array())
+    tgt = targets.as_array()
+    high = (np.array(kpi_max) - tgt) / tgt
+    if part_errors and winding_targets is None:
+        raise ValueError("part_errors needs winding_targets (the tilt and clearance targets)")
     if winding_targets is not None:
-        kpi_max += [180.0, 180.0]
-        tgt += list(winding_targets.as_array())
-    return (np.array(kpi_max) - np.array(tgt)) / np.array(tgt)
+        wt = winding_targets
+        e_tilt = (180.0 - wt.tilt_max_deg) / wt.tilt_max_deg
+        if part_errors:
+            second = clearance_error(-MAX_DISTANCE_MM, wt.core_clearance_mm)
+        else:
+            second = (180.0 - wt.alignment_rms_deg) / wt.alignment_rms_deg
+        high = np.concatenate([high, [e_tilt, second]])
+    return high
 
 
 def abort_error_vector(
@@ -317,9 +379,16 @@ def abort_error_vector(
     return e
 
 
-def targets_met(e: NDArray[np.float64]) -> bool:
-    """True when every KPI is at or better than its target (every component of e <= 0)."""
-    return bool(np.all(np.asarray(e) <= 0.0))
+def targets_met(e: NDArray[np.float64], collision: bool = False) -> bool:
+    """True when every KPI is at or better than its target (every component of e <= 0).
+
+    Args:
+        e: The error vector.
+        collision: Whether the repetition collided (core or self, ``info["collision"]``). A
+            collision never meets the spec; ``TetraWinding-v1`` passes it, v0 (the paper's four
+            targets) does not.
+    """
+    return not collision and bool(np.all(np.asarray(e) <= 0.0))
 
 
 def weighted_cost(e: NDArray[np.float64], weights: NDArray[np.float64]) -> float:

@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike
 
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
+from winding_env.geometry import Nozzle
 from winding_env.kpi import KpiTargets, WindingTargets, target_keywords
 from winding_env.nmpc import ControllerConfig
 from winding_env.planner import PlannerConfig
@@ -55,7 +56,10 @@ class EnvConfig:
         targets: KPI targets of the error vector.
         winding_errors: Append ``[e_tilt, e_align]`` to the error vector (default False: e is the
             paper's four).
-        winding_targets: Targets of those two components.
+        part_errors: Append ``[e_tilt, e_clear]`` instead (``TetraWinding-v1``): the nozzle's
+            tilt and the core clearance of the links and the nozzle body enter e and the targets,
+            and a repetition that collides (``info["collision"]``) never meets the spec.
+        winding_targets: Targets of the extra components (tilt, alignment, clearance).
         initial_q: diag(Q) of the repetition run by ``reset`` (paper: identity).
         initial_r: diag(R) of the repetition run by ``reset`` (paper: identity).
         reward_weights: ``w`` of the reward ``-sum_i w_i e_i^2``, in the order of e.
@@ -64,8 +68,13 @@ class EnvConfig:
             are the only output that is not a function of the seed and the actions.
         abort_error_mm: A repetition whose TCP error exceeds this is aborted, mm.
         axis_weight: ``w_axis`` of the pose-aware NMPC's nozzle-axis term in every repetition (needs
-            ``controller.pose_aware``; 0: off).
-        posture_weight: ``w_posture`` of its posture term, every joint (needs ``controller.pose_aware``).
+            ``controller.pose_aware``; 0: off); with ``pose_action``, of the repetition run by
+            ``reset`` only, and within :data:`~winding_env.envs.weights.AXIS_BOUNDS`.
+        posture_weight: ``w_posture`` of its posture term, every joint (needs ``controller.pose_aware``);
+            with ``pose_action`` as ``axis_weight``, within :data:`~winding_env.envs.weights.POSTURE_BOUNDS`.
+        pose_action: The action carries ``[w_axis, w_posture]`` too (11 elements,
+            :class:`~winding_env.envs.weights.ActionMap`; ``TetraWinding-v1``). Needs
+            ``controller.pose_aware``.
     """
 
     product: Product = field(default_factory=Product)
@@ -88,6 +97,8 @@ class EnvConfig:
     abort_error_mm: float = ABORT_ERROR_MM
     axis_weight: float = 0.0
     posture_weight: float = 0.0
+    part_errors: bool = False
+    pose_action: bool = False
 
     def __post_init__(self) -> None:
         """Validate the configuration as a whole (each part validated itself when it was built).
@@ -110,7 +121,7 @@ class EnvConfig:
         set_(self, "layers", _optional_int("layers", self.layers, 1, 20))
         set_(self, "edges", _optional_int("edges", self.edges, 1, 8 * 20))
         set_(self, "episode_length", _optional_int("episode_length", self.episode_length, 1, 10_000))
-        for name in ("winding_errors", "wall_clock_kpis"):
+        for name in ("winding_errors", "wall_clock_kpis", "part_errors", "pose_action"):
             set_(self, name, _flag(name, getattr(self, name)))
         if self.terminate_on_targets is not None:
             set_(self, "terminate_on_targets", _flag("terminate_on_targets", self.terminate_on_targets, "None, "))
@@ -123,7 +134,10 @@ class EnvConfig:
                              f"got {self.reward_weights}")
         set_(self, "reward_weights", rw)
         set_(self, "abort_error_mm", _number("abort_error_mm", self.abort_error_mm, 10.0, 4000.0, "mm"))
-        w_axis, w_posture = _pose_weights(self.axis_weight, self.posture_weight, self.controller.pose_aware)
+        if self.winding_errors and self.part_errors:
+            raise ValueError("winding_errors and part_errors exclude each other (each appends two components to e)")
+        w_axis, w_posture = _pose_weights(self.axis_weight, self.posture_weight, self.controller.pose_aware,
+                                          self.pose_action)
         set_(self, "axis_weight", w_axis)
         set_(self, "posture_weight", w_posture)
         if self.abort_error_mm <= self.targets.max_error_mm:
@@ -153,7 +167,19 @@ class EnvConfig:
     @property
     def n_errors(self) -> int:
         """Length of the error vector e."""
-        return 6 if self.winding_errors else 4
+        return 6 if self.winding_errors or self.part_errors else 4
+
+    @property
+    def action_map(self) -> wmap.ActionMap:
+        """The action box and the weights it selects (9 weights, or 11 with ``pose_action``)."""
+        return wmap.ActionMap(pose=self.pose_action)
+
+    def initial_weights(self) -> dict[str, list[float]]:
+        """The weights of the repetition run by ``reset``: ``"Q"``, ``"R"`` and, with ``pose_action``, ``"pose"``."""
+        out = {"Q": list(self.initial_q), "R": list(self.initial_r)}
+        if self.pose_action:
+            out["pose"] = [self.axis_weight, self.posture_weight]
+        return out
 
     @property
     def episode_steps(self) -> int:
@@ -214,11 +240,18 @@ def checked_weights(q_diag: Any, r_diag: Any, q_name: str = "Q", r_name: str = "
 POSE_WEIGHT_BOUNDS: tuple[float, float] = (0.0, 1e6)
 
 
-def _pose_weights(axis_weight: Any, posture_weight: Any, pose_aware: Any) -> tuple[float, float]:
-    """The pose-aware weights, validated: numbers in :data:`POSE_WEIGHT_BOUNDS`, non-zero only with ``pose_aware``."""
+def _pose_weights(axis_weight: Any, posture_weight: Any, pose_aware: bool, pose_action: bool) -> tuple[float, float]:
+    """The pose-aware weights, validated: numbers in :data:`POSE_WEIGHT_BOUNDS`, non-zero only with ``pose_aware``;
+    with ``pose_action`` (the initial weights of an 11-element action) inside the action's bounds."""
+    if pose_action and not pose_aware:
+        raise ValueError("pose_action (the pose-aware weights in the action) needs pose_aware=True")
     lo, hi = POSE_WEIGHT_BOUNDS
+    if pose_action:
+        (lo, hi), (plo, phi) = wmap.AXIS_BOUNDS, wmap.POSTURE_BOUNDS
+    else:
+        plo, phi = lo, hi
     w_axis = _number("axis_weight", axis_weight, lo, hi, "")
-    w_posture = _number("posture_weight", posture_weight, lo, hi, "")
+    w_posture = _number("posture_weight", posture_weight, plo, phi, "")
     if not pose_aware and (w_axis or w_posture):
         raise ValueError(f"axis_weight ({w_axis:g}) and posture_weight ({w_posture:g}) need pose_aware=True")
     return w_axis, w_posture
@@ -249,8 +282,10 @@ def config_from_kwargs(
     sat_target: float = KpiTargets.sat_ratio,
     max_error_target_mm: float = KpiTargets.max_error_mm,
     winding_errors: bool = False,
+    part_errors: bool = False,
     tilt_target_deg: float = WindingTargets.tilt_max_deg,
     alignment_target_deg: float = WindingTargets.alignment_rms_deg,
+    clearance_target_mm: float = WindingTargets.core_clearance_mm,
     initial_q: ArrayLike = (1.0, 1.0, 1.0),
     initial_r: ArrayLike = (1.0,) * 6,
     reward_weights: ArrayLike | None = None,
@@ -267,6 +302,8 @@ def config_from_kwargs(
     pose_aware: bool = False,
     axis_weight: float = 0.0,
     posture_weight: float = 0.0,
+    pose_action: bool = False,
+    nozzle_planner: bool = False,
 ) -> EnvConfig:
     """An :class:`EnvConfig` from the env's keyword arguments (see the env's docstring).
 
@@ -293,16 +330,23 @@ def config_from_kwargs(
     if plant_values:  # Conditions validates them (and names them): numbers, or six for a per-joint value
         scen = replace(scen, base=Conditions(**{**scen.base.to_dict(), **plant_values}))
     task = prod.task()  # its sampling time and TCP offset, which layers and edges do not change
-    n_e = 6 if _plain_bool(winding_errors) is True else 4  # the default reward weights: one per component of e
+    extended = _plain_bool(winding_errors) is True or _plain_bool(part_errors) is True
+    n_e = 6 if extended else 4  # the default reward weights: one per component of e
+    nozzle = _plain_bool(nozzle_planner)
+    if not isinstance(nozzle, bool):
+        raise ValueError(f"nozzle_planner must be True or False, got {nozzle_planner!r}")
     return EnvConfig(
         product=prod, layers=layers, edges=edges, scenario=scen, episode_length=episode_length,
         terminate_on_targets=terminate_on_targets, reference=reference,
+        planner=PlannerConfig(nozzle=Nozzle()) if nozzle else PlannerConfig(),
         controller=ControllerConfig(tcp_offset=task.tcp_offset, dt=task.dt, solver=solver,
                                     ipopt_compiled=_plain_bool(ipopt_compiled), pose_aware=_plain_bool(pose_aware)),
         axis_weight=axis_weight,
         posture_weight=posture_weight,
         targets=KpiTargets(**{name: given[kw] for name, kw in target_keywords(KpiTargets).items()}),
         winding_errors=winding_errors,
+        part_errors=part_errors,
+        pose_action=pose_action,
         winding_targets=WindingTargets(**{name: given[kw] for name, kw in target_keywords(WindingTargets).items()}),
         initial_q=initial_q,  # type: ignore[arg-type]  # EnvConfig converts (and checks) any flat sequence
         initial_r=initial_r,  # type: ignore[arg-type]

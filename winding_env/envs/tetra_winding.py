@@ -47,8 +47,9 @@ def _error_upper_bounds(config: EnvConfig) -> NDArray[np.float64]:
     """:func:`winding_env.kpi.error_upper_bounds` of ``config`` (the bounds of the observation space)."""
     from winding_env import robot
 
+    extended = config.winding_errors or config.part_errors
     return error_upper_bounds(config.targets, float(np.max(robot.joint_limits().qd_max)),
-                              config.winding_targets if config.winding_errors else None)
+                              config.winding_targets if extended else None, config.part_errors)
 
 
 class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -179,10 +180,11 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             try:
                 config = config_from_kwargs(**kwargs)
             except TypeError as exc:  # an unknown keyword
-                raise ValueError(f"TetraWinding-v0: {exc}") from exc
+                raise ValueError(f"TetraWinding: {exc}") from exc
         self.config = config
         self.render_mode = render_mode
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (wmap.N_WEIGHTS,), np.float32)
+        self.action_map = config.action_map
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.action_map.n,), np.float32)
         self._high = _error_upper_bounds(config)
         self.observation_space = gym.spaces.Box(-1.0, self._high.astype(np.float32), (config.n_errors,), np.float32)
         # every product the scenario can use, planned (or loaded) now rather than in the middle of an episode
@@ -209,12 +211,13 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     # ------------------------------------------------------------------ weights
     @staticmethod
     def weights_to_action(q_diag: ArrayLike, r_diag: ArrayLike) -> FloatArray:
-        """Action (float64, inside the box) that selects ``diag(Q)``, ``diag(R)``."""
+        """The 9-element action (float64, inside the box) that selects ``diag(Q)``, ``diag(R)``: v0's map
+        (any version: :attr:`action_map`, ``to_action`` and ``to_weights``)."""
         return wmap.weights_to_action(q_diag, r_diag)
 
     @staticmethod
     def action_to_weights(action: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """``(diag Q, diag R)`` selected by an action inside the box."""
+        """``(diag Q, diag R)`` selected by a 9-element action (v0's map: see :meth:`weights_to_action`)."""
         return wmap.action_to_weights(action)
 
     # ------------------------------------------------------------------ accessors
@@ -285,22 +288,26 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         super().reset(seed=seed)
         q_diag = np.array(self.config.initial_q)
         r_diag = np.array(self.config.initial_r)
+        pose = (self.config.axis_weight, self.config.posture_weight)
+        keys = [*self.action_map.keys, "snapshot"]
         if options is not None and not isinstance(options, Mapping):
-            raise ValueError(f"options must be None or a dict with keys 'Q', 'R' or 'snapshot', got {options!r}")
+            raise ValueError(f"options must be None or a dict with keys {keys}, got {options!r}")
         if options:
-            unknown = set(options) - {"Q", "R", "snapshot"}
+            unknown = set(options) - set(keys)
             if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; accepted: 'Q', 'R', 'snapshot'")
+                raise ValueError(f"unknown reset options {sorted(unknown)}; accepted: {keys}")
             if "snapshot" in options:
                 if set(options) != {"snapshot"}:
-                    raise ValueError("reset option 'snapshot' excludes 'Q' and 'R'")
+                    raise ValueError(f"reset option 'snapshot' excludes {keys[:-1]}")
                 return self._restore(options["snapshot"])
             q_diag, r_diag = checked_weights(options.get("Q", q_diag), options.get("R", r_diag),
                                              "options['Q']", "options['R']")
+            if "pose" in options:
+                pose = self._checked_pose(options["pose"])
         self._schedule, self._abrupt = self.config.scenario.draw(self.np_random, self.episode_length + 1)
         self._repetition = 0
         self._steps = 0
-        e, info, _ = self._run(q_diag, r_diag)
+        e, info, _ = self._run(q_diag, r_diag, pose)
         info["action_clipped"] = False
         return e.astype(np.float32), info
 
@@ -314,11 +321,12 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             kind = np.asarray(action).dtype.kind
         except ValueError:  # ragged nesting
             kind = "O"
+        n = self.action_map.n
         if kind not in "iuf":
-            raise ValueError(f"action must be {wmap.N_WEIGHTS} real numbers in [-1, 1], got {action!r}")
+            raise ValueError(f"action must be {n} real numbers in [-1, 1], got {action!r}")
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != (wmap.N_WEIGHTS,):
-            raise ValueError(f"action must have shape ({wmap.N_WEIGHTS},), got {a.shape}")
+        if a.shape != (n,):
+            raise ValueError(f"action must have shape ({n},), got {a.shape}")
         bad = np.flatnonzero(~np.isfinite(a))
         if bad.size:
             raise ValueError(f"action has non-finite elements at indices {bad.tolist()}: {a.tolist()}")
@@ -326,25 +334,41 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if clipped:
             logger.debug("action %s outside [-1, 1]: clipped", a)
             a = np.clip(a, -1.0, 1.0)
-        q_diag, r_diag = wmap.action_to_weights(a)
+        w = self.action_map.to_weights(a)
+        pose = (float(w["pose"][0]), float(w["pose"][1])) if "pose" in w else \
+            (self.config.axis_weight, self.config.posture_weight)
         self._steps += 1
-        e, info, reward = self._run(q_diag, r_diag)
+        e, info, reward = self._run(w["Q"], w["R"], pose)
         info["action_clipped"] = clipped
         terminated = self.config.terminates_on_targets and bool(info["targets_met"])
         truncated = self._steps >= self.episode_length
         return e.astype(np.float32), float(reward), terminated, truncated, info
 
     # ------------------------------------------------------------------ one repetition
-    def _simulate(self, task: TaskData, cond: Conditions, q_diag: FloatArray, r_diag: FloatArray
-                  ) -> tuple[RepetitionLog, Abort | None]:
+    def _checked_pose(self, value: Any) -> tuple[float, float]:
+        """``reset(options={"pose": ...})``: ``[w_axis, w_posture]`` inside the action's bounds."""
+        if not self.config.pose_action:
+            raise ValueError("reset option 'pose' needs an env whose action carries the pose weights "
+                             "(pose_action=True, TetraWinding-v1)")
+        w = {"Q": self.config.initial_q, "R": self.config.initial_r, "pose": value}
+        try:
+            pose = self.action_map.flat(w)[wmap.N_WEIGHTS:]
+        except ValueError as exc:
+            raise ValueError(f"options['pose'] must be [w_axis, w_posture] within {wmap.AXIS_BOUNDS} and "
+                             f"{wmap.POSTURE_BOUNDS}: {exc}") from exc
+        return float(pose[0]), float(pose[1])
+
+    def _simulate(self, task: TaskData, cond: Conditions, q_diag: FloatArray, r_diag: FloatArray,
+                  pose: tuple[float, float]) -> tuple[RepetitionLog, Abort | None]:
         return run_repetition(
             task.reference, self._controller, self._plant, q_diag, r_diag, rng=self.np_random,
             conditions=cond, anchors=task.anchor if cond.thread_tension > 0.0 else None,
-            abort_error=1e-3 * self.config.abort_error_mm, on_step=self._on_step, axis_weight=self.config.axis_weight,
-            posture_weight=self.config.posture_weight, tool_axis_ref=task.tool_axis,
+            abort_error=1e-3 * self.config.abort_error_mm, on_step=self._on_step, axis_weight=pose[0],
+            posture_weight=pose[1], tool_axis_ref=task.tool_axis,
         )
 
-    def _run(self, q_diag: FloatArray, r_diag: FloatArray) -> tuple[FloatArray, dict[str, Any], float]:
+    def _run(self, q_diag: FloatArray, r_diag: FloatArray, pose: tuple[float, float]
+             ) -> tuple[FloatArray, dict[str, Any], float]:
         if self._plant.client_id is None:
             raise RuntimeError("the environment is closed")
         index = min(self._repetition, len(self._schedule) - 1)
@@ -354,14 +378,14 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         task = self._tasks[product]
         rng_state = self.np_random.bit_generator.state
         try:
-            log, abort = self._simulate(task, cond, q_diag, r_diag)
+            log, abort = self._simulate(task, cond, q_diag, r_diag, pose)
         except pb.error as exc:  # the physics server died mid-repetition: restart it, rerun from the same state
             logger.warning("PyBullet failed during a repetition (%s): restarting it and running the repetition again",
                            exc)
             self.np_random.bit_generator.state = rng_state
             if not self._plant.ensure_connected():
                 raise PlantError(f"PyBullet failed during a repetition, its client still connected: {exc}") from exc
-            log, abort = self._simulate(task, cond, q_diag, r_diag)
+            log, abort = self._simulate(task, cond, q_diag, r_diag, pose)
         self._last_log = log
         self._repetition += 1
         kpi = compute_kpis(log)
@@ -376,9 +400,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             kpi = {k: v for k, v in kpi.items() if k not in WALL_CLOCK_KPIS}
             del trajectory["solve_time_s"]
         w = np.array(self.config.reward_weights)
+        cfg = self.config
         if abort is None:
-            e = error_vector(kpi, self.config.targets,
-                             self.config.winding_targets if self.config.winding_errors else None)
+            e = error_vector(kpi, cfg.targets, cfg.winding_targets if cfg.winding_errors or cfg.part_errors else None,
+                             cfg.part_errors)
             e = np.minimum(e, self._high)
             reward = -weighted_cost(e, w)
         else:
@@ -386,16 +411,19 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             # a completed repetition has every e_i in [-1, e_abort_i]: sum_i w_i max(e_abort_i^2, 1) bounds its cost
             reward = -(weighted_cost(np.maximum(np.abs(e), 1.0), w) + 1.0)
             logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
-        names = error_names(self.config.winding_errors)
+        names = error_names(cfg.winding_errors, cfg.part_errors)
         h = e if abort is None else np.maximum(np.abs(e), 1.0)
         terms = {name: float(-wi * v**2) for name, wi, v in zip(names, w, h, strict=True)}
         if abort is not None:
             terms["abort"] = -1.0  # the terms sum to the reward, for a reset's repetition too
+        weights: dict[str, list[float]] = {"Q": q_diag.tolist(), "R": r_diag.tolist()}
+        if cfg.pose_action:
+            weights["pose"] = [float(pose[0]), float(pose[1])]
         info: dict[str, Any] = {
             "kpi": kpi,
             "e": {name: float(v) for name, v in zip(names, e, strict=True)},
-            "weights": {"Q": q_diag.tolist(), "R": r_diag.tolist()},
-            "targets_met": abort is None and targets_met(e),
+            "weights": weights,
+            "targets_met": abort is None and targets_met(e, cfg.part_errors and clearance.first_collision is not None),
             "reward_terms": terms,
             "repetition": self._repetition,
             "conditions": cond.to_dict(),
