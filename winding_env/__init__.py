@@ -41,6 +41,22 @@ ENV_VERSIONS: dict[str, dict[str, Any]] = {
     },
 }
 
+
+
+def version_kwargs(env_id: str) -> dict[str, Any]:
+    """The keyword arguments ``env_id`` adds to the env's defaults (a copy of its :data:`ENV_VERSIONS` entry).
+
+    ``config_from_kwargs(**version_kwargs(env_id), **kwargs)`` is the configuration
+    ``gym.make(env_id, **kwargs)`` builds.
+
+    Raises:
+        ValueError: If ``env_id`` is not one of this package's ids.
+    """
+    if env_id not in ENV_VERSIONS:
+        raise ValueError(f"env id must be one of {sorted(ENV_VERSIONS)}, got {env_id!r}")
+    return dict(ENV_VERSIONS[env_id])
+
+
 for _env_id, _kwargs in ENV_VERSIONS.items():
     if _env_id not in registry:
         register(id=_env_id, entry_point=_ENTRY_POINT, kwargs=dict(_kwargs))
