@@ -15,6 +15,7 @@ They are imported on first use, so ``import winding_env`` costs no more than reg
 from __future__ import annotations
 
 import importlib
+import warnings
 from typing import TYPE_CHECKING, Any
 
 from gymnasium.envs.registration import register, registry
@@ -60,6 +61,11 @@ def version_kwargs(env_id: str) -> dict[str, Any]:
 for _env_id, _kwargs in ENV_VERSIONS.items():
     if _env_id not in registry:
         register(id=_env_id, entry_point=_ENTRY_POINT, kwargs=dict(_kwargs))
+
+# Gymnasium warns that an id is "out of date" whenever a higher version of it is registered. v0 is
+# not deprecated: it is the paper's task, kept on purpose beside v1, so that warning (and only it) is
+# silenced.
+warnings.filterwarnings("ignore", message=r".*TetraWinding-v0 is out of date", category=DeprecationWarning)
 
 #: Public name -> the module that defines it (imported on first use).
 EXPORTS: dict[str, str] = {
