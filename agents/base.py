@@ -20,7 +20,15 @@ learns from the repetition they produced (``tell(action, obs, reward, info)``). 
 
 A third party adds a tuner by subclassing :class:`Tuner` and implementing :meth:`Tuner.ask`,
 :meth:`Tuner.tell` and (optionally) :attr:`Tuner.done`; the env needs no change. Tuners only
-use the Gymnasium API and the documented helpers (``weights_to_action``, ``action_to_weights``).
+use the Gymnasium API and the documented helpers (``weights_to_action``, ``action_to_weights``;
+for either env version ``env.unwrapped.action_map``).
+
+**Either env version.** An action has ``env.unwrapped.action_map.n`` elements: 9 on
+``TetraWinding-v0``, 11 on ``TetraWinding-v1`` (the pose weights ``w_axis``, ``w_posture`` last).
+On v1 a tuner may still propose 9 elements (a tuner written for v0): the loop then holds the pose
+weights at the env's initial pose (``env.unwrapped.config.initial_weights()["pose"]``), and held
+weights without ``"pose"`` are held with that pose too. A log written on one version is refused
+on the other (:class:`~agents.runlog.RunLogMismatch`).
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ from agents.records import (
     Evaluation,
     EvaluationRecorder,
     TuningResult,
+    action_of,
     env_timing,
     is_timing_kpi,
     jsonable,
@@ -52,6 +61,7 @@ from agents.records import (
     weights_of,
 )
 from agents.runlog import RunLog, RunLogMismatch
+from agents.space import action_map_of, initial_weights_of
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
@@ -70,11 +80,14 @@ class Tuner(ABC):
     def __init__(self) -> None:
         self.purpose: str = "initial"
         self._env_ref: gym.Env[Any, Any] | None = None
+        self._action_map: wmap.ActionMap = wmap.V0_MAP
+        self._held_pose: list[float] | None = None
 
     # ------------------------------------------------------------------ to implement
     @abstractmethod
     def ask(self) -> FloatArray:
-        """The next action to run (float64, inside ``[-1, 1]^9``); sets :attr:`purpose`."""
+        """The next action to run (float64, inside ``[-1, 1]^n``, ``n = env.unwrapped.action_map.n``: 9 on
+        ``TetraWinding-v0``, 11 on v1, where 9 elements hold the env's initial pose); sets :attr:`purpose`."""
 
     @abstractmethod
     def tell(self, action: FloatArray, obs: FloatArray, reward: float, info: dict[str, Any]) -> None:
@@ -125,6 +138,53 @@ class Tuner(ABC):
         out: dict[str, Any] = jsonable(asdict(cfg))
         return out
 
+    # ------------------------------------------------------------------ either env version
+    @property
+    def action_map(self) -> wmap.ActionMap:
+        """The action map of the env of the current (or last) :meth:`run`: v0's before any run."""
+        return self._action_map
+
+    def _bind_env(self, env: gym.Env[Any, Any]) -> None:
+        """Note the env's action map and, on v1, the pose weights a 9-element proposal holds."""
+        self._action_map = action_map_of(env)
+        self._held_pose = None
+        if self._action_map.pose:
+            initial = initial_weights_of(env)
+            pose = initial.get("pose") if initial else None
+            self._held_pose = [float(x) for x in pose] if pose is not None else [0.1, 1.0]
+
+    def full_action(self, action: Any) -> FloatArray:
+        """``action`` (clipped into the box) as an action of the env's length; 9 elements on v1 get the held pose.
+
+        Raises:
+            ValueError: If the action has another length.
+        """
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        n = self._action_map.n
+        if a.shape == (n,):
+            return a
+        if self._action_map.pose and a.shape == (wmap.N_WEIGHTS,):
+            assert self._held_pose is not None
+            pose = self._action_map.to_action({"Q": [1.0] * wmap.N_Q, "R": [1.0] * wmap.N_R, "pose": self._held_pose})
+            return np.concatenate([a, pose[wmap.N_WEIGHTS:]])
+        raise ValueError(f"{self.name} proposed an action of {a.size} elements; this env's action has {n}"
+                         + (f" (or {wmap.N_WEIGHTS}: the pose held)" if self._action_map.pose else ""))
+
+    def full_weights(self, weights: dict[str, Any]) -> dict[str, list[float]]:
+        """A weights dict for the env: on v1 one without ``"pose"`` gets the held pose; ``"pose"`` on v0 is refused.
+
+        Raises:
+            ValueError: If ``weights`` has ``"pose"`` and the env's action has no pose weights.
+        """
+        out = {k: [float(x) for x in v] for k, v in weights.items()}
+        if "pose" in out and not self._action_map.pose:
+            raise ValueError("weights with 'pose' need an env whose action carries the pose weights "
+                             "(TetraWinding-v1)")
+        if self._action_map.pose and "pose" not in out:
+            assert self._held_pose is not None
+            out["pose"] = list(self._held_pose)
+        return out
+
     # ------------------------------------------------------------------ the loop
     def best(self, evaluations: list[Evaluation] | tuple[Evaluation, ...]) -> Evaluation | None:
         """Lowest-cost candidate meeting all targets, else the lowest-cost candidate."""
@@ -135,20 +195,43 @@ class Tuner(ABC):
         pool = met or cands
         return min(pool, key=lambda ev: (ev.cost, ev.index))
 
-    @staticmethod
-    def _record(env: gym.Env[Any, Any] | None, i: int, call: str, purpose: str, action: FloatArray | None, obs: Any,
-                reward: float, terminated: bool, truncated: bool, info: dict[str, Any],
+    def _record(self, env: gym.Env[Any, Any] | None, i: int, call: str, purpose: str, action: FloatArray | None,
+                obs: Any, reward: float, terminated: bool, truncated: bool, info: dict[str, Any],
                 timing: dict[str, float] | None) -> dict[str, Any]:
-        """The log record of one repetition (everything a replay needs, the env's snapshot included)."""
+        """The log record of one repetition (everything a replay needs, the env's snapshot included).
+
+        A record of an env other than ``TetraWinding-v0`` names it (``env_id``); v0's records are as before.
+        """
         snapshot = None if env is None else getattr(env.unwrapped, "snapshot", None)
+        spec = None if self._env_ref is None else getattr(self._env_ref, "spec", None)
+        env_id = getattr(spec, "id", None)
         return jsonable({
             "type": "evaluation", "index": i + 1, "call": call, "purpose": purpose,
+            **({"env_id": env_id} if env_id is not None and env_id != "TetraWinding-v0" else {}),
             "action": None if action is None else [float(x) for x in action],
             "obs": [float(x) for x in np.asarray(obs, dtype=np.float64)], "reward": reward,
             "terminated": bool(terminated), "truncated": bool(truncated),
             "info": {k: v for k, v in info.items() if k != "trajectory"}, "timing": timing,
             "snapshot": snapshot() if callable(snapshot) else None,
         })
+
+    @staticmethod
+    def _check_log_env(replay: list[dict[str, Any]], env: gym.Env[Any, Any], amap: wmap.ActionMap) -> None:
+        """Refuse a log written on another env version (its ``env_id``, else its action length and weights)."""
+        spec = getattr(env, "spec", None)
+        here = getattr(spec, "id", None)
+        for r in replay:
+            logged_id = r.get("env_id", "TetraWinding-v0" if here is not None else None)
+            action = r.get("action")
+            weights = (r.get("info") or {}).get("weights") or {}
+            logged_n = len(action) if action is not None else (wmap.V1_MAP.n if "pose" in weights else
+                                                               wmap.V0_MAP.n)
+            if (here is not None and logged_id != here) or logged_n != amap.n:
+                raise RunLogMismatch(
+                    f"evaluation {r.get('index')} of the log was run on {logged_id or 'an env'} (an action of "
+                    f"{logged_n} elements), this env is {here or type(env.unwrapped).__name__} ({amap.n}): resume "
+                    "a run on the env it was started on (--env), or write this run to another directory"
+                )
 
     @staticmethod
     def _replayed(r: dict[str, Any], i: int, call: str, purpose: str, action: FloatArray | None
@@ -175,7 +258,7 @@ class Tuner(ABC):
                    callback: Callback | None) -> bool:
         """Evaluate (or replay) one batch, record and tell each in order; True if the callback said stop."""
         purpose = self.purpose
-        actions = [np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0) for a in batch]
+        actions = [self.full_action(a) for a in batch]
         if budget is not None:
             actions = actions[: budget - len(rec.evaluations)]
         i0 = len(rec.evaluations)
@@ -249,10 +332,13 @@ class Tuner(ABC):
         t0 = time.perf_counter()
         rec = EvaluationRecorder()
         self._env_ref = env
+        self._bind_env(env)
         self.setup(env, seed)
         replay = log.evaluations() if log is not None else []
         if replay and not callable(getattr(env.unwrapped, "snapshot", None)):
             raise ValueError("this env cannot resume a run: it has no snapshot()")
+        if replay:
+            self._check_log_env(replay, env, self._action_map)
         stopped_by = "done"
         need_reset = True
         first = True
@@ -275,10 +361,10 @@ class Tuner(ABC):
                 if self.done and not hold:
                     break
                 if self.done:
-                    held = self.hold_weights(rec.evaluations)
-                    action, purpose = wmap.weights_to_action(held["Q"], held["R"]), "hold"
+                    held = self.full_weights(self.hold_weights(rec.evaluations))
+                    action, purpose = action_of(held), "hold"
                 else:
-                    action = np.clip(np.asarray(self.ask(), dtype=np.float64), -1.0, 1.0)
+                    action = self.full_action(self.ask())
                     purpose = self.purpose
                 call = "reset" if need_reset else "step"
                 options = weights_of(action) if call == "reset" else None
@@ -335,6 +421,7 @@ __all__ = [
     "TIMING_KPIS",
     "Tuner",
     "TuningResult",
+    "action_of",
     "env_timing",
     "is_timing_kpi",
     "jsonable",

@@ -1,8 +1,9 @@
 """Bayesian optimisation of the NMPC weights, set up like MATLAB's ``bayesopt`` (the paper's Controller 1).
 
 * **Search space**: the normalised log-weights of the env's action box, ``[-1, 1]`` per
-  dimension. ``param="diag"``: the 9 actions; ``param="tied"``: 2 (one action shared by all of
-  ``diag Q``, one by all of ``diag R``).
+  dimension. ``param="diag"``: every element of the action (9 on ``TetraWinding-v0``, 11 on v1,
+  whose last two are the pose weights); ``param="tied"``: 2 (one action shared by all of
+  ``diag Q``, one by all of ``diag R``; on v1 the pose weights are held at the env's initial pose).
 * **Objective**: the env's scalar cost ``sum_i w_i e_i^2 = -reward`` of each repetition. The GP
   models ``log1p(cost)`` by default (``transform="log1p"``): the cost spans four decades between
   the identity weights (~5e3 on the default task), the optimum (~2) and the unstable corner, and
@@ -74,7 +75,7 @@ class BOConfig:
     """Hyper-parameters of :class:`BOTuner`.
 
     Attributes:
-        param: ``"diag"`` (9 dims) or ``"tied"`` (2 dims).
+        param: ``"diag"`` (one dim per action element: 9, or 11 on v1) or ``"tied"`` (2 dims).
         budget: Default number of evaluations (the paper's 100), including the initial repetition.
         n_initial_points: Random seed points after the initial repetition (bayesopt: 4).
         initial_point_generator: skopt generator of the seed points (``"random"``, ``"sobol"``, ...).
@@ -149,20 +150,21 @@ class BOTuner(Tuner):
 
     @property
     def dims(self) -> int:
-        """Dimension of the search space."""
-        return wmap.N_WEIGHTS if self.config.param == "diag" else 2
+        """Dimension of the search space (``diag``: that of the env of the current run, v0's before any)."""
+        return self.action_map.n if self.config.param == "diag" else 2
 
     def _to_action(self, x: Any) -> FloatArray:
         x = np.asarray(x, dtype=np.float64)
         if self.config.param == "diag":
             return np.clip(x, -1.0, 1.0)
+        # 9 elements: on v1 the loop holds the pose weights at the env's initial pose (Tuner.full_action)
         return np.clip(np.concatenate([np.full(wmap.N_Q, x[0]), np.full(wmap.N_R, x[1])]), -1.0, 1.0)
 
     def _from_action(self, a: FloatArray) -> list[float]:
         a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
         if self.config.param == "diag":
             return a.tolist()
-        return [float(np.mean(a[: wmap.N_Q])), float(np.mean(a[wmap.N_Q :]))]
+        return [float(np.mean(a[: wmap.N_Q])), float(np.mean(a[wmap.N_Q : wmap.N_WEIGHTS]))]
 
     def _y(self, reward: float) -> float:
         cost = max(-float(reward), 0.0)

@@ -75,6 +75,7 @@ Choices made here (all are :class:`ILCConfig` fields):
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -133,19 +134,28 @@ class ILCTuner(Tuner):
 
     # ------------------------------------------------------------------ tuner hooks
     def setup(self, env: gym.Env[Any, Any], seed: int | None) -> None:
-        """Start a fresh session."""
+        """Start a fresh session on ``env`` (either version; the pose options need v1's action).
+
+        Raises:
+            ValueError: ``tune_pose`` or ``initial_pose`` on an env whose action has no pose weights.
+        """
         self._reset_state()
+        if not self.action_map.pose and (self.config.tune_pose or self.config.initial_pose is not None):
+            raise ValueError("tune_pose and initial_pose need an env whose action carries the pose weights "
+                             "(TetraWinding-v1); this env's action has none")
 
     def initial_weights(self) -> dict[str, list[float]] | None:
         """The configured initial weights, if any."""
         c = self.config
-        if c.initial_q is None and c.initial_r is None:
+        if c.initial_q is None and c.initial_r is None and c.initial_pose is None:
             return None
         out: dict[str, list[float]] = {}
         if c.initial_q is not None:
             out["Q"] = list(c.initial_q)
         if c.initial_r is not None:
             out["R"] = list(c.initial_r)
+        if c.initial_pose is not None:
+            out["pose"] = list(c.initial_pose)
         return out
 
     @property
@@ -172,12 +182,12 @@ class ILCTuner(Tuner):
         if met and not held["targets_met"]:
             held = min(met, key=self._residual_cost)
         w = held["weights"]
-        return {"Q": [float(x) for x in w["Q"]], "R": [float(x) for x in w["R"]]}
+        return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
 
     def _residual_cost(self, entry: dict[str, Any]) -> float:
         e = np.asarray(entry["e"], dtype=np.float64)
         r, _ = self._residual(e, np.zeros((e.shape[0], 1)))
-        return float(np.sum(np.asarray(self.config.alpha) * r**2))
+        return float(np.sum(self._alpha(e.shape[0]) * r**2))
 
     def summary(self) -> dict[str, Any]:
         """Counts of sensitivity and update runs, the stop reason, the final S and the per-repetition log."""
@@ -264,7 +274,7 @@ class ILCTuner(Tuner):
             held = self.final_weights()
             assert held is not None
             self.purpose = "hold"
-            return wmap.weights_to_action(held["Q"], held["R"])
+            return self.action_map.to_action(held) if "pose" in held else wmap.weights_to_action(held["Q"], held["R"])
         if self._queue:
             self.purpose = "sensitivity"
             return self.space.to_action(self._queue[0][0])
@@ -272,7 +282,7 @@ class ILCTuner(Tuner):
             raise RuntimeError("no sensitivity matrix")
         c = self.config
         r, J = self._residual(self.e, self.S)
-        dtheta = norm_optimal_update(r, J, np.asarray(c.alpha), np.full(self.space.dim, c.beta))
+        dtheta = norm_optimal_update(r, J, self._alpha(r.shape[0]), np.full(self.space.dim, c.beta))
         if c.max_step is not None:
             n = float(np.max(np.abs(dtheta)))
             if n > c.max_step:
@@ -310,20 +320,26 @@ class ILCTuner(Tuner):
             if not met:  # the conditions moved: re-arm the law from the held weights, with the current S
                 logger.info("held weights missed a target (e=%s): re-arming the law", np.round(e, 3))
                 assert self.space is not None
-                self.theta = self.space.from_weights(info["weights"]["Q"], info["weights"]["R"])
+                self.theta = self.space.from_weights(info["weights"]["Q"], info["weights"]["R"],
+                                                     info["weights"].get("pose"))
                 self.e, self._holding = e, False
                 self._armed_at, self._stop_reason = len(self.history), None
                 self.n_rearms += 1
             return
         if self.purpose == "initial":
             q, r = np.asarray(info["weights"]["Q"]), np.asarray(info["weights"]["R"])
+            pose = info["weights"].get("pose") if self.action_map.pose else None
+            self._alpha(e.shape[0])  # refuses an alpha that does not fit e
             self.space = WeightSpace(
-                structure=self.config.param, scale=self.config.scale, base_q=tuple(q), base_r=tuple(r)
+                structure=self.config.param, scale=self.config.scale, base_q=tuple(q), base_r=tuple(r),
             )
+            if pose is not None:
+                self.space = replace(self.space, pose=True, base_pose=tuple(float(x) for x in pose),
+                                     tune_pose=self.config.tune_pose)
             if self._S_given is not None and self._S_given.shape != (e.shape[0], self.space.dim):
                 expected = (e.shape[0], self.space.dim)
                 raise ValueError(f"the given S has shape {self._S_given.shape}, expected {expected}")
-            self.theta = self.space.from_weights(q, r)
+            self.theta = self.space.from_weights(q, r, pose)
             self.e = e
             self._log(e, met, reward, info, update=0)
             self._check_stop(met)
@@ -358,7 +374,11 @@ class ILCTuner(Tuner):
 
     def _residual_norm(self, e: FloatArray) -> float:
         r, _ = self._residual(e, np.zeros((e.shape[0], 1)))
-        return float(np.sqrt(np.sum(np.asarray(self.config.alpha) * r**2)))
+        return float(np.sqrt(np.sum(self._alpha(e.shape[0]) * r**2)))
+
+    def _alpha(self, n_e: int) -> FloatArray:
+        alpha: FloatArray = self.config.alpha_for(n_e)
+        return alpha
 
     def _log(self, e: FloatArray, met: bool, reward: float, info: dict[str, Any], update: int) -> None:
         self.history.append({

@@ -53,12 +53,15 @@ class ILCConfig:
     """Hyper-parameters of :class:`ILCTuner` (defaults chosen on the short task, see agents/README.md).
 
     Attributes:
-        param: ``"tied"`` (one scale for Q, one for R) or ``"diag"`` (all 9 weights).
+        param: ``"tied"`` (one scale for Q, one for R), ``"ratio"`` (the Q/R ratio) or ``"diag"``
+            (every weight of the action: 9 on ``TetraWinding-v0``, 11 on v1).
         scale: ``"log10"`` (default) or ``"raw"`` (the paper's weights themselves).
         mode: ``"hinge"`` or ``"signed"`` (see the module docstring).
         delta: Perturbation of the sensitivity runs: decades (log10) or relative (raw).
         differences: ``"forward"`` (``n_w`` runs) or ``"central"`` (``2 n_w`` runs).
-        alpha: Diagonal of alpha, KPI weights in the order ``[rmse, du, sat, max]``.
+        alpha: Diagonal of alpha, KPI weights in the order of e: ``[rmse, du, sat, max]`` (4), or
+            one per component of a longer e (v1: 6, ``[..., tilt, clear]``). 4 weights on an env whose
+            e is longer weigh its further components 1 each.
         beta: Diagonal of beta (one value for every parameter).
         margin: Hinge mode: aim at ``e = -margin`` (0.5: half of each target).
         refresh: ``"secant"``, ``"perturb"`` or ``"none"``.
@@ -77,6 +80,10 @@ class ILCConfig:
         sensitivity: Path of a stored ``S`` (``.npy`` / ``.json``) to reuse, or None to measure it.
         monitor: Keep watching the held weights and re-arm the law when a held repetition misses a
             target (see the module docstring); needs ``stop_on_targets``.
+        tune_pose: ``TetraWinding-v1``, ``param`` ``"tied"``/``"ratio"``: tune the pose weights
+            ``w_axis``, ``w_posture`` as two more parameters (False: hold them at the initial pose;
+            ``"diag"`` always tunes them). Refused on a v0 env when the run starts.
+        initial_pose: ``[w_axis, w_posture]`` of the first repetition (v1 only; None: the env's).
     """
 
     param: str = "tied"
@@ -84,7 +91,7 @@ class ILCConfig:
     mode: str = "hinge"
     delta: float = 0.5
     differences: str = "forward"
-    alpha: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    alpha: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     beta: float = 1.0
     margin: float = 0.5
     refresh: str = "secant"
@@ -97,6 +104,8 @@ class ILCConfig:
     initial_r: tuple[float, ...] | None = None
     sensitivity: str | None = None
     monitor: bool = False
+    tune_pose: bool = False
+    initial_pose: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         """Validate the fields.
@@ -105,11 +114,12 @@ class ILCConfig:
             ValueError: Naming the field and its accepted values: ``param`` in
                 :data:`agents.space.STRUCTURES`, ``scale`` in :data:`agents.space.SCALES`, ``mode``,
                 ``refresh``, ``differences`` in :data:`MODES`, :data:`REFRESH`, :data:`DIFFERENCES`;
-                ``delta`` in (0, 6], ``alpha`` 4 finite non-negative numbers not all zero, ``beta``
+                ``delta`` in (0, 6], ``alpha`` 4 or 6 finite non-negative numbers not all zero, ``beta``
                 finite positive, ``margin`` in [0, 1], ``l_max`` an integer in [1, 1000], ``eps`` and
                 ``min_step`` finite non-negative, ``max_step`` None or finite positive,
                 ``stop_on_targets`` a bool, ``initial_q``/``initial_r`` None or 3/6 weights within the
-                bounds of the action space, ``sensitivity`` None or a path.
+                bounds of the action space, ``initial_pose`` None or 2 weights within the pose bounds,
+                ``tune_pose`` a bool, ``sensitivity`` None or a path.
         """
         for name, allowed in (("param", STRUCTURES), ("scale", SCALES), ("mode", MODES), ("refresh", REFRESH),
                               ("differences", DIFFERENCES)):
@@ -117,9 +127,10 @@ class ILCConfig:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         _check_real("delta", self.delta, 0.0, 6.0, lo_open=True)
         alpha = self.alpha
-        if isinstance(alpha, str | bytes) or not hasattr(alpha, "__len__") or len(alpha) != 4 \
+        if isinstance(alpha, str | bytes) or not hasattr(alpha, "__len__") or len(alpha) not in (4, 6) \
                 or not all(_is_real(a) and a >= 0 for a in alpha) or not any(a > 0 for a in alpha):
-            raise ValueError(f"alpha must be 4 finite non-negative numbers, not all zero, got {alpha!r}")
+            raise ValueError(f"alpha must be 4 (or 6, one per component of v1's e) finite non-negative numbers, "
+                             f"not all zero, got {alpha!r}")
         _check_real("beta", self.beta, 0.0, math.inf, lo_open=True)
         _check_real("margin", self.margin, 0.0, 1.0)
         if not (_is_real(self.l_max) and int(self.l_max) == self.l_max and 1 <= self.l_max <= 1000):
@@ -140,11 +151,34 @@ class ILCConfig:
         if self.sensitivity is not None and not isinstance(self.sensitivity, str | os.PathLike):
             raise ValueError(f"sensitivity must be None or the path of a stored S (.npy/.json), "
                              f"got {self.sensitivity!r}")
-        WeightSpace(structure=self.param, scale=self.scale)  # combinations: 'ratio' works on log10 only
+        if not isinstance(self.tune_pose, bool):
+            raise ValueError(f"tune_pose must be True or False, got {self.tune_pose!r}")
+        pose = self.initial_pose
+        if pose is not None and (isinstance(pose, str | bytes) or not hasattr(pose, "__len__") or len(pose) != 2
+                                 or not all(_is_real(v) and b[0] <= v <= b[1]
+                                            for v, b in zip(pose, (wmap.AXIS_BOUNDS, wmap.POSTURE_BOUNDS),
+                                                            strict=True))):
+            raise ValueError(f"initial_pose must be None or [w_axis, w_posture] within {wmap.AXIS_BOUNDS} and "
+                             f"{wmap.POSTURE_BOUNDS}, got {pose!r}")
+        # combinations: 'ratio' works on log10 only
+        WeightSpace(structure=self.param, scale=self.scale, pose=True, tune_pose=self.tune_pose)
         if not isinstance(self.monitor, bool):
             raise ValueError(f"monitor must be True or False, got {self.monitor!r}")
         if self.monitor and not self.stop_on_targets:
             raise ValueError("monitor=True re-arms the law from held weights: it needs stop_on_targets=True")
+
+    def alpha_for(self, n_e: int) -> FloatArray:
+        """The diagonal of alpha for an error vector of ``n_e`` components (4 weights on a longer e: 1 each after).
+
+        Raises:
+            ValueError: If ``alpha`` has more weights than e has components, or 6 on an e of another length.
+        """
+        a = np.asarray(self.alpha, dtype=np.float64)
+        if a.size == n_e:
+            return a
+        if a.size == 4 and n_e > 4:
+            return np.concatenate([a, np.ones(n_e - 4)])
+        raise ValueError(f"alpha has {a.size} weights, the env's error vector {n_e} components")
 
 
 def _is_real(value: object) -> bool:

@@ -41,6 +41,8 @@ class TuningJob:
         log_header: The header the log was opened with.
         trajectories: Directory for the kept trajectories, or None.
         keep: Which trajectories to keep (:data:`KEEP`).
+        env_id: The registered env (``TetraWinding-v0`` or ``-v1``): the worker's env is v0's with
+            :func:`winding_env.version_kwargs` of it and ``env_kwargs`` (what ``gym.make(env_id)`` builds).
     """
 
     name: str
@@ -53,12 +55,16 @@ class TuningJob:
     log_header: dict[str, Any] = field(default_factory=dict)
     trajectories: str | None = None
     keep: str = "candidates"
+    env_id: str = "TetraWinding-v0"
 
     def __post_init__(self) -> None:
         if self.tuner not in ("ilc", "bo"):
             raise ValueError(f"tuner must be 'ilc' or 'bo', got {self.tuner!r}")
         if self.keep not in KEEP:
             raise ValueError(f"keep must be one of {KEEP}, got {self.keep!r}")
+        from winding_env import version_kwargs
+
+        version_kwargs(self.env_id)  # refuses an unknown id here, not on a worker
 
 
 class _Keeper:
@@ -97,14 +103,16 @@ def run_tuning_job(job: TuningJob) -> dict[str, Any]:
     """Run ``job`` (module docstring); ``{"name", "result", "trajectories": {index: npz path}}``."""
     from agents.bo import BOConfig, BOTuner
     from agents.ilc import ILCConfig, ILCTuner
+    from winding_env import version_kwargs
     from winding_env.parallel import with_warm_env
 
     tuner = ILCTuner(ILCConfig(**job.config)) if job.tuner == "ilc" else BOTuner(BOConfig(**job.config))
     keeper = _Keeper(job.keep, None if job.trajectories is None else Path(job.trajectories))
     with nullcontext() if job.log_path is None else hold_log(job.log_path, "tuning run"):  # one writer per log
         log = None if job.log_path is None else RunLog(job.log_path, job.log_header)
-        result = with_warm_env(job.env_kwargs, lambda env: tuner.run(env, budget=job.budget, seed=job.seed,
-                                                                     log=log, callback=keeper))
+        env_kwargs = {**version_kwargs(job.env_id), **job.env_kwargs}
+        result = with_warm_env(env_kwargs, lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log,
+                                                                 callback=keeper))
     return {"name": job.name, "result": result.to_dict(), "trajectories": dict(keeper.kept)}
 
 

@@ -17,12 +17,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from winding_env.cache_paths import jsonable
 from winding_env.envs import weights as wmap
 from winding_env.kpi import ERROR_NAMES, WALL_CLOCK_KPIS
 
+FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
 
@@ -47,10 +48,12 @@ class Evaluation:
         index: 1-based position in the tuner's record (so ``index`` is also the number of
             repetitions spent up to and including this one).
         purpose: Why it was run, one of :data:`PURPOSES`.
-        weights: ``{"Q": [3 floats], "R": [6 floats]}`` actually used (from ``info["weights"]``).
-        action: The normalised action of those weights (float64).
+        weights: ``{"Q": [3 floats], "R": [6 floats]}`` actually used (from ``info["weights"]``);
+            on ``TetraWinding-v1`` also ``"pose": [w_axis, w_posture]``.
+        action: The normalised action of those weights (float64; 9 elements, 11 with ``"pose"``).
         kpi: ``info["kpi"]`` (scalars only; the trajectory is not kept).
-        e: The error vector ``[e_rmse, e_du, e_sat, e_max]``.
+        e: The error vector ``[e_rmse, e_du, e_sat, e_max]`` (v1: ``[..., e_tilt, e_clear]``; the
+            names of a vector other than v0's are kept in ``info["error_names"]``).
         targets_met: Every KPI at or better than its target.
         reward: The env's reward ``-sum_i w_i e_i^2`` (for a reset, the sum of
             ``info["reward_terms"]``, which is the same quantity).
@@ -87,7 +90,7 @@ class Evaluation:
             "index": self.index,
             "purpose": self.purpose,
             "episode": self.episode,
-            "weights": {"Q": list(self.weights["Q"]), "R": list(self.weights["R"])},
+            "weights": {k: list(v) for k, v in self.weights.items()},
             "action": list(self.action),
             "kpi": dict(self.kpi),
             "e": list(self.e),
@@ -103,7 +106,7 @@ class Evaluation:
         """Inverse of :meth:`to_dict` (extra keys such as ``cost`` are ignored)."""
         return cls(
             index=int(d["index"]), purpose=str(d["purpose"]),
-            weights={"Q": [float(x) for x in d["weights"]["Q"]], "R": [float(x) for x in d["weights"]["R"]]},
+            weights=_weights_dict(d["weights"]),
             action=[float(x) for x in d["action"]], kpi=dict(d["kpi"]), e=[float(x) for x in d["e"]],
             targets_met=bool(d["targets_met"]), reward=float(d["reward"]), episode=int(d.get("episode", 0)),
             timing=dict(d.get("timing", {})), info=dict(d.get("info", {})),
@@ -182,10 +185,30 @@ class TuningResult:
 Callback = Callable[[Evaluation, dict[str, Any]], "bool | None"]
 
 
+def _weights_dict(w: Any) -> dict[str, list[float]]:
+    """A weights dict as lists of floats: ``"Q"``, ``"R"`` and, if present, ``"pose"``."""
+    return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
+
+
 def weights_of(action: ArrayLike) -> dict[str, list[float]]:
-    """``{"Q": [...], "R": [...]}`` selected by an action (clipped into the box)."""
-    q, r = wmap.action_to_weights(np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0))
+    """``{"Q": [...], "R": [...]}`` selected by an action (clipped into the box); an action of 11
+    elements (``TetraWinding-v1``) also selects ``"pose": [w_axis, w_posture]``.
+
+    Raises:
+        ValueError: If the action has neither 9 nor 11 elements.
+    """
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    if a.size == wmap.V1_MAP.n:
+        return {k: v.tolist() for k, v in wmap.V1_MAP.to_weights(a).items()}
+    q, r = wmap.action_to_weights(a)
     return {"Q": q.tolist(), "R": r.tolist()}
+
+
+def action_of(weights: dict[str, Any]) -> FloatArray:
+    """The normalised action of a weights dict (v0's 9 elements; with ``"pose"`` v1's 11), validated."""
+    if "pose" in weights:
+        return wmap.V1_MAP.to_action(weights)
+    return wmap.weights_to_action(weights["Q"], weights["R"])
 
 
 #: Keys of a repetition's ``info`` that an :class:`Evaluation` keeps besides KPIs, e and weights.
@@ -221,20 +244,24 @@ class EvaluationRecorder:
         """Append the repetition whose ``info`` is given; ``reward=None`` (a reset) uses ``reward_terms``."""
         if reward is None:
             reward = float(sum(info["reward_terms"].values()))
-        w = {"Q": [float(x) for x in info["weights"]["Q"]], "R": [float(x) for x in info["weights"]["R"]]}
+        w = _weights_dict(info["weights"])
         kpi, timing = split_timing(info["kpi"], timing)
+        kept = {k: info[k] for k in KEPT_INFO if k in info}
+        names = list(info["e"]) if isinstance(info.get("e"), dict) else None
+        if names is not None and tuple(names) != ERROR_NAMES:  # v0's records stay as they were
+            kept["error_names"] = names
         ev = Evaluation(
             index=len(self.evaluations) + 1,
             purpose=purpose,
             weights=w,
-            action=wmap.weights_to_action(w["Q"], w["R"]).tolist(),
+            action=action_of(w).tolist(),
             kpi=kpi,
             e=[float(x) for x in np.asarray(obs, dtype=np.float64)],
             targets_met=bool(info["targets_met"]),
             reward=float(reward),
             episode=max(self.episode, 0),
             timing=timing,
-            info=jsonable({k: info[k] for k in KEPT_INFO if k in info}),
+            info=jsonable(kept),
         )
         self.evaluations.append(ev)
         logger.debug("evaluation %d (%s): e=%s", ev.index, purpose, np.round(ev.e, 3))
@@ -250,6 +277,7 @@ __all__ = [
     "Evaluation",
     "EvaluationRecorder",
     "TuningResult",
+    "action_of",
     "env_timing",
     "is_timing_kpi",
     "jsonable",

@@ -25,15 +25,29 @@ def write_json(path: str | Path, data: Any) -> Path:
     return p
 
 
+def _error_names(evaluations: Sequence[Evaluation]) -> tuple[str, ...]:
+    """Names of the e columns: those an evaluation kept (``info["error_names"]``, v1), else v0's."""
+    for ev in evaluations:
+        names = ev.info.get("error_names")
+        if names:
+            return tuple(str(n) for n in names)
+    n = max((len(ev.e) for ev in evaluations), default=len(ERROR_NAMES))
+    return tuple(ERROR_NAMES) + tuple(f"e{i + 1}" for i in range(len(ERROR_NAMES), n))
+
+
 def write_evaluations_csv(
     path: str | Path, evaluations: Iterable[Evaluation], extra: dict[str, Any] | None = None
 ) -> Path:
-    """One row per evaluation: index, purpose, episode, targets_met, cost, e, KPIs, Q1..Q3, R1..R6."""
+    """One row per evaluation: index, purpose, episode, targets_met, cost, e, KPIs, Q1..Q3, R1..R6
+    (and ``w_axis``, ``w_posture`` when the weights carry the pose, ``TetraWinding-v1``)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     evs = list(evaluations)
-    head = [*(extra or {}).keys(), "index", "purpose", "episode", "targets_met", "cost", *ERROR_NAMES, *KPI_COLUMNS]
+    pose = any("pose" in ev.weights for ev in evs)
+    head = [*(extra or {}).keys(), "index", "purpose", "episode", "targets_met", "cost", *_error_names(evs),
+            *KPI_COLUMNS]
     head += [f"Q{i + 1}" for i in range(3)] + [f"R{i + 1}" for i in range(6)]
+    head += ["w_axis", "w_posture"] if pose else []
     with p.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(head)
@@ -42,6 +56,7 @@ def write_evaluations_csv(
             row += [f"{x:.6g}" for x in ev.e]
             row += [ev.kpi.get(k, ev.timing.get(k, "")) for k in KPI_COLUMNS]
             row += [f"{x:.6g}" for x in ev.weights["Q"]] + [f"{x:.6g}" for x in ev.weights["R"]]
+            row += [f"{x:.6g}" for x in ev.weights.get("pose", ())] if pose else []
             w.writerow(row)
     return p
 
@@ -65,10 +80,13 @@ def kpi_table(evaluations: Sequence[Evaluation]) -> str:
 
 
 def weights_text(weights: dict[str, list[float]]) -> str:
-    """``diag Q = [...]`` / ``diag R = [...]`` on two lines."""
+    """``diag Q = [...]`` / ``diag R = [...]`` on two lines (a third, ``pose = [w_axis, w_posture]``, on v1)."""
     q = ", ".join(f"{x:.4g}" for x in weights["Q"])
     r = ", ".join(f"{x:.4g}" for x in weights["R"])
-    return f"diag Q = [{q}]\ndiag R = [{r}]"
+    text = f"diag Q = [{q}]\ndiag R = [{r}]"
+    if "pose" in weights:
+        text += "\npose [w_axis, w_posture] = [" + ", ".join(f"{x:.4g}" for x in weights["pose"]) + "]"
+    return text
 
 
 def save_result(result: TuningResult, out_dir: str | Path, stem: str = "result") -> tuple[Path, Path]:

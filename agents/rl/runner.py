@@ -65,6 +65,7 @@ def run_rl(
     model: Path | None = None,
     progress: Progress | None = None,
     notify: Callable[[str], object] = logger.info,
+    env_id: str = "TetraWinding-v0",
 ) -> TuningResult:
     """Train an RL tuner (or load ``model``), evaluate its policy, and return every repetition as one result.
 
@@ -84,6 +85,7 @@ def run_rl(
         model: Skip the training: evaluate this saved model.
         progress: Shows the training's progress.
         notify: Receives what a resume does, one message at a time (default: logged).
+        env_id: The registered env of the run's own env (another ``scenario``): that of ``env``.
 
     Raises:
         ValueError: An evaluation seed that is a training seed, ``resume`` where no training ran, or a
@@ -93,7 +95,7 @@ def run_rl(
     if scenario != "nominal":  # the RL run's own env (the caller's is nominal)
         kw = dict(env_kwargs or {})
         noise = {"joint_noise_std": kw["joint_noise_std"]} if kw.get("joint_noise_std") else {}
-        env = own_env = gym.make("TetraWinding-v0", layers=kw.get("layers"), edges=kw.get("edges"),
+        env = own_env = gym.make(env_id, layers=kw.get("layers"), edges=kw.get("edges"),
                                  scenario=scenario, **noise)
     extra: dict[str, Any] = {"scenario": scenario}
     try:

@@ -1,13 +1,15 @@
 """The tuning-session MDP the policy sees, and the seeds of its training episodes.
 
-:class:`TuningSessionWrapper` adapts a ``TetraWinding-v0`` env (which stays as it is):
+:class:`TuningSessionWrapper` adapts a ``TetraWinding-v0`` or ``-v1`` env (which stays as it is):
 
-* **Observation** (``4 + n_a``): ``sign(e) * log1p(|e|)`` (the errors span ``-1 .. 1e4``; the
-  squashing keeps the network inputs O(1) and preserves the sign, i.e. whether a target is met)
-  concatenated with the normalised action of the weights just used. Nothing else: the hidden
-  plant conditions in ``info["conditions"]`` never reach the policy.
+* **Observation** (``n_e + n_a``; ``n_e`` = 4 on v0, 6 on v1): ``sign(e) * log1p(|e|)`` (the
+  errors span ``-1 .. 1e4``; the squashing keeps the network inputs O(1) and preserves the sign,
+  i.e. whether a target is met) concatenated with the normalised action of the weights just used
+  (reduced as the action is). Nothing else: the hidden plant conditions in ``info["conditions"]``
+  never reach the policy.
 * **Action**: the next weights as a normalised action. ``param="tied"`` (default): 2 numbers,
-  one shared by all of ``diag Q``, one by all of ``diag R``; ``param="diag"``: the 9 actions.
+  one shared by all of ``diag Q``, one by all of ``diag R`` (on v1 the pose weights are held at
+  the env's initial pose); ``param="diag"``: every element of the env's action (9 on v0, 11 on v1).
 * **Reward**: ``-log1p(cost)`` with ``cost = -reward`` of the env (a monotone squashing of the
   same objective; the raw cost spans four decades).
 * **Seeds**: with a :class:`TrainingSeeds`, every ``reset`` (whatever seed its caller passes)
@@ -28,7 +30,8 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.base import EvaluationRecorder, env_timing
+from agents.base import EvaluationRecorder, action_of, env_timing
+from agents.space import action_map_of, initial_weights_of
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
@@ -44,26 +47,37 @@ def squash_errors(e: Any) -> NDArray[np.float32]:
     return (np.sign(e) * np.log1p(np.abs(e))).astype(np.float32)
 
 
-def expand_action(a: Any, param: str) -> FloatArray:
-    """The env's 9-element action of a policy action (``tied``: 2 elements broadcast)."""
+def expand_action(a: Any, param: str, pose: Any = None) -> FloatArray:
+    """The env's action of a policy action (``tied``: 2 elements broadcast to 9, followed by ``pose``,
+    the held pose weights' 2 action elements, if given: v1's 11)."""
     a = np.clip(np.asarray(a, dtype=np.float64).reshape(-1), -1.0, 1.0)
     if param == "diag":
         return a
-    return np.concatenate([np.full(wmap.N_Q, a[0]), np.full(wmap.N_R, a[1])])
+    qr = np.concatenate([np.full(wmap.N_Q, a[0]), np.full(wmap.N_R, a[1])])
+    return qr if pose is None else np.concatenate([qr, np.asarray(pose, dtype=np.float64).reshape(-1)])
 
 
 def reduce_action(a: Any, param: str) -> FloatArray:
-    """Inverse of :func:`expand_action` (``tied``: the mean of each group)."""
+    """Inverse of :func:`expand_action` (``tied``: the mean of each group; the pose part is dropped)."""
     a = np.asarray(a, dtype=np.float64).reshape(-1)
     if param == "diag":
         return a
-    return np.array([a[: wmap.N_Q].mean(), a[wmap.N_Q :].mean()])
+    return np.array([a[: wmap.N_Q].mean(), a[wmap.N_Q : wmap.N_WEIGHTS].mean()])
 
 
 def policy_observation(e: Any, weights: dict[str, Any], param: str) -> NDArray[np.float32]:
     """The policy's observation: squashed errors and the normalised (reduced) action of ``weights``."""
-    a = wmap.weights_to_action(weights["Q"], weights["R"])
+    a = action_of(weights)
     return np.concatenate([squash_errors(e), reduce_action(a, param).astype(np.float32)])
+
+
+def held_pose_action(env: gym.Env[Any, Any]) -> FloatArray | None:
+    """The 2 action elements of the env's initial pose weights (v1), None for an env without them (v0)."""
+    amap = action_map_of(env)
+    initial = initial_weights_of(env)
+    if not amap.pose or initial is None or "pose" not in initial:
+        return None
+    return amap.to_action(initial)[wmap.N_WEIGHTS:]
 
 
 def check_seed(seed: Any, name: str) -> int:
@@ -120,7 +134,7 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
     """The tuning-session MDP seen by the policy (see the module docstring).
 
     Args:
-        env: A ``TetraWinding-v0`` env.
+        env: A ``TetraWinding-v0`` or ``-v1`` env.
         param: ``"tied"`` or ``"diag"``.
         recorder: Where every repetition is recorded (None: a new one, :attr:`recorder`).
         seeds: If given, the seed of every reset (episode ``recorder.episode + 1``), overriding
@@ -133,10 +147,13 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
         if param not in ("tied", "diag"):
             raise ValueError(f"param must be 'tied' or 'diag', got {param!r}")
         self.param = param
-        n_a = wmap.N_WEIGHTS if param == "diag" else 2
+        n_a = action_map_of(env).n if param == "diag" else 2
+        shape = getattr(env.observation_space, "shape", None)
+        n_e = int(shape[0]) if shape else 4
+        self.pose_action = None if param == "diag" else held_pose_action(env)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n_a,), np.float32)
-        high = np.full(4 + n_a, np.inf, dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-high, high, (4 + n_a,), np.float32)
+        high = np.full(n_e + n_a, np.inf, dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-high, high, (n_e + n_a,), np.float32)
         self.recorder = recorder if recorder is not None else EvaluationRecorder()
         self.seeds = seeds
         self.last_info: dict[str, Any] = {}
@@ -153,7 +170,7 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Run one repetition with the policy's weights (recorded, purpose ``"rl"``)."""
-        e, r_step, terminated, truncated, info = self.env.step(expand_action(action, self.param))  # type: ignore[arg-type]
+        e, r_step, terminated, truncated, info = self.env.step(expand_action(action, self.param, self.pose_action))  # type: ignore[arg-type]
         reward = float(r_step)
         self.recorder.record("rl", e, reward, info, env_timing(self.env))
         self.last_info = info

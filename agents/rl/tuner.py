@@ -344,6 +344,7 @@ class RLTuner(Tuner):
         if self.model is None:
             raise RuntimeError("RLTuner.run needs a trained model: call learn() or load() first")
         self.check_held_out([seed])
+        self._check_spaces(env)
         self._obs, self._done, self._n_steps = None, False, 0
         spec = getattr(env, "spec", None)
         length = getattr(env.unwrapped, "episode_length", None)
@@ -352,13 +353,24 @@ class RLTuner(Tuner):
         else:
             self._max_steps = int(length) if length else 10
 
+    def _check_spaces(self, env: gym.Env[Any, Any]) -> None:
+        """Refuse a model whose observation or action does not fit ``env`` (e.g. trained on the other version)."""
+        n_a = self.action_map.n if self.config.param == "diag" else 2
+        shape = getattr(env.observation_space, "shape", None)
+        n_obs = (int(shape[0]) if shape else 4) + n_a
+        for what, space, n in (("observation", "observation_space", n_obs), ("action", "action_space", n_a)):
+            got = getattr(getattr(self.model, space, None), "shape", None)
+            if got is not None and tuple(got) != (n,):
+                raise ValueError(f"the model's {what} has shape {tuple(got)}, this env's {self.config.param} session "
+                                 f"needs ({n},): was the model trained on another env version (--env)?")
+
     @property
     def done(self) -> bool:
         """``l_max`` policy repetitions in the session, or (``stop_on_targets``) the targets met."""
         return self._done
 
     def ask(self) -> FloatArray:
-        """The policy's (deterministic) next weights."""
+        """The policy's (deterministic) next weights (``tied`` on v1: the loop holds the pose, Tuner.full_action)."""
         assert self._obs is not None
         self.purpose = "rl"
         a, _ = self.model.predict(self._obs, deterministic=True)
