@@ -396,7 +396,9 @@ TUNER_CONFIGS = [pytest.param(cls, name, v, id=f"{cls.__name__}.{name}={_case_id
                  ("beta", [NAN, 0, INF, "x"]), ("margin", [NAN, -1, 2.0]), ("l_max", [0, 1.5, NAN, "3"]),
                  ("eps", [NAN, -1, "x"]), ("stop_on_targets", ["yes"]), ("max_step", [0, NAN, INF]),
                  ("min_step", [NAN, -1]), ("initial_q", [(NAN,) * 3, (1,) * 2, (0,) * 3]),
-                 ("initial_r", [(1,) * 5, (2,) * 6]), ("sensitivity", [5]), ("monitor", ["yes", 1])]),
+                 ("initial_r", [(1,) * 5, (2,) * 6]), ("sensitivity", [5]), ("monitor", ["yes", 1]),
+                 ("alpha", [(1,) * 5, (NAN,) * 6]), ("tune_pose", ["yes", 1]),
+                 ("initial_pose", [(0.1,), (1e3, 1.0), (0.1, NAN), "ab"])]),
     (BOConfig, [("param", ["x"]), ("budget", [0, 1.5, NAN, "x"]), ("n_initial_points", [-1, 1.5, NAN]),
                 ("initial_point_generator", ["x", 5]), ("xi", [NAN, -1, INF]), ("exploration_ratio", [NAN, -1]),
                 ("sigma_floor", [NAN, -1]), ("n_candidates", [0, -1, 1.5]), ("transform", ["x"]),
@@ -407,7 +409,8 @@ TUNER_CONFIGS = [pytest.param(cls, name, v, id=f"{cls.__name__}.{name}={_case_id
                 ("device", [5, "gpu"]), ("buffer_size", [0, 1.5, True]), ("torch_threads", [-1, 2.5]),
                 ("stop_on_targets", ["no", 0])]),
     (WeightSpace, [("structure", ["x"]), ("scale", ["x"]), ("base_q", [(NAN,) * 3, (1,) * 2, (1e7,) * 3]),
-                   ("base_r", [(2,) * 6, "abcdef"])]),
+                   ("base_r", [(2,) * 6, "abcdef"]), ("pose", ["yes", 1]), ("tune_pose", ["yes", 1]),
+                   ("base_pose", [(0.1,), (1e3, 1.0), (0.1, 1e4), (NAN, 1.0)])]),
 ) for name, values in table for v in values]
 
 
