@@ -13,7 +13,9 @@ Choices made here (all are :class:`ILCConfig` fields):
 * **Parameterisation** (:mod:`agents.space`): ``W`` is ``log10`` of the weights by default (a
   step is a relative change; the weights span 12 decades), the paper's raw weights with
   ``scale="raw"``. ``param="tied"`` (default) tunes one scale for all of ``diag Q`` and one
-  for all of ``diag R`` as in the paper's Tables 2-3; ``param="diag"`` tunes all 9.
+  for all of ``diag R`` as in the paper's Tables 2-3; ``param="diag"`` tunes all 9 (on
+  ``TetraWinding-v1`` all 11, the pose weights too); ``tied`` and ``ratio`` hold v1's pose weights
+  at the initial pose unless ``tune_pose`` (:mod:`agents.space`). On v1 e has 6 components.
 * **Sensitivity** ``S`` (``n_e x n_w``): each parameter is perturbed by ``delta`` (log10 scale:
   ``delta`` decades; raw scale: a relative step ``delta * |W_j|``), the closed loop is rerun and
   ``S[:, j] = (e(W + delta_j) - e(W)) / delta_j`` (forward) or the central difference; a
@@ -96,7 +98,7 @@ class ILCTuner(Tuner):
 
     Args:
         config: Hyper-parameters.
-        S: A sensitivity matrix to reuse (``(4, n_w)`` in the parameterisation of ``config``);
+        S: A sensitivity matrix to reuse (``(n_e, n_w)``, n_e = 4 on v0, 6 on v1, in ``config``'s parameters);
             overrides ``config.sensitivity``. None: measure it by perturbation.
     """
 
