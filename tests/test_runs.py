@@ -75,7 +75,7 @@ def test_an_interrupted_tuner_resumes_to_the_uninterrupted_result_without_rerunn
         assert len(RunLog(tmp_path / "log.jsonl", {"kind": kind}).evaluations()) == 3
         calls = []
         original = TetraWindingEnv._run
-        monkeypatch.setattr(TetraWindingEnv, "_run", lambda self, q, r: calls.append(1) or original(self, q, r))
+        monkeypatch.setattr(TetraWindingEnv, "_run", lambda self, *args: calls.append(1) or original(self, *args))
         resumed = tuner().run(env, budget=budget, seed=4, log=RunLog(tmp_path / "log.jsonl", {"kind": kind}))
     finally:
         env.close()

@@ -281,3 +281,18 @@ def test_v0_ilc_on_the_tiny_task_proposes_what_it_did_before():
     np.testing.assert_allclose(res.final_weights["Q"], [q] * 3, rtol=1e-9)
     np.testing.assert_allclose(res.final_weights["R"], [r] * 6, rtol=1e-9)
     assert set(res.final_weights) == {"Q", "R"}
+
+
+@pytest.mark.parametrize("tune_pose", [False, True])
+def test_batched_ilc_probes_on_v1_give_the_serial_run(env1, tune_pose):
+    """The probes of a round as independent jobs (v0's env built with v1's keywords): the same KPIs, in order."""
+    from agents.batch import ExecutorEvaluator
+    from winding_env.parallel import make_executor
+
+    cfg = ILCConfig(param="ratio", tune_pose=tune_pose, l_max=2)
+    serial = ILCTuner(cfg).run(env1, seed=0, budget=5)
+    with make_executor("serial") as ex:
+        evaluator = ExecutorEvaluator(ex, TINY, env_id="TetraWinding-v1")
+        batched = ILCTuner(cfg).run(env1, seed=0, budget=5, evaluator=evaluator)
+    assert [(ev.purpose, ev.weights, ev.kpi, ev.e) for ev in batched.evaluations] == \
+        [(ev.purpose, ev.weights, ev.kpi, ev.e) for ev in serial.evaluations]
