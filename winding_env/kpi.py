@@ -254,6 +254,16 @@ def winding_kpis(
     }
 
 
+def joint_deviation(log: RepetitionLog) -> NDArray[np.float64]:
+    """Largest ``|q - q*|`` of each joint over the repetition, rad: how far the executed joints leave the planned ones.
+
+    The position-only NMPC (v0) leaves the arm's redundancy free, so the wrist may wander far from
+    the planned joints while the TCP tracks; the pose-aware NMPC (v1) holds it near them.
+    """
+    n = log.q.shape[0]
+    return np.max(np.abs(log.q - log.q_ref[:n]), axis=0)
+
+
 #: The clearance KPIs of :func:`clearance_kpis` (reported in ``info["kpi"]``; not in e of ``TetraWinding-v0``).
 CLEARANCE_KPIS: tuple[str, str] = ("core_clearance_min_mm", "self_clearance_min_mm")
 

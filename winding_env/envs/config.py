@@ -236,6 +236,23 @@ def checked_weights(q_diag: Any, r_diag: Any, q_name: str = "Q", r_name: str = "
     return np.array(q), np.array(r)
 
 
+def checked_pose(config: EnvConfig, value: Any) -> tuple[float, float]:
+    """``reset(options={"pose": ...})``: ``[w_axis, w_posture]`` inside the action's bounds.
+
+    Raises:
+        ValueError: If the env's action carries no pose weights, or ``value`` is not two weights within the bounds.
+    """
+    if not config.pose_action:
+        raise ValueError("reset option 'pose' needs an env whose action carries the pose weights "
+                         "(pose_action=True, TetraWinding-v1)")
+    try:
+        pose = config.action_map.flat({"Q": config.initial_q, "R": config.initial_r, "pose": value})[wmap.N_WEIGHTS:]
+    except ValueError as exc:
+        raise ValueError(f"options['pose'] must be [w_axis, w_posture] within {wmap.AXIS_BOUNDS} and "
+                         f"{wmap.POSTURE_BOUNDS}: {exc}") from exc
+    return float(pose[0]), float(pose[1])
+
+
 #: Bounds of the pose-aware NMPC's weights accepted from ``gym.make``.
 POSE_WEIGHT_BOUNDS: tuple[float, float] = (0.0, 1e6)
 

@@ -1,4 +1,4 @@
-"""``TetraWinding-v0``: one Gymnasium step is one full winding repetition."""
+"""``TetraWinding-v0`` and ``TetraWinding-v1``: one Gymnasium step is one full winding repetition."""
 
 from __future__ import annotations
 
@@ -16,18 +16,16 @@ from winding_env import geometry
 from winding_env.clearance import ClearanceReport, ClearanceScene
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
-from winding_env.envs.config import EnvConfig, checked_weights, config_from_kwargs
+from winding_env.envs.config import EnvConfig, checked_pose, checked_weights, config_from_kwargs
+from winding_env.envs.score import score
+from winding_env.envs.snapshot import EpisodeState, decode
 from winding_env.envs.task import TaskData, task_data
 from winding_env.kpi import (
     WALL_CLOCK_KPIS,
-    abort_error_vector,
     clearance_kpis,
     compute_kpis,
-    error_names,
     error_upper_bounds,
-    error_vector,
-    targets_met,
-    weighted_cost,
+    joint_deviation,
     winding_kpis,
 )
 from winding_env.nmpc import TrackingNMPC
@@ -40,8 +38,6 @@ from winding_env.trajectory import RepetitionLog
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
-#: Version of :meth:`TetraWindingEnv.snapshot`'s format.
-SNAPSHOT_VERSION = 1
 
 def _error_upper_bounds(config: EnvConfig) -> NDArray[np.float64]:
     """:func:`winding_env.kpi.error_upper_bounds` of ``config`` (the bounds of the observation space)."""
@@ -73,7 +69,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``Box(-1, 1, (9,), float32)``: normalised log10-weights. Elements 0-2 map to ``diag(Q)`` in
     ``[1, 1e6]`` (TCP position tracking, m^-2), elements 3-8 to ``diag(R)`` in ``[1e-6, 1]``
     (control increments ``u_k - u_{k-1}``, (rad/s)^-2); -1 is the lower bound, +1 the upper.
-    Use :meth:`weights_to_action` and :meth:`action_to_weights` to convert. Actions are used in
+    Use :meth:`weights_to_action` and :meth:`action_to_weights` to convert. ``TetraWinding-v1``:
+    ``Box(-1, 1, (11,), float32)``, elements 9-10 map to the pose-aware NMPC's ``w_axis`` in
+    ``[1e-4, 1e2]`` and ``w_posture`` in ``[1e-3, 1e3]`` (log10 scale; 0 is ``(0.1, 1)``, its
+    initial pose); convert with :attr:`action_map` (``to_action``, ``to_weights``). Actions are used in
     float64; a finite action outside the box is clipped and ``info["action_clipped"]`` is True;
     an action of the wrong shape or with non-finite elements raises ``ValueError``.
 
@@ -85,7 +84,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     better than the target. ``high`` is the largest value each component can physically take
     (errors below 4 m, increments below twice the velocity limit, ratios below 1). With
     ``winding_errors=True``, ``(6,)``: ``e_tilt`` (max nozzle tilt) and ``e_align`` (RMS thread
-    misalignment) are appended.
+    misalignment) are appended. ``TetraWinding-v1``: ``(6,)``, ``e_tilt`` (max nozzle tilt, target
+    5 degrees) and ``e_clear`` (core clearance of the links and the nozzle body, target at least
+    1 mm: ``(1 - min(c, 2)) / 1`` for ``c`` in mm, :func:`winding_env.kpi.clearance_error`) appended;
+    a repetition that collides (core or self) never meets the targets.
 
     ## Rewards
 
@@ -159,10 +161,16 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     checked links overlap, and the deepest penetration. ``info["clearance"]`` details the
     minima (``core_mm``, ``core_link``, ``core_sample``, ``tip_core_mm`` of the thread-contact
     tip, which works next to the core by design, ``self_mm``, ``self_pair``, ``self_sample``)
-    and the same for the planned joint path under ``"planned"``.
+    and the same for the planned joint path under ``"planned"``. ``info["joint_deviation_rad"]``:
+    the largest ``|q - q*|`` of each joint from the planned joints (their maximum is the KPI
+    ``joint_deviation_max_rad``).
 
     ## Version History
 
+    * v1: the winding-complete task (``winding_env.ENV_VERSIONS``): the pose-aware NMPC with its
+      two weights in the action, the nozzle-aware planner (the nozzle body clears the core on the
+      planned path), tilt and clearance in e and the targets, a collision never meets the spec.
+      Every keyword of v0 is accepted and overrides v1's defaults.
     * v0: initial version (planned reference, tracking NMPC); conditions, scenarios and products
       added with ``nominal`` as the default, which keeps v0's results bit-identical; the physics
       engine's clearances and collisions added to ``info`` (reported only: observation, reward
@@ -303,7 +311,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             q_diag, r_diag = checked_weights(options.get("Q", q_diag), options.get("R", r_diag),
                                              "options['Q']", "options['R']")
             if "pose" in options:
-                pose = self._checked_pose(options["pose"])
+                pose = checked_pose(self.config, options["pose"])
         self._schedule, self._abrupt = self.config.scenario.draw(self.np_random, self.episode_length + 1)
         self._repetition = 0
         self._steps = 0
@@ -345,19 +353,6 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return e.astype(np.float32), float(reward), terminated, truncated, info
 
     # ------------------------------------------------------------------ one repetition
-    def _checked_pose(self, value: Any) -> tuple[float, float]:
-        """``reset(options={"pose": ...})``: ``[w_axis, w_posture]`` inside the action's bounds."""
-        if not self.config.pose_action:
-            raise ValueError("reset option 'pose' needs an env whose action carries the pose weights "
-                             "(pose_action=True, TetraWinding-v1)")
-        w = {"Q": self.config.initial_q, "R": self.config.initial_r, "pose": value}
-        try:
-            pose = self.action_map.flat(w)[wmap.N_WEIGHTS:]
-        except ValueError as exc:
-            raise ValueError(f"options['pose'] must be [w_axis, w_posture] within {wmap.AXIS_BOUNDS} and "
-                             f"{wmap.POSTURE_BOUNDS}: {exc}") from exc
-        return float(pose[0]), float(pose[1])
-
     def _simulate(self, task: TaskData, cond: Conditions, q_diag: FloatArray, r_diag: FloatArray,
                   pose: tuple[float, float]) -> tuple[RepetitionLog, Abort | None]:
         return run_repetition(
@@ -392,6 +387,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         kpi.update(winding_kpis(log, task.tool_axis, task.anchor, task.tangent, task.alignment_weight))
         clearance = self._clearance.check(log.q, task.task.core.vertices)
         kpi.update(clearance_kpis(clearance.core, clearance.self_clearance))
+        deviation = joint_deviation(log)
+        kpi["joint_deviation_max_rad"] = float(np.max(deviation))
         if product not in self._planned_clearance:
             self._planned_clearance[product] = self._clearance.check(task.reference.q, task.task.core.vertices)
         self._last_timing = {k: kpi[k] for k in WALL_CLOCK_KPIS}
@@ -399,32 +396,20 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if not self.config.wall_clock_kpis:
             kpi = {k: v for k, v in kpi.items() if k not in WALL_CLOCK_KPIS}
             del trajectory["solve_time_s"]
-        w = np.array(self.config.reward_weights)
         cfg = self.config
-        if abort is None:
-            e = error_vector(kpi, cfg.targets, cfg.winding_targets if cfg.winding_errors or cfg.part_errors else None,
-                             cfg.part_errors)
-            e = np.minimum(e, self._high)
-            reward = -weighted_cost(e, w)
-        else:
-            e = abort_error_vector(self._high, self.config.abort_error_mm, self.config.targets)
-            # a completed repetition has every e_i in [-1, e_abort_i]: sum_i w_i max(e_abort_i^2, 1) bounds its cost
-            reward = -(weighted_cost(np.maximum(np.abs(e), 1.0), w) + 1.0)
-            logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
-        names = error_names(cfg.winding_errors, cfg.part_errors)
-        h = e if abort is None else np.maximum(np.abs(e), 1.0)
-        terms = {name: float(-wi * v**2) for name, wi, v in zip(names, w, h, strict=True)}
+        result = score(cfg, self._high, kpi, abort is not None, clearance.first_collision is not None)
+        e = result.e
         if abort is not None:
-            terms["abort"] = -1.0  # the terms sum to the reward, for a reset's repetition too
+            logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
         weights: dict[str, list[float]] = {"Q": q_diag.tolist(), "R": r_diag.tolist()}
         if cfg.pose_action:
             weights["pose"] = [float(pose[0]), float(pose[1])]
         info: dict[str, Any] = {
             "kpi": kpi,
-            "e": {name: float(v) for name, v in zip(names, e, strict=True)},
+            "e": result.named(cfg),
             "weights": weights,
-            "targets_met": abort is None and targets_met(e, cfg.part_errors and clearance.first_collision is not None),
-            "reward_terms": terms,
+            "targets_met": result.met,
+            "reward_terms": result.terms,
             "repetition": self._repetition,
             "conditions": cond.to_dict(),
             "product": self._labels[product],
@@ -434,10 +419,11 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "collision": None if clearance.first_collision is None or clearance.worst_collision is None else
             {"first": clearance.first_collision.to_dict(), "worst": clearance.worst_collision.to_dict()},
             "clearance": {**clearance.to_info(), "planned": self._planned_clearance[product].to_info()},
+            "joint_deviation_rad": deviation.tolist(),
             "trajectory": trajectory,
         }
         self._last_obs = e.astype(np.float32)
-        return e, info, float(reward)
+        return e, info, result.reward
 
     # ------------------------------------------------------------------ snapshots (resumable runs)
     def snapshot(self) -> dict[str, Any]:
@@ -448,41 +434,22 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """
         if not self._schedule or self._last_obs is None:
             raise RuntimeError("no state to snapshot before the first reset")
-        return {
-            "version": SNAPSHOT_VERSION,
-            "np_random": self.np_random.bit_generator.state,
-            "np_random_seed": self._np_random_seed,
-            "repetition": self._repetition,
-            "steps": self._steps,
-            "product": self._current,
-            "schedule": [[c.to_dict(), p] for c, p in self._schedule],
-            "abrupt": list(self._abrupt),
-            "obs": [float(x) for x in self._last_obs],
-        }
+        return EpisodeState(
+            np_random=self.np_random.bit_generator.state, np_random_seed=self._np_random_seed,
+            repetition=self._repetition, steps=self._steps, product=self._current, schedule=self._schedule,
+            abrupt=self._abrupt, obs=self._last_obs,
+        ).encode()
 
     def _restore(self, snap: Any) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        if not isinstance(snap, dict) or snap.get("version") != SNAPSHOT_VERSION:
-            raise ValueError(f"not a snapshot of this env (version {SNAPSHOT_VERSION}): {str(snap)[:80]}")
+        state = decode(snap, set(self._tasks), (self.config.n_errors,))
         try:
-            schedule = [(Conditions.from_dict(c), str(p)) for c, p in snap["schedule"]]
-            abrupt = [bool(a) for a in snap["abrupt"]]
-            obs = np.asarray(snap["obs"], dtype=np.float32)
-            state = snap["np_random"]
-            repetition, steps, product = int(snap["repetition"]), int(snap["steps"]), str(snap["product"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"invalid snapshot: {exc}") from exc
-        unknown = {p for _, p in schedule} - set(self._tasks)
-        if obs.shape != self.observation_space.shape or unknown or product not in self._tasks:
-            raise ValueError("the snapshot was taken by an env of another configuration")
-        try:
-            self.np_random.bit_generator.state = state
+            self.np_random.bit_generator.state = state.np_random
         except (TypeError, ValueError, KeyError) as exc:
             raise ValueError(f"invalid snapshot: its np_random state is not this env's generator's: {exc}") from exc
-        self._np_random_seed = snap.get("np_random_seed")
-        self._schedule, self._repetition, self._steps, self._current = schedule, repetition, steps, product
-        self._abrupt = abrupt
-        self._last_obs = obs
-        return obs, {"restored": True, "repetition": repetition}
+        self._np_random_seed = state.np_random_seed
+        self._schedule, self._repetition, self._steps = state.schedule, state.repetition, state.steps
+        self._current, self._abrupt, self._last_obs = state.product, state.abrupt, state.obs
+        return state.obs, {"restored": True, "repetition": state.repetition}
 
     # ------------------------------------------------------------------ rendering and lifetime
     def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
