@@ -249,6 +249,8 @@ def test_changing_scenarios_and_product_switches_run_on_v1(scenario):
             products.add(info["product"])
     finally:
         e.close()
-    assert obs.shape == (6,) and truncated and len(seen) > 1
-    if scenario == "changeover":
+    assert obs.shape == (6,) and truncated
+    if scenario == "changeover":  # the conditions stay, the product changes
         assert products == {"tetra80", "tetra80-fast"}
+    else:
+        assert len(seen) > 1 and products == {"tetra80"}
