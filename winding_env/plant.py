@@ -432,12 +432,13 @@ class PybulletPlant:
                                            s.kp.tolist(), s.ki.tolist(), s.tau_max, s.dt)
         s.integral[:], s.tau[:] = integral, tau
         # The joint receives the drive's torque less its viscous friction (Coulomb: the velocity motors).
-        applied = tau if viscous is None else [ti - bi * vi for ti, bi, vi in zip(tau, viscous, s.qd.tolist(), strict=True)]
-        return applied, clipped
+        if viscous is None:
+            return tau, clipped
+        return [ti - bi * vi for ti, bi, vi in zip(tau, viscous, s.qd.tolist(), strict=True)], clipped
 
     def state_is_finite(self) -> bool:
         """Whether the measured joint state is finite (a diverged simulation is not)."""
-        return math.isfinite(float(self._q.sum() + self._qd.sum()))
+        return math.isfinite(np.add.reduce(self._q) + np.add.reduce(self._qd))  # the sums of ndarray.sum
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent; a client that already died is fine)."""

@@ -258,7 +258,8 @@ def run_repetition(
         if not finite:
             abort, done = Abort("non_finite_state", k, math.nan), k + 1
             break
-        error = float(np.linalg.norm(p_meas[k + 1] - p_ref[k + 1]))
+        miss = p_meas[k + 1] - p_ref[k + 1]
+        error = math.sqrt(miss.dot(miss))  # = np.linalg.norm (sqrt of the same dot), without its wrapper
         if not error <= abort_error:  # also catches a NaN position
             abort, done = Abort("tcp_error", k, error), k + 1
             break

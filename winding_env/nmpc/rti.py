@@ -287,7 +287,8 @@ class RtiBackend:
         x_out.fill(np.nan)
         metric.fill(np.nan)
         start = time.perf_counter()
-        if not math.isfinite(params.sum() + x0.sum()):  # qpOASES rejects NaN bounds (and CasADi dumps them)
+        # qpOASES rejects NaN bounds (and CasADi dumps them); np.add.reduce: ndarray.sum without its wrapper
+        if not math.isfinite(np.add.reduce(params) + np.add.reduce(x0)):
             return False, x0, time.perf_counter() - start, "non-finite input"
         try:
             self._eval()
@@ -296,7 +297,7 @@ class RtiBackend:
             return False, x0, time.perf_counter() - start, "exception"
         elapsed = time.perf_counter() - start
         kkt = float(metric[0])
-        ok = kkt <= self.config.kkt_tol and bool(np.all(np.isfinite(x_out)))
+        ok = kkt <= self.config.kkt_tol and bool(np.isfinite(x_out).all())
         if ok:
             self._in[2][:] = lx_out
             self._in[3][:] = la_out
