@@ -243,21 +243,28 @@ def run_solver_bench(layers: int = 4, scale_layers: int = 1, scale_episode_lengt
     }
 
 
-def run_profile(layers: int = 4, setting: str = "good") -> dict[str, Any]:
-    """Profile one repetition of the default backend (:func:`profile_repetition`) at a setting of :data:`SETTINGS`."""
+def run_profile(layers: int = 4, setting: str = "good", repeats: int = 5) -> dict[str, Any]:
+    """Profile one repetition of the default backend (:func:`profile_repetition`) at a setting of :data:`SETTINGS`.
+
+    Before it, ``repeats`` repetitions without the timing hook give the real-time factor (``rtf``: their
+    median; ``rtf_all``: each, in order).
+    """
     if setting not in SETTINGS:
         raise ValueError(f"unknown setting {setting!r}; one of {', '.join(SETTINGS)}")
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
     load_start = os.getloadavg()
     env: Any = gym.make("TetraWinding-v0", layers=layers)
     try:
         q, r = SETTINGS[setting]
         time_repetition(env, q, r)  # once untimed: first-call costs stay out of the profile
+        rtf = [time_repetition(env, q, r)["rtf"] for _ in range(repeats)]
         profile = profile_repetition(env, q, r)
         backend = env.unwrapped.config.controller.solver
     finally:
         env.close()
     return {"backend": backend, "layers": layers, "setting": setting, "Q": q, "R": r, **profile,
-            "machine": machine(load_start)}
+            "rtf": float(np.median(rtf)), "rtf_all": rtf, "machine": machine(load_start)}
 
 
 def profile_text(profile: dict[str, Any]) -> str:
@@ -273,6 +280,10 @@ def profile_text(profile: dict[str, Any]) -> str:
     for part in PROFILE_PARTS:
         sec = profile["seconds"][part]
         lines.append(f"{labels[part]:<38} {sec:8.3f} {100 * sec / total:6.1f}% {1e3 * sec / max(steps, 1):8.4f}")
+    if "rtf" in profile:
+        rtf = profile["rtf_all"]
+        lines.append(f"real-time factor without the timing hook: median {profile['rtf']:.1f} of {len(rtf)} "
+                     f"repetitions (min {min(rtf):.1f}, max {max(rtf):.1f})")
     lines.append(f"load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at the start, "
                  f"{' '.join(f'{x:.2f}' for x in m['loadavg_end'])} at the end ({m['cores']} cores)")
     return "\n".join(lines)

@@ -95,7 +95,7 @@ def test_ipopt_solver_stats_can_be_read_at_every_step():
 def test_solver_bench_profile_splits_one_repetition(capsys):
     from agents.cli import solver_bench
 
-    assert solver_bench.main(["--profile", "--layers", "1", "--json"]) == 0
+    assert solver_bench.main(["--profile", "--layers", "1", "--repeats", "2", "--json"]) == 0
     out = capsys.readouterr().out
     profile = json.loads(out[out.find("{"):])  # under pytest, qpOASES' banner can land in the captured stdout
     assert profile["backend"] == "rti" and profile["steps"] == 591  # the 1-layer task's control steps
@@ -105,3 +105,14 @@ def test_solver_bench_profile_splits_one_repetition(capsys):
     fractions = profile_fractions(profile)
     assert sum(v for k, v in fractions.items() if k != "repetition_s") == pytest.approx(1.0)
     assert "NMPC parameters (M, h, warm start)" in profile_text(profile)
+    assert len(profile["rtf_all"]) == 2 and profile["rtf"] == pytest.approx(sum(profile["rtf_all"]) / 2)
+    assert min(profile["rtf_all"]) > 0.0
+    assert "real-time factor without the timing hook: median" in profile_text(profile)
+
+
+@pytest.mark.parametrize("repeats", [0, -1, 1.5, True])
+def test_the_profile_refuses_a_repeat_count_that_is_not_a_positive_integer(repeats):
+    from agents.solver_bench import run_profile
+
+    with pytest.raises(ValueError, match="repeats"):
+        run_profile(layers=1, repeats=repeats)

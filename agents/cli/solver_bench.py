@@ -4,12 +4,13 @@ The measurements are :mod:`agents.solver_bench`'s: three backends at four weight
 IPOPT's time goes, IPOPT against a 100x tighter IPOPT, a profile of the default backend's
 repetition, and the scale-out of benchmark episodes on the process pool and dask.
 ``--profile`` only profiles one repetition of the default backend and prints its time split
-(plant, NMPC solve, NMPC parameters, loop).
+(plant, NMPC solve, NMPC parameters, loop), after ``--repeats`` repetitions without the timing hook
+whose median real-time factor it prints.
 
 Usage::
 
     python scripts/solver_bench.py [--layers 4] [--json] [--rounds 3] [--skip-scale-out]
-    python scripts/solver_bench.py --profile [--layers 4] [--json]
+    python scripts/solver_bench.py --profile [--layers 4] [--repeats 5] [--json]
 
 The first run compiles IPOPT's NLP functions (tens of seconds, cached on disk), before the timed
 repetitions.
@@ -37,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-scale-out", action="store_true", help="measure the backends only")
     p.add_argument("--profile", action="store_true",
                    help="only profile one repetition of the default backend (good setting) and print its time split")
+    p.add_argument("--repeats", type=_cli.int_in(1, 1000), default=5,
+                   help="with --profile: repetitions without the timing hook for the real-time factor (default 5)")
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     return p
 
@@ -49,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     if args.profile:
-        profile = bench.run_profile(layers=args.layers)
+        profile = bench.run_profile(layers=args.layers, repeats=args.repeats)
         print(json.dumps(profile, indent=2) if args.json else bench.profile_text(profile))
         return 0
     scale_out = not args.skip_scale_out
