@@ -46,7 +46,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import ge
 
-import casadi as ca
 import numpy as np
 import pinocchio
 import pybullet as pb
@@ -102,98 +101,6 @@ class PlantStep:
     saturated: bool
 
 
-def servo_law(
-    u: Sequence[float], qd: Sequence[float], integral: Sequence[float], gravity: Sequence[float],
-    kp: Sequence[float], ki: Sequence[float], tau_max: Sequence[float], dt: float,
-) -> tuple[list[float], list[float], bool]:
-    """One physics step of the PI servo law of the module docstring, joint by joint on Python floats.
-
-    The reference of :class:`ServoKernel` (which computes the same bits) and its fallback for a NaN torque.
-
-    Args:
-        u: Joint-velocity command, rad/s.
-        qd: Measured joint velocities, rad/s.
-        integral: The servo's integral of the velocity error before the step, rad.
-        gravity: The gravity feed-forward ``g_hat(q)``, N m.
-        kp, ki: The servo gains.
-        tau_max: The torque limits, N m (the torque is clipped to ``[-tau_max, tau_max]``).
-        dt: The physics step, s.
-
-    Returns:
-        The clipped torques, the integral after the step (not integrated when a torque was clipped:
-        anti-windup) and whether a torque was clipped (a NaN torque counts as clipped).
-    """
-    new_integral, tau, clipped = [], [], False
-    for ui, vi, ii, gi, kpi, kii, hi in zip(u, qd, integral, gravity, kp, ki, tau_max, strict=True):
-        ei = ui - vi
-        ii += ei * dt
-        raw = gi + kpi * ei + kii * ii
-        lo = -hi
-        # = np.minimum(np.maximum(raw, -tau_max), tau_max): a NaN passes through and counts as clipped.
-        ti = hi if raw > hi else lo if raw < lo else raw
-        if ti != raw:
-            clipped = True
-        new_integral.append(ii)
-        tau.append(ti)
-    if clipped:  # anti-windup: do not integrate while the output is clipped
-        new_integral = [ii - (ui - vi) * dt for ii, ui, vi in zip(new_integral, u, qd, strict=True)]
-    return tau, new_integral, clipped
-
-
-class ServoKernel:
-    """:func:`servo_law` for all joints at once, on arrays it owns (no Python arithmetic per joint).
-
-    A CasADi SX function evaluated by CasADi's virtual machine through a buffer bound to the arrays once.
-    Every operand is an input symbol (nothing for CasADi to simplify away), so each joint goes through
-    the IEEE operations of :func:`servo_law` in the same order: the same bits. The clip is
-    ``fmin(fmax(raw, -tau_max), tau_max)``, equal to the comparisons of :func:`servo_law` for every torque
-    but NaN; ``flags[2]`` (the sum of the raw torques) is not finite when one might be NaN, and then the
-    caller evaluates :func:`servo_law` instead. The anti-windup is left to the caller (``ii - e dt``,
-    :meth:`unwind`): CasADi would simplify it to the old integral, which is not the same bits.
-
-    Inputs (write them, then call :attr:`evaluate`): ``u``, ``qd``, ``integral``, ``gravity``, ``kp``,
-    ``ki``, ``viscous``. Outputs: ``tau`` (clipped), ``applied`` (``tau - viscous qd``), ``ii`` (the
-    integral after the step), ``e`` (``u - qd``) and ``flags``: [torques clipped, input speeds at or past
-    ``qd_max``, the sum of the raw torques].
-
-    Args:
-        dt: The physics step, s.
-        tau_max: Torque limits, N m.
-        qd_max: Joint-speed limits, rad/s.
-    """
-
-    def __init__(self, dt: float, tau_max: Sequence[float], qd_max: Sequence[float]) -> None:
-        n = len(tau_max)
-        self.dt = float(dt)
-        names = ("u", "qd", "integral", "gravity", "kp", "ki", "viscous")
-        sym = {name: ca.SX.sym(name, n) for name in names}
-        lo, hi, speed_max, step = ca.SX.sym("lo", n), ca.SX.sym("hi", n), ca.SX.sym("qd_max", n), ca.SX.sym("dt")
-        e = sym["u"] - sym["qd"]
-        ii = sym["integral"] + e * step
-        raw = sym["gravity"] + sym["kp"] * e + sym["ki"] * ii
-        tau = ca.fmin(ca.fmax(raw, lo), hi)
-        applied = tau - sym["viscous"] * sym["qd"]
-        flags = ca.vertcat(ca.sum1(raw > hi) + ca.sum1(raw < lo), ca.sum1(ca.fabs(sym["qd"]) >= speed_max),
-                           ca.sum1(raw))
-        self.function = ca.Function("servo_law", [*sym.values(), ca.vertcat(lo, hi, speed_max, step)],
-                                    [tau, applied, ii, e, flags])
-        self.u, self.qd, self.integral, self.gravity, self.kp, self.ki, self.viscous = (np.zeros(n) for _ in names)
-        self.tau_max: list[float] = [float(t) for t in tau_max]
-        limits = np.concatenate([-np.asarray(self.tau_max), self.tau_max, np.asarray(qd_max, dtype=float), [self.dt]])
-        self.tau, self.applied, self.ii, self.e, self.flags = (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
-                                                               np.zeros(3))
-        self._arrays = [self.u, self.qd, self.integral, self.gravity, self.kp, self.ki, self.viscous, limits]
-        self._buffer, self.evaluate = self.function.buffer()
-        for i, arr in enumerate(self._arrays):
-            self._buffer.set_arg(i, memoryview(arr))  # type: ignore[call-arg,arg-type]  # stub wants a size
-        for i, arr in enumerate((self.tau, self.applied, self.ii, self.e, self.flags)):
-            self._buffer.set_res(i, memoryview(arr))  # type: ignore[call-arg,arg-type]  # stub wants a size
-
-    def unwind(self) -> None:
-        """Anti-windup after a clipped step: ``integral = ii - e dt`` (as :func:`servo_law`, elementwise)."""
-        np.subtract(self.ii, np.multiply(self.e, self.dt), out=self.integral)
-
-
 class PybulletPlant:
     """The UR10e in its own PyBullet DIRECT client.
 
@@ -211,6 +118,7 @@ class PybulletPlant:
         self._conditions = NOMINAL
         self._kp = np.zeros(6)
         self._ki = np.zeros(6)
+        self._integral = np.zeros(6)
         self._q = np.zeros(6)
         self._qd = np.zeros(6)
         self._tcp: FloatArray | None = None
@@ -218,10 +126,10 @@ class PybulletPlant:
         # Pinocchio workspace of the gravity feed-forward, and the limits as Python floats (see step).
         self._pin_model = robot.pinocchio_model()
         self._pin_data = self._pin_model.createData()
+        self._tau_max: list[float] = self.limits.tau_max.tolist()
+        self._neg_tau_max: list[float] = (-np.array(self.limits.tau_max)).tolist()
         self._qd_max: list[float] = self.limits.qd_max.tolist()
         self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
-        # The servo law on arrays (the integral of the velocity error is its state, kept in self._servo.integral).
-        self._servo = ServoKernel(config.physics_dt, self.limits.tau_max.tolist(), self._qd_max)
 
     def _connect(self) -> None:
         """Start a physics server and load the robot (frames, damping off, default motors off)."""
@@ -306,9 +214,7 @@ class PybulletPlant:
         w = np.array(conditions.servo_bandwidth)
         self._kp = w * m_diag
         self._ki = 0.25 * w**2 * m_diag
-        servo = self._servo
-        servo.kp[:], servo.ki[:], servo.viscous[:] = self._kp, self._ki, conditions.viscous_friction
-        servo.integral.fill(0.0)
+        self._integral = np.zeros(6)
         self._read_state()
 
     def _read_state(self) -> None:
@@ -356,10 +262,10 @@ class PybulletPlant:
     def step(self, u_cmd: FloatArray, anchor: FloatArray | None = None) -> PlantStep:
         """Apply the joint-velocity command ``u_cmd`` for one control period.
 
-        Each physics step evaluates the servo law of the module docstring with :class:`ServoKernel`
-        (the same bits as :func:`servo_law`, the joint-by-joint reference); gravity comes from
-        pinocchio's ``computeGeneralizedGravity`` on a workspace owned by the plant (the same
-        algorithm as :func:`winding_env.robot.gravity_torques`).
+        The arithmetic is the servo law of the module docstring evaluated joint by joint on
+        Python floats, in the same order as written there (IEEE-identical to the elementwise
+        numpy form); gravity comes from pinocchio's ``computeGeneralizedGravity`` on a workspace
+        owned by the plant (the same algorithm as :func:`winding_env.robot.gravity_torques`).
 
         Args:
             u_cmd: Joint-velocity command, rad/s.
@@ -367,9 +273,9 @@ class PybulletPlant:
                 thread tension of the conditions pulls the TCP toward it. None: no tension.
         """
         cid = self._require_client()
-        servo = self._servo
-        servo.u[:] = np.asarray(u_cmd, dtype=float).reshape(6)
-        saturated = any(map(ge, map(abs, servo.u.tolist()), self._qd_sat))
+        u = np.asarray(u_cmd, dtype=float).reshape(6).tolist()
+        dt = self.config.physics_dt
+        saturated = any(map(ge, map(abs, u), self._qd_sat))
         cond = self._conditions
         payload = cond.payload_mass
         tension = cond.thread_tension if anchor is not None else 0.0
@@ -389,52 +295,43 @@ class PybulletPlant:
             pb.setJointMotorControlArray, pb.applyExternalForce, pb.stepSimulation, pb.getJointStates
         )
         torque_control, world_frame = pb.TORQUE_CONTROL, pb.WORLD_FRAME
-        evaluate, flags, qd_in, gravity_in, integral, ii = (
-            servo.evaluate, servo.flags, servo.qd, servo.gravity, servo.integral, servo.ii)
-        torque_out = servo.tau if viscous is None else servo.applied
-        qd_in[:] = self._qd
-        qd: Sequence[float] = ()
-        for substep in range(self.config.substeps):
-            gravity_in[:] = gravity_of(model, data, q_now)
-            evaluate()
-            clipped, too_fast, raw_sum = flags.tolist()
-            if math.isfinite(raw_sum):
-                if clipped:
-                    servo.unwind()
-                else:
-                    integral[:] = ii
-                applied = torque_out.tolist()
-            else:  # a NaN torque may be among them: the reference law, which passes it on
-                applied, clipped = self._servo_law_once(viscous)
-            # The flag checks the speeds measured after the previous physics step (the last one: below).
-            if clipped or (too_fast and substep):
+        kp, ki, integral = self._kp.tolist(), self._ki.tolist(), self._integral.tolist()
+        neg_tau_max, tau_max, qd_max = self._neg_tau_max, self._tau_max, self._qd_max
+        qd: Sequence[float] = self._qd.tolist()
+        tau: list[float] = []
+        for _ in range(self.config.substeps):
+            gravity = gravity_of(model, data, q_now).tolist()
+            new_integral, tau, clipped = [], [], False
+            for ui, vi, ii, gi, kpi, kii, lo, hi in zip(
+                u, qd, integral, gravity, kp, ki, neg_tau_max, tau_max, strict=False
+            ):
+                ei = ui - vi
+                ii += ei * dt
+                raw = gi + kpi * ei + kii * ii
+                # = np.minimum(np.maximum(raw, -tau_max), tau_max): a NaN passes through and counts as clipped.
+                ti = hi if raw > hi else lo if raw < lo else raw
+                if ti != raw:
+                    clipped = True
+                new_integral.append(ii)
+                tau.append(ti)
+            integral = new_integral
+            if clipped:
                 saturated = True
+                # Anti-windup: do not integrate while the output is clipped.
+                integral = [ii - (ui - vi) * dt for ii, ui, vi in zip(integral, u, qd, strict=False)]
+            # The joint receives the drive's torque less its viscous friction (Coulomb: the velocity motors).
+            applied = tau if viscous is None else [ti - bi * vi for ti, bi, vi in zip(tau, viscous, qd, strict=True)]
             set_torques(body, joints, torque_control, forces=applied, physicsClientId=cid)
             if load_point is not None:
                 apply_force(body, flange, force, load_point, world_frame, cid)
             step_sim(cid)
             q, qd, _, _ = zip(*joint_states(body, joints, cid), strict=False)
             q_now = np.array(q)
-            qd_in[:] = qd
-        if not saturated and any(map(ge, map(abs, qd), self._qd_max)):
-            saturated = True
-        self._q, self._qd, self._tcp = q_now, qd_in.copy(), None
-        return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=servo.tau.copy(), saturated=saturated)
-
-    def _servo_law_once(self, viscous: list[float] | None) -> tuple[list[float], bool]:
-        """One physics step of :func:`servo_law` on the kernel's inputs, its state and torque updated.
-
-        Returns:
-            The torques to apply (less the viscous friction) and whether one was clipped.
-        """
-        s = self._servo
-        tau, integral, clipped = servo_law(s.u.tolist(), s.qd.tolist(), s.integral.tolist(), s.gravity.tolist(),
-                                           s.kp.tolist(), s.ki.tolist(), s.tau_max, s.dt)
-        s.integral[:], s.tau[:] = integral, tau
-        # The joint receives the drive's torque less its viscous friction (Coulomb: the velocity motors).
-        if viscous is None:
-            return tau, clipped
-        return [ti - bi * vi for ti, bi, vi in zip(tau, viscous, s.qd.tolist(), strict=True)], clipped
+            if not saturated and any(map(ge, map(abs, qd), qd_max)):
+                saturated = True
+        self._integral = np.array(integral)
+        self._q, self._qd, self._tcp = q_now, np.array(qd), None
+        return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
     def state_is_finite(self) -> bool:
         """Whether the measured joint state is finite (a diverged simulation is not)."""
