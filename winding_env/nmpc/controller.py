@@ -237,7 +237,7 @@ class TrackingNMPC:
         q0 = np.asarray(q0, dtype=float)
         qd0 = np.asarray(qd0, dtype=float)
         m_vec = self._p_m
-        if math.isfinite(np.add.reduce(q0) + np.add.reduce(qd0)):  # the sums of ndarray.sum, without its wrapper
+        if math.isfinite(np.add.reduce(q0, axis=None) + np.add.reduce(qd0, axis=None)):  # = ndarray.sum, unwrapped
             # crba fills the upper triangle; mirror it (the same values as np.triu(M) + np.triu(M, 1).T),
             # straight into the parameter vector.
             m_mat = pinocchio.crba(self._pin_model, self._pin_data, q0)
