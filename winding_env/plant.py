@@ -335,7 +335,7 @@ class PybulletPlant:
 
     def state_is_finite(self) -> bool:
         """Whether the measured joint state is finite (a diverged simulation is not)."""
-        return math.isfinite(float(self._q.sum() + self._qd.sum()))
+        return math.isfinite(np.add.reduce(self._q) + np.add.reduce(self._qd))  # the sums of ndarray.sum
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent; a client that already died is fine)."""
