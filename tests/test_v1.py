@@ -107,9 +107,22 @@ def test_e_holds_tilt_and_clearance_against_their_targets(env):
     _, _, _, _, info = env.step(env.unwrapped.action_map.to_action(GOOD))
     kpi, e = info["kpi"], info["e"]
     assert tuple(e) == error_names(False, True) and tuple(e)[-2:] == PART_ERROR_NAMES
+    rate = max(0.025, env.unwrapped.task_data.planned_rms_du)  # the loop may be as rough as its path
+    assert info["targets"]["rms_du"] == rate
+    assert e["e_du"] == pytest.approx((kpi["rms_du"] - rate) / rate, rel=1e-6)
     assert e["e_tilt"] == pytest.approx((kpi["tilt_max_deg"] - 5.0) / 5.0, rel=1e-6)
     assert e["e_clear"] == pytest.approx(clearance_error(kpi["core_clearance_min_mm"], 1.0), rel=1e-6)
     assert info["targets_met"] == (max(e.values()) <= 0.0 and info["collision"] is None)
+
+
+def test_the_rate_target_follows_the_planned_path_only_where_it_asks_for_more():
+    from winding_env.envs.config import config_from_kwargs
+    from winding_env.envs.score import repetition_targets
+
+    v1 = config_from_kwargs(**winding_env.version_kwargs(V1))
+    assert repetition_targets(v1, 0.054).rms_du == 0.054
+    assert repetition_targets(v1, 0.01) is v1.targets  # never below the paper's 0.025 rad/s
+    assert repetition_targets(config_from_kwargs(), 0.054).rms_du == 0.025  # v0: the paper's target
 
 
 def test_clearance_error_is_a_floor_at_twice_the_target_and_grows_with_penetration():

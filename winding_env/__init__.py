@@ -27,8 +27,9 @@ _ENTRY_POINT = "winding_env.envs.tetra_winding:TetraWindingEnv"
 #: The registered versions and the keyword arguments each adds to the env's defaults.
 #: ``TetraWinding-v0`` is the paper's task; ``TetraWinding-v1`` the winding-complete one: the
 #: pose-aware NMPC (nozzle-axis and posture terms, their weights in the action, 11 elements), the
-#: nozzle-aware planner, and e = [e_rmse, e_du, e_sat, e_max, e_tilt, e_clear] with a collision
-#: never meeting the spec. Any keyword given to ``gym.make`` overrides these.
+#: nozzle-aware planner, e = [e_rmse, e_du, e_sat, e_max, e_tilt, e_clear] with a collision
+#: never meeting the spec, and a control-rate target no lower than the planned path's own rate.
+#: Any keyword given to ``gym.make`` overrides these.
 ENV_VERSIONS: dict[str, dict[str, Any]] = {
     "TetraWinding-v0": {},
     "TetraWinding-v1": {
@@ -38,6 +39,7 @@ ENV_VERSIONS: dict[str, dict[str, Any]] = {
         "posture_weight": 1.0,
         "nozzle_planner": True,
         "part_errors": True,
+        "plan_rate_target": True,
         "tilt_target_deg": 5.0,
     },
 }

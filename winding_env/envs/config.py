@@ -72,6 +72,9 @@ class EnvConfig:
             ``reset`` only, and within :data:`~winding_env.envs.weights.AXIS_BOUNDS`.
         posture_weight: ``w_posture`` of its posture term, every joint (needs ``controller.pose_aware``);
             with ``pose_action`` as ``axis_weight``, within :data:`~winding_env.envs.weights.POSTURE_BOUNDS`.
+        plan_rate_target: The control-rate target is the larger of ``targets.rms_du`` and the
+            RMS increment of the current product's planned path (``TetraWinding-v1``): the loop
+            may be as rough as the path it follows, not rougher (``info["targets"]["rms_du"]``).
         pose_action: The action carries ``[w_axis, w_posture]`` too (11 elements,
             :class:`~winding_env.envs.weights.ActionMap`; ``TetraWinding-v1``). Needs
             ``controller.pose_aware``.
@@ -99,6 +102,7 @@ class EnvConfig:
     posture_weight: float = 0.0
     part_errors: bool = False
     pose_action: bool = False
+    plan_rate_target: bool = False
 
     def __post_init__(self) -> None:
         """Validate the configuration as a whole (each part validated itself when it was built).
@@ -121,7 +125,7 @@ class EnvConfig:
         set_(self, "layers", _optional_int("layers", self.layers, 1, 20))
         set_(self, "edges", _optional_int("edges", self.edges, 1, 8 * 20))
         set_(self, "episode_length", _optional_int("episode_length", self.episode_length, 1, 10_000))
-        for name in ("winding_errors", "wall_clock_kpis", "part_errors", "pose_action"):
+        for name in ("winding_errors", "wall_clock_kpis", "part_errors", "pose_action", "plan_rate_target"):
             set_(self, name, _flag(name, getattr(self, name)))
         if self.terminate_on_targets is not None:
             set_(self, "terminate_on_targets", _flag("terminate_on_targets", self.terminate_on_targets, "None, "))
@@ -321,6 +325,7 @@ def config_from_kwargs(
     posture_weight: float = 0.0,
     pose_action: bool = False,
     nozzle_planner: bool = False,
+    plan_rate_target: bool = False,
 ) -> EnvConfig:
     """An :class:`EnvConfig` from the env's keyword arguments (see the env's docstring).
 
@@ -364,6 +369,7 @@ def config_from_kwargs(
         winding_errors=winding_errors,
         part_errors=part_errors,
         pose_action=pose_action,
+        plan_rate_target=plan_rate_target,
         winding_targets=WindingTargets(**{name: given[kw] for name, kw in target_keywords(WindingTargets).items()}),
         initial_q=initial_q,  # type: ignore[arg-type]  # EnvConfig converts (and checks) any flat sequence
         initial_r=initial_r,  # type: ignore[arg-type]

@@ -45,6 +45,14 @@ class TaskData:
     alignment_weight: FloatArray
     tool_axis: FloatArray
 
+    @property
+    def planned_rms_du(self) -> float:
+        """RMS over steps and joints of the planned increments ``u*_k - u*_{k-1}`` (``u*_{-1} = 0``, from rest), rad/s:
+        the control rate the reference itself asks for (the same definition as the KPI ``rms_du``)."""
+        u = np.asarray(self.reference.u, dtype=float)
+        du = np.diff(np.vstack([np.zeros((1, u.shape[1])), u]), axis=0)
+        return float(np.sqrt(np.mean(du**2)))
+
 
 def task_data(task: TaskConfig, reference: str = "planned", planner: PlannerConfig | None = None) -> TaskData:
     """Build (or plan, or load from the disk cache) the data of ``task``.

@@ -17,7 +17,7 @@ from winding_env.clearance import ClearanceReport, ClearanceScene
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
 from winding_env.envs.config import EnvConfig, checked_pose, checked_weights, config_from_kwargs
-from winding_env.envs.score import score
+from winding_env.envs.score import repetition_targets, score
 from winding_env.envs.snapshot import EpisodeState, decode
 from winding_env.envs.task import TaskData, task_data
 from winding_env.kpi import (
@@ -397,7 +397,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             kpi = {k: v for k, v in kpi.items() if k not in WALL_CLOCK_KPIS}
             del trajectory["solve_time_s"]
         cfg = self.config
-        result = score(cfg, self._high, kpi, abort is not None, clearance.first_collision is not None)
+        targets = repetition_targets(cfg, task.planned_rms_du)
+        result = score(cfg, self._high, kpi, abort is not None, clearance.first_collision is not None, targets)
         e = result.e
         if abort is not None:
             logger.info("repetition %d aborted (%s at step %d)", self._repetition, abort.reason, abort.step)
@@ -409,6 +410,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "e": result.named(cfg),
             "weights": weights,
             "targets_met": result.met,
+            "targets": {"rms_du": targets.rms_du},
             "reward_terms": result.terms,
             "repetition": self._repetition,
             "conditions": cond.to_dict(),
