@@ -605,6 +605,7 @@ SCRIPT_CASES = [
     ("solver_bench", ["--scale-layers", "x"], "--scale-layers"),
     ("solver_bench", ["--scale-episode-length", "0"], "--scale-episode-length"),
     ("solver_bench", ["--rounds", "0"], "--rounds"),
+    ("solver_bench", ["--repeats", "0"], "--repeats"),
 ]
 
 
