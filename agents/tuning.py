@@ -1,6 +1,7 @@
 """Tuning runs as the ``tune`` and ``demo`` commands make them: one tuner on one env, its results on disk.
 
-:func:`run_tune` builds the env, runs the tuner of its configuration (:class:`~agents.ilc.ILCConfig`,
+Either registered env (``env_id``: ``TetraWinding-v0``, the default, or ``TetraWinding-v1``). :func:`run_tune`
+builds the env, runs the tuner of its configuration (:class:`~agents.ilc.ILCConfig`,
 :class:`~agents.bo.BOConfig` or :class:`~agents.rl.RLConfig`) with a resumable evaluation log (ILC and
 BO: ``<out>/evaluations.jsonl``; RL: its checkpoints, :mod:`agents.rl.runner`), and writes
 ``<out>/result.json`` and ``<out>/evaluations.csv``; :func:`tune_report` is the text the command prints.
@@ -28,8 +29,76 @@ logger = logging.getLogger(__name__)
 #: ``(total or None, label) -> (callback per evaluation, close)``: a progress display of a run.
 Progress = Callable[[int | None, str], tuple[Callback, Callable[[], object]]]
 
-BUILDING = ("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
-            "about 30 s for the default task; cached on disk afterwards)")
+#: The env id when none is given: the paper's task.
+DEFAULT_ENV_ID = "TetraWinding-v0"
+
+#: What building an env costs on a cold disk cache, per registered id, on the 2-core machine of the README:
+#: v0's default task as the README gives it; v1's default task as measured when its plan was first cached
+#: (issue 18); v1's short task: ``gym.make("TetraWinding-v1", layers=1, edges=1)`` on an empty cache, 86 s
+#: (planning and compiling, the machine shared).
+BUILD_COST: dict[str, str] = {
+    "TetraWinding-v0": "about 30 s for the default task",
+    "TetraWinding-v1": "about 13 min for the default task (its nozzle-aware planner), about 1.5 min for "
+                       "--layers 1 --edges 1",
+}
+
+
+def building_message(env_id: str = DEFAULT_ENV_ID) -> str:
+    """The line a command prints before it builds its first env of ``env_id``."""
+    cost = BUILD_COST.get(env_id, "once")
+    return (f"building {env_id} (a new configuration plans its reference and compiles the NMPC once, "
+            f"{cost}; cached on disk afterwards)")
+
+
+#: :func:`building_message` of ``TetraWinding-v0`` (the former constant).
+BUILDING = building_message()
+
+
+def plan_is_cached(env_id: str, env_kwargs: Mapping[str, Any]) -> bool:
+    """Whether ``gym.make(env_id, **env_kwargs)`` finds its planned reference in the disk cache (builds nothing).
+
+    Raises:
+        ValueError: On an unknown id or keywords the env refuses.
+    """
+    from winding_env import version_kwargs
+    from winding_env.envs.config import config_from_kwargs
+    from winding_env.planner.cache import cache_key, default_cache_dir, entry_paths
+
+    config = config_from_kwargs(**{**version_kwargs(env_id), **dict(env_kwargs)})
+    if config.reference != "planned":
+        return True
+    npz, manifest = entry_paths(default_cache_dir(), cache_key(config.task, config.planner))
+    return npz.is_file() and manifest.is_file()
+
+
+def logged_env_id(header: Mapping[str, Any]) -> str:
+    """The env id a run log's header records (``"env_id"``; absent: ``TetraWinding-v0``, the logs of before)."""
+    return str(header.get("env_id", DEFAULT_ENV_ID))
+
+
+def with_env_id(header: dict[str, Any], env_id: str) -> dict[str, Any]:
+    """``header`` with ``"env_id"`` unless it is v0's (v0 logs written before the id existed still resume)."""
+    return header if env_id == DEFAULT_ENV_ID else {**header, "env_id": env_id}
+
+
+def check_resumed_env(log_path: Path, env_id: str, what: str = "--resume") -> None:
+    """Refuse to continue the run log at ``log_path`` (if any) with another env than the one it was written on.
+
+    Raises:
+        ValueError: If the log records another env id (a clear message naming both and the flag to give).
+    """
+    if not log_path.is_file():
+        return
+    from agents.runlog import scan_log
+
+    try:
+        header = scan_log(log_path).header
+    except ValueError:  # not a run log: the log's own checks say so
+        return
+    held = logged_env_id(header)
+    if held != env_id:
+        raise ValueError(f"{what} {log_path.parent}: the run there is on {held}, not {env_id}; resume it with "
+                         f"--env {held} (or write this run to another directory)")
 
 
 def _agent(config: Any) -> str:
@@ -61,8 +130,9 @@ def run_tune(
     rl: Mapping[str, Any] | None = None,
     progress: Progress | None = None,
     notify: Callable[[str], object] | None = None,
+    env_id: str = DEFAULT_ENV_ID,
 ) -> TuningResult:
-    """Run one tuner on ``TetraWinding-v0`` and write its results into ``out``.
+    """Run one tuner on the registered env ``env_id`` and write its results into ``out``.
 
     Args:
         config: An :class:`~agents.ilc.ILCConfig`, :class:`~agents.bo.BOConfig` or :class:`~agents.rl.RLConfig`.
@@ -78,14 +148,19 @@ def run_tune(
             ``eval_seeds``, ``checkpoint_every``, ``model``).
         progress: Shows the run's progress.
         notify: Receives what an RL resume does (default: logged).
+        env_id: The registered env (``TetraWinding-v0`` or ``TetraWinding-v1``); ``result.json`` records it,
+            and a run directory written on another id is not resumed.
 
     Raises:
-        ValueError: An earlier run's log in the way, a log of another configuration, a bad batch, or an RL
-            run refused (:func:`agents.rl.runner.run_rl`).
+        ValueError: An earlier run's log in the way, a log of another configuration or env, a bad batch, or an
+            RL run refused (:func:`agents.rl.runner.run_rl`).
     """
     agent = _agent(config)
+    if resume:
+        for log_path in (out / "evaluations.jsonl", out / "rl_checkpoints" / "evaluations.jsonl"):
+            check_resumed_env(log_path, env_id)
     out.mkdir(parents=True, exist_ok=True)
-    env = gym.make("TetraWinding-v0", **env_kwargs)
+    env = gym.make(env_id, **env_kwargs)
     try:
         from agents.batch import ExecutorEvaluator
 
@@ -97,8 +172,9 @@ def run_tune(
                          force=force, progress=progress, notify=notify or logger.info, **dict(rl or {}))
         else:
             tuner = _tuner(config)
-            header = {"script": "tune", "agent": agent, "seed": seed, "budget": budget, "env": env_kwargs,
-                      "config": jsonable(asdict(config)), "batched": executor is not None}
+            header = with_env_id({"script": "tune", "agent": agent, "seed": seed, "budget": budget,
+                                  "env": env_kwargs, "config": jsonable(asdict(config)),
+                                  "batched": executor is not None}, env_id)
             log: RunLog = open_run_log(out, "evaluations.jsonl", header, resume=resume, force=force)
             n = (budget or config.budget) if agent == "bo" else budget
             callback, close = (progress or _no_progress)(n, agent.upper())
@@ -113,6 +189,7 @@ def run_tune(
     finally:
         env.close()
     data = res.to_dict()
+    data["env_id"] = env_id
     data["env"] = env_kwargs
     write_json(out / "result.json", data)
     write_evaluations_csv(out / "evaluations.csv", res.evaluations, {"agent": res.agent})
@@ -148,11 +225,12 @@ def tune_report(res: TuningResult, out: Path) -> str:
 
 
 def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int = 0,
-             progress: Progress | None = None) -> TuningResult:
-    """The ILC tuner with its defaults from identity weights; writes ``result.json`` and ``evaluations.csv``."""
+             progress: Progress | None = None, env_id: str = DEFAULT_ENV_ID) -> TuningResult:
+    """The ILC tuner with its defaults from the env's initial weights (identity Q and R; on v1 its initial pose);
+    writes ``result.json`` and ``evaluations.csv``."""
     from agents.ilc import ILCConfig, ILCTuner
 
-    env = gym.make("TetraWinding-v0", layers=layers, edges=edges)
+    env = gym.make(env_id, layers=layers, edges=edges)
     tuner = ILCTuner(ILCConfig())
     callback, close = (progress or _no_progress)(None, "ILC repetitions")
     try:
@@ -161,6 +239,7 @@ def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int 
         close()
         env.close()
     data = res.to_dict()
+    data["env_id"] = env_id
     data["env"] = {"layers": layers, "edges": edges}
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "result.json", data)
@@ -168,12 +247,14 @@ def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int 
     return res
 
 
-def demo_report(res: TuningResult, out: Path, *, layers: int = 4, edges: int | None = None) -> str:
+def demo_report(res: TuningResult, out: Path, *, layers: int = 4, edges: int | None = None,
+                env_id: str = DEFAULT_ENV_ID) -> str:
     """What ``demo`` prints after its run."""
     s = res.summary
     met = s["converged_at_update"]
+    start = "identity weights" if env_id == DEFAULT_ENV_ID else "identity Q and R at the env's initial pose weights"
     return "\n".join([
-        f"TetraWinding-v0 (layers={layers}, edges={edges}): ILC from identity weights",
+        f"{env_id} (layers={layers}, edges={edges}): ILC from {start}",
         "purpose: initial = identity weights, sensitivity = perturbation probe (counted), update = the law's step",
         kpi_table(res.evaluations),
         f"\n{s['n_sensitivity_runs']} sensitivity runs + {s['n_update_repetitions']} update repetitions "

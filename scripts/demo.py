@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Demo (``make demo``): tune TetraWinding-v0 with the paper's iterative law from identity weights.
+"""Demo (``make demo``): tune TetraWinding-v0 (``--env``: or v1) with the paper's iterative law from identity weights.
 
 The command is :mod:`agents.cli.demo` (``python scripts/demo.py --help``); installed, it is also
 ``tetrawinding-demo``.

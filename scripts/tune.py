@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Tune the NMPC weights of TetraWinding-v0 with one tuner (ILC, BO or RL) and write the results.
+"""Tune the NMPC weights of TetraWinding-v0 (``--env TetraWinding-v1``: v1) with one tuner (ILC, BO or RL).
 
 The command is :mod:`agents.cli.tune` (``python scripts/tune.py --help``); installed, it is also
 ``tetrawinding-tune``.

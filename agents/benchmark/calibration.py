@@ -1,7 +1,10 @@
 """Tied weights over plant conditions: the schedules an episode draws, their repetitions, and the calibration.
 
 With tied weights ``diag(Q) = 10^(x/2) I3`` and ``diag(R) = 10^(-x/2) I6`` (:func:`tied_weights`) the
-KPIs depend on ``x = log10(Q/R)`` only, so a sweep over x is a one-dimensional picture of a plant.
+KPIs depend on ``x = log10(Q/R)`` only, so a sweep over x is a one-dimensional picture of a plant. On
+``TetraWinding-v1`` the pose weights ``[w_axis, w_posture]`` are held at the env's initial ones
+(:func:`initial_pose`: (0.1, 1.0)), as the tied tuners hold them, and every weights dict carries them
+(``"pose"``); there the KPIs depend on x at that pose.
 
 * :func:`scenario_schedule` is the schedule of conditions and products that ``env.reset(seed=...)``
   draws for a scenario, and :func:`points_of` its repetitions as :class:`Point` (one plant each).
@@ -20,23 +23,31 @@ KPIs depend on ``x = log10(Q/R)`` only, so a sweep over x is a one-dimensional p
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
 from gymnasium.utils import seeding
 
 from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from winding_env import version_kwargs
 from winding_env.conditions import Conditions
 from winding_env.envs.config import config_from_kwargs
-from winding_env.kpi import WINDING_KPIS
-from winding_env.parallel import RepetitionJob, RepetitionResult, env_key, run_jobs, run_repetition_job
+from winding_env.kpi import CLEARANCE_KPIS, WINDING_KPIS
+from winding_env.parallel import (
+    DEFAULT_ENV_ID,
+    RepetitionJob,
+    RepetitionResult,
+    env_key,
+    run_jobs,
+    run_repetition_job,
+)
 from winding_env.scenarios import Scenario
 
 #: KPIs of a row, in table order.
 COLUMNS = ["rmse_mm", "max_error_mm", "mean_error_mm", "rms_du", "sat_ratio", "control_effort",
            "solve_time_ms_mean", "solve_time_ms_median", "solve_time_ms_p99", "solver_failures", "n_steps",
-           *WINDING_KPIS]
+           *WINDING_KPIS, *CLEARANCE_KPIS]
 #: The plant conditions, in the order of :class:`~winding_env.conditions.Conditions`.
 CONDITION_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Conditions))
 #: The presets whose conditions change within an episode: the calibration's default scenarios.
@@ -49,6 +60,28 @@ Setting = tuple[float, float, float | None]
 def tied_weights(x: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """diag(Q) and diag(R) of the tied setting ``x = log10(Q/R)``: ``Q = 10^(x/2)``, ``R = 10^(-x/2)``."""
     return (10 ** (x / 2),) * 3, (10 ** (-x / 2),) * 6
+
+
+def initial_pose(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[float, float] | None:
+    """The pose weights ``(w_axis, w_posture)`` of ``gym.make(env_id, **env_kwargs)``'s first repetition.
+
+    None when that env has no pose weights in its action (``TetraWinding-v0``). Builds no env.
+
+    Raises:
+        ValueError: On an unknown id or keywords the env refuses.
+    """
+    config = config_from_kwargs(**{**version_kwargs(env_id), **dict(env_kwargs or {})})
+    pose = config.initial_weights().get("pose")
+    return None if pose is None else (float(pose[0]), float(pose[1]))
+
+
+def tied_weights_dict(x: float, pose: Sequence[float] | None = None) -> dict[str, list[float]]:
+    """The weights dict of the tied setting ``x``: ``{"Q", "R"}``, and ``"pose"`` when ``pose`` is given (v1)."""
+    q, r = tied_weights(x)
+    weights = {"Q": list(q), "R": list(r)}
+    if pose is not None:
+        weights["pose"] = [float(w) for w in pose]
+    return weights
 
 
 def tied_setting(x: float) -> Setting:
@@ -75,19 +108,21 @@ class Point:
     product: str
 
 
-def scenario_schedule(scenario: Scenario, seed: int, overrides: dict[str, Any]) -> list[tuple[Conditions, str]]:
-    """The schedule ``env.reset(seed=seed)`` draws for ``scenario`` (its base replaced by ``overrides``).
+def scenario_schedule(scenario: Scenario, seed: int, overrides: dict[str, Any],
+                      env_id: str = DEFAULT_ENV_ID) -> list[tuple[Conditions, str]]:
+    """The schedule ``env.reset(seed=seed)`` of ``env_id`` draws for ``scenario`` (its base replaced by ``overrides``).
 
     Raises:
         ValueError: If an override is refused (as ``gym.make`` would refuse it).
     """
-    config = config_from_kwargs(scenario=scenario, **overrides)  # validates the overrides as gym.make does
+    # validates the overrides as gym.make(env_id) does
+    config = config_from_kwargs(**{**version_kwargs(env_id), "scenario": scenario, **overrides})
     rng, _ = seeding.np_random(seed)
     return config.scenario.schedule(rng, config.episode_steps + 1)
 
 
 def points_of(scenario: Scenario, seeds: Sequence[int], repetitions: Sequence[int] | None,
-              overrides: dict[str, Any], product: str | None) -> list[Point]:
+              overrides: dict[str, Any], product: str | None, env_id: str = DEFAULT_ENV_ID) -> list[Point]:
     """The points of ``scenario`` for every seed and the given repetitions (None: all).
 
     ``product`` replaces the scenario's base product (not the ones a changeover switches to).
@@ -97,7 +132,7 @@ def points_of(scenario: Scenario, seeds: Sequence[int], repetitions: Sequence[in
     """
     points = []
     for seed in seeds:
-        schedule = scenario_schedule(scenario, seed, overrides)
+        schedule = scenario_schedule(scenario, seed, overrides, env_id)
         reps = range(len(schedule)) if repetitions is None else repetitions
         for rep in reps:
             if rep >= len(schedule):
@@ -132,19 +167,20 @@ def timed_repetition(task: RepetitionJob) -> tuple[RepetitionResult, float]:
 
 
 def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[str, Any], executor: Any,
-             echo: Echo = log_line, bar: BarFactory = no_bar) -> list[dict[str, Any]]:
+             echo: Echo = log_line, bar: BarFactory = no_bar, env_id: str = DEFAULT_ENV_ID) -> list[dict[str, Any]]:
     """One row per (point, setting): KPIs, e, conditions, wall time; identical repetitions run once.
 
     Args:
         points: The plants.
-        settings: The weight settings, each applied at every point.
+        settings: The weight settings, each applied at every point (on v1 at the env's initial pose).
         base: ``gym.make`` keywords every repetition shares (layers, edges, solver, ...).
         executor: Where the repetitions run (:func:`winding_env.parallel.make_executor`).
         echo: Where the count of distinct repetitions goes.
         bar: The progress bar of the repetitions.
+        env_id: The registered env of every repetition.
 
     Returns:
-        Rows in the order point-major, setting-minor.
+        Rows in the order point-major, setting-minor; each with the repetition's ``weights`` dict.
     """
     keys: list[int] = []
     tasks: list[RepetitionJob] = []
@@ -156,7 +192,7 @@ def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[st
             key = (env_key(kwargs), q, r, point.seed if noisy else None)
             if key not in index:
                 index[key] = len(tasks)
-                tasks.append(RepetitionJob(kwargs, (q,) * 3, (r,) * 6, seed=point.seed))
+                tasks.append(RepetitionJob(kwargs, (q,) * 3, (r,) * 6, seed=point.seed, env_id=env_id))
             keys.append(index[key])
     echo(f"{len(points)} condition(s) x {len(settings)} setting(s): {len(tasks)} distinct repetition(s)")
     with bar(total=len(tasks), desc="repetitions", unit="rep") as progress:
@@ -173,6 +209,8 @@ def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[st
                 "product": point.product, "x": x, "Q": q, "R": r, "wall_s": wall,
                 "targets_met": bool(info["targets_met"]), "aborted": info["aborted"] is not None, "e": result.obs,
                 **{c: info["kpi"][c] for c in COLUMNS},
+                **({} if env_id == DEFAULT_ENV_ID else {"weights": info["weights"],
+                                                        "collision": info.get("collision") is not None}),
                 "conditions": point.conditions.to_dict(),
             })
     return rows
@@ -217,7 +255,9 @@ def calibration(rows: list[dict], xs: Sequence[float]) -> dict[str, Any]:
         for x in xs:
             cell = [p[x] for p in pts]
             cells[_fmt_x(x)] = {"rmse_mm": max(c["rmse_mm"] for c in cell), "max_error_mm": max(c["max_error_mm"]
-                                for c in cell), "met": sum(c["targets_met"] for c in cell), "n": len(cell)}
+                                for c in cell), "met": sum(c["targets_met"] for c in cell), "n": len(cell),
+                                "tilt_max_deg": max(c["tilt_max_deg"] for c in cell),
+                                "core_clearance_min_mm": min(c["core_clearance_min_mm"] for c in cell)}
         table[name] = cells
         # the points where the nominal-best x misses, with their row at that x
         misses = [] if best is None else [(p, p[best]) for p in pts if not p[best]["targets_met"]]
@@ -243,11 +283,19 @@ def _xs_text(values: Sequence[float]) -> str:
     return ", ".join(map(_fmt_x, values)) or "none"
 
 
-def calibration_markdown(cal: dict[str, Any], xs: Sequence[float], command: str) -> str:
-    """The calibration table and summary of :func:`calibration` as Markdown, under the ``command`` that made it."""
-    lines = [f"`{command}`", "",
-             "Cells: worst RMSE/max error (mm) over every seed and repetition; `*` all of them meet every "
-             "target, else how many do.", "",
+def calibration_markdown(cal: dict[str, Any], xs: Sequence[float], command: str,
+                         env_id: str = DEFAULT_ENV_ID) -> str:
+    """The calibration table and summary of :func:`calibration` as Markdown, under the ``command`` that made it.
+
+    On an env with the part's errors in its targets (``TetraWinding-v1``) each cell adds the worst
+    nozzle tilt (``t``, degrees) and the smallest core clearance (``c``, mm).
+    """
+    part = env_id != DEFAULT_ENV_ID
+    lines = [f"`{command}`", "", f"Env: {env_id}" + (" (tied Q and R; the pose weights held at the env's initial "
+                                                    "ones)" if part else "") + ".", "",
+             "Cells: worst RMSE/max error (mm) over every seed and repetition"
+             + ("; t: worst max nozzle tilt (deg); c: smallest core clearance (mm)" if part else "")
+             + "; `*` all of them meet every target, else how many do.", "",
              "| scenario | " + " | ".join(f"x={_fmt_x(x)}" for x in xs) + " |",
              "|---|" + "---|" * len(xs)]
     for name, cells in cal["table"].items():
@@ -255,7 +303,8 @@ def calibration_markdown(cal: dict[str, Any], xs: Sequence[float], command: str)
         for x in xs:
             c = cells[_fmt_x(x)]
             mark = "*" if c["met"] == c["n"] else f" {c['met']}/{c['n']}"
-            out.append(f"{c['rmse_mm']:.2f}/{c['max_error_mm']:.2f}{mark}")
+            extra = f" t{c['tilt_max_deg']:.1f} c{c['core_clearance_min_mm']:.1f}" if part else ""
+            out.append(f"{c['rmse_mm']:.2f}/{c['max_error_mm']:.2f}{extra}{mark}")
         lines.append(f"| {name} | " + " | ".join(out) + " |")
     best = cal["nominal_best"]
     lines += ["", f"Meeting every target at the nominal plant: x = {', '.join(map(_fmt_x, cal['nominal_meeting']))}; "

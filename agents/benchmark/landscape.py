@@ -31,6 +31,7 @@ from agents.benchmark.calibration import (
 )
 from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
 from winding_env.conditions import PER_JOINT_FIELDS
+from winding_env.parallel.jobs import DEFAULT_ENV_ID
 from winding_env.scenarios import PRESETS, Scenario, get_scenario
 
 #: The settings (Q, R) evaluated when none is given: from the identity to the stiffest.
@@ -49,6 +50,8 @@ class LandscapePlan:
         base: ``gym.make`` keywords every repetition shares.
         calibrate: Read the rows as a calibration (tied settings, the nominal scenario first).
         extra: What ``landscape.json`` records of the request (scenario, overrides, product).
+        env_id: The registered env of every repetition (on v1 each Q, R setting runs at the env's initial
+            pose weights).
     """
 
     points: tuple[Point, ...]
@@ -56,13 +59,14 @@ class LandscapePlan:
     base: dict[str, Any]
     calibrate: bool
     extra: dict[str, Any]
+    env_id: str = DEFAULT_ENV_ID
 
 
 def plan_landscape(
     *, layers: int | None = 1, edges: int | None = None, solver: str | None = None,
     settings: Sequence[Setting] = (), scenario: str | None = None, seeds: Sequence[int] = (0,),
     repetitions: Sequence[int] | None = (0,), overrides: dict[str, Any] | None = None, product: str | None = None,
-    calibrate: bool = False, scenarios: Sequence[str] = (),
+    calibrate: bool = False, scenarios: Sequence[str] = (), env_id: str = DEFAULT_ENV_ID,
 ) -> LandscapePlan:
     """The plan of a landscape or calibration run.
 
@@ -79,10 +83,11 @@ def plan_landscape(
         calibrate: Evaluate the nominal plant (first seed, repetition 0) and every repetition of
             ``scenarios`` instead of ``scenario``; needs tied settings only.
         scenarios: With ``calibrate``, the presets besides nominal.
+        env_id: The registered env.
 
     Raises:
         ValueError: On a request that cannot run (an untied setting with ``calibrate``, a
-            repetition past the schedule, a refused override or scenario).
+            repetition past the schedule, a refused override or scenario, an unknown env id).
         OSError: If the scenario file cannot be read.
     """
     overrides = dict(overrides or {})
@@ -96,9 +101,9 @@ def plan_landscape(
             raise ValueError("--calibrate evaluates tied weights only: give --x, not --setting")
         names = ["nominal", *(n for n in scenarios if n and n != "nominal")]
         resolved = [get_scenario(n) for n in names]
-        points = points_of(resolved[0], [seeds[0]], [0], overrides, product)
+        points = points_of(resolved[0], [seeds[0]], [0], overrides, product, env_id)
         for sc in resolved[1:]:
-            points += points_of(sc, seeds, None, overrides, product)
+            points += points_of(sc, seeds, None, overrides, product, env_id)
     else:
         if scenario is None:
             one = PRESETS["nominal"]
@@ -106,10 +111,10 @@ def plan_landscape(
             one = PRESETS[scenario]
         else:
             one = Scenario.from_json(scenario)
-        points = points_of(one, seeds, repetitions, overrides, product)
-    extra: dict[str, Any] = {"scenario": names if calibrate else scenario,
+        points = points_of(one, seeds, repetitions, overrides, product, env_id)
+    extra: dict[str, Any] = {"env_id": env_id, "scenario": names if calibrate else scenario,
                              "overrides": {k: compact(v) for k, v in overrides.items()}, "product": product}
-    return LandscapePlan(tuple(points), chosen, base, calibrate, extra)
+    return LandscapePlan(tuple(points), chosen, base, calibrate, extra, env_id)
 
 
 def _short(cond: dict[str, Any]) -> str:
@@ -148,7 +153,9 @@ def write_files(out: Path, env: dict[str, Any], rows: list[dict], extra: dict[st
     for row in rows:
         cond = {f: (" ".join(f"{v:g}" for v in row["conditions"][f]) if f in PER_JOINT_FIELDS
                     else row["conditions"][f]) for f in CONDITION_FIELDS}
-        flat.append({**{k: v for k, v in row.items() if k not in ("e", "conditions")}, **cond})
+        pose = row.get("weights", {}).get("pose")  # v1: the pose weights the repetition ran at
+        flat.append({**{k: v for k, v in row.items() if k not in ("e", "conditions", "weights")},
+                     **({} if pose is None else {"w_axis": pose[0], "w_posture": pose[1]}), **cond})
     with open(out / "landscape.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(flat[0]))
         writer.writeheader()
@@ -169,14 +176,15 @@ def run_landscape(plan: LandscapePlan, executor: Any, out: Path, command: str, e
         bar: The progress bar of the repetitions.
 
     Returns:
-        What ``landscape.json`` holds: ``{"env", "scenario", "overrides", "product", ["calibration"], "rows"}``.
+        What ``landscape.json`` holds: ``{"env", "env_id", "scenario", "overrides", "product", ["calibration"],
+        "rows"}``.
     """
-    rows = evaluate(plan.points, plan.settings, plan.base, executor, echo=echo, bar=bar)
+    rows = evaluate(plan.points, plan.settings, plan.base, executor, echo=echo, bar=bar, env_id=plan.env_id)
     extra = dict(plan.extra)
     if plan.calibrate:
         xs = [x for _, _, x in plan.settings if x is not None]
         cal = calibration(rows, xs)
-        text = calibration_markdown(cal, xs, command)
+        text = calibration_markdown(cal, xs, command, env_id=plan.env_id)
         echo(text)
         out.mkdir(parents=True, exist_ok=True)
         (out / "calibration.md").write_text(text + "\n")

@@ -11,6 +11,11 @@ cost in repetitions, which the benchmark reports next to the tuners that use it:
   "fixed nominal-best" baseline;
 * :func:`bo_offline`: Bayesian optimisation on the nominal plant (the paper's Controller 1),
   its best evaluation's weights.
+
+Each takes the registered env id (``env_id``, default ``TetraWinding-v0``). On ``TetraWinding-v1`` the
+sweep's tied weights hold the pose weights at the env's initial ones, and every weights dict it
+returns carries them (``"pose"``); a log's header names the id unless it is v0's (v0 logs written
+before the id existed still resume).
 """
 
 from __future__ import annotations
@@ -23,13 +28,18 @@ from typing import Any
 import gymnasium as gym
 
 from agents.base import Callback
-from agents.benchmark.calibration import nominal_best_x, tied_weights
+from agents.benchmark.calibration import initial_pose, nominal_best_x, tied_weights_dict
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
 from agents.runlog import RunLog
+from winding_env.parallel.jobs import DEFAULT_ENV_ID
 
 
 def _nominal(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     return {**env_kwargs, "scenario": "nominal"}
+
+
+def _header(header: dict[str, Any], env_id: str) -> dict[str, Any]:
+    return header if env_id == DEFAULT_ENV_ID else {**header, "env_id": env_id}
 
 
 def nominal_best(
@@ -38,19 +48,22 @@ def nominal_best(
     executor: Executor,
     grid: Sequence[float] = NOMINAL_BEST_GRID,
     progress: Callable[[], object] | None = None,
+    env_id: str = DEFAULT_ENV_ID,
 ) -> dict[str, Any]:
     """Sweep tied weights on the nominal plant; the best setting's weights (module docstring).
 
     Returns:
-        ``{"weights": {"Q", "R"}, "x": x, "repetitions": len(grid), "rows": [...]}``.
+        ``{"weights": {"Q", "R"[, "pose"]}, "x": x, "repetitions": len(grid), "rows": [...]}``.
     """
     from winding_env.parallel import RepetitionJob, run_jobs, run_repetition_job
 
     kwargs = _nominal(env_kwargs)
-    log = RunLog(log_path, {"kind": "nominal-best", "env": kwargs, "grid": list(grid)})
+    log = RunLog(log_path, _header({"kind": "nominal-best", "env": kwargs, "grid": list(grid)}, env_id))
     done = {r["x"]: r for r in log.evaluations()}
     todo = [x for x in grid if x not in done]
-    jobs = [RepetitionJob.from_weights(kwargs, *tied_weights(x), seed=OFFLINE_SEED) for x in todo]
+    pose = initial_pose(env_id, kwargs)  # v1: held at the env's initial pose; v0: None
+    jobs = [RepetitionJob.from_weights_dict(kwargs, tied_weights_dict(x, pose), seed=OFFLINE_SEED, env_id=env_id)
+            for x in todo]
 
     def keep(i: int, res: Any) -> None:
         row = {"type": "evaluation", "x": todo[i], "obs": res.obs, "targets_met": bool(res.info["targets_met"]),
@@ -76,19 +89,20 @@ def bo_offline(
     param: str,
     budget: int,
     callback: Callback | None = None,
+    env_id: str = DEFAULT_ENV_ID,
 ) -> dict[str, Any]:
     """Bayesian optimisation on the nominal plant; its best evaluation's weights.
 
     Returns:
-        ``{"weights": {"Q", "R"}, "repetitions": budget, "best_evaluation": index, "met": bool}``.
+        ``{"weights": {"Q", "R"[, "pose"]}, "repetitions": budget, "best_evaluation": index, "met": bool}``.
     """
     from agents.bo import BOConfig, BOTuner
 
     kwargs = _nominal(env_kwargs)
     cfg = BOConfig(param=param)
-    log = RunLog(log_path, {"kind": "bo-offline", "env": kwargs, "config": cfg.__dict__, "budget": budget,
-                            "seed": OFFLINE_SEED})
-    env = gym.make("TetraWinding-v0", **kwargs)
+    log = RunLog(log_path, _header({"kind": "bo-offline", "env": kwargs, "config": cfg.__dict__, "budget": budget,
+                                    "seed": OFFLINE_SEED}, env_id))
+    env = gym.make(env_id, **kwargs)
     try:
         res = BOTuner(cfg).run(env, budget=budget, seed=OFFLINE_SEED, log=log, callback=callback)
     finally:
@@ -103,6 +117,7 @@ def rl_offline(
     out_dir: Path,
     budget: int,
     callback: Callback | None = None,
+    env_id: str = DEFAULT_ENV_ID,
 ) -> dict[str, Any]:
     """Train the RL policy with domain randomisation (scenario ``random``) on training seeds (from 1000 on).
 
@@ -114,7 +129,7 @@ def rl_offline(
     from agents.rl import RLConfig, RLTuner
 
     cfg = RLConfig(stop_on_targets=False)
-    env = gym.make("TetraWinding-v0", **{**env_kwargs, "scenario": "random"})
+    env = gym.make(env_id, **{**env_kwargs, "scenario": "random"})
     try:
         tuner = RLTuner(cfg)
         seeds = list(range(OFFLINE_SEED, OFFLINE_SEED + budget))

@@ -1,14 +1,14 @@
 """The benchmark protocol: tuners x scenarios x held-out seeds, one equal repetition budget per episode.
 
-An *episode* is one env episode of ``TetraWinding-v0`` under a scenario, reset with a held-out
-seed, ``episode_length + 1`` repetitions long (the reset's and every step's: the budget). The
-tuner runs it with ``hold=True``: once its own stopping rule fires it keeps its weights, and every
-repetition counts, whatever it was for. An episode is an importable, picklable job
-(:class:`EpisodeJob`, :func:`run_episode`), so episodes run on any executor of
-:mod:`winding_env.parallel`; each writes its evaluations to its own :class:`~agents.runlog.RunLog`
-as they complete (on a cluster, the run directory must be on a filesystem the workers share), and
-an episode whose log holds evaluations already is replayed and continued (a killed run resumes, a
-finished episode is not simulated again).
+An *episode* is one env episode of a registered env (``TetraWinding-v0`` by default, or
+``TetraWinding-v1``: :attr:`EpisodeJob.env_id`) under a scenario, reset with a held-out seed,
+``episode_length + 1`` repetitions long (the reset's and every step's: the budget). The tuner runs it
+with ``hold=True``: once its own stopping rule fires it keeps its weights, and every repetition counts,
+whatever it was for. An episode is an importable, picklable job (:class:`EpisodeJob`,
+:func:`run_episode`), so episodes run on any executor of :mod:`winding_env.parallel`; each writes its
+evaluations to its own :class:`~agents.runlog.RunLog` as they complete (on a cluster, the run directory
+must be on a filesystem the workers share), and an episode whose log holds evaluations already is
+replayed and continued (a killed run resumes, a finished episode is not simulated again).
 
 Tuners (:data:`TUNERS`, one row each: name, factory, offline need; :data:`BUILTIN` their names):
 ``fixed-identity`` and ``fixed-nominal-best`` (baselines), ``bo-offline``
@@ -45,6 +45,7 @@ from agents.base import Tuner, TuningResult
 from agents.benchmark.metrics import episode_metrics
 from agents.runlock import hold_log
 from agents.runlog import RunLog
+from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
 
 #: Held-out seeds of the episodes by default; offline work uses seeds from :data:`OFFLINE_SEED` on.
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -79,9 +80,12 @@ Offline = dict[str, Any] | None
 def _fixed(offline: Offline) -> Tuner:
     from agents.fixed import FixedWeightsTuner
 
-    if offline is None:  # fixed-identity
+    if offline is None:  # fixed-identity (on v1: identity Q and R, the env's initial pose)
         return FixedWeightsTuner()
-    return FixedWeightsTuner(offline["weights"]["Q"], offline["weights"]["R"])
+    weights = offline["weights"]
+    if weights.get("pose") is None:
+        return FixedWeightsTuner(weights["Q"], weights["R"])
+    return FixedWeightsTuner(weights["Q"], weights["R"], pose=weights["pose"])  # found on v1
 
 
 def _bo_online(param: str) -> Callable[[Offline], Tuner]:
@@ -197,6 +201,8 @@ class EpisodeJob:
         log_path: The episode's run log.
         offline: The tuner's offline result (weights, model path), or None.
         label: The tuner's name in results (default ``tuner``; e.g. ``"rl-model"`` for a given policy).
+        env_id: The registered env (default ``TetraWinding-v0``); in the log's header unless it is v0's, so
+            that the logs of v0 runs made before the id existed still resume.
     """
 
     tuner: str
@@ -207,6 +213,10 @@ class EpisodeJob:
     log_path: str
     offline: dict[str, Any] | None = None
     label: str | None = None
+    env_id: str = DEFAULT_ENV_ID
+
+    def __post_init__(self) -> None:
+        check_env_id(self.env_id)
 
     @property
     def name(self) -> str:
@@ -216,8 +226,9 @@ class EpisodeJob:
     @property
     def header(self) -> dict[str, Any]:
         """What the episode's log must match to be resumed."""
-        return {"kind": "benchmark-episode", "tuner": self.tuner, "scenario": self.scenario, "seed": self.seed,
-                "env": self.env_kwargs, "budget": self.budget, "offline": self.offline}
+        header = {"kind": "benchmark-episode", "tuner": self.tuner, "scenario": self.scenario, "seed": self.seed,
+                  "env": self.env_kwargs, "budget": self.budget, "offline": self.offline}
+        return header if self.env_id == DEFAULT_ENV_ID else {**header, "env_id": self.env_id}
 
 
 @dataclass
@@ -262,7 +273,7 @@ def run_episode(job: EpisodeJob) -> EpisodeResult:
         start = time.perf_counter()
         result: TuningResult = with_warm_env(
             _episode_env_kwargs(job), lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log,
-                                                            hold=True)
+                                                            hold=True), env_id=job.env_id
         )
     evaluations = [ev.to_dict() for ev in result.evaluations]
     targets = job.env_kwargs

@@ -22,7 +22,9 @@ from agents.benchmark import offline, report
 from agents.benchmark.progress import Bar, BarFactory, Echo, log_line, no_bar
 from agents.benchmark.protocol import NEEDS_OFFLINE, NOMINAL_BEST_GRID, EpisodeJob, episode_log_path, run_episode
 from agents.runlock import move_aside
+from agents.tuning import building_message
 from winding_env.parallel import run_jobs
+from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
 
 
 class RunDirError(ValueError):
@@ -31,7 +33,7 @@ class RunDirError(ValueError):
 
 def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], episode_length: int,
                      layers: int | None = None, edges: int | None = None, bo_offline_budget: int = 100,
-                     rl_budget: int = 400, model: Path | None = None) -> dict[str, Any]:
+                     rl_budget: int = 400, model: Path | None = None, env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
@@ -45,9 +47,14 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str], seeds: 
         bo_offline_budget: Evaluations of offline BO.
         rl_budget: Training repetitions of the RL policy.
         model: A saved SB3 policy (the tuner ``"rl-model"``), or None.
+        env_id: The registered env of every episode and of the offline work.
+
+    Raises:
+        ValueError: If ``env_id`` is not registered.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
-    return {"kind": "benchmark", "tuners": list(tuners), "scenarios": list(scenarios), "seeds": list(seeds),
+    return {"kind": "benchmark", "env_id": check_env_id(env_id), "tuners": list(tuners), "scenarios": list(scenarios),
+            "seeds": list(seeds),
             "episode_length": episode_length, "env": env_kwargs, "bo_offline_budget": bo_offline_budget,
             "rl_budget": rl_budget, "model": None if model is None else str(model)}
 
@@ -65,6 +72,11 @@ def prepare_dir(out: Path, config: dict[str, Any], resume: bool = False, force: 
         if not marker.is_file():
             raise RunDirError(f"--resume {out}: no benchmark run there (no run.json)")
         held = json.loads(marker.read_text())
+        held.setdefault("env_id", DEFAULT_ENV_ID)  # written before the id was recorded: a v0 run
+        if held["env_id"] != config.get("env_id", DEFAULT_ENV_ID):
+            raise RunDirError(f"--resume {out}: the run there is on {held['env_id']}, not "
+                              f"{config.get('env_id', DEFAULT_ENV_ID)}; resume it with --env {held['env_id']}, "
+                              "or write this run elsewhere with --out")
         if held != jsonable(config):
             diff = sorted(k for k in set(held) | set(config) if held.get(k) != jsonable(config).get(k))
             raise RunDirError(f"--resume {out}: the run there has another configuration (differs in "
@@ -94,21 +106,23 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
 
     Each job logs into ``out/offline`` and resumes from its log.
     """
-    env_kwargs = config["env"]
+    env_kwargs, env_id = config["env"], config.get("env_id", DEFAULT_ENV_ID)
     jobs = {NEEDS_OFFLINE[t] for t in tuners if t in NEEDS_OFFLINE}
     results: dict[str, dict[str, Any]] = {}
     if "nominal-best" in jobs:
         with bar(total=len(NOMINAL_BEST_GRID), desc="offline: nominal-best sweep", unit="rep") as b:
             results["nominal-best"] = offline.nominal_best(env_kwargs, out / "offline" / "nominal_best.jsonl",
-                                                           executor, progress=_counter(b))
+                                                           executor, progress=_counter(b), env_id=env_id)
     for job, param in (("bo-offline", "diag"), ("bo-offline-tied", "tied")):
         if job in jobs:
             with bar(total=config["bo_offline_budget"], desc=f"offline: {job}", unit="rep") as b:
                 results[job] = offline.bo_offline(env_kwargs, out / "offline" / f"{job}.jsonl", param,
-                                                  config["bo_offline_budget"], callback=_counter(b))
+                                                  config["bo_offline_budget"], callback=_counter(b),
+                                                  env_id=env_id)
     if "rl" in jobs:
         with bar(total=config["rl_budget"], desc="offline: RL training (domain-randomised)", unit="rep") as b:
-            results["rl"] = offline.rl_offline(env_kwargs, out / "offline", config["rl_budget"], callback=_counter(b))
+            results["rl"] = offline.rl_offline(env_kwargs, out / "offline", config["rl_budget"], callback=_counter(b),
+                                               env_id=env_id)
     return results
 
 
@@ -132,10 +146,9 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         RunDirError: See :func:`prepare_dir`.
         agents.runlog.RunLogMismatch: If a log in ``out`` belongs to another run.
     """
-    tuners, env_kwargs = config["tuners"], config["env"]
+    tuners, env_kwargs, env_id = config["tuners"], config["env"], config.get("env_id", DEFAULT_ENV_ID)
     out = prepare_dir(out, config, resume=resume, force=force, echo=echo)
-    echo("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
-         "about 30 s for the default task; every product a scenario uses is planned once; cached on disk)")
+    echo(building_message(env_id) + " (every product a scenario uses is planned once)")
     off = run_offline(config, [t for t in tuners if t != "rl-model"], out, executor, bar=bar)
     if config["model"] is not None:
         off["rl-model"] = {"model": config["model"], "repetitions": 0}
@@ -148,7 +161,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
                 tasks.append(EpisodeJob(
                     tuner=name, scenario=scenario, seed=seed, env_kwargs=env_kwargs,
                     budget=config["episode_length"] + 1, log_path=str(episode_log_path(out, tuner, scenario, seed)),
-                    offline=None if job is None else jsonable(off[job]), label=tuner,
+                    offline=None if job is None else jsonable(off[job]), label=tuner, env_id=env_id,
                 ))
     with bar(total=len(tasks), desc="episodes", unit="episode") as b:
         results = run_jobs(executor, run_episode, tasks, progress=lambda: b.update(1))

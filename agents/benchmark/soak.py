@@ -23,6 +23,7 @@ import pybullet as pb
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from winding_env.parallel.jobs import DEFAULT_ENV_ID
 
 #: PyBullet's client ids run from 0 to its MAX_PHYSICS_CLIENTS (1024) - 1.
 MAX_CLIENTS = 1024
@@ -51,21 +52,21 @@ def _snapshot() -> dict[str, Any]:
     return {"fds": open_fds(), "threads": threading.active_count(), "clients": live_clients()}
 
 
-def lifecycle_check(cycles: int, env_kwargs: dict[str, Any], progress: Callable[[], None] | None = None
-                    ) -> dict[str, Any]:
+def lifecycle_check(cycles: int, env_kwargs: dict[str, Any], progress: Callable[[], None] | None = None,
+                    env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
     """``cycles`` make/reset/close cycles: what they leave behind.
 
     One cycle runs first, unmeasured (the first env of a configuration plans and compiles, and imports open
     libraries for good).
     """
-    env = gym.make("TetraWinding-v0", **env_kwargs)
+    env = gym.make(env_id, **env_kwargs)
     env.reset(seed=0)
     env.close()
     before = _snapshot()
     ids = []
     start = time.perf_counter()
     for _ in range(cycles):
-        env = gym.make("TetraWinding-v0", **env_kwargs)
+        env = gym.make(env_id, **env_kwargs)
         ids.append(env.unwrapped._plant.client_id)  # type: ignore[attr-defined]  # the PyBullet client it holds
         env.reset(seed=0)
         env.close()
@@ -86,12 +87,14 @@ def lifecycle_check(cycles: int, env_kwargs: dict[str, Any], progress: Callable[
 
 
 def long_run_check(repetitions: int, warmup: int, env_kwargs: dict[str, Any], rss_limit_mb: float,
-                   samples: int = 20, seed: int = 0, progress: Callable[[], None] | None = None) -> dict[str, Any]:
+                   samples: int = 20, seed: int = 0, progress: Callable[[], None] | None = None,
+                   env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
     """``repetitions`` consecutive repetitions after ``warmup``: growth of the resident set size."""
     rng = np.random.default_rng(seed)
-    env = gym.make("TetraWinding-v0", **env_kwargs)
+    env = gym.make(env_id, **env_kwargs)
     try:
         env.reset(seed=seed)
+        n_action = env.unwrapped.action_map.n  # type: ignore[attr-defined]  # 9 on v0, 11 on v1
         need_reset = False
 
         def one() -> dict[str, Any]:
@@ -99,7 +102,7 @@ def long_run_check(repetitions: int, warmup: int, env_kwargs: dict[str, Any], rs
             if need_reset:
                 need_reset = False
                 return env.reset()[1]
-            _, _, terminated, truncated, info = env.step(rng.uniform(-1.0, 1.0, 9))
+            _, _, terminated, truncated, info = env.step(rng.uniform(-1.0, 1.0, n_action))
             need_reset = terminated or truncated
             return info
 
@@ -159,7 +162,8 @@ def summary_lines(out: dict[str, Any]) -> list[str]:
 
 
 def run_soak(env_kwargs: dict[str, Any], json_path: Path, cycles: int = 50, repetitions: int = 500, warmup: int = 5,
-             rss_limit_mb: float = 20.0, seed: int = 0, echo: Echo = log_line, bar: BarFactory = no_bar) -> bool:
+             rss_limit_mb: float = 20.0, seed: int = 0, echo: Echo = log_line, bar: BarFactory = no_bar,
+             env_id: str = DEFAULT_ENV_ID) -> bool:
     """Both checks (a count of 0 skips one), their report, and their figures written to ``json_path``.
 
     Args:
@@ -172,19 +176,20 @@ def run_soak(env_kwargs: dict[str, Any], json_path: Path, cycles: int = 50, repe
         seed: Seed of the env and of the random actions.
         echo: Where the report goes.
         bar: The progress bars of the checks.
+        env_id: The registered env (recorded in the JSON file).
 
     Returns:
         Whether every check that ran passed.
     """
-    out: dict[str, Any] = {"env": env_kwargs, "python_pid": os.getpid()}
-    echo(f"TetraWinding-v0 {env_kwargs}: building the first env (plans and compiles when the caches are cold)")
+    out: dict[str, Any] = {"env_id": env_id, "env": env_kwargs, "python_pid": os.getpid()}
+    echo(f"{env_id} {env_kwargs}: building the first env (plans and compiles when the caches are cold)")
     if cycles:
         with bar(total=cycles, desc="make/reset/close", unit="cycle") as b:
-            out["lifecycle"] = lifecycle_check(cycles, env_kwargs, progress=lambda: b.update(1))
+            out["lifecycle"] = lifecycle_check(cycles, env_kwargs, progress=lambda: b.update(1), env_id=env_id)
     if repetitions:
         with bar(total=repetitions, desc="repetitions", unit="rep") as b:
             out["long_run"] = long_run_check(repetitions, warmup, env_kwargs, rss_limit_mb, seed=seed,
-                                             progress=lambda: b.update(1))
+                                             progress=lambda: b.update(1), env_id=env_id)
     ok = all(part["ok"] for key, part in out.items() if key in ("lifecycle", "long_run"))
     out["ok"] = ok
     for line in summary_lines(out):

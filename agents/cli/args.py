@@ -147,20 +147,39 @@ def output_dir(text: str) -> Path:
 layers = int_in(1, 20)
 edges = int_in(1, 8 * 20)
 
+#: The env id of every command when ``--env`` is not given: the paper's task.
+DEFAULT_ENV = "TetraWinding-v0"
 
-def check_env(parser: argparse.ArgumentParser, flags: dict[str, tuple[str, Any]]) -> None:
+
+def add_env_argument(parser: argparse.ArgumentParser | Any, default: str = DEFAULT_ENV) -> None:
+    """Add ``--env ID``: one of the registered ids of :data:`winding_env.ENV_VERSIONS` (an unknown id: exit 2).
+
+    ``parser`` may be an argument group.
+    """
+    from winding_env import ENV_VERSIONS
+
+    parser.add_argument("--env", choices=sorted(ENV_VERSIONS), default=default, metavar="ID", dest="env_id",
+                        help=f"the registered env: {' or '.join(sorted(ENV_VERSIONS))} (default {default}; "
+                             "v1 is the winding-complete task: pose-aware NMPC, 11 weights, tilt and clearance "
+                             "in the targets)")
+
+
+def check_env(parser: argparse.ArgumentParser, flags: dict[str, tuple[str, Any]],
+              env_id: str = DEFAULT_ENV) -> None:
     """Validate a combination of env flags as the env would, without building it.
 
     Args:
         parser: Whose ``error`` reports a rejected combination (exit status 2).
         flags: ``{"--flag": (env keyword, value)}``; values that are None are left to the env's default.
+        env_id: The registered env the flags configure (its version's keywords come first, as in ``gym.make``).
 
     """
+    from winding_env import version_kwargs
     from winding_env.envs.config import config_from_kwargs
 
     kwargs = {name: value for name, value in flags.values() if value is not None}
     try:
-        config_from_kwargs(**kwargs)
+        config_from_kwargs(**{**version_kwargs(env_id), **kwargs})
     except ValueError as exc:
         named = [flag for flag, (name, _) in flags.items() if name in str(exc)] or list(flags)
         parser.error(f"argument {'/'.join(named)}: {exc}")

@@ -1,6 +1,7 @@
 """Benchmark tuners under changing conditions: tuners x scenarios x held-out seeds, equal repetition budgets.
 
-Every episode is one env episode of TetraWinding-v0 under a scenario (``--episode-length`` steps
+Every episode is one env episode of TetraWinding-v0 (``--env TetraWinding-v1``: v1, whose targets
+add the nozzle's tilt and the core clearance) under a scenario (``--episode-length`` steps
 after its reset, 20 by default: 21 repetitions, the budget), reset with a held-out seed
 (``--seeds``, default 0-4). Every repetition counts, whatever the tuner ran it for (a
 sensitivity probe winds a part too). Offline work (the nominal-best sweep, offline BO, RL
@@ -12,7 +13,8 @@ evaluation, the aggregates), ``episodes.csv``, ``repetitions.csv``, ``table.md``
 too; it ends with the yield matrix, tuner x scenario) and ``benchmark_<scenario>.png`` (KPIs per
 repetition for each tuner, the changing conditions on a second axis, the targets as lines).
 Every evaluation is appended to a JSON-lines log as it completes (``offline/``, ``episodes/``):
-``--resume DIR`` continues a killed run without rerunning what finished.
+``--resume DIR`` continues a killed run without rerunning what finished (a run of another ``--env`` is
+refused). ``benchmark.json`` and ``run.json`` record the env id.
 
 Examples:
     python scripts/benchmark.py                                           # every tuner and preset, 5 seeds
@@ -20,6 +22,7 @@ Examples:
     python scripts/benchmark.py --agent mypkg.tuners:MyTuner --scenarios shift --seeds 0 1 2
     python scripts/benchmark.py --model runs/tune_rl/model.zip            # also a saved SB3 policy
     python scripts/benchmark.py --layers 1 --edges 3 --seeds 0 --episode-length 4 --out runs/bench_small
+    python scripts/benchmark.py --env TetraWinding-v1 --out runs/benchmark_v1   # the yield matrix on v1
 """
 
 from __future__ import annotations
@@ -59,6 +62,7 @@ def _positive(name: str, lo: int = 1, hi: int = 100_000) -> Any:
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _cli.add_env_argument(p)
     p.add_argument("--tuners", nargs="+", default=None, metavar="NAME",
                    help=f"built-in tuners (default all: {' '.join(BUILTIN)})")
     p.add_argument("--agent", action="append", default=[], metavar="PACKAGE.MODULE:CLASS",
@@ -115,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--seeds must not repeat")
     config = benchmark_config(tuners=tuners, scenarios=args.scenarios, seeds=seeds, episode_length=args.episode_length,
                               layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
-                              rl_budget=args.rl_budget, model=args.model)
+                              rl_budget=args.rl_budget, model=args.model, env_id=args.env_id)
     try:
         out: Path = args.resume if args.resume is not None else args.out
         # an unreachable scheduler: before any file; then one writer per run directory for the run's whole life

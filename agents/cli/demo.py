@@ -1,13 +1,17 @@
-"""Demo (``make demo``): tune TetraWinding-v0 with the paper's iterative law from identity weights.
+"""Demo (``make demo``): tune TetraWinding-v0 (or v1) with the paper's iterative law from identity weights.
 
 Runs :class:`agents.ilc.ILCTuner` with its defaults (tied Q/R scales, log10 parameterisation,
 hinge error mode, forward-difference sensitivity with secant refresh), prints the KPIs of every
 repetition — the sensitivity runs marked as such and counted, beside the update repetitions —
 and the final (held) weights, and writes ``<out>/result.json`` and ``<out>/evaluations.csv``.
+With ``--env TetraWinding-v1`` the tied law scales Q and R and holds the pose weights at the env's
+initial ones; before building, the demo says whether the task's reference must be planned first
+(v1's default task: about 13 min once, then cached).
 
 Examples:
     python scripts/demo.py                       # the default task (4 layers)
     python scripts/demo.py --layers 1 --edges 2  # a quick look
+    python scripts/demo.py --env TetraWinding-v1 --out runs/demo_v1
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from agents.cli import args as _cli
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _cli.add_env_argument(p)
     p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (default 4, the paper's task)")
     p.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick runs)")
     p.add_argument("--seed", type=_cli.seed, default=0, help="seed of the env (default 0)")
@@ -45,14 +50,21 @@ def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the demo; returns the exit status (0)."""
-    from agents.tuning import BUILDING, demo_report, run_demo
+    from agents.tuning import building_message, demo_report, plan_is_cached, run_demo
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
-    print(BUILDING, flush=True)
-    res = run_demo(args.out, layers=args.layers, edges=args.edges, seed=args.seed, progress=_progress)
-    print(demo_report(res, args.out, layers=args.layers, edges=args.edges))
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
+    env_kwargs = {"layers": args.layers, "edges": args.edges}
+    if plan_is_cached(args.env_id, env_kwargs):
+        print(f"{args.env_id}: the planned reference of this task is in the disk cache; building the env",
+              flush=True)
+    else:
+        print(f"{args.env_id}: this task's reference is not in the disk cache: planning it first. "
+              + building_message(args.env_id), flush=True)
+    res = run_demo(args.out, layers=args.layers, edges=args.edges, seed=args.seed, progress=_progress,
+                   env_id=args.env_id)
+    print(demo_report(res, args.out, layers=args.layers, edges=args.edges, env_id=args.env_id))
     return 0
 
 

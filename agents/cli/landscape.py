@@ -1,7 +1,8 @@
-"""Run TetraWinding-v0 once per weight setting (and plant condition) and print the KPIs.
+"""Run TetraWinding-v0 (or, with --env, v1) once per weight setting (and plant condition) and print the KPIs.
 
 Examples:
     python scripts/landscape.py --layers 1
+    python scripts/landscape.py --env TetraWinding-v1 --layers product --calibrate --x 2:4.5:0.25 --seeds 0-4
     python scripts/landscape.py --setting 1,1 --setting 100,0.01 --setting 1000,0.01
     python scripts/landscape.py --layers 4 --servo-bandwidth 150 --x 2,2.5,3,3.5
     python scripts/landscape.py --layers 4 --scenario wear --seeds 0 --repetition all --x 3,3.5 --workers 2
@@ -9,7 +10,10 @@ Examples:
 
 Weights: each ``--setting Q,R`` applies ``diag(Q) = Q I3`` and ``diag(R) = R I6``; ``--x LIST``
 adds tied settings ``Q = 10^(x/2)``, ``R = 10^(-x/2)`` (with tied weights the KPIs depend on
-``x = log10(Q/R)`` only). ``LIST`` is ``1.5,2,2.5`` or ``START:STOP:STEP`` (``2:4.5:0.25``).
+``x = log10(Q/R)`` only). ``LIST`` is ``1.5,2,2.5`` or ``START:STOP:STEP`` (``2:4.5:0.25``). On
+``--env TetraWinding-v1`` every setting runs at the env's initial pose weights (w_axis 0.1, w_posture 1),
+as the tied tuners hold them; its targets add the nozzle's tilt and the core clearance, and the
+calibration's cells add the worst tilt and the smallest clearance.
 
 Conditions: ``--scenario NAME`` (a preset of ``winding_env.scenarios.PRESETS`` or a scenario JSON
 file) with ``--seeds S`` (also ``0,1,2``, ``0-4`` or ``0-4 7``) draws the episode's schedule exactly as
@@ -144,6 +148,7 @@ def parse_scenarios(text: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _cli.add_env_argument(parser)
     parser.add_argument("--layers", type=parse_layers, default=1,
                         help="winding layers, or 'product' for each product's own (default 1: the short task)")
     parser.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first N edges")
@@ -187,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.executor == "serial" and args.workers > 1:  # --workers N alone: a local process pool
         args.executor = "process"
     check_executor_arguments(parser, args)
-    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
     settings: list[Setting] = [(q, r, None) for q, r in (args.setting or [])]
     settings += [tied_setting(x) for xs in (args.x or []) for x in xs]
     try:
@@ -196,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
             seeds=_cli.flatten(args.seeds),
             repetitions=None if args.repetition == "all" else parse_ints(args.repetition, "--repetition"),
             overrides={f: getattr(args, f) for f in CONDITION_FIELDS if getattr(args, f) is not None},
-            product=args.product, calibrate=args.calibrate, scenarios=args.scenarios.split(","))
+            product=args.product, calibrate=args.calibrate, scenarios=args.scenarios.split(","), env_id=args.env_id)
     except (ValueError, OSError) as exc:
         parser.error(str(exc))
     command = "python scripts/landscape.py " + " ".join(sys.argv[1:] if argv is None else argv)

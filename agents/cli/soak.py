@@ -15,6 +15,7 @@ Linux only (it reads ``/proc``).
 
 Examples:
     python scripts/soak.py                                  # 50 cycles, 500 repetitions
+    python scripts/soak.py --env TetraWinding-v1            # the same on v1 (random 11-element actions)
     python scripts/soak.py --cycles 5 --repetitions 50 --json runs/soak/quick.json
 """
 
@@ -34,6 +35,7 @@ from agents.cli import args as _cli
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _cli.add_env_argument(p)
     p.add_argument("--cycles", type=_cli.int_in(0, 10_000), default=50, help="make/close cycles (default 50; 0 skips)")
     p.add_argument("--repetitions", type=_cli.int_in(0, 1_000_000), default=500,
                    help="consecutive repetitions (default 500; 0 skips)")
@@ -51,10 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     """Run both checks; returns the exit status (0: both pass)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
     if not sys.platform.startswith("linux"):
         parser.error("soak.py reads /proc: Linux only")
     ok = run_soak({"layers": args.layers, "edges": args.edges}, args.json or Path("runs") / "soak" / "soak.json",
                   cycles=args.cycles, repetitions=args.repetitions, warmup=args.warmup, rss_limit_mb=args.rss_limit_mb,
-                  seed=args.seed, echo=partial(print, flush=True), bar=partial(tqdm, dynamic_ncols=True))
+                  seed=args.seed, echo=partial(print, flush=True), bar=partial(tqdm, dynamic_ncols=True),
+                  env_id=args.env_id)
     return 0 if ok else 1

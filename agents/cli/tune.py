@@ -1,19 +1,21 @@
-"""Tune the NMPC weights of TetraWinding-v0 with one tuner and write the results.
+"""Tune the NMPC weights of TetraWinding-v0 (or, with --env, TetraWinding-v1) with one tuner and write the results.
 
 Examples:
     python scripts/tune.py --agent ilc --layers 1
+    python scripts/tune.py --env TetraWinding-v1 --agent ilc --layers 1 --edges 1
     python scripts/tune.py --agent bo --budget 30 --param tied --layers 1 --edges 2
     python scripts/tune.py --agent rl --budget 200 --layers 1 --edges 2
     python scripts/tune.py --agent rl --scenario random --train-seeds 1000-1099 --eval-seeds 0 1 --out runs/rl
     python scripts/tune.py --agent rl --scenario random --train-seeds 1000-1099 --eval-seeds 0 1 --resume runs/rl
 
-Writes ``<out>/result.json`` (keys ``agent``, ``seed``, ``evaluations``,
+Writes ``<out>/result.json`` (keys ``agent``, ``env_id``, ``seed``, ``evaluations``,
 ``converged_at_evaluation``, ``best``, ``wall_time_s``, ...) and ``<out>/evaluations.csv``,
 prints the KPIs per repetition and the final weights. Every evaluation of the ILC and BO tuners
 is appended to ``<out>/evaluations.jsonl`` (flushed) as it completes: ``--resume <out>`` continues
 a killed run, replaying what is logged instead of simulating it again. RL training checkpoints
 itself into ``<out>/rl_checkpoints/`` every ``--checkpoint-every`` env steps; ``--resume <out>``
-continues it from the last checkpoint (the evaluations made after it are run again).
+continues it from the last checkpoint (the evaluations made after it are run again). A run
+directory written with another ``--env`` is not resumed.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="start over in a directory that holds an earlier run's log (the old log is kept beside it)")
     env = p.add_argument_group("env")
+    _cli.add_env_argument(env)
     env.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (4: the default task; 1: short)")
     env.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick tests)")
     env.add_argument("--joint-noise-std", type=_cli.float_in(*LIMITS["joint_noise_std"], unit="rad"),
@@ -134,7 +137,7 @@ def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
 def main(argv: list[str] | None = None) -> int:
     """Run the tuner and print its results (written to ``<out>/result.json``); returns the exit status (0)."""
     from agents.runlock import hold_run_dir
-    from agents.tuning import BUILDING, run_tune, tune_report
+    from agents.tuning import building_message, run_tune, tune_report
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -142,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.batch_size > 1 and args.agent != "bo":
         parser.error("--batch-size is a BO option")
     _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges),
-                            "--joint-noise-std": ("joint_noise_std", args.joint_noise_std)})
+                            "--joint-noise-std": ("joint_noise_std", args.joint_noise_std)}, args.env_id)
     if args.alpha is not None and not any(args.alpha):
         parser.error("argument --alpha: at least one of the four KPI weights must be positive")
     if args.agent == "rl" and args.resume is not None and args.model is not None:
@@ -162,14 +165,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = _config(args)
         with hold_run_dir(out, "tune", on_busy=parser.error):  # one writer per run directory, for its whole life
-            print(BUILDING, flush=True)
+            print(building_message(args.env_id), flush=True)
             with executor_from_arguments(args, parser) as executor:
                 batched = args.executor != "serial" or args.batch_size > 1  # independent proposals on the executor
                 res = run_tune(config, out, env_kwargs=env_kwargs, seed=args.seed, budget=args.budget,
                                executor=executor if batched else None, resume=args.resume is not None,
                                force=args.force, save_sensitivity=args.save_sensitivity,
                                rl=rl if args.agent == "rl" else None, progress=_progress,
-                               notify=lambda text: print(text, flush=True))
+                               notify=lambda text: print(text, flush=True), env_id=args.env_id)
     except ValueError as exc:  # an earlier run's log in the way, a log of another configuration, a bad batch
         parser.error(str(exc))
     print(tune_report(res, out))

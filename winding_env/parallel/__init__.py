@@ -18,10 +18,12 @@ Executors (:func:`make_executor`; each is a context manager that releases what i
 
 An executor's unit of work is a *job* (the winding *task* is something else: what the robot
 winds). Jobs carry only small data: a frozen :class:`RepetitionJob` ``(env_kwargs, q, r, seed,
-trajectory)``; :func:`run_repetition_job` runs one in whatever process it lands in and returns a
-:class:`RepetitionResult` ``(obs, reward, info, worker)`` (the info without the trajectory unless
-asked). Each process keeps one warm env per configuration (keyed by the canonical JSON of
-``env_kwargs``, :func:`env_key`), built on first use; a first build that had to plan the reference
+trajectory, env_id, pose)`` (``env_id`` a registered id, default ``TetraWinding-v0``; ``pose`` the
+two pose weights of ``TetraWinding-v1``, None: the env's initial ones); :func:`run_repetition_job`
+runs one in whatever process it lands in and returns a :class:`RepetitionResult` ``(obs, reward,
+info, worker)`` (the info without the trajectory unless asked). Each process keeps one warm env per
+configuration (keyed by the env id and the canonical JSON of ``env_kwargs``, :func:`env_key`), built
+on first use; a first build that had to plan the reference
 or compile the NMPC (a cold disk cache on that machine) logs a WARNING naming the worker.
 
 :func:`run_jobs` is the ordered map: results in input order, an optional ``on_result(index,
@@ -61,6 +63,7 @@ from winding_env.parallel.executors import (
     make_executor,
 )
 from winding_env.parallel.jobs import (
+    DEFAULT_ENV_ID,
     MAX_WARM_ENVS,
     RepetitionJob,
     RepetitionResult,
@@ -86,6 +89,7 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "DEFAULT_CONNECT_TIMEOUT",
+    "DEFAULT_ENV_ID",
     "DEFAULT_RETRIES",
     "KINDS",
     "MAX_WARM_ENVS",

@@ -1,11 +1,12 @@
 """One repetition as a small, picklable job, and the warm environments a worker keeps between jobs.
 
-A :class:`RepetitionJob` carries only what defines a repetition (the env's keyword arguments,
-the weights, the seed); :func:`run_repetition_job` runs it in whatever process it lands in,
-on that process's warm environment for the configuration (built by ``gym.make`` on first use
-and kept: at most :data:`MAX_WARM_ENVS` configurations a process, least recently used closed
-first). The first build of a configuration in a process that had to plan the reference or
-compile the NMPC (a cold disk cache on that machine) logs a WARNING naming the worker.
+A :class:`RepetitionJob` carries only what defines a repetition (the registered env id, the env's
+keyword arguments, the weights, the seed); :func:`run_repetition_job` runs it in whatever process it
+lands in, on that process's warm environment for the configuration (built by ``gym.make`` on first
+use and kept: at most :data:`MAX_WARM_ENVS` configurations a process, least recently used closed
+first; an env id and its keyword arguments are one configuration). The first build of a
+configuration in a process that had to plan the reference or compile the NMPC (a cold disk cache on
+that machine) logs a WARNING naming the worker.
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ T = TypeVar("T")
 
 #: Warm environments (configurations) a process keeps; the least recently used is closed first.
 MAX_WARM_ENVS = 4
+
+#: The env id of a job that names none: the paper's task.
+DEFAULT_ENV_ID = "TetraWinding-v0"
 
 #: Loggers whose records during an env's construction mean that its disk cache was cold: the
 #: planner cache logs only when it stores (or rejects) an entry, the code generator when it
@@ -62,6 +66,25 @@ def env_key(env_kwargs: Mapping[str, Any]) -> str:
     return json.dumps(dict(env_kwargs), sort_keys=True, separators=(",", ":"), default=_plain)
 
 
+def check_env_id(env_id: str) -> str:
+    """``env_id`` if it is a registered id of :data:`winding_env.ENV_VERSIONS`.
+
+    Raises:
+        ValueError: If it is not.
+    """
+    from winding_env import ENV_VERSIONS
+
+    if not isinstance(env_id, str) or env_id not in ENV_VERSIONS:
+        raise ValueError(f"env_id must be one of {sorted(ENV_VERSIONS)}, got {env_id!r}")
+    return env_id
+
+
+def warm_key(env_id: str, env_kwargs: Mapping[str, Any]) -> str:
+    """The key of a configuration among a process's warm envs: :func:`env_key`, prefixed by a non-default id."""
+    key = env_key(env_kwargs)
+    return key if env_id == DEFAULT_ENV_ID else f"{env_id} {key}"
+
+
 def _float_tuple(name: str, values: ArrayLike) -> tuple[float, ...]:
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.size == 0:
@@ -71,19 +94,23 @@ def _float_tuple(name: str, values: ArrayLike) -> tuple[float, ...]:
 
 @dataclass(frozen=True)
 class RepetitionJob:
-    """One repetition: ``env.reset(seed=seed, options={"Q": q, "R": r})`` on the configured env.
+    """One repetition: ``env.reset(seed=seed, options={"Q": q, "R": r[, "pose": pose]})`` on the configured env.
 
     Args:
-        env_kwargs: Keyword arguments of ``gym.make("TetraWinding-v0", ...)`` (copied).
+        env_kwargs: Keyword arguments of ``gym.make(env_id, ...)`` (copied).
         q: diag(Q) (an array is converted to a tuple of floats; see also :meth:`from_weights`).
         r: diag(R), likewise.
         seed: Seed of the repetition. ``None`` leaves the env's random generator as it is: fine
             for the deterministic default task (``joint_noise_std=0``); give every job of a noisy
             task its own seed, or its result depends on what the worker ran before.
         trajectory: Keep ``info["trajectory"]`` in the result (large: off by default).
+        env_id: The registered env (default ``TetraWinding-v0``; :data:`winding_env.ENV_VERSIONS`).
+        pose: ``[w_axis, w_posture]`` of the pose-aware NMPC (``TetraWinding-v1``); None: the env's
+            initial pose (v1: (0.1, 1.0)). An env without the pose weights refuses one when it runs.
 
     Raises:
-        ValueError: If ``q`` or ``r`` is empty or ``seed`` is negative.
+        ValueError: If ``q`` or ``r`` is empty, ``pose`` is not two weights, ``seed`` is negative or
+            ``env_id`` is not registered.
         TypeError: If ``env_kwargs`` has no canonical JSON form (see :func:`env_key`).
     """
 
@@ -92,12 +119,20 @@ class RepetitionJob:
     r: tuple[float, ...]
     seed: int | None = None
     trajectory: bool = False
+    env_id: str = DEFAULT_ENV_ID
+    pose: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
         env_key(self.env_kwargs)  # fails here, in the caller, rather than in a worker
+        check_env_id(self.env_id)
         object.__setattr__(self, "q", _float_tuple("q", self.q))
         object.__setattr__(self, "r", _float_tuple("r", self.r))
+        if self.pose is not None:
+            pose = _float_tuple("pose", self.pose)
+            if len(pose) != 2:
+                raise ValueError(f"pose must be [w_axis, w_posture], got {self.pose!r}")
+            object.__setattr__(self, "pose", pose)
         if self.seed is not None:
             if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
                 raise ValueError(f"seed must be None or an integer >= 0, got {self.seed!r}")
@@ -107,10 +142,35 @@ class RepetitionJob:
     @classmethod
     def from_weights(
         cls, env_kwargs: Mapping[str, Any], q: ArrayLike, r: ArrayLike, seed: int | None = None,
-        trajectory: bool = False,
+        trajectory: bool = False, *, env_id: str = DEFAULT_ENV_ID, pose: ArrayLike | None = None,
     ) -> RepetitionJob:
         """The job for weights given as arrays (or any sequence of numbers)."""
-        return cls(dict(env_kwargs), _float_tuple("q", q), _float_tuple("r", r), seed, trajectory)
+        return cls(dict(env_kwargs), _float_tuple("q", q), _float_tuple("r", r), seed, trajectory, env_id,
+                   None if pose is None else _float_tuple("pose", pose))
+
+    @classmethod
+    def from_weights_dict(
+        cls, env_kwargs: Mapping[str, Any], weights: Mapping[str, ArrayLike], seed: int | None = None,
+        trajectory: bool = False, *, env_id: str = DEFAULT_ENV_ID,
+    ) -> RepetitionJob:
+        """The job for a weights dict ``{"Q", "R"[, "pose"]}`` (as in ``info["weights"]``).
+
+        Raises:
+            ValueError: If ``weights`` has keys other than ``Q``, ``R`` and ``pose``, or lacks Q or R.
+        """
+        extra = set(weights) - {"Q", "R", "pose"}
+        if extra or not {"Q", "R"} <= set(weights):
+            raise ValueError(f"a weights dict has the keys 'Q', 'R' and optionally 'pose', got {sorted(weights)}")
+        return cls.from_weights(env_kwargs, weights["Q"], weights["R"], seed, trajectory, env_id=env_id,
+                                pose=weights.get("pose"))
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The ``reset`` options of the repetition."""
+        options: dict[str, Any] = {"Q": np.array(self.q), "R": np.array(self.r)}
+        if self.pose is not None:
+            options["pose"] = np.array(self.pose)
+        return options
 
 
 @dataclass(frozen=True)
@@ -192,7 +252,7 @@ def _cold_cache_spy() -> Iterator[list[str]]:
                 built.append(_COLD_SIGNS[log.name])
 
 
-def _build_env(env_kwargs: dict[str, Any], key: str) -> Any:
+def _build_env(env_id: str, env_kwargs: dict[str, Any], key: str) -> Any:
     import gymnasium as gym
 
     import winding_env  # noqa: F401  (registers the ids)
@@ -200,7 +260,7 @@ def _build_env(env_kwargs: dict[str, Any], key: str) -> Any:
     with _BUILD_LOCK:
         start = time.perf_counter()
         with _cold_cache_spy() as built:
-            env = gym.make("TetraWinding-v0", **env_kwargs)
+            env = gym.make(env_id, **env_kwargs)
         elapsed = time.perf_counter() - start
     if built:
         logger.warning("worker %s: cold disk cache for configuration %s: %s in %.1f s",
@@ -232,20 +292,23 @@ def _close(warm: _WarmEnv) -> None:
             warm.env = None
 
 
-def with_warm_env(env_kwargs: dict[str, Any], use: Callable[[Any], T]) -> T:
-    """``use(env)`` on this process's env for ``env_kwargs``, built on first use, held by one thread.
+def with_warm_env(env_kwargs: dict[str, Any], use: Callable[[Any], T], env_id: str = DEFAULT_ENV_ID) -> T:
+    """``use(env)`` on this process's env for ``(env_id, env_kwargs)``, built on first use, held by one thread.
 
     For jobs bigger than one repetition (a whole tuning episode): ``use`` must start from
     ``env.reset(seed=...)``, which makes the env's state a function of that seed alone.
+
+    Raises:
+        ValueError: If ``env_id`` is not registered.
     """
-    key = env_key(env_kwargs)
+    key = warm_key(check_env_id(env_id), env_kwargs)
     while True:
         warm = _entry(key)
         with warm.lock:
             if warm.closed:  # evicted or cleared between _entry and here: take the new entry
                 continue
             if warm.env is None:
-                warm.env = _build_env(env_kwargs, key)
+                warm.env = _build_env(env_id, env_kwargs, key)
             return use(warm.env)
 
 
@@ -267,17 +330,17 @@ def warm_env_count() -> int:
 def run_repetition_job(job: RepetitionJob) -> RepetitionResult:
     """Run ``job`` on this process's warm env for its configuration (picklable: send it to workers).
 
-    The repetition depends only on ``(job.env_kwargs, job.q, job.r, job.seed)``: ``reset``
-    restarts the controller's warm start, the QP solver and the servo, so the result is the same
-    whichever worker runs it and whatever it ran before.
+    The repetition depends only on ``(job.env_id, job.env_kwargs, job.q, job.r, job.pose, job.seed)``:
+    ``reset`` restarts the controller's warm start, the QP solver and the servo, so the result is the
+    same whichever worker runs it and whatever it ran before.
     """
-    options = {"Q": np.array(job.q), "R": np.array(job.r)}
+    options = job.options
 
     def run(env: Any) -> tuple[Any, dict[str, Any], dict[str, float]]:
         obs, info = env.reset(seed=job.seed, options=options)
         return obs, info, dict(getattr(env.unwrapped, "last_timing", {}))
 
-    obs, info, timing = with_warm_env(job.env_kwargs, run)
+    obs, info, timing = with_warm_env(job.env_kwargs, run, env_id=job.env_id)
     if not job.trajectory:
         info = {k: v for k, v in info.items() if k != "trajectory"}
     reward = float(sum(info["reward_terms"].values()))
