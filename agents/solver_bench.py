@@ -21,6 +21,11 @@ machine):
   rounds; the per-task overhead of each executor; and from those measured figures a projection of
   a 1000-episode benchmark on 1, 2, 8 and 32 workers (Amdahl's law), labelled as a projection.
 
+On ``env_id="TetraWinding-v1"`` every backend solves the pose-aware problem (the pose weights held at
+the env's initial ones at every setting), and with ``compare_env`` (e.g. ``TetraWinding-v0``) the default
+backend's repetition is also timed on that env, interleaved with the others, at every setting: the
+per-repetition cost of one env against the other, measured in the same run (``repetition_cost_ratio``).
+
 Everything goes through ``gym.make`` and the env's documented helpers (``last_log``,
 ``timing_hook``, ``last_solver_stats``, ``config``); nothing of the env is patched.
 """
@@ -154,13 +159,18 @@ def machine(load_start: tuple[float, float, float]) -> dict[str, Any]:
     }
 
 
-def progress_steps(rounds: int, scale_out: bool = True) -> int:
-    """How many times :func:`run_solver_bench` calls its ``progress``."""
-    return 3 * len(SETTINGS) + 2 + 1 + 1 + (4 * rounds if scale_out else 0)
+#: The env of the bench when none is given.
+DEFAULT_ENV_ID = "TetraWinding-v0"
+
+
+def progress_steps(rounds: int, scale_out: bool = True, compare: bool = False) -> int:
+    """How many times :func:`run_solver_bench` calls its ``progress`` (``compare``: with a ``compare_env``)."""
+    return 3 * len(SETTINGS) + 2 + 1 + 1 + (4 * rounds if scale_out else 0) + (len(SETTINGS) + 1 if compare else 0)
 
 
 def run_solver_bench(layers: int = 4, scale_layers: int = 1, scale_episode_length: int = 20, rounds: int = 3,
-                     scale_out: bool = True, progress: Callable[[], object] | None = None) -> dict[str, Any]:
+                     scale_out: bool = True, progress: Callable[[], object] | None = None,
+                     env_id: str = DEFAULT_ENV_ID, compare_env: str | None = None) -> dict[str, Any]:
     """Run the whole bench (module docstring); returns its JSON-ready result.
 
     Args:
@@ -170,27 +180,44 @@ def run_solver_bench(layers: int = 4, scale_layers: int = 1, scale_episode_lengt
         rounds: Alternating rounds of the scale-out measurement.
         scale_out: Measure the scale-out (False: the backends only).
         progress: Called after each measured part (:func:`progress_steps` times in all).
+        env_id: The registered env every backend runs on.
+        compare_env: Another registered env whose default-backend repetition is timed beside ``env_id``'s
+            (None: none).
+
+    Raises:
+        ValueError: If ``compare_env`` is ``env_id``.
     """
+    if compare_env is not None and compare_env == env_id:
+        raise ValueError(f"compare_env must differ from env_id, both are {env_id!r}")
     tick = progress or (lambda: None)
     load_start = os.getloadavg()
-    base: Any = gym.make("TetraWinding-v0", layers=layers)
+    base: Any = gym.make(env_id, layers=layers)
     default = base.unwrapped.config.controller.solver
-    envs: dict[str, Any] = {"ipopt": gym.make("TetraWinding-v0", layers=layers, solver="ipopt"),
-            IPOPT_COMPILED: gym.make("TetraWinding-v0", layers=layers, solver="ipopt", ipopt_compiled=True),
+    envs: dict[str, Any] = {"ipopt": gym.make(env_id, layers=layers, solver="ipopt"),
+            IPOPT_COMPILED: gym.make(env_id, layers=layers, solver="ipopt", ipopt_compiled=True),
             default: base}
     backends = list(envs)
+    other: Any = None if compare_env is None else gym.make(compare_env, layers=layers)
     per_setting: dict[str, dict[str, Any]] = {name: {} for name in SETTINGS}
+    on_other: dict[str, dict[str, Any]] = {}
     try:
+        if other is not None:  # both envs of the ratio once untimed: first-call costs stay out of it
+            time_repetition(base, *SETTINGS["good"]), time_repetition(other, *SETTINGS["good"])
+            tick()
         for name, (q, r) in SETTINGS.items():
             for b in backends:  # interleaved, so that load changes hit every backend alike
                 per_setting[name][b] = time_repetition(envs[b], q, r)
                 tick()
+            if other is not None:
+                on_other[name] = time_repetition(other, q, r)
+                tick()
         split = {b: ipopt_split(envs[b], *SETTINGS["good"]) for b in ("ipopt", IPOPT_COMPILED)}
         tick(), tick()
         # The chaos floor: IPOPT against IPOPT with a 100x tighter tolerance (its own env, in place of the first).
+        # Its config holds every keyword of env_id's version: built through the id that adds none.
         config = envs["ipopt"].unwrapped.config
         envs.pop("ipopt").close()
-        envs["ipopt_tol1e-10"] = gym.make("TetraWinding-v0", config=dataclasses.replace(
+        envs["ipopt_tol1e-10"] = gym.make(DEFAULT_ENV_ID, config=dataclasses.replace(
             config, controller=dataclasses.replace(config.controller, tol=1e-10)))
         chaos = time_repetition(envs["ipopt_tol1e-10"], *SETTINGS["aggressive"])
         tick()
@@ -199,8 +226,10 @@ def run_solver_bench(layers: int = 4, scale_layers: int = 1, scale_episode_lengt
     finally:
         for env in envs.values():
             env.close()
+        if other is not None:
+            other.close()
     parallel = measure_scaling({"layers": scale_layers}, episode_length=scale_episode_length, rounds=rounds,
-                               progress=tick) if scale_out else None
+                               progress=tick, env_id=env_id) if scale_out else None
 
     def rel_diff(names: tuple[str, ...], a: str = default, b: str = "ipopt") -> dict[str, float]:
         return {k: max(_rel(per_setting[n][a]["kpi"][k], per_setting[n][b]["kpi"][k]) for n in names) for k in COMPARED}
@@ -208,7 +237,9 @@ def run_solver_bench(layers: int = 4, scale_layers: int = 1, scale_episode_lengt
     def speedup(slow: str, fast: str, setting: str) -> float:
         return per_setting[setting][slow]["solve_ms_median"] / per_setting[setting][fast]["solve_ms_median"]
 
+    ratio = {n: per_setting[n][default]["repetition_s"] / on_other[n]["repetition_s"] for n in on_other}
     return {
+        "env_id": env_id,
         "default_backend": default,
         "compared_backends": backends,
         "layers": layers,
@@ -237,18 +268,24 @@ def run_solver_bench(layers: int = 4, scale_layers: int = 1, scale_episode_lengt
         "settings": {n: {"Q": q, "R": r, **per_setting[n]} for n, (q, r) in SETTINGS.items()},
         "profile_fractions": profile,
         "scale_out": parallel,
+        "compare_env": compare_env,
+        "compare_env_settings": on_other or None,
+        "repetition_cost_ratio": ratio or None,
+        "repetition_cost_ratio_note": None if not ratio else (
+            f"repetition_s of {default} on {env_id} / on {compare_env}, same process, interleaved"),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "peak_rss_mb_note": "this process holds three environments (IPOPT, compiled IPOPT, default backend)",
+        "peak_rss_mb_note": "this process holds three environments (IPOPT, compiled IPOPT, default backend)"
+                            + ("" if other is None else f" and the default backend's on {compare_env}"),
         "machine": machine(load_start),
     }
 
 
-def run_profile(layers: int = 4, setting: str = "good") -> dict[str, Any]:
+def run_profile(layers: int = 4, setting: str = "good", env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
     """Profile one repetition of the default backend (:func:`profile_repetition`) at a setting of :data:`SETTINGS`."""
     if setting not in SETTINGS:
         raise ValueError(f"unknown setting {setting!r}; one of {', '.join(SETTINGS)}")
     load_start = os.getloadavg()
-    env: Any = gym.make("TetraWinding-v0", layers=layers)
+    env: Any = gym.make(env_id, layers=layers)
     try:
         q, r = SETTINGS[setting]
         time_repetition(env, q, r)  # once untimed: first-call costs stay out of the profile
@@ -256,7 +293,7 @@ def run_profile(layers: int = 4, setting: str = "good") -> dict[str, Any]:
         backend = env.unwrapped.config.controller.solver
     finally:
         env.close()
-    return {"backend": backend, "layers": layers, "setting": setting, "Q": q, "R": r, **profile,
+    return {"env_id": env_id, "backend": backend, "layers": layers, "setting": setting, "Q": q, "R": r, **profile,
             "machine": machine(load_start)}
 
 
@@ -267,8 +304,9 @@ def profile_text(profile: dict[str, Any]) -> str:
               "outside_loop": "env outside the loop (reset, KPIs)"}
     total, steps = profile["repetition_s"], profile["steps"]
     m = profile["machine"]
-    lines = [f"profile: one repetition of {profile['backend']} ({profile['setting']}: Q={profile['Q']:g}, "
-             f"R={profile['R']:g}; layers={profile['layers']}): {steps} control steps, {total:.3f} s",
+    lines = [f"profile: one repetition of {profile['backend']} on {profile.get('env_id', DEFAULT_ENV_ID)} "
+             f"({profile['setting']}: Q={profile['Q']:g}, R={profile['R']:g}; layers={profile['layers']}): "
+             f"{steps} control steps, {total:.3f} s",
              f"{'part':<38} {'s':>8} {'share':>7} {'ms/step':>8}"]
     for part in PROFILE_PARTS:
         sec = profile["seconds"][part]
@@ -300,8 +338,10 @@ def markdown_table(result: dict[str, Any]) -> str:
 def summary_text(result: dict[str, Any]) -> str:
     """The headline speed-ups and IPOPT's time split, in words."""
     default, good, split = result["default_backend"], result["backends"], result["ipopt_time_split_good"]
+    env_id = result.get("env_id", DEFAULT_ENV_ID)
     lines = [
-        f"{default} per solve (median, good setting): {result['speedup_vs_ipopt_compiled']:.0f}x faster than "
+        f"on {env_id}: {default} per solve (median, good setting): {result['speedup_vs_ipopt_compiled']:.0f}x "
+        "faster than "
         f"compiled IPOPT ({good[default]['solve_ms_median']:.3f} ms against "
         f"{good[IPOPT_COMPILED]['solve_ms_median']:.3f} ms), {result['speedup_vs_ipopt']:.0f}x faster than "
         f"plain IPOPT ({good['ipopt']['solve_ms_median']:.3f} ms); compiling makes IPOPT "
@@ -314,6 +354,18 @@ def summary_text(result: dict[str, Any]) -> str:
             f"{entry['nlp_functions_ms_mean']:.3f} ms + IPOPT and call overhead {entry['rest_ms_mean']:.3f} ms "
             f"({entry['iterations_mean']:.2f} iterations)"
         )
+    diff = result["kpi_rel_diff_vs_ipopt_compiled"]
+    lines.append(f"{default} against compiled IPOPT, largest relative KPI difference over "
+                 f"{', '.join(result['kpi_rel_diff_settings'])}: "
+                 + ", ".join(f"{k} {100 * v:.3f} %" for k, v in diff.items()))
+    ratio = result.get("repetition_cost_ratio")
+    if ratio:
+        other = result["compare_env_settings"]
+        lines.append(
+            f"one repetition of {default} on {env_id} against {result['compare_env']} (same run, interleaved): "
+            + ", ".join(f"{n} {good_s:.2f} s / {other[n]['repetition_s']:.2f} s = {ratio[n]:.2f}x"
+                        for n, good_s in ((n, result['settings'][n][default]['repetition_s']) for n in ratio))
+            + f"; largest {max(ratio.values()):.2f}x")
     return "\n".join(lines)
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.benchmark.protocol import EpisodeJob, run_episode
+from winding_env.parallel.jobs import DEFAULT_ENV_ID
 
 #: The episode mix: (tuner, scenario); seeds are distinct per episode.
 EPISODE_MIX: tuple[tuple[str, str], ...] = (
@@ -29,10 +30,11 @@ EPISODE_MIX: tuple[tuple[str, str], ...] = (
 )
 
 
-def episode_jobs(env_kwargs: dict[str, Any], episode_length: int, log_dir: Path) -> list[EpisodeJob]:
-    """The mix as jobs, logging into ``log_dir``."""
+def episode_jobs(env_kwargs: dict[str, Any], episode_length: int, log_dir: Path,
+                 env_id: str = DEFAULT_ENV_ID) -> list[EpisodeJob]:
+    """The mix as jobs on ``env_id``, logging into ``log_dir``."""
     return [EpisodeJob(tuner=t, scenario=s, seed=i, env_kwargs=env_kwargs, budget=episode_length + 1,
-                       log_path=str(log_dir / f"{t}__{s}__{i}.jsonl"))
+                       log_path=str(log_dir / f"{t}__{s}__{i}.jsonl"), env_id=env_id)
             for i, (t, s) in enumerate(EPISODE_MIX)]
 
 
@@ -45,8 +47,9 @@ def measure_scaling(
     episode_length: int = 20,
     rounds: int = 3,
     progress: Callable[[], object] | None = None,
+    env_id: str = DEFAULT_ENV_ID,
 ) -> dict[str, Any]:
-    """Throughput of the episode mix with 1 and 2 workers, process pool and dask (module docstring).
+    """Throughput of the episode mix on ``env_id`` with 1 and 2 workers, process pool and dask (module docstring).
 
     Returns:
         A JSON-ready dict: per configuration the median episodes/s and repetitions/s and every
@@ -60,17 +63,18 @@ def measure_scaling(
     with tempfile.TemporaryDirectory(prefix="tetrawinding-scaling-") as tmp:
         root = Path(tmp)
         with make_executor("serial") as serial:
-            reference = run_jobs(serial, run_episode, episode_jobs(env_kwargs, episode_length, root / "serial"))
+            reference = run_jobs(serial, run_episode, episode_jobs(env_kwargs, episode_length, root / "serial", env_id))
         expected = _fingerprint(reference)
         executors = {c: make_executor(c[0], workers=c[1]) for c in configs}
         times: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
         same = True
         try:
             for c, ex in executors.items():  # warm-up: workers up, envs built, functions imported
-                run_jobs(ex, run_episode, episode_jobs(env_kwargs, episode_length, root / f"warm-{c[0]}-{c[1]}"))
+                warm = episode_jobs(env_kwargs, episode_length, root / f"warm-{c[0]}-{c[1]}", env_id)
+                run_jobs(ex, run_episode, warm)
             for r in range(rounds):
                 for c, ex in executors.items():
-                    jobs = episode_jobs(env_kwargs, episode_length, root / f"r{r}-{c[0]}-{c[1]}")
+                    jobs = episode_jobs(env_kwargs, episode_length, root / f"r{r}-{c[0]}-{c[1]}", env_id)
                     start = time.perf_counter()
                     results = run_jobs(ex, run_episode, jobs)
                     times[c].append(time.perf_counter() - start)
@@ -93,7 +97,7 @@ def measure_scaling(
     f = min(max(2.0 / speedup["process"] - 1.0, 0.0), 1.0)
     projection = {n: 1000 * episode_s * (f + (1.0 - f) / n) for n in (1, 2, 8, 32)}
     return {
-        "env": env_kwargs, "episode_length": episode_length, "episodes": n_episodes, "rounds": rounds,
+        "env_id": env_id, "env": env_kwargs, "episode_length": episode_length, "episodes": n_episodes, "rounds": rounds,
         "mix": [list(m) for m in EPISODE_MIX], "throughput": throughput, "speedup_2_workers": speedup,
         "dask_2_vs_process_2": dask_vs_process, "overhead_s": overhead, "same_kpis_as_serial": same,
         "projection": {"label": "PROJECTION (Amdahl's law from the measured 2-worker speed-up; one core per "

@@ -6,10 +6,14 @@ repetition, and the scale-out of benchmark episodes on the process pool and dask
 ``--profile`` only profiles one repetition of the default backend and prints its time split
 (plant, NMPC solve, NMPC parameters, loop).
 
+``--env TetraWinding-v1`` runs every backend on v1 and times the default backend's repetition on
+v0 beside it (``--compare-env``; ``none`` to skip): the per-repetition cost of v1 against v0 in one run.
+
 Usage::
 
     python scripts/solver_bench.py [--layers 4] [--json] [--rounds 3] [--skip-scale-out]
     python scripts/solver_bench.py --profile [--layers 4] [--json]
+    python scripts/solver_bench.py --env TetraWinding-v1 --skip-scale-out     # v1, and v1 against v0
 
 The first run compiles IPOPT's NLP functions (tens of seconds, cached on disk), before the timed
 repetitions.
@@ -26,7 +30,13 @@ from agents.cli import args as _cli
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
+    from winding_env import ENV_VERSIONS
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    _cli.add_env_argument(p)
+    p.add_argument("--compare-env", choices=[*sorted(ENV_VERSIONS), "none"], default=None, metavar="ID",
+                   help="also time the default backend's repetition on this env, interleaved (default: "
+                        f"{_cli.DEFAULT_ENV} when --env is another id, else none; 'none': skip)")
     p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers of the task (default 4)")
     p.add_argument("--scale-layers", type=_cli.layers, default=1,
                    help="layers of the task of the scale-out measurement's benchmark episodes (default 1)")
@@ -47,18 +57,27 @@ def main(argv: list[str] | None = None) -> int:
 
     from agents import solver_bench as bench
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    compare: str | None = args.compare_env
+    if compare is None:
+        compare = _cli.DEFAULT_ENV if args.env_id != _cli.DEFAULT_ENV else None
+    elif compare == "none":
+        compare = None
+    if compare == args.env_id:
+        parser.error(f"argument --compare-env: {compare} is the --env of the bench; give another id or none")
     if args.profile:
-        profile = bench.run_profile(layers=args.layers)
+        profile = bench.run_profile(layers=args.layers, env_id=args.env_id)
         print(json.dumps(profile, indent=2) if args.json else bench.profile_text(profile))
         return 0
     scale_out = not args.skip_scale_out
-    progress = tqdm(total=bench.progress_steps(args.rounds, scale_out), disable=args.json, desc="bench",
-                    file=sys.stderr)
+    progress = tqdm(total=bench.progress_steps(args.rounds, scale_out, compare is not None), disable=args.json,
+                    desc="bench", file=sys.stderr)
     try:
         result = bench.run_solver_bench(layers=args.layers, scale_layers=args.scale_layers,
                                         scale_episode_length=args.scale_episode_length, rounds=args.rounds,
-                                        scale_out=scale_out, progress=lambda: progress.update(1))
+                                        scale_out=scale_out, progress=lambda: progress.update(1),
+                                        env_id=args.env_id, compare_env=compare)
     finally:
         progress.close()
     print(json.dumps(result, indent=None if args.json else 2))
