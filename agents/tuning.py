@@ -81,8 +81,10 @@ def with_env_id(header: dict[str, Any], env_id: str) -> dict[str, Any]:
     return header if env_id == DEFAULT_ENV_ID else {**header, "env_id": env_id}
 
 
-def check_resumed_env(log_path: Path, env_id: str, what: str = "--resume") -> None:
+def check_resumed_env(log_path: Path, env_id: str, run_dir: Path | None = None) -> None:
     """Refuse to continue the run log at ``log_path`` (if any) with another env than the one it was written on.
+
+    ``run_dir`` is the run directory the message names (default: the log's directory).
 
     Raises:
         ValueError: If the log records another env id (a clear message naming both and the flag to give).
@@ -97,8 +99,8 @@ def check_resumed_env(log_path: Path, env_id: str, what: str = "--resume") -> No
         return
     held = logged_env_id(header)
     if held != env_id:
-        raise ValueError(f"{what} {log_path.parent}: the run there is on {held}, not {env_id}; resume it with "
-                         f"--env {held} (or write this run to another directory)")
+        raise ValueError(f"--resume {run_dir or log_path.parent}: the run there is on {held}, not {env_id}; "
+                         f"resume it with --env {held} (or write this run to another directory)")
 
 
 def _agent(config: Any) -> str:
@@ -158,7 +160,7 @@ def run_tune(
     agent = _agent(config)
     if resume:
         for log_path in (out / "evaluations.jsonl", out / "rl_checkpoints" / "evaluations.jsonl"):
-            check_resumed_env(log_path, env_id)
+            check_resumed_env(log_path, env_id, out)
     out.mkdir(parents=True, exist_ok=True)
     env = gym.make(env_id, **env_kwargs)
     try:

@@ -594,6 +594,12 @@ SCRIPT_CASES = [
     ("solver_bench", ["--scale-layers", "x"], "--scale-layers"),
     ("solver_bench", ["--scale-episode-length", "0"], "--scale-episode-length"),
     ("solver_bench", ["--rounds", "0"], "--rounds"),
+    ("solver_bench", ["--compare-env", "TetraWinding-v9"], "--compare-env"),
+    ("solver_bench", ["--env", "TetraWinding-v1", "--compare-env", "TetraWinding-v1"], "--compare-env"),
+    *[(name, [*pre, "--env", bad], "--env")
+      for name, pre in (("tune", ["--agent", "ilc"]), ("compare", []), ("landscape", []), ("demo", []),
+                        ("plot_path", []), ("soak", []), ("solver_bench", []))
+      for bad in ("TetraWinding-v9", "tetrawinding-v1", "")],
 ]
 
 

@@ -7,6 +7,10 @@ executor (and a trained RL policy if one is given), then writes the tables (:fun
 :func:`tables23`, as Markdown and CSV), the figures (:func:`figures`, :func:`convergence_plot`),
 ``compare.json`` and ``evaluations.csv``. ``python scripts/compare.py`` (:mod:`agents.cli.compare`)
 is the command line; its ``--help`` lists the files.
+
+The paper's tables are ``TetraWinding-v0``'s; :attr:`ComparisonConfig.env_id` runs the same comparison
+on ``TetraWinding-v1`` (Tables 2-3 list diag Q and diag R; the pose weights of every run are in
+``compare.json``), recorded in ``compare.json`` and in each run log's header.
 """
 
 from __future__ import annotations
@@ -23,7 +27,9 @@ from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
 from agents.jobs import TuningJob, load_trajectory, run_tuning_job
 from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json
 from agents.runlog import open_run_log
+from agents.tuning import building_message, check_resumed_env, with_env_id
 from winding_env.parallel import run_jobs
+from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
 
 Table = tuple[list[str], list[list[str]]]
 
@@ -214,6 +220,7 @@ class ComparisonConfig:
         rl_model: A saved SB3 policy to add, or None.
         rl_algo: Its algorithm.
         rl_param: Its action space.
+        env_id: The registered env of every run (the paper's: ``TetraWinding-v0``).
     """
 
     layers: int = 4
@@ -226,6 +233,10 @@ class ComparisonConfig:
     rl_model: Path | None = None
     rl_algo: str = "sac"
     rl_param: str = "tied"
+    env_id: str = DEFAULT_ENV_ID
+
+    def __post_init__(self) -> None:
+        check_env_id(self.env_id)
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
@@ -244,13 +255,16 @@ def prepare_comparison(config: ComparisonConfig, out: Path, resume: bool = False
         force: Start over in a directory holding an earlier run's logs (they are kept beside).
 
     Raises:
-        ValueError: If a log there belongs to another run, or is there and neither ``resume`` nor ``force``.
+        ValueError: If a log there belongs to another run or env, or is there and neither ``resume`` nor
+            ``force``.
     """
     from agents.bo import BOConfig
     from agents.ilc import ILCConfig
 
+    if resume:
+        check_resumed_env(out / "logs" / "ILC.jsonl", config.env_id, out)
     out.mkdir(parents=True, exist_ok=True)
-    base = {"script": "compare", "seed": config.seed, "env": config.env_kwargs}
+    base = with_env_id({"script": "compare", "seed": config.seed, "env": config.env_kwargs}, config.env_id)
     specs = [("ILC", "ilc", asdict(ILCConfig(l_max=config.ilc_reps, stop_on_targets=True)), config.seed, None,
               "candidates"),
              ("ILC refined", "ilc", asdict(ILCConfig(l_max=config.ilc_reps, stop_on_targets=False)), config.seed,
@@ -265,7 +279,7 @@ def prepare_comparison(config: ComparisonConfig, out: Path, resume: bool = False
         log = open_run_log(out / "logs", f"{stem}.jsonl", header, resume=resume, force=force)
         tasks.append(TuningJob(name=name, tuner=kind, config=cfg, env_kwargs=config.env_kwargs, seed=seed,
                                 budget=budget, log_path=str(log.path), log_header=header, keep=keep,
-                                trajectories=str(out / "trajectories" / stem)))
+                                trajectories=str(out / "trajectories" / stem), env_id=config.env_id))
     return tasks
 
 
@@ -277,7 +291,7 @@ def _rl_run(config: ComparisonConfig) -> tuple[TuningResult, dict[str, Any]]:
     from agents.rl import RLConfig, RLTuner
 
     assert config.rl_model is not None
-    env = gym.make("TetraWinding-v0", **config.env_kwargs)
+    env = gym.make(config.env_id, **config.env_kwargs)
     try:
         tuner = RLTuner.load(config.rl_model, RLConfig(algo=config.rl_algo, param=config.rl_param))
         last: dict[str, Any] = {}
@@ -318,8 +332,7 @@ def run_comparison(config: ComparisonConfig, tasks: list[TuningJob], executor: A
     Returns:
         The result of every run (and ``"RL"`` with a policy), by name.
     """
-    echo("building TetraWinding-v0 (a new configuration plans its reference and compiles the NMPC once, "
-         "about 30 s for the default task; cached on disk afterwards)")
+    echo(building_message(config.env_id))
     with bar(total=len(tasks), desc="tuning runs (" + ", ".join(t.name for t in tasks) + ")", unit="run") as b:
         done = run_jobs(executor, run_tuning_job, tasks, progress=lambda: b.update(1))
     results: dict[str, TuningResult] = {d["name"]: TuningResult.from_dict(d["result"]) for d in done}
@@ -344,7 +357,7 @@ def run_comparison(config: ComparisonConfig, tasks: list[TuningJob], executor: A
     figs = figures(out, {name: trajs[name] for name in ("BO", "ILC", "ILC refined", "RL") if name in trajs})
     conv = convergence_plot(out, {k: v for k, v in results.items() if k not in extra_bo})
     write_json(out / "compare.json", {
-        "env": config.env_kwargs, "seed": config.seed,
+        "env_id": config.env_id, "env": config.env_kwargs, "seed": config.seed,
         "results": {name: res.to_dict() for name, res in results.items()},
     })
     evs_csv = out / "evaluations.csv"

@@ -22,9 +22,14 @@ Every evaluation of every tuner is appended to ``logs/<tuner>.jsonl`` (flushed) 
 and the trajectories the figures need to ``trajectories/``: ``--resume <out>`` continues a killed
 run, replaying what is logged instead of simulating it again.
 
+The paper's tables are TetraWinding-v0's (the default); ``--env TetraWinding-v1`` runs the same
+comparison on v1 (its targets add the nozzle's tilt and the core clearance). A run directory written
+with another ``--env`` is not resumed.
+
 Examples:
     python scripts/compare.py                                   # the paper's setting (slow)
     python scripts/compare.py --layers 1 --edges 2 --bo-budget 15 --out runs/compare_small
+    python scripts/compare.py --env TetraWinding-v1 --out runs/compare_v1
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ from winding_env.parallel.cli import add_executor_arguments, check_executor_argu
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _cli.add_env_argument(p)
     p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (default 4, the paper's task)")
     p.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick runs)")
     p.add_argument("--seed", type=_cli.seed, default=0, help="seed (default 0)")
@@ -71,14 +77,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     check_executor_arguments(parser, args)
-    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
     if args.resume is not None and args.out != args.resume and args.out != parser.get_default("out"):
         parser.error("--resume DIR continues the run in DIR: do not give another --out")
     out: Path = args.resume or args.out
     config = ComparisonConfig(
         layers=args.layers, edges=args.edges, seed=args.seed, bo_budget=args.bo_budget, bo_param=args.bo_param,
         ilc_reps=args.ilc_reps, bo_seeds=tuple(_cli.flatten(args.bo_seeds)), rl_model=args.rl_model,
-        rl_algo=args.rl_algo, rl_param=args.rl_param)
+        rl_algo=args.rl_algo, rl_param=args.rl_param, env_id=args.env_id)
     with hold_run_dir(out, "compare", on_busy=parser.error):  # one writer per run directory, for its whole life
         try:
             tasks = prepare_comparison(config, out, resume=args.resume is not None, force=args.force)
