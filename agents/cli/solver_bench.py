@@ -51,6 +51,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def compare_env_of(env_id: str, flag: str | None) -> str | None:
+    """The env the bench compares ``env_id`` with: ``--compare-env`` as given (``none``: None), or by default
+    ``TetraWinding-v0`` when the bench runs on another id (None on v0)."""
+    if flag is None:
+        return _cli.DEFAULT_ENV if env_id != _cli.DEFAULT_ENV else None
+    return None if flag == "none" else flag
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the bench (or the profile) and print it; returns the exit status (0)."""
     from tqdm import tqdm
@@ -59,11 +67,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    compare: str | None = args.compare_env
-    if compare is None:
-        compare = _cli.DEFAULT_ENV if args.env_id != _cli.DEFAULT_ENV else None
-    elif compare == "none":
-        compare = None
+    compare = compare_env_of(args.env_id, args.compare_env)
     if compare == args.env_id:
         parser.error(f"argument --compare-env: {compare} is the --env of the bench; give another id or none")
     if args.profile:
