@@ -1,5 +1,9 @@
 # Two set-up commands on a fresh machine with Python 3.11+:
-#   make demo   creates .venv if missing, installs the package, runs the main job and prints its result
+#   make demo   creates .venv if missing, installs the package, runs the main job on TetraWinding-v0 (the
+#               paper's task) and then on TetraWinding-v1 (the winding-complete task), printing each result;
+#               v1's nozzle-aware reference of the default task is planned once (about 13 min on 2 cores:
+#               the demo says so, and how long it has been, while it plans), then cached.
+#               make demo-v0 / make demo-v1 run one of the two.
 #   make test   creates/updates .venv, installs with the dev extra, runs the whole test suite
 PYTHON ?= python3
 VENV   ?= .venv
@@ -8,7 +12,7 @@ BIN    := $(VENV)/bin
 # hold on disk, is installed first, so that the range resolves to it and pip downloads no CUDA build.
 TORCH  := torch==2.13.0
 
-.PHONY: demo test lint clean
+.PHONY: demo demo-v0 demo-v1 test lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +29,13 @@ $(VENV)/.dev-installed: pyproject.toml | $(BIN)/python
 
 demo: $(VENV)/.runtime-installed
 	$(BIN)/python scripts/demo.py
+	$(BIN)/python scripts/demo.py --env TetraWinding-v1 --out runs/demo_v1
+
+demo-v0: $(VENV)/.runtime-installed
+	$(BIN)/python scripts/demo.py
+
+demo-v1: $(VENV)/.runtime-installed
+	$(BIN)/python scripts/demo.py --env TetraWinding-v1 --out runs/demo_v1
 
 test: $(VENV)/.dev-installed
 	$(BIN)/python -m pytest -q

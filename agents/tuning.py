@@ -166,12 +166,13 @@ def run_tune(
     try:
         from agents.batch import ExecutorEvaluator
 
-        evaluator = None if executor is None else ExecutorEvaluator(executor, env_kwargs, seed=seed)
+        evaluator = None if executor is None else ExecutorEvaluator(executor, env_kwargs, seed=seed, env_id=env_id)
         if agent == "rl":
             from agents.rl.runner import run_rl
 
             res = run_rl(env, config, out, seed=seed, budget=budget, env_kwargs=env_kwargs, resume=resume,
-                         force=force, progress=progress, notify=notify or logger.info, **dict(rl or {}))
+                         force=force, progress=progress, notify=notify or logger.info, env_id=env_id,
+                         **dict(rl or {}))
         else:
             tuner = _tuner(config)
             header = with_env_id({"script": "tune", "agent": agent, "seed": seed, "budget": budget,

@@ -242,3 +242,18 @@ def test_the_path_plot_of_v1_plans_v1s_task_and_planner(tmp_path, monkeypatch, c
         expected = config_from_kwargs(**version_kwargs(env_id), **TINY)
         assert seen == {"task": expected.task, "config": expected.planner}
     assert seen["config"].nozzle is not None  # v1: the nozzle-aware planner
+
+
+def test_the_demo_is_not_silent_while_it_plans(capsys):
+    import time
+
+    from agents.cli.demo import Heartbeat
+
+    beat = Heartbeat("still planning", every=0.05).start()
+    time.sleep(0.3)
+    beat.stop()
+    time.sleep(0.1)
+    printed = capsys.readouterr().out
+    assert printed.count("still planning: 0 min so far") >= 2
+    time.sleep(0.2)
+    assert not capsys.readouterr().out  # stopped

@@ -17,6 +17,9 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import threading
+import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +38,34 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
+class Heartbeat:
+    """Prints ``label`` and the minutes elapsed every ``every`` seconds until stopped (a long build is not silent)."""
+
+    def __init__(self, label: str, every: float = 60.0) -> None:
+        self.label, self.every = label, every
+        self._stop = threading.Event()
+        self._start = time.monotonic()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every):
+            print(f"{self.label}: {(time.monotonic() - self._start) / 60:.0f} min so far", flush=True)
+
+    def start(self) -> Heartbeat:
+        """Start printing."""
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop printing (idempotent)."""
+        self._stop.set()
+
+
+def _progress(total: int | None, desc: str, heartbeat: Heartbeat | None = None) -> tuple[Any, Any]:
     from tqdm import tqdm
 
+    if heartbeat is not None:  # the env is built: the tuning starts
+        heartbeat.stop()
     bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
 
     def cb(ev: Any, info: dict[str, Any]) -> bool:
@@ -56,14 +84,20 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
     env_kwargs = {"layers": args.layers, "edges": args.edges}
+    heartbeat = None
     if plan_is_cached(args.env_id, env_kwargs):
         print(f"{args.env_id}: the planned reference of this task is in the disk cache; building the env",
               flush=True)
     else:
         print(f"{args.env_id}: this task's reference is not in the disk cache: planning it first. "
               + building_message(args.env_id), flush=True)
-    res = run_demo(args.out, layers=args.layers, edges=args.edges, seed=args.seed, progress=_progress,
-                   env_id=args.env_id)
+        heartbeat = Heartbeat(f"{args.env_id}: still planning its reference (once; cached afterwards)").start()
+    try:
+        res = run_demo(args.out, layers=args.layers, edges=args.edges, seed=args.seed,
+                       progress=partial(_progress, heartbeat=heartbeat), env_id=args.env_id)
+    finally:
+        if heartbeat is not None:
+            heartbeat.stop()
     print(demo_report(res, args.out, layers=args.layers, edges=args.edges, env_id=args.env_id))
     return 0
 
