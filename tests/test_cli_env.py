@@ -257,3 +257,19 @@ def test_the_demo_is_not_silent_while_it_plans(capsys):
     assert printed.count("still planning: 0 min so far") >= 2
     time.sleep(0.2)
     assert not capsys.readouterr().out  # stopped
+
+
+def test_met_repetitions_that_collide_or_tilt_are_counted():
+    from agents.benchmark.report import met_but_not_a_part, part_check_text
+
+    def ev(met: bool, core: float, tilt: float) -> dict:
+        return {"targets_met": met, "kpi": {"core_clearance_min_mm": core, "self_clearance_min_mm": 50.0,
+                                            "tilt_max_deg": tilt}}
+
+    episodes = [{"tuner": "a", "evaluations": [ev(True, -5.0, 70.0), ev(True, 3.0, 2.0), ev(False, -1.0, 90.0)]},
+                {"tuner": "b", "evaluations": [ev(True, 2.0, 28.0), {"targets_met": True, "kpi": {}}]}]
+    check = met_but_not_a_part(episodes)
+    assert {k: check[k] for k in ("met", "collide", "tilt_past", "either")} == \
+        {"met": 3, "collide": 1, "tilt_past": 2, "either": 2}
+    assert check["per_tuner"]["b"] == {"met": 1, "collide": 0, "tilt_past": 1, "either": 1}
+    assert part_check_text(check).startswith("of 3 repetitions meeting every target, 1 collide")

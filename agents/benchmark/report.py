@@ -75,6 +75,40 @@ def yield_matrix(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: Tilt beyond which a repetition is not a part a winding engineer accepts (``TetraWinding-v1``'s target, deg).
+PART_TILT_DEG = 5.0
+
+
+def met_but_not_a_part(episodes: Sequence[dict[str, Any]], tilt_deg: float = PART_TILT_DEG) -> dict[str, Any]:
+    """Of the repetitions that met every target, how many collide or tilt the nozzle past ``tilt_deg``.
+
+    A collision is a negative core or self clearance (``core_clearance_min_mm``, ``self_clearance_min_mm``:
+    a penetration depth). On ``TetraWinding-v0`` this counts the "met" repetitions that are no good part; on
+    ``TetraWinding-v1``, whose targets hold the tilt and a collision never meets them, both counts are 0.
+
+    Returns:
+        ``{"met", "collide", "tilt_past", "either", "tilt_deg"}`` over every episode, and the same per tuner
+        under ``"per_tuner"``. Repetitions without the clearance KPIs (logs of before) are not counted.
+    """
+    def count(evs: list[dict[str, Any]]) -> dict[str, int]:
+        met = [ev["kpi"] for ev in evs if ev["targets_met"] and "core_clearance_min_mm" in ev["kpi"]]
+        collide = [min(k["core_clearance_min_mm"], k["self_clearance_min_mm"]) < 0.0 for k in met]
+        tilt = [k["tilt_max_deg"] > tilt_deg for k in met]
+        return {"met": len(met), "collide": sum(collide), "tilt_past": sum(tilt),
+                "either": sum(c or t for c, t in zip(collide, tilt, strict=True))}
+
+    tuners = list(dict.fromkeys(ep["tuner"] for ep in episodes))
+    per = {t: count([ev for ep in episodes if ep["tuner"] == t for ev in ep["evaluations"]]) for t in tuners}
+    return {**count([ev for ep in episodes for ev in ep["evaluations"]]), "tilt_deg": tilt_deg, "per_tuner": per}
+
+
+def part_check_text(check: dict[str, Any]) -> str:
+    """:func:`met_but_not_a_part` in one line."""
+    return (f"of {check['met']} repetitions meeting every target, {check['collide']} collide (negative core or "
+            f"self clearance) and {check['tilt_past']} tilt the nozzle past {check['tilt_deg']:g} deg "
+            f"({check['either']} either)")
+
+
 def write_csvs(out: Path, episodes: Sequence[dict[str, Any]]) -> tuple[Path, Path]:
     """``episodes.csv`` (one row per episode, its metrics) and ``repetitions.csv`` (one row per repetition)."""
     keys = ("yield", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm", "max_rmse_mm", "mean_max_error_mm",

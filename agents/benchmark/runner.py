@@ -53,10 +53,10 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str], seeds: 
         ValueError: If ``env_id`` is not registered.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
-    return {"kind": "benchmark", "env_id": check_env_id(env_id), "tuners": list(tuners), "scenarios": list(scenarios),
-            "seeds": list(seeds),
-            "episode_length": episode_length, "env": env_kwargs, "bo_offline_budget": bo_offline_budget,
-            "rl_budget": rl_budget, "model": None if model is None else str(model)}
+    return {"kind": "benchmark", "env_id": check_env_id(env_id), "tuners": list(tuners),
+            "scenarios": list(scenarios), "seeds": list(seeds), "episode_length": episode_length, "env": env_kwargs,
+            "bo_offline_budget": bo_offline_budget, "rl_budget": rl_budget,
+            "model": None if model is None else str(model)}
 
 
 def prepare_dir(out: Path, config: dict[str, Any], resume: bool = False, force: bool = False,
@@ -140,7 +140,8 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         bar: The progress bars (offline jobs, episodes).
 
     Returns:
-        What ``benchmark.json`` holds: ``{"config", "offline", "summary", "episodes"}``.
+        What ``benchmark.json`` holds: ``{"env_id", "config", "offline", "summary", "part_check", "episodes"}``
+        (``part_check``: :func:`.report.met_but_not_a_part`).
 
     Raises:
         RunDirError: See :func:`prepare_dir`.
@@ -178,10 +179,13 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     report.write_csvs(out, episodes)
     figures = [report.plot_scenario(out / f"benchmark_{s}.png", s, [ep for ep in episodes if ep["scenario"] == s])
                for s in config["scenarios"]]
-    data = {"config": config, "offline": off, "summary": rows, "episodes": episodes}
+    part_check = report.met_but_not_a_part(episodes)
+    data = {"env_id": env_id, "config": config, "offline": off, "summary": rows, "part_check": part_check,
+            "episodes": episodes}
     (out / "benchmark.json").write_text(json.dumps(jsonable(data), allow_nan=True))
     echo("")
     echo(table)
+    echo(f"{env_id}: " + report.part_check_text(part_check))
     echo("offline work: " + ", ".join(f"{job} {res['repetitions']} repetitions" for job, res in off.items())
          if off else "no offline work")
     echo(f"written: {out / 'benchmark.json'}, {out / 'episodes.csv'}, {out / 'repetitions.csv'}, "
