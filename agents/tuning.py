@@ -33,12 +33,13 @@ Progress = Callable[[int | None, str], tuple[Callback, Callable[[], object]]]
 DEFAULT_ENV_ID = "TetraWinding-v0"
 
 #: What building an env costs on a cold disk cache, per registered id, on the 2-core machine of the README:
-#: v0's default task as the README gives it; v1's default task as measured when its plan was first cached
-#: (issue 18); v1's short task: ``gym.make("TetraWinding-v1", layers=1, edges=1)`` on an empty cache, 86 s
-#: (planning and compiling, the machine shared).
+#: v0's default task as the README gives it; v1's default task: 853 s, the ``wall_time`` the planner cache
+#: recorded when it was first planned on that machine; v1's short task:
+#: ``gym.make("TetraWinding-v1", layers=1, edges=1)`` on an empty cache, 86 s (planning and compiling, the
+#: machine shared).
 BUILD_COST: dict[str, str] = {
     "TetraWinding-v0": "about 30 s for the default task",
-    "TetraWinding-v1": "about 13 min for the default task (its nozzle-aware planner), about 1.5 min for "
+    "TetraWinding-v1": "about 14 min for the default task (its nozzle-aware planner), about 1.5 min for "
                        "--layers 1 --edges 1",
 }
 
