@@ -55,23 +55,6 @@ def building_message(env_id: str = DEFAULT_ENV_ID) -> str:
 BUILDING = building_message()
 
 
-def plan_is_cached(env_id: str, env_kwargs: Mapping[str, Any]) -> bool:
-    """Whether ``gym.make(env_id, **env_kwargs)`` finds its planned reference in the disk cache (builds nothing).
-
-    Raises:
-        ValueError: On an unknown id or keywords the env refuses.
-    """
-    from winding_env import version_kwargs
-    from winding_env.envs.config import config_from_kwargs
-    from winding_env.planner.cache import cache_key, default_cache_dir, entry_paths
-
-    config = config_from_kwargs(**{**version_kwargs(env_id), **dict(env_kwargs)})
-    if config.reference != "planned":
-        return True
-    npz, manifest = entry_paths(default_cache_dir(), cache_key(config.task, config.planner))
-    return npz.is_file() and manifest.is_file()
-
-
 def logged_env_id(header: Mapping[str, Any]) -> str:
     """The env id a run log's header records (``"env_id"``; absent: ``TetraWinding-v0``, the logs of before)."""
     return str(header.get("env_id", DEFAULT_ENV_ID))

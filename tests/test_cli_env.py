@@ -26,8 +26,9 @@ from agents.benchmark.calibration import (
 from agents.benchmark.offline import nominal_best
 from agents.benchmark.runner import RunDirError, benchmark_config, prepare_dir
 from agents.cli import solver_bench as bench_cli
+from agents.cli.demo import plan_is_cached
 from agents.runlog import RunLog, RunLogMismatch
-from agents.tuning import check_resumed_env, plan_is_cached
+from agents.tuning import check_resumed_env
 from winding_env.parallel import RepetitionJob, env_key, make_executor, run_repetition_job
 from winding_env.parallel.jobs import warm_key
 from winding_env.scenarios import PRESETS

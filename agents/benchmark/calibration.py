@@ -221,6 +221,14 @@ def _fmt_x(x: float) -> str:
     return f"{x:g}"
 
 
+def _part(cell: list[dict[str, Any]]) -> dict[str, float]:
+    """The worst tilt and the smallest core clearance over the rows of a cell (none if a row lacks them)."""
+    if not all("tilt_max_deg" in c and "core_clearance_min_mm" in c for c in cell):
+        return {}
+    return {"tilt_max_deg": max(c["tilt_max_deg"] for c in cell),
+            "core_clearance_min_mm": min(c["core_clearance_min_mm"] for c in cell)}
+
+
 def _describe(cond: dict[str, Any], product: str) -> str:
     bits = [f"{cond['payload_mass']:.1f} kg", f"{cond['thread_tension']:.0f} N",
             f"b<={max(cond['viscous_friction']):.1f}", f"Fc<={max(cond['coulomb_friction']):.1f}",
@@ -256,8 +264,7 @@ def calibration(rows: list[dict], xs: Sequence[float]) -> dict[str, Any]:
             cell = [p[x] for p in pts]
             cells[_fmt_x(x)] = {"rmse_mm": max(c["rmse_mm"] for c in cell), "max_error_mm": max(c["max_error_mm"]
                                 for c in cell), "met": sum(c["targets_met"] for c in cell), "n": len(cell),
-                                "tilt_max_deg": max(c["tilt_max_deg"] for c in cell),
-                                "core_clearance_min_mm": min(c["core_clearance_min_mm"] for c in cell)}
+                                **_part(cell)}
         table[name] = cells
         # the points where the nominal-best x misses, with their row at that x
         misses = [] if best is None else [(p, p[best]) for p in pts if not p[best]["targets_met"]]
@@ -303,7 +310,8 @@ def calibration_markdown(cal: dict[str, Any], xs: Sequence[float], command: str,
         for x in xs:
             c = cells[_fmt_x(x)]
             mark = "*" if c["met"] == c["n"] else f" {c['met']}/{c['n']}"
-            extra = f" t{c['tilt_max_deg']:.1f} c{c['core_clearance_min_mm']:.1f}" if part else ""
+            shown = part and "tilt_max_deg" in c
+            extra = f" t{c['tilt_max_deg']:.1f} c{c['core_clearance_min_mm']:.1f}" if shown else ""
             out.append(f"{c['rmse_mm']:.2f}/{c['max_error_mm']:.2f}{extra}{mark}")
         lines.append(f"| {name} | " + " | ".join(out) + " |")
     best = cal["nominal_best"]

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from collections.abc import Mapping
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=_cli.output_dir, default=Path("runs") / "demo",
                    help="output directory (default runs/demo)")
     return p
+
+
+def plan_is_cached(env_id: str, env_kwargs: Mapping[str, Any]) -> bool:
+    """Whether ``gym.make(env_id, **env_kwargs)`` finds its planned reference in the disk cache (builds nothing).
+
+    Raises:
+        ValueError: On an unknown id or keywords the env refuses.
+    """
+    from winding_env import version_kwargs
+    from winding_env.envs.config import config_from_kwargs
+    from winding_env.planner.cache import cache_key, default_cache_dir, entry_paths
+
+    config = config_from_kwargs(**{**version_kwargs(env_id), **dict(env_kwargs)})
+    if config.reference != "planned":
+        return True
+    npz, manifest = entry_paths(default_cache_dir(), cache_key(config.task, config.planner))
+    return npz.is_file() and manifest.is_file()
 
 
 class Heartbeat:
@@ -78,7 +96,7 @@ def _progress(total: int | None, desc: str, heartbeat: Heartbeat | None = None) 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the demo; returns the exit status (0)."""
-    from agents.tuning import building_message, demo_report, plan_is_cached, run_demo
+    from agents.tuning import building_message, demo_report, run_demo
 
     parser = build_parser()
     args = parser.parse_args(argv)
