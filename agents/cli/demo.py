@@ -1,18 +1,26 @@
-"""Demo (``make demo``): tune TetraWinding-v0 with the paper's iterative law from identity weights.
+"""Demo (``make demo``): tune TetraWinding-v0 (or v1) with the paper's iterative law from identity weights.
 
 Runs :class:`agents.ilc.ILCTuner` with its defaults (tied Q/R scales, log10 parameterisation,
 hinge error mode, forward-difference sensitivity with secant refresh), prints the KPIs of every
 repetition — the sensitivity runs marked as such and counted, beside the update repetitions —
 and the final (held) weights, and writes ``<out>/result.json`` and ``<out>/evaluations.csv``.
+With ``--env TetraWinding-v1`` the tied law scales Q and R and holds the pose weights at the env's
+initial ones; before building, the demo says whether the task's reference must be planned first
+(v1's default task: about 14 min once, then cached).
 
 Examples:
     python scripts/demo.py                       # the default task (4 layers)
     python scripts/demo.py --layers 1 --edges 2  # a quick look
+    python scripts/demo.py --env TetraWinding-v1 --out runs/demo_v1
 """
 
 from __future__ import annotations
 
 import argparse
+import threading
+import time
+from collections.abc import Mapping
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +30,7 @@ from agents.cli import args as _cli
 def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _cli.add_env_argument(p)
     p.add_argument("--layers", type=_cli.layers, default=4, help="winding layers (default 4, the paper's task)")
     p.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first n edges (quick runs)")
     p.add_argument("--seed", type=_cli.seed, default=0, help="seed of the env (default 0)")
@@ -30,9 +39,51 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
+def plan_is_cached(env_id: str, env_kwargs: Mapping[str, Any]) -> bool:
+    """Whether ``gym.make(env_id, **env_kwargs)`` finds its planned reference in the disk cache (builds nothing).
+
+    Raises:
+        ValueError: On an unknown id or keywords the env refuses.
+    """
+    from winding_env import version_kwargs
+    from winding_env.envs.config import config_from_kwargs
+    from winding_env.planner.cache import cache_key, default_cache_dir, entry_paths
+
+    config = config_from_kwargs(**{**version_kwargs(env_id), **dict(env_kwargs)})
+    if config.reference != "planned":
+        return True
+    npz, manifest = entry_paths(default_cache_dir(), cache_key(config.task, config.planner))
+    return npz.is_file() and manifest.is_file()
+
+
+class Heartbeat:
+    """Prints ``label`` and the minutes elapsed every ``every`` seconds until stopped (a long build is not silent)."""
+
+    def __init__(self, label: str, every: float = 60.0) -> None:
+        self.label, self.every = label, every
+        self._stop = threading.Event()
+        self._start = time.monotonic()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every):
+            print(f"{self.label}: {(time.monotonic() - self._start) / 60:.0f} min so far", flush=True)
+
+    def start(self) -> Heartbeat:
+        """Start printing."""
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop printing (idempotent)."""
+        self._stop.set()
+
+
+def _progress(total: int | None, desc: str, heartbeat: Heartbeat | None = None) -> tuple[Any, Any]:
     from tqdm import tqdm
 
+    if heartbeat is not None:  # the env is built: the tuning starts
+        heartbeat.stop()
     bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
 
     def cb(ev: Any, info: dict[str, Any]) -> bool:
@@ -45,14 +96,27 @@ def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the demo; returns the exit status (0)."""
-    from agents.tuning import BUILDING, demo_report, run_demo
+    from agents.tuning import building_message, demo_report, run_demo
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)})
-    print(BUILDING, flush=True)
-    res = run_demo(args.out, layers=args.layers, edges=args.edges, seed=args.seed, progress=_progress)
-    print(demo_report(res, args.out, layers=args.layers, edges=args.edges))
+    _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
+    env_kwargs = {"layers": args.layers, "edges": args.edges}
+    heartbeat = None
+    if plan_is_cached(args.env_id, env_kwargs):
+        print(f"{args.env_id}: the planned reference of this task is in the disk cache; building the env",
+              flush=True)
+    else:
+        print(f"{args.env_id}: this task's reference is not in the disk cache: planning it first. "
+              + building_message(args.env_id), flush=True)
+        heartbeat = Heartbeat(f"{args.env_id}: still planning its reference (once; cached afterwards)").start()
+    try:
+        res = run_demo(args.out, layers=args.layers, edges=args.edges, seed=args.seed,
+                       progress=partial(_progress, heartbeat=heartbeat), env_id=args.env_id)
+    finally:
+        if heartbeat is not None:
+            heartbeat.stop()
+    print(demo_report(res, args.out, layers=args.layers, edges=args.edges, env_id=args.env_id))
     return 0
 
 
