@@ -211,14 +211,23 @@ def tune_report(res: TuningResult, out: Path) -> str:
     return "\n".join(lines)
 
 
+#: The ILC's parameterisation in the demo, per env id (default ``"tied"``, the paper's).
+DEMO_PARAM: dict[str, str] = {"TetraWinding-v1": "ratio"}
+
+
 def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int = 0,
              progress: Progress | None = None, env_id: str = DEFAULT_ENV_ID) -> TuningResult:
-    """The ILC tuner with its defaults from the env's initial weights (identity Q and R; on v1 its initial pose);
-    writes ``result.json`` and ``evaluations.csv``."""
+    """The ILC tuner from the env's initial weights (identity Q and R; on v1 its initial pose); writes
+    ``result.json`` and ``evaluations.csv``.
+
+    On v0 the ILC runs with its defaults (the tied space, the paper's). On v1 it runs in the ratio
+    space (:data:`DEMO_PARAM`): from identity weights the tied law stalls there with Q pinned at its
+    lower bound (docs/v1.md), which was seen before this choice was made.
+    """
     from agents.ilc import ILCConfig, ILCTuner
 
     env = gym.make(env_id, layers=layers, edges=edges)
-    tuner = ILCTuner(ILCConfig())
+    tuner = ILCTuner(ILCConfig(param=DEMO_PARAM.get(env_id, "tied")))
     callback, close = (progress or _no_progress)(None, "ILC repetitions")
     try:
         res = tuner.run(env, callback=callback, seed=seed)
@@ -240,8 +249,9 @@ def demo_report(res: TuningResult, out: Path, *, layers: int = 4, edges: int | N
     s = res.summary
     met = s["converged_at_update"]
     start = "identity weights" if env_id == DEFAULT_ENV_ID else "identity Q and R at the env's initial pose weights"
+    space = DEMO_PARAM.get(env_id, "tied")
     return "\n".join([
-        f"{env_id} (layers={layers}, edges={edges}): ILC from {start}",
+        f"{env_id} (layers={layers}, edges={edges}): ILC ({space} weights) from {start}",
         "purpose: initial = identity weights, sensitivity = perturbation probe (counted), update = the law's step",
         kpi_table(res.evaluations),
         f"\n{s['n_sensitivity_runs']} sensitivity runs + {s['n_update_repetitions']} update repetitions "
