@@ -490,6 +490,8 @@ SCRIPT_CASES = [
     ("tune", ["--agent", "bo", "--budget", "0"], "--budget"),
     ("tune", ["--agent", "bo", "--budget", "1.5"], "--budget"),
     ("tune", ["--agent", "ilc", "--param", "x"], "--param"),
+    ("tune", ["--agent", "bo", "--param", "ratio"], "param"),
+    ("tune", ["--agent", "rl", "--param", "ratio"], "param"),
     ("tune", ["--agent", "ilc", "--mode", "x"], "--mode"),
     ("tune", ["--agent", "ilc", "--scale", "x"], "--scale"),
     ("tune", ["--agent", "ilc", "--delta", "nan"], "--delta"),

@@ -50,8 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     ag = p.add_argument_group("agent")
     ag.add_argument("--budget", type=_cli.int_in(1, 100_000), default=None,
                     help="max evaluations (ILC: none beyond l_max; BO: 100; RL: training evaluations, 300)")
-    ag.add_argument("--param", choices=["diag", "tied"], default=None,
-                    help="weight parameterisation (default: ILC tied, BO diag, RL tied)")
+    ag.add_argument("--param", choices=["diag", "tied", "ratio"], default=None,
+                    help="weight parameterisation (default: ILC tied, BO diag, RL tied; ratio: ILC only, "
+                         "one parameter log10(Q/R), the pose held on v1)")
     ilc = p.add_argument_group("ILC")
     ilc.add_argument("--mode", choices=["signed", "hinge"], default="hinge", help="error mode (default hinge)")
     ilc.add_argument("--scale", choices=["log10", "raw"], default="log10", help="update parameterisation")
