@@ -214,6 +214,9 @@ def action_of(weights: dict[str, Any]) -> FloatArray:
 #: Keys of a repetition's ``info`` that an :class:`Evaluation` keeps besides KPIs, e and weights.
 KEPT_INFO: tuple[str, ...] = ("conditions", "product", "abrupt_change", "aborted", "repetition")
 
+#: What a record keeps besides, when the env's e is not v0's (``TetraWinding-v1``).
+V1_KEPT_INFO: tuple[str, ...] = ("collision", "clearance", "joint_deviation_rad", "targets")
+
 
 def split_timing(
     kpi: dict[str, Any], timing: dict[str, float] | None = None
@@ -250,6 +253,9 @@ class EvaluationRecorder:
         names = list(info["e"]) if isinstance(info.get("e"), dict) else None
         if names is not None and tuple(names) != ERROR_NAMES:  # v0's records stay as they were
             kept["error_names"] = names
+            # what makes a v1 part good or scrap beyond the KPIs: the collision, the clearances (the
+            # planned path's too), the joint deviation from the plan, the repetition's targets
+            kept.update({k: info[k] for k in V1_KEPT_INFO if k in info})
         ev = Evaluation(
             index=len(self.evaluations) + 1,
             purpose=purpose,

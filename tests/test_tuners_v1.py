@@ -182,6 +182,9 @@ def test_fixed_weights_on_v1(env1):
     _check_v1(res, held=False)
     for ev in res.evaluations:
         np.testing.assert_allclose(ev.weights["pose"], [1.0, 0.1], rtol=1e-12)
+        # a v1 record keeps what makes the part good or scrap beyond the KPIs
+        assert "planned" in ev.info["clearance"] and len(ev.info["joint_deviation_rad"]) == 6
+        assert "collision" in ev.info and ev.info["targets"]["rms_du"] >= 0.025
 
 
 class _Sweep(Tuner):
