@@ -62,19 +62,27 @@ def write_evaluations_csv(
 
 
 def kpi_table(evaluations: Sequence[Evaluation]) -> str:
-    """A fixed-width table of the KPIs per repetition (purpose marked, met targets starred)."""
+    """A fixed-width table of the KPIs per repetition (purpose marked, met targets starred).
+
+    When the evaluations carry the pose weights (``TetraWinding-v1``), the table adds what the part
+    is judged on beyond tracking: the largest nozzle tilt (degrees) and the smallest core clearance (mm).
+    """
+    part = any("pose" in ev.weights for ev in evaluations)
+    extra = f" {'tilt deg':>8} {'clear mm':>8}" if part else ""
     lines = [
         f"{'#':>3} {'purpose':<11} {'Q (mean)':>10} {'R (mean)':>10} {'RMSE mm':>9} {'max mm':>8} "
-        f"{'rms du':>8} {'sat':>6} {'effort':>9} {'fail':>4} {'cost':>10}  met"
+        f"{'rms du':>8} {'sat':>6} {'effort':>9} {'fail':>4}{extra} {'cost':>10}  met"
     ]
     for ev in evaluations:
         k = ev.kpi
         q = sum(ev.weights["Q"]) / len(ev.weights["Q"])
         r = sum(ev.weights["R"]) / len(ev.weights["R"])
+        cells = f" {k.get('tilt_max_deg', float('nan')):>8.2f} {k.get('core_clearance_min_mm', float('nan')):>8.2f}" \
+            if part else ""
         lines.append(
             f"{ev.index:>3} {ev.purpose:<11} {q:>10.4g} {r:>10.4g} {k['rmse_mm']:>9.3f} {k['max_error_mm']:>8.3f} "
-            f"{k['rms_du']:>8.4f} {k['sat_ratio']:>6.3f} {k['control_effort']:>9.1f} {int(k['solver_failures']):>4d} "
-            f"{ev.cost:>10.4g}  {'*' if ev.targets_met else ''}"
+            f"{k['rms_du']:>8.4f} {k['sat_ratio']:>6.3f} {k['control_effort']:>9.1f} {int(k['solver_failures']):>4d}"
+            f"{cells} {ev.cost:>10.4g}  {'*' if ev.targets_met else ''}"
         )
     return "\n".join(lines)
 

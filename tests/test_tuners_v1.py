@@ -8,6 +8,7 @@ only; and the v0-only inputs are refused with a ``ValueError``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -185,6 +186,14 @@ def test_fixed_weights_on_v1(env1):
         # a v1 record keeps what makes the part good or scrap beyond the KPIs
         assert "planned" in ev.info["clearance"] and len(ev.info["joint_deviation_rad"]) == 6
         assert "collision" in ev.info and ev.info["targets"]["rms_du"] >= 0.025
+    # the printed table shows the tilt and the clearance of a v1 part, and only there
+    from agents.report import kpi_table
+
+    table = kpi_table(res.evaluations)
+    first = res.evaluations[0]
+    assert "tilt deg" in table and f"{first.kpi['core_clearance_min_mm']:.2f}" in table.splitlines()[1]
+    v0_like = [dataclasses.replace(ev, weights={"Q": ev.weights["Q"], "R": ev.weights["R"]}) for ev in res.evaluations]
+    assert "tilt deg" not in kpi_table(v0_like)
 
 
 class _Sweep(Tuner):

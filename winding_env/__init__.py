@@ -55,7 +55,7 @@ def version_kwargs(env_id: str) -> dict[str, Any]:
     Raises:
         ValueError: If ``env_id`` is not one of this package's ids.
     """
-    if env_id not in ENV_VERSIONS:
+    if not isinstance(env_id, str) or env_id not in ENV_VERSIONS:
         raise ValueError(f"env id must be one of {sorted(ENV_VERSIONS)}, got {env_id!r}")
     return dict(ENV_VERSIONS[env_id])
 

@@ -72,10 +72,12 @@ def check_env_id(env_id: str) -> str:
     Raises:
         ValueError: If it is not.
     """
-    from winding_env import ENV_VERSIONS
+    from winding_env import version_kwargs
 
-    if not isinstance(env_id, str) or env_id not in ENV_VERSIONS:
-        raise ValueError(f"env_id must be one of {sorted(ENV_VERSIONS)}, got {env_id!r}")
+    try:
+        version_kwargs(env_id)  # the one check of an id
+    except ValueError as exc:
+        raise ValueError(f"env_id: {exc}") from exc
     return env_id
 
 
