@@ -206,3 +206,17 @@ def run_dir(text: str) -> Path:
     if not path.is_dir():
         raise argparse.ArgumentTypeError(f"no run directory {text!r} (give the --out of the run to resume)")
     return path
+
+
+def repetition_bar(total: int | None, desc: str, postfix: Callable[[Any], dict[str, str]]) -> tuple[Any, Any]:
+    """A tqdm bar over a tuner's repetitions: ``(callback, close)`` for the run loop; ``postfix(ev)`` labels each."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
+
+    def cb(ev: Any, info: dict[str, Any]) -> bool:
+        bar.update(1)
+        bar.set_postfix(**postfix(ev))
+        return True
+
+    return cb, bar.close

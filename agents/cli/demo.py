@@ -80,18 +80,10 @@ class Heartbeat:
 
 
 def _progress(total: int | None, desc: str, heartbeat: Heartbeat | None = None) -> tuple[Any, Any]:
-    from tqdm import tqdm
-
     if heartbeat is not None:  # the env is built: the tuning starts
         heartbeat.stop()
-    bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
-
-    def cb(ev: Any, info: dict[str, Any]) -> bool:
-        bar.update(1)
-        bar.set_postfix(purpose=ev.purpose, rmse=f"{ev.kpi['rmse_mm']:.3g}", max=f"{ev.kpi['max_error_mm']:.3g}")
-        return True
-
-    return cb, bar.close
+    return _cli.repetition_bar(total, desc, lambda ev: {"purpose": ev.purpose, "rmse": f"{ev.kpi['rmse_mm']:.3g}",
+                                                        "max": f"{ev.kpi['max_error_mm']:.3g}"})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -123,16 +123,8 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc=desc, unit="rep", dynamic_ncols=True)
-
-    def cb(ev: Any, info: dict[str, Any]) -> bool:
-        bar.update(1)
-        bar.set_postfix(purpose=ev.purpose, rmse=f"{ev.kpi['rmse_mm']:.3g}", cost=f"{ev.cost:.3g}")
-        return True
-
-    return cb, bar.close
+    return _cli.repetition_bar(total, desc, lambda ev: {"purpose": ev.purpose, "rmse": f"{ev.kpi['rmse_mm']:.3g}",
+                                                        "cost": f"{ev.cost:.3g}"})
 
 
 def main(argv: list[str] | None = None) -> int:
