@@ -7,7 +7,9 @@ KPIs depend on ``x = log10(Q/R)`` only, so a sweep over x is a one-dimensional p
 (``"pose"``); there the KPIs depend on x at that pose.
 
 * :func:`scenario_schedule` is the schedule of conditions and products that ``env.reset(seed=...)``
-  draws for a scenario, and :func:`points_of` its repetitions as :class:`Point` (one plant each).
+  draws for a scenario, and :func:`points_of` its repetitions as :class:`Point` (one plant each);
+  :func:`resolve_scenarios` reads presets by name beside user-defined scenarios (refusing a name twice)
+  and :func:`check_schedule` draws a scenario's schedules before anything runs (the benchmark uses both).
 * :func:`evaluate` runs every (point, setting) as one repetition on an executor (identical ones
   once; :func:`timed_repetition` is what the workers run) and returns one row of KPIs each.
 * :func:`calibration` reads rows of the nominal scenario and of drifting ones: per scenario and x
@@ -42,7 +44,7 @@ from winding_env.parallel import (
     run_jobs,
     run_repetition_job,
 )
-from winding_env.scenarios import Scenario
+from winding_env.scenarios import PRESETS, Scenario, get_scenario
 
 #: KPIs of a row, in table order.
 COLUMNS = ["rmse_mm", "max_error_mm", "mean_error_mm", "rms_du", "sat_ratio", "control_effort",
@@ -119,6 +121,42 @@ def scenario_schedule(scenario: Scenario, seed: int, overrides: dict[str, Any],
     config = config_from_kwargs(**{**version_kwargs(env_id), "scenario": scenario, **overrides})
     rng, _ = seeding.np_random(seed)
     return config.scenario.schedule(rng, config.episode_steps + 1)
+
+
+def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]]
+                      ) -> tuple[list[Scenario], dict[str, dict[str, Any]]]:
+    """Presets by name and user-defined scenarios (a :class:`Scenario` or its dict form), and the definitions of
+    the user-defined ones (:meth:`Scenario.to_dict`), by name.
+
+    Raises:
+        ValueError: On an unknown preset, a user-defined scenario under a preset's name, or a name given twice.
+    """
+    resolved: list[Scenario] = []
+    definitions: dict[str, dict[str, Any]] = {}
+    for given in scenarios:
+        scenario = get_scenario(given)
+        if not isinstance(given, str):
+            if scenario.name in PRESETS:
+                raise ValueError(f"scenario {scenario.name!r}: a preset's name; give a user-defined scenario another")
+            definitions[scenario.name] = scenario.to_dict()
+        if any(scenario.name == r.name for r in resolved):
+            raise ValueError(f"scenario {scenario.name!r} is given twice")
+        resolved.append(scenario)
+    return resolved, definitions
+
+
+def check_schedule(scenario: Scenario, seeds: Sequence[int], episode_length: int) -> None:
+    """Draw ``scenario`` 's schedule of ``episode_length + 1`` repetitions for every seed, as ``reset`` does: a
+    schedule that fails, fails before anything runs.
+
+    Raises:
+        ValueError: If a change drives a condition outside its limits (the message names the repetition).
+    """
+    for seed in seeds:
+        try:
+            scenario.schedule(seeding.np_random(seed)[0], episode_length + 1)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (seed {seed}, episode length {episode_length})") from exc
 
 
 def points_of(scenario: Scenario, seeds: Sequence[int], repetitions: Sequence[int] | None,

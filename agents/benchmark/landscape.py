@@ -28,11 +28,12 @@ from agents.benchmark.calibration import (
     compact,
     evaluate,
     points_of,
+    resolve_scenarios,
 )
 from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
 from winding_env.conditions import PER_JOINT_FIELDS
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
-from winding_env.scenarios import PRESETS, Scenario, get_scenario
+from winding_env.scenarios import PRESETS, Scenario
 
 #: The settings (Q, R) evaluated when none is given: from the identity to the stiffest.
 DEFAULT_SETTINGS: tuple[Setting, ...] = tuple((q, r, None) for q, r in (
@@ -66,7 +67,7 @@ def plan_landscape(
     *, layers: int | None = 1, edges: int | None = None, solver: str | None = None,
     settings: Sequence[Setting] = (), scenario: str | None = None, seeds: Sequence[int] = (0,),
     repetitions: Sequence[int] | None = (0,), overrides: dict[str, Any] | None = None, product: str | None = None,
-    calibrate: bool = False, scenarios: Sequence[str] = (), env_id: str = DEFAULT_ENV_ID,
+    calibrate: bool = False, scenarios: Sequence[str | Scenario] = (), env_id: str = DEFAULT_ENV_ID,
 ) -> LandscapePlan:
     """The plan of a landscape or calibration run.
 
@@ -82,12 +83,14 @@ def plan_landscape(
         product: Base product replacing the scenario's.
         calibrate: Evaluate the nominal plant (first seed, repetition 0) and every repetition of
             ``scenarios`` instead of ``scenario``; needs tied settings only.
-        scenarios: With ``calibrate``, the presets besides nominal.
+        scenarios: With ``calibrate``, the scenarios besides nominal: presets by name, and user-defined ones
+            (:class:`Scenario`, named by their name; ``landscape.json`` records their definitions).
         env_id: The registered env.
 
     Raises:
         ValueError: On a request that cannot run (an untied setting with ``calibrate``, a
-            repetition past the schedule, a refused override or scenario, an unknown env id).
+            repetition past the schedule, a refused override or scenario, a scenario name taken twice or a
+            user-defined scenario under a preset's name, an unknown env id).
         OSError: If the scenario file cannot be read.
     """
     overrides = dict(overrides or {})
@@ -96,11 +99,13 @@ def plan_landscape(
     if solver:
         base["solver"] = solver
     names: list[str] = []
+    definitions: dict[str, dict[str, Any]] = {}
     if calibrate:
         if any(x is None for _, _, x in chosen):
             raise ValueError("--calibrate evaluates tied weights only: give --x, not --setting")
-        names = ["nominal", *(n for n in scenarios if n and n != "nominal")]
-        resolved = [get_scenario(n) for n in names]
+        others, definitions = resolve_scenarios([s for s in scenarios if s not in ("", "nominal")])
+        resolved = [PRESETS["nominal"], *others]
+        names = [sc.name for sc in resolved]
         points = points_of(resolved[0], [seeds[0]], [0], overrides, product, env_id)
         for sc in resolved[1:]:
             points += points_of(sc, seeds, None, overrides, product, env_id)
@@ -114,6 +119,8 @@ def plan_landscape(
         points = points_of(one, seeds, repetitions, overrides, product, env_id)
     extra: dict[str, Any] = {"env_id": env_id, "scenario": names if calibrate else scenario,
                              "overrides": {k: compact(v) for k, v in overrides.items()}, "product": product}
+    if definitions:
+        extra["scenario_definitions"] = definitions
     return LandscapePlan(tuple(points), chosen, base, calibrate, extra, env_id)
 
 

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from agents.base import jsonable
 from agents.benchmark import offline, report
+from agents.benchmark.calibration import check_schedule, resolve_scenarios
 from agents.benchmark.progress import Bar, BarFactory, Echo, log_line, no_bar
 from agents.benchmark.protocol import NEEDS_OFFLINE, NOMINAL_BEST_GRID, EpisodeJob, episode_log_path, run_episode
 from agents.runlock import move_aside
@@ -31,15 +32,19 @@ class RunDirError(ValueError):
     """The run directory cannot be used as asked (nothing to resume there, another run's, or a run to keep)."""
 
 
-def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int], episode_length: int,
-                     layers: int | None = None, edges: int | None = None, bo_offline_budget: int = 100,
-                     rl_budget: int = 400, model: Path | None = None, env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
+def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping[str, Any]], seeds: Sequence[int],
+                     episode_length: int, layers: int | None = None, edges: int | None = None,
+                     bo_offline_budget: int = 100, rl_budget: int = 400, model: Path | None = None,
+                     env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
         tuners: Built-in tuner names, plug-ins (``"package.module:Class"``) and ``"rl-model"`` (the policy
             ``model``), in table order.
-        scenarios: Scenario presets.
+        scenarios: Scenario presets (by name) and user-defined scenarios (the dict form of
+            ``winding_env.scenarios.Scenario.from_dict``, e.g. a JSON file's), in table order; a user-defined one
+            goes by its ``"name"`` in the results, and its definition is recorded under ``"scenario_definitions"``
+            (so a resume must give the same definition).
         seeds: Held-out seeds of the episodes.
         episode_length: Steps after each episode's reset (the budget is one more).
         layers: Winding layers (None: the products').
@@ -50,13 +55,25 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str], seeds: 
         env_id: The registered env of every episode and of the offline work.
 
     Raises:
-        ValueError: If ``env_id`` is not registered.
+        ValueError: If ``env_id`` is not registered, a scenario name is unknown or taken twice (a user-defined
+            scenario may not take a preset's name), or a scenario's schedule fails on one of the ``seeds``.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
-    return {"kind": "benchmark", "env_id": check_env_id(env_id), "tuners": list(tuners),
-            "scenarios": list(scenarios), "seeds": list(seeds), "episode_length": episode_length, "env": env_kwargs,
-            "bo_offline_budget": bo_offline_budget, "rl_budget": rl_budget,
-            "model": None if model is None else str(model)}
+    resolved, definitions = resolve_scenarios(scenarios)
+    for scenario in resolved:
+        check_schedule(scenario, seeds, episode_length)
+    config = {"kind": "benchmark", "env_id": check_env_id(env_id), "tuners": list(tuners),
+              "scenarios": [sc.name for sc in resolved], "seeds": list(seeds), "episode_length": episode_length,
+              "env": env_kwargs, "bo_offline_budget": bo_offline_budget, "rl_budget": rl_budget,
+              "model": None if model is None else str(model)}
+    if definitions:  # only then: the run.json of a preset-only run stays as it was (its resumes too)
+        config["scenario_definitions"] = definitions
+    return config
+
+
+def _episode_scenario(config: dict[str, Any], name: str) -> str | dict[str, Any]:
+    """What an episode of ``config`` runs under the scenario ``name``: the preset's name, or the definition."""
+    return config.get("scenario_definitions", {}).get(name, name)
 
 
 def prepare_dir(out: Path, config: dict[str, Any], resume: bool = False, force: bool = False,
@@ -79,8 +96,13 @@ def prepare_dir(out: Path, config: dict[str, Any], resume: bool = False, force: 
                               "or write this run elsewhere with --out")
         if held != jsonable(config):
             diff = sorted(k for k in set(held) | set(config) if held.get(k) != jsonable(config).get(k))
+            given = jsonable(config).get("scenario_definitions", {})
+            changed = [n for n, d in held.get("scenario_definitions", {}).items() if n in given and given[n] != d]
+            fix = "give the same flags" if not changed else (
+                f"scenario {', '.join(changed)} is not defined as when the run began (run.json holds the definition): "
+                "restore its --scenario-file")
             raise RunDirError(f"--resume {out}: the run there has another configuration (differs in "
-                              f"{', '.join(diff)}); give the same flags, or write elsewhere with --out")
+                              f"{', '.join(diff)}); {fix}, or write elsewhere with --out")
         return out
     if marker.exists():
         if not force:
@@ -160,7 +182,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
             name = "rl" if tuner == "rl-model" else tuner
             for seed in config["seeds"]:
                 tasks.append(EpisodeJob(
-                    tuner=name, scenario=scenario, seed=seed, env_kwargs=env_kwargs,
+                    tuner=name, scenario=_episode_scenario(config, scenario), seed=seed, env_kwargs=env_kwargs,
                     budget=config["episode_length"] + 1, log_path=str(episode_log_path(out, tuner, scenario, seed)),
                     offline=None if job is None else jsonable(off[job]), label=tuner, env_id=env_id,
                 ))
@@ -168,7 +190,8 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         results = run_jobs(executor, run_episode, tasks, progress=lambda: b.update(1))
     episodes = []
     for task, res in zip(tasks, results, strict=True):
-        episodes.append({"tuner": task.name, "scenario": task.scenario, "seed": task.seed, "metrics": res.metrics,
+        scenario = task.scenario if isinstance(task.scenario, str) else task.scenario["name"]
+        episodes.append({"tuner": task.name, "scenario": scenario, "seed": task.seed, "metrics": res.metrics,
                          "evaluations": res.evaluations, "summary": res.summary, "wall_time_s": res.wall_time_s,
                          "replayed": res.replayed})
     offline_cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners if t in NEEDS_OFFLINE}
