@@ -10,10 +10,15 @@ building anything.
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from winding_env.scenarios import Scenario
 
 #: Largest seed the scripts accept (numpy and Gymnasium take any non-negative integer; 2^32 - 1 is the
 #: largest that every seeding API in the stack, torch's included, takes as it is).
@@ -220,3 +225,67 @@ def repetition_bar(total: int | None, desc: str, postfix: Callable[[Any], dict[s
         return True
 
     return cb, bar.close
+
+
+#: A file scenario's name: it names the scenario in tables, in ``benchmark_<name>.png`` and in the episodes' logs.
+SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def scenario_file(text: str) -> tuple[str, Scenario]:
+    """``(path, scenario)`` of a scenario JSON file (the format of ``Scenario.from_dict``), read and validated.
+
+    The file must give the scenario a ``"name"`` (letters, digits, ``_``, ``-``, ``.``): its name in tables and
+    files. Every error names the file.
+    """
+    from winding_env.scenarios import Scenario
+
+    try:
+        data = json.loads(Path(text).read_text())
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{text}: cannot read it ({exc.strerror or exc})") from None
+    except ValueError as exc:  # bad JSON, or not text
+        raise argparse.ArgumentTypeError(f"{text}: not a JSON file ({exc})") from None
+    if not isinstance(data, dict) or "name" not in data:
+        raise argparse.ArgumentTypeError(f"{text}: a scenario file is a JSON object with a \"name\" (its name in "
+                                         "tables and files)")
+    try:
+        scenario = Scenario.from_dict(data)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text}: {exc}") from None
+    if not SCENARIO_NAME.fullmatch(scenario.name):
+        raise argparse.ArgumentTypeError(f"{text}: the name {scenario.name!r} must be letters, digits, '_', '-' and "
+                                         "'.' (it names files), starting with a letter or digit")
+    return text, scenario
+
+
+def add_scenario_file_argument(parser: argparse.ArgumentParser | Any, help: str) -> None:
+    """Add ``--scenario-file FILE [FILE ...]`` (repeatable): :func:`scenario_file` each, into ``args.scenario_files``.
+
+    ``parser`` may be an argument group.
+    """
+    parser.add_argument("--scenario-file", nargs="+", action="extend", type=scenario_file, default=[],
+                        metavar="FILE", dest="scenario_files", help=help)
+
+
+def file_scenarios(parser: argparse.ArgumentParser, files: Sequence[tuple[str, Scenario]], seeds: Sequence[int],
+                   episode_length: int | None = None) -> list[Scenario]:
+    """The scenarios of ``--scenario-file``, checked: a parser error names the file whose scenario takes a preset's
+    name or another file's, or whose schedule fails on one of ``seeds`` (``episode_length`` steps after the
+    reset; None: the file's own)."""
+    from agents.benchmark.calibration import check_schedule
+    from winding_env.scenarios import PRESETS
+
+    seen: dict[str, str] = {}
+    for path, scenario in files:
+        if scenario.name in PRESETS:
+            parser.error(f"argument --scenario-file: {path}: the name {scenario.name!r} is a preset's; give the "
+                         "file's scenario another \"name\"")
+        if scenario.name in seen:
+            parser.error(f"argument --scenario-file: {seen[scenario.name]} and {path} both name their scenario "
+                         f"{scenario.name!r}")
+        seen[scenario.name] = path
+        try:
+            check_schedule(scenario, seeds, scenario.episode_length if episode_length is None else episode_length)
+        except ValueError as exc:
+            parser.error(f"argument --scenario-file: {path}: {exc}")
+    return [scenario for _, scenario in files]

@@ -16,6 +16,14 @@ Every evaluation is appended to a JSON-lines log as it completes (``offline/``, 
 ``--resume DIR`` continues a killed run without rerunning what finished (a run of another ``--env`` is
 refused). ``benchmark.json`` and ``run.json`` record the env id.
 
+Your own scenarios: ``--scenario-file FILE.json ...`` (repeatable) runs scenarios defined in JSON (the format
+of ``winding_env.scenarios.Scenario.from_dict``, docs/conditions.md) beside the presets of ``--scenarios``;
+``--scenarios`` with no name runs the files' alone. Every file is read and validated before anything
+runs; its ``"name"`` names the scenario in the tables, the CSV files and ``benchmark_<name>.png`` (a
+preset's name is refused), ``run.json`` and ``benchmark.json`` record its definition, and ``--resume``
+refuses a run whose file has changed since. Its episodes are ``--episode-length`` long, whatever the
+file's ``episode_length``.
+
 Examples:
     python scripts/benchmark.py                                           # every tuner and preset, 5 seeds
     python scripts/benchmark.py --tuners ilc ilc-monitor fixed-nominal-best --scenarios wear spool
@@ -23,6 +31,7 @@ Examples:
     python scripts/benchmark.py --model runs/tune_rl/model.zip            # also a saved SB3 policy
     python scripts/benchmark.py --layers 1 --edges 3 --seeds 0 --episode-length 4 --out runs/bench_small
     python scripts/benchmark.py --env TetraWinding-v1 --out runs/benchmark_v1   # the yield matrix on v1
+    python scripts/benchmark.py --scenarios --scenario-file my_cell.json --tuners ilc-monitor fixed-nominal-best
 """
 
 from __future__ import annotations
@@ -68,8 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", action="append", default=[], metavar="PACKAGE.MODULE:CLASS",
                    help="a third-party tuner (a subclass of agents.base.Tuner built with no arguments); repeatable")
     p.add_argument("--model", type=Path, default=None, help="a saved SB3 policy (scripts/tune.py --agent rl) to add")
-    p.add_argument("--scenarios", nargs="+", default=list(PRESETS), metavar="NAME",
-                   help=f"scenario presets (default all: {' '.join(PRESETS)})")
+    p.add_argument("--scenarios", nargs="*", default=list(PRESETS), metavar="NAME",
+                   help=f"scenario presets (default all: {' '.join(PRESETS)}); '--scenarios' with no name: none, "
+                        "to run the --scenario-file ones only")
+    _cli.add_scenario_file_argument(p, help="your own scenarios, JSON files in the format of Scenario.from_dict, "
+                                            "run beside the presets and named by their \"name\"; repeatable")
     p.add_argument("--seeds", nargs="+", type=_cli.seed_items(0, OFFLINE_SEED - 1), default=[list(DEFAULT_SEEDS)],
                    help=f"held-out seeds of the episodes, e.g. 0-4 7 or 0,2,5 (default "
                         f"{' '.join(map(str, DEFAULT_SEEDS))}; below {OFFLINE_SEED}, where the offline seeds start)")
@@ -113,13 +125,20 @@ def main(argv: list[str] | None = None) -> int:
         tuners.append("rl-model")
     bad = [s for s in args.scenarios if s not in PRESETS]
     if bad:
-        parser.error(f"unknown scenario(s) {bad}; presets: {' '.join(PRESETS)}")
+        parser.error(f"unknown scenario(s) {bad}; presets: {' '.join(PRESETS)} (your own: --scenario-file)")
     seeds = [s for item in args.seeds for s in item]
     if len(set(seeds)) != len(seeds):
         parser.error("--seeds must not repeat")
-    config = benchmark_config(tuners=tuners, scenarios=args.scenarios, seeds=seeds, episode_length=args.episode_length,
-                              layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
-                              rl_budget=args.rl_budget, model=args.model, env_id=args.env_id)
+    files = _cli.file_scenarios(parser, args.scenario_files, seeds, args.episode_length)
+    scenarios = [*args.scenarios, *(scenario.to_dict() for scenario in files)]
+    if not scenarios:
+        parser.error("no scenario to run: name presets with --scenarios, or give --scenario-file")
+    try:
+        config = benchmark_config(tuners=tuners, scenarios=scenarios, seeds=seeds, episode_length=args.episode_length,
+                                  layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
+                                  rl_budget=args.rl_budget, model=args.model, env_id=args.env_id)
+    except ValueError as exc:  # a preset named twice
+        parser.error(f"argument --scenarios: {exc}")
     try:
         out: Path = args.resume if args.resume is not None else args.out
         # an unreachable scheduler: before any file; then one writer per run directory for the run's whole life

@@ -7,6 +7,7 @@ Examples:
     python scripts/landscape.py --layers 4 --servo-bandwidth 150 --x 2,2.5,3,3.5
     python scripts/landscape.py --layers 4 --scenario wear --seeds 0 --repetition all --x 3,3.5 --workers 2
     python scripts/landscape.py --layers product --calibrate --x 2:4.5:0.25 --seeds 0-4 --workers 2
+    python scripts/landscape.py --calibrate --scenarios --scenario-file my_cell.json --x 2:4.5:0.25 --seeds 0-4
 
 Weights: each ``--setting Q,R`` applies ``diag(Q) = Q I3`` and ``diag(R) = R I6``; ``--x LIST``
 adds tied settings ``Q = 10^(x/2)``, ``R = 10^(-x/2)`` (with tied weights the KPIs depend on
@@ -30,10 +31,14 @@ drifting presets (``--scenarios``, default all; ``--seeds``; every repetition) a
 calibration table: rows are scenarios, cells the worst RMSE/max error (mm) over every seed and
 repetition, ``*`` when every one of them meets all targets, else how many do; then, per
 scenario, where the nominal-best weights (smallest RMSE among the x that meet the targets at the
-nominal plant) miss and which x meet the targets there.
+nominal plant) miss and which x meet the targets there. ``--scenario-file FILE.json ...`` (repeatable)
+adds your own scenarios (the format of ``winding_env.scenarios.Scenario.from_dict``, docs/conditions.md),
+each read and validated before anything runs and named in the table by its ``"name"`` (a preset's name is
+refused); ``--scenarios`` with no name calibrates the files' alone, beside the nominal plant.
 
 Results go to ``OUT/landscape.json`` and ``OUT/landscape.csv`` (one row per condition and
-setting, with the conditions), and ``OUT/calibration.md`` with ``--calibrate``.
+setting, with the conditions), and ``OUT/calibration.md`` with ``--calibrate``; ``landscape.json`` records
+the definitions of the ``--scenario-file`` scenarios.
 """
 
 from __future__ import annotations
@@ -137,9 +142,9 @@ def parse_repetition(text: str) -> str:
 
 
 def parse_scenarios(text: str) -> str:
-    """Comma-separated preset names."""
+    """Comma-separated preset names; ``""`` (``--scenarios`` alone): none."""
     bad = [n for n in text.split(",") if n and n not in PRESETS]
-    if bad or not any(text.split(",")):
+    if bad or (text and not any(text.split(","))):
         raise argparse.ArgumentTypeError(f"unknown preset(s) {bad}; presets: {', '.join(PRESETS)}")
     return text
 
@@ -178,8 +183,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--product", choices=sorted(PRODUCTS), default=None,
                         help="product (default: the scenario's, tetra80)")
     parser.add_argument("--calibrate", action="store_true", help="print the calibration table (see above)")
-    parser.add_argument("--scenarios", type=parse_scenarios, default=",".join(DRIFTING),
-                        help="with --calibrate: the drifting scenarios")
+    parser.add_argument("--scenarios", type=parse_scenarios, nargs="?", const="", default=",".join(DRIFTING),
+                        help="with --calibrate: the drifting presets, comma-separated (default all); '--scenarios' "
+                             "with no name: none, to calibrate the --scenario-file ones only")
+    _cli.add_scenario_file_argument(parser, help="with --calibrate: your own scenarios, JSON files in the format of "
+                                                 "Scenario.from_dict, beside the presets and named by their "
+                                                 "\"name\"; repeatable")
     parser.add_argument("--out", type=_cli.output_dir, default=Path("runs/landscape"))
     add_executor_arguments(parser, default="serial", workers=1)
     return parser
@@ -193,6 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         args.executor = "process"
     check_executor_arguments(parser, args)
     _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
+    if args.scenario_files and not args.calibrate:
+        parser.error("argument --scenario-file: needs --calibrate (the plain landscape takes a file with --scenario)")
+    files = _cli.file_scenarios(parser, args.scenario_files, _cli.flatten(args.seeds))
     settings: list[Setting] = [(q, r, None) for q, r in (args.setting or [])]
     settings += [tied_setting(x) for xs in (args.x or []) for x in xs]
     try:
@@ -201,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
             seeds=_cli.flatten(args.seeds),
             repetitions=None if args.repetition == "all" else parse_ints(args.repetition, "--repetition"),
             overrides={f: getattr(args, f) for f in CONDITION_FIELDS if getattr(args, f) is not None},
-            product=args.product, calibrate=args.calibrate, scenarios=args.scenarios.split(","), env_id=args.env_id)
+            product=args.product, calibrate=args.calibrate, scenarios=[*args.scenarios.split(","), *files],
+            env_id=args.env_id)
     except (ValueError, OSError) as exc:
         parser.error(str(exc))
     command = "python scripts/landscape.py " + " ".join(sys.argv[1:] if argv is None else argv)
