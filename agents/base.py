@@ -37,7 +37,8 @@ import logging
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import gymnasium as gym
@@ -278,10 +279,20 @@ class Tuner(ABC):
         for obs, reward, info, timing in outcomes:
             ev = rec.record(purpose, obs, reward, info, timing)
             self.purpose = purpose
-            self.tell(np.asarray(ev.action), np.asarray(obs, dtype=np.float64), float(reward), info)
+            with self._own_compute():
+                self.tell(np.asarray(ev.action), np.asarray(obs, dtype=np.float64), float(reward), info)
             if callback is not None and callback(ev, info) is False:
                 return True
         return False
+
+    @contextmanager
+    def _own_compute(self) -> Iterator[None]:
+        """Count the wall time of the block as the tuner's own compute (:attr:`TuningResult.tuner_time_s`)."""
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._tuner_time_s = getattr(self, "_tuner_time_s", 0.0) + time.perf_counter() - t
 
     def hold_weights(self, evaluations: list[Evaluation] | tuple[Evaluation, ...]) -> dict[str, list[float]]:
         """The weights a stopped tuner keeps applying (``hold=True``): :meth:`final_weights`, else the best."""
@@ -330,6 +341,7 @@ class Tuner(ABC):
         if hold and budget is None:
             raise ValueError("hold=True needs a budget (it keeps the weights until the budget is spent)")
         t0 = time.perf_counter()
+        self._tuner_time_s = 0.0
         rec = EvaluationRecorder()
         self._env_ref = env
         self._bind_env(env)
@@ -348,7 +360,8 @@ class Tuner(ABC):
                 break
             action: FloatArray | None = None
             if not first and evaluator is not None and not self.done:
-                batch = self.ask_batch()
+                with self._own_compute():
+                    batch = self.ask_batch()
                 if batch:
                     stop = self._run_batch(batch, evaluator, rec, replay, log, budget, callback)
                     if stop:
@@ -361,10 +374,12 @@ class Tuner(ABC):
                 if self.done and not hold:
                     break
                 if self.done:
-                    held = self.full_weights(self.hold_weights(rec.evaluations))
+                    with self._own_compute():
+                        held = self.full_weights(self.hold_weights(rec.evaluations))
                     action, purpose = action_of(held), "hold"
                 else:
-                    action = self.full_action(self.ask())
+                    with self._own_compute():
+                        action = self.full_action(self.ask())
                     purpose = self.purpose
                 call = "reset" if need_reset else "step"
                 options = weights_of(action) if call == "reset" else None
@@ -394,7 +409,8 @@ class Tuner(ABC):
             ev = rec.record(purpose, obs, reward, info, timing)
             need_reset = bool(terminated or truncated)
             if purpose != "hold" or not self.done:
-                self.tell(np.asarray(ev.action), np.asarray(obs, dtype=np.float64), float(reward), info)
+                with self._own_compute():
+                    self.tell(np.asarray(ev.action), np.asarray(obs, dtype=np.float64), float(reward), info)
             if callback is not None and callback(ev, info) is False:
                 stopped_by = "callback"
                 break
@@ -405,6 +421,7 @@ class Tuner(ABC):
         result = TuningResult(
             agent=self.name, seed=seed, evaluations=evs, converged_at_evaluation=conv, best=best,
             final_weights=final, stopped_by=stopped_by, wall_time_s=time.perf_counter() - t0,
+            tuner_time_s=self._tuner_time_s,
             config=self.config_dict(), summary=jsonable(self.summary()),
         )
         logger.info("%s: %d evaluations, converged at %s, stopped by %s", self.name, len(evs), conv, stopped_by)

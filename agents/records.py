@@ -136,6 +136,8 @@ class TuningResult:
         final_weights: The weights the tuner would keep using (ILC: the held weights).
         stopped_by: ``"done"`` (the tuner's own stopping rule), ``"budget"`` or ``"callback"``.
         wall_time_s: Wall time of the whole run, s.
+        tuner_time_s: The part of it the tuner itself computed (its ``ask``, ``ask_batch``, ``tell`` and
+            held-weights calls, replayed repetitions included), s: its overhead beside the repetitions.
         config: The tuner's hyper-parameters (JSON-ready).
         summary: Tuner-specific counts and notes (e.g. ILC's sensitivity and update runs).
     """
@@ -150,6 +152,7 @@ class TuningResult:
     wall_time_s: float
     config: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
+    tuner_time_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict with the keys of ``scripts/tune.py``'s result file."""
@@ -162,6 +165,7 @@ class TuningResult:
             "final_weights": self.final_weights,
             "stopped_by": self.stopped_by,
             "wall_time_s": self.wall_time_s,
+            "tuner_time_s": self.tuner_time_s,
             "n_evaluations": len(self.evaluations),
             "config": self.config,
             "summary": self.summary,
@@ -176,7 +180,7 @@ class TuningResult:
                    converged_at_evaluation=d.get("converged_at_evaluation"), best=best,
                    final_weights=d["final_weights"], stopped_by=str(d["stopped_by"]),
                    wall_time_s=float(d["wall_time_s"]), config=dict(d.get("config", {})),
-                   summary=dict(d.get("summary", {})))
+                   summary=dict(d.get("summary", {})), tuner_time_s=float(d.get("tuner_time_s", 0.0)))
 
 
 #: Signature of the callback of :meth:`Tuner.run`: called after every evaluation with the

@@ -200,8 +200,11 @@ def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
     for s in ("nominal", "tension"):
         assert (out / f"benchmark_{s}.png").stat().st_size > 10_000
     marker = "\nyield (fraction of the repetitions meeting every target):\n\n"
-    table, matrix = (out / "table.md").read_text().split(marker)
+    table, matrices = (out / "table.md").read_text().split(marker)
     assert table.count("\n") == 2 + 2 * 3 and "ilc-monitor" in table
+    matrix, scrap = matrices.split("\nscrap (")
+    scrap_lines = scrap.split("\n\n", 1)[1].strip().splitlines()
+    assert scrap_lines[0] == "| tuner | nominal | tension | mean | offline reps |" and len(scrap_lines) == 2 + 3
     lines = matrix.strip().splitlines()
     assert lines[0] == "| tuner | nominal | tension | mean | offline reps |" and len(lines) == 2 + 3
     for line in lines[2:]:

@@ -12,9 +12,15 @@ part too). Per episode (see :func:`episode_metrics`):
 * ``mean_rmse_mm`` and ``max_rmse_mm``: over the repetitions, from the error vector the tuner
   saw (an aborted repetition counts at its abort bound);
 * ``mean_max_error_mm``, ``mean_effort``: mean of the max error and of the control effort;
-* ``aborted``: repetitions aborted; ``evaluations``: repetitions run (the budget).
+* ``worst_max_error_mm``: the largest max error of the episode;
+* ``scrap``: fraction of the repetitions that are scrap (:func:`is_scrap`: a KPI past twice its
+  target, an abort, or a collision), whatever the tuner ran them for;
+* ``aborted``: repetitions aborted; ``evaluations``: repetitions run (the budget);
+* ``tuner_ms_per_rep``: the tuner's own compute per repetition (its ask and tell calls,
+  :attr:`agents.base.TuningResult.tuner_time_s`), added by the episode runner: not a function of the records.
 
-Aggregates over seeds (:func:`aggregate`) give the mean and the standard deviation of each.
+Aggregates over seeds (:func:`aggregate`) give the mean, the standard deviation and the largest value of
+each.
 """
 
 from __future__ import annotations
@@ -26,8 +32,21 @@ from typing import Any
 import numpy as np
 
 #: Metrics aggregated over seeds (the table's columns).
-METRICS: tuple[str, ...] = ("yield", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm", "max_rmse_mm",
-                            "mean_max_error_mm", "mean_effort", "aborted", "evaluations")
+METRICS: tuple[str, ...] = ("yield", "scrap", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm",
+                            "max_rmse_mm", "mean_max_error_mm", "worst_max_error_mm", "mean_effort", "aborted",
+                            "evaluations", "tuner_ms_per_rep")
+
+#: A repetition is scrap when an element of its error vector exceeds this: e = (KPI - target) / target, so 1
+#: is a KPI at twice its target (on ``TetraWinding-v1``: a tilt past twice its target, or the nozzle 1 mm into
+#: the core, too).
+SCRAP_ERROR = 1.0
+
+
+def is_scrap(ev: dict[str, Any]) -> bool:
+    """True if the repetition of an evaluation dict is scrap: any error past :data:`SCRAP_ERROR`, an
+    aborted repetition, or a collision (``info["collision"]``, kept in ``TetraWinding-v1``'s records)."""
+    info = ev.get("info", {})
+    return bool(max(float(x) for x in ev["e"]) > SCRAP_ERROR or info.get("aborted") or info.get("collision"))
 
 
 def _rmse_mm(ev: dict[str, Any], rmse_target_mm: float) -> float:
@@ -56,6 +75,7 @@ def episode_metrics(
         recoveries.append(None if later is None else later - c)
     recovered = [r for r in recoveries if r is not None]
     rmse = [_rmse_mm(ev, rmse_target_mm) for ev in evaluations]
+    max_errors = [_max_error_mm(ev, max_error_target_mm) for ev in evaluations]
     return {
         "yield": sum(met) / len(met),
         "first_met": next((i + 1 for i, m in enumerate(met) if m), None),
@@ -65,7 +85,9 @@ def episode_metrics(
         "unrecovered": sum(r is None for r in recoveries),
         "mean_rmse_mm": float(np.mean(rmse)),
         "max_rmse_mm": float(np.max(rmse)),
-        "mean_max_error_mm": float(np.mean([_max_error_mm(ev, max_error_target_mm) for ev in evaluations])),
+        "mean_max_error_mm": float(np.mean(max_errors)),
+        "worst_max_error_mm": float(np.max(max_errors)),
+        "scrap": sum(is_scrap(ev) for ev in evaluations) / len(evaluations),
         "mean_effort": float(np.mean([float(ev["kpi"].get("control_effort", math.nan)) for ev in evaluations])),
         "aborted": sum(bool(ev.get("info", {}).get("aborted")) for ev in evaluations),
         "evaluations": len(evaluations),
@@ -75,13 +97,15 @@ def episode_metrics(
 
 
 def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | int | None]]:
-    """Mean, standard deviation and count over seeds of each of :data:`METRICS` (Nones left out of both)."""
+    """Mean, standard deviation, largest value and count over seeds of each of :data:`METRICS` (Nones and
+    metrics an episode lacks left out)."""
     out: dict[str, dict[str, float | int | None]] = {}
     for name in METRICS:
         values = [m[name] for m in per_seed if m.get(name) is not None]
         out[name] = {
             "mean": float(np.mean(values)) if values else None,
             "std": float(np.std(values)) if values else None,
+            "max": float(np.max(values)) if values else None,
             "n": len(values),
             "of": len(per_seed),
         }

@@ -279,6 +279,7 @@ def run_episode(job: EpisodeJob) -> EpisodeResult:
     targets = job.env_kwargs
     metrics = episode_metrics(evaluations, float(targets.get("rmse_target_mm", 1.0)),
                               float(targets.get("max_error_target_mm", 2.0)))
+    metrics["tuner_ms_per_rep"] = 1e3 * result.tuner_time_s / max(len(evaluations), 1)
     return EpisodeResult(job=job, evaluations=evaluations, metrics=metrics, summary=result.summary,
                          wall_time_s=time.perf_counter() - start, replayed=min(replayed, len(evaluations)))
 

@@ -9,57 +9,138 @@ from typing import Any
 
 import numpy as np
 
-from agents.benchmark.metrics import aggregate
+from agents.benchmark.metrics import aggregate, is_scrap
+from agents.benchmark.stats import bootstrap_interval, paired_comparison
 
-#: Columns of the Markdown table: (metric, header, format).
-TABLE: tuple[tuple[str, str, str], ...] = (
-    ("yield", "yield", "{:.2f}"),
-    ("first_met", "first met (rep)", "{:.1f}"),
-    ("mean_recovery", "recovery (reps)", "{:.1f}"),
-    ("unrecovered", "unrecovered", "{:.1f}"),
-    ("mean_rmse_mm", "mean RMSE mm", "{:.3g}"),
-    ("max_rmse_mm", "max RMSE mm", "{:.3g}"),
-    ("mean_effort", "effort rad/s", "{:.0f}"),
+#: The reference of the paired comparisons: the fixed weights a commissioning engineer would set.
+BASELINE = "fixed-nominal-best"
+
+#: The upper bound the regret is measured against, when the run has it.
+ORACLE = "oracle"
+
+#: Metrics given a bootstrap interval over the seeds.
+INTERVAL_METRICS: tuple[str, ...] = ("yield", "scrap")
+
+#: Columns of the Markdown table: (metric, header, format, what the cell shows): ``"ci"`` the mean and
+#: its 95 % bootstrap interval over the seeds, ``"mean"`` the mean ± the standard deviation, ``"max"``
+#: the largest value over the seeds.
+TABLE: tuple[tuple[str, str, str, str], ...] = (
+    ("yield", "yield [95 % CI]", "{:.2f}", "ci"),
+    ("scrap", "scrap [95 % CI]", "{:.2f}", "ci"),
+    ("worst_max_error_mm", "worst max error mm", "{:.3g}", "max"),
+    ("first_met", "first met (rep)", "{:.1f}", "mean"),
+    ("mean_recovery", "recovery (reps)", "{:.1f}", "mean"),
+    ("unrecovered", "unrecovered", "{:.1f}", "mean"),
+    ("mean_rmse_mm", "mean RMSE mm", "{:.3g}", "mean"),
+    ("tuner_ms_per_rep", "tuner ms/rep", "{:.3g}", "mean"),
 )
 
 
-def _cell(stats: dict[str, Any], fmt: str) -> str:
+def _cell(stats: dict[str, Any], fmt: str, kind: str = "mean", interval: Sequence[float] | None = None) -> str:
     if stats["mean"] is None:
         return "-"
-    text = fmt.format(stats["mean"])
-    if stats["n"] > 1:
-        text += " ± " + fmt.format(stats["std"])
+    if kind == "max":
+        text = fmt.format(stats["max"])
+    elif kind == "ci" and interval is not None:
+        text = fmt.format(stats["mean"]) + " [" + ", ".join(fmt.format(v) for v in interval) + "]"
+    else:
+        text = fmt.format(stats["mean"])
+        if stats["n"] > 1:
+            text += " ± " + fmt.format(stats["std"])
     if stats["n"] < stats["of"]:
         text += f" ({stats['n']}/{stats['of']})"
     return text
 
 
-def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int]) -> list[dict[str, Any]]:
-    """One row per (scenario, tuner), in the order they first appear: the aggregates over seeds."""
+def _by_seed(eps: Sequence[dict[str, Any]], metric: str) -> dict[int, float]:
+    return {int(ep["seed"]): float(ep["metrics"][metric]) for ep in eps if ep["metrics"].get(metric) is not None}
+
+
+def _paired(eps: Sequence[dict[str, Any]], ref: Sequence[dict[str, Any]], metric: str) -> dict[str, Any] | None:
+    """``eps`` against ``ref`` on the seeds both have (None if they share none)."""
+    a, b = _by_seed(eps, metric), _by_seed(ref, metric)
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        return None
+    return {**paired_comparison([a[k] for k in seeds], [b[k] for k in seeds]), "seeds": seeds}
+
+
+def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int], baseline: str = BASELINE,
+              oracle: str = ORACLE) -> list[dict[str, Any]]:
+    """One row per (scenario, tuner), in the order they first appear: the statistics over its seeds.
+
+    Each row has ``stats`` (:func:`~agents.benchmark.metrics.aggregate`), ``intervals`` (the 95 % bootstrap
+    interval over the seeds of each of :data:`INTERVAL_METRICS`), and, when the scenario has the
+    ``baseline`` tuner, ``paired``: yield and scrap against it, paired by seed (:func:`.stats.paired_comparison`:
+    the mean difference, its interval, the sign-flip test). When the scenario has the ``oracle`` tuner,
+    ``regret`` is the oracle's yield minus the row's, paired by seed, with its interval.
+    """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for ep in episodes:
         groups.setdefault((ep["scenario"], ep["tuner"]), []).append(ep)
     rows = []
     for (scenario, tuner), eps in groups.items():
-        rows.append({"scenario": scenario, "tuner": tuner, "seeds": [ep["seed"] for ep in eps],
-                     "offline_repetitions": offline_cost.get(tuner, 0),
-                     "stats": aggregate([ep["metrics"] for ep in eps])})
+        eps = sorted(eps, key=lambda ep: ep["seed"])
+        intervals = {m: list(bootstrap_interval(list(_by_seed(eps, m).values())))
+                     for m in INTERVAL_METRICS if _by_seed(eps, m)}
+        row: dict[str, Any] = {"scenario": scenario, "tuner": tuner, "seeds": [ep["seed"] for ep in eps],
+                               "offline_repetitions": offline_cost.get(tuner, 0),
+                               "stats": aggregate([ep["metrics"] for ep in eps]), "intervals": intervals}
+        ref = groups.get((scenario, baseline))
+        if ref is not None and tuner != baseline:
+            paired = {m: _paired(eps, ref, m) for m in INTERVAL_METRICS}
+            row["paired"] = {"against": baseline, **{m: p for m, p in paired.items() if p is not None}}
+        top = groups.get((scenario, oracle))
+        if top is not None and tuner != oracle:
+            gap = _paired(top, eps, "yield")
+            if gap is not None:
+                row["regret"] = {"against": oracle, "mean": gap["mean_difference"], "interval": gap["interval"],
+                                 "seeds": gap["seeds"]}
+        rows.append(row)
     return rows
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The benchmark table (docs/benchmark.md): mean ± std over the seeds (a count when some seeds have no value)."""
-    head = ["scenario", "tuner", *(h for _, h, _ in TABLE), "offline reps"]
+    """The benchmark table (docs/benchmark.md): per column, what :data:`TABLE` says (a count when some
+    seeds have no value)."""
+    head = ["scenario", "tuner", *(h for _, h, _, _ in TABLE), "offline reps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
-        cells = [row["scenario"], row["tuner"], *(_cell(row["stats"][m], f) for m, _, f in TABLE),
+        cells = [row["scenario"], row["tuner"],
+                 *(_cell(row["stats"][m], f, kind, row.get("intervals", {}).get(m)) if m in row["stats"] else "-"
+                   for m, _, f, kind in TABLE),
                  str(row["offline_repetitions"])]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def yield_matrix(rows: Sequence[dict[str, Any]]) -> str:
-    """The yields at a glance: one row per tuner, one column per scenario (mean over the seeds), the mean
+def paired_table(rows: Sequence[dict[str, Any]]) -> str:
+    """Each tuner against the baseline, paired by seed, and its regret against the oracle (empty if none)."""
+    rows = [r for r in rows if "paired" in r or "regret" in r]
+    if not rows:
+        return ""
+    against = next((r["paired"]["against"] for r in rows if "paired" in r), BASELINE)
+
+    def diff(p: dict[str, Any] | None) -> str:
+        if p is None:
+            return "-"
+        lo, hi = p["interval"]
+        return (f"{p['mean_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}], p = {p['p_value']:.3g}, "
+                f"{p['wins']}/{p['ties']}/{p['losses']}")
+
+    head = ["scenario", "tuner", f"yield - {against}", f"scrap - {against}", "regret (oracle yield - yield)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        paired, regret = r.get("paired", {}), r.get("regret")
+        gap = "-" if regret is None else (f"{regret['mean']:.2f} [{regret['interval'][0]:.2f}, "
+                                          f"{regret['interval'][1]:.2f}]")
+        lines.append("| " + " | ".join([r["scenario"], r["tuner"], diff(paired.get("yield")),
+                                        diff(paired.get("scrap")), gap]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def matrix(rows: Sequence[dict[str, Any]], metric: str = "yield") -> str:
+    """One metric at a glance: one row per tuner, one column per scenario (mean over the seeds), the mean
     over the scenarios, and the repetitions the tuner's offline work cost."""
     scenarios = list(dict.fromkeys(row["scenario"] for row in rows))
     tuners = list(dict.fromkeys(row["tuner"] for row in rows))
@@ -67,12 +148,31 @@ def yield_matrix(rows: Sequence[dict[str, Any]]) -> str:
     head = ["tuner", *scenarios, "mean", "offline reps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for tuner in tuners:
-        yields = [cell[(tuner, s)]["stats"]["yield"]["mean"] if (tuner, s) in cell else None for s in scenarios]
-        known = [y for y in yields if y is not None]
+        values = [cell[(tuner, s)]["stats"].get(metric, {}).get("mean") if (tuner, s) in cell else None
+                  for s in scenarios]
+        known = [y for y in values if y is not None]
         offline = next(cell[(tuner, s)]["offline_repetitions"] for s in scenarios if (tuner, s) in cell)
-        lines.append("| " + " | ".join([tuner, *("-" if y is None else f"{y:.2f}" for y in yields),
+        lines.append("| " + " | ".join([tuner, *("-" if y is None else f"{y:.2f}" for y in values),
                                         f"{np.mean(known):.2f}" if known else "-", str(offline)]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def yield_matrix(rows: Sequence[dict[str, Any]]) -> str:
+    """:func:`matrix` of the yield."""
+    return matrix(rows, "yield")
+
+
+def report_text(rows: Sequence[dict[str, Any]]) -> str:
+    """``table.md``: the table, the paired comparisons, the yield and the scrap matrices."""
+    text = markdown_table(rows)
+    paired = paired_table(rows)
+    if paired:
+        text += ("\npaired by seed (mean difference [95 % bootstrap CI], sign-flip test p, wins/ties/losses over "
+                 "the seeds):\n\n" + paired)
+    text += "\nyield (fraction of the repetitions meeting every target):\n\n" + matrix(rows, "yield")
+    text += ("\nscrap (fraction of the repetitions past twice a target, aborted or colliding, whatever they "
+             "were for):\n\n" + matrix(rows, "scrap"))
+    return text
 
 
 #: Tilt beyond which a repetition is not a part a winding engineer accepts (``TetraWinding-v1``'s target, deg).
@@ -111,22 +211,22 @@ def part_check_text(check: dict[str, Any]) -> str:
 
 def write_csvs(out: Path, episodes: Sequence[dict[str, Any]]) -> tuple[Path, Path]:
     """``episodes.csv`` (one row per episode, its metrics) and ``repetitions.csv`` (one row per repetition)."""
-    keys = ("yield", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm", "max_rmse_mm", "mean_max_error_mm",
-            "mean_effort", "aborted", "evaluations")
+    keys = ("yield", "scrap", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm", "max_rmse_mm",
+            "mean_max_error_mm", "worst_max_error_mm", "mean_effort", "aborted", "evaluations", "tuner_ms_per_rep")
     ep_path, rep_path = out / "episodes.csv", out / "repetitions.csv"
     with ep_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["tuner", "scenario", "seed", *keys, "changes", "recoveries"])
         for ep in episodes:
             m = ep["metrics"]
-            w.writerow([ep["tuner"], ep["scenario"], ep["seed"], *(m[k] for k in keys),
+            w.writerow([ep["tuner"], ep["scenario"], ep["seed"], *(m.get(k) for k in keys),
                         " ".join(map(str, m["changes"])), " ".join(map(str, m["recoveries"]))])
     with rep_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["tuner", "scenario", "seed", "index", "purpose", "targets_met", "rmse_mm", "max_error_mm",
                     "rms_du", "sat_ratio", "control_effort", "Q_mean", "R_mean", "product", "abrupt_change",
                     "aborted", "payload_mass", "thread_tension", "servo_bandwidth_mean", "viscous_mean",
-                    "coulomb_mean"])
+                    "coulomb_mean", "scrap"])
         for ep in episodes:
             for ev in ep["evaluations"]:
                 k, info = ev["kpi"], ev.get("info", {})
@@ -139,7 +239,8 @@ def write_csvs(out: Path, episodes: Sequence[dict[str, Any]]) -> tuple[Path, Pat
                             int(bool(info.get("aborted"))), c.get("payload_mass"), c.get("thread_tension"),
                             float(np.mean(c["servo_bandwidth"])) if "servo_bandwidth" in c else None,
                             float(np.mean(c["viscous_friction"])) if "viscous_friction" in c else None,
-                            float(np.mean(c["coulomb_friction"])) if "coulomb_friction" in c else None])
+                            float(np.mean(c["coulomb_friction"])) if "coulomb_friction" in c else None,
+                            int(is_scrap(ev))])
     return ep_path, rep_path
 
 

@@ -173,8 +173,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
                          "replayed": res.replayed})
     offline_cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners if t in NEEDS_OFFLINE}
     rows = report.summarise(episodes, offline_cost)
-    table = report.markdown_table(rows) + "\nyield (fraction of the repetitions meeting every target):\n\n" + \
-        report.yield_matrix(rows)
+    table = report.report_text(rows)
     (out / "table.md").write_text(table)
     report.write_csvs(out, episodes)
     figures = [report.plot_scenario(out / f"benchmark_{s}.png", s, [ep for ep in episodes if ep["scenario"] == s])
