@@ -217,3 +217,48 @@ def test_bad_arguments_raise_value_errors_naming_them():
         run_jobs(executor, abs, [1], retries=-1)
     with pytest.raises(ValueError, match="seed must be None or an integer >= 0"):
         RepetitionJob(SHORT, *WEIGHTS[0], seed=-1)
+
+
+_ORPHAN_SCRIPT = """
+import os, sys, time
+from winding_env.parallel.executors import ProcessExecutor
+
+if __name__ == "__main__":
+    pool = ProcessExecutor(1)
+    worker = pool.submit(os.getpid).result()
+    pool.submit(time.sleep, 120)
+    print(worker, flush=True)
+    time.sleep(120)
+"""
+
+
+def _running(pid: int) -> bool:
+    """True while ``pid`` is a live process (a zombie is not: it no longer computes)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_pool_workers_end_when_the_process_that_started_them_is_killed(sig, tmp_path):
+    import subprocess
+
+    script = tmp_path / "orphan_parent.py"
+    script.write_text(_ORPHAN_SCRIPT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert parent.stdout is not None
+        worker = int(parent.stdout.readline())
+        assert _running(worker)  # busy in its two-minute task
+        parent.send_signal(sig)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 15.0
+        while _running(worker) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _running(worker), f"worker {worker} still runs after its parent got signal {sig}"
+    finally:
+        parent.kill()

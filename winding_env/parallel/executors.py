@@ -8,14 +8,19 @@
 * ``"dask"``: :class:`DaskExecutor`, a ``dask.distributed`` client's executor, connected to a
   running scheduler or to a ``LocalCluster`` it starts (``pip install 'tetrawinding[distributed]'``).
 
-Each is a context manager: leaving it releases what it started (processes, client, cluster).
+Each is a context manager: leaving it releases what it started (processes, client, cluster). A pool's
+workers also end on their own when the process that started them dies without leaving it (killed by
+SIGTERM or SIGKILL): each watches its parent (:data:`ORPHAN_POLL_S`), so that no orphan goes on computing
+and writing to a run directory that a ``--resume`` may already be continuing.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -32,6 +37,26 @@ KINDS = ("serial", "process", "dask")
 DEFAULT_CONNECT_TIMEOUT = 5.0
 
 _INSTALL_HINT = "pip install 'tetrawinding[distributed]'"
+
+#: Seconds between a pool worker's checks that the process that started it is alive.
+ORPHAN_POLL_S = 1.0
+
+
+def _exit_when_orphaned(parent: int, period: float) -> None:
+    """Loop of a worker's watch thread: end the worker once its parent is gone (it was re-parented)."""
+    while True:
+        time.sleep(period)
+        if os.getppid() != parent:
+            logger.warning("worker %d: the process that started it (%d) is gone; exiting", os.getpid(), parent)
+            os._exit(1)
+
+
+def _start_worker(parent: int, initializer: Callable[..., object] | None, initargs: tuple[Any, ...]) -> None:
+    """A pool worker's initializer: start the orphan watch, then the caller's initializer."""
+    threading.Thread(target=_exit_when_orphaned, args=(parent, ORPHAN_POLL_S), daemon=True,
+                     name="orphan-watch").start()
+    if initializer is not None:
+        initializer(*initargs)
 
 
 def _check_workers(workers: int) -> int:
@@ -77,7 +102,8 @@ class ProcessExecutor(Executor):
 
     Args:
         workers: Worker processes.
-        initializer: Called in every new worker process (also in those of a replacement pool).
+        initializer: Called in every new worker process (also in those of a replacement pool), after the
+            worker has started watching its parent (it exits within :data:`ORPHAN_POLL_S` of its parent's death).
         initargs: Its arguments.
 
     Raises:
@@ -98,7 +124,7 @@ class ProcessExecutor(Executor):
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
             max_workers=self.workers, mp_context=mp.get_context("spawn"),
-            initializer=self._initializer, initargs=self._initargs,
+            initializer=_start_worker, initargs=(os.getpid(), self._initializer, self._initargs),
         )
 
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
