@@ -107,6 +107,8 @@ def test_a_benchmark_on_a_scenario_file_end_to_end(env_id, tmp_path):
     assert "| payload-step | fixed-identity |" in (out / "table.md").read_text()
     assert "| tuner | nominal | payload-step | mean | offline reps |" in (out / "table.md").read_text()
     assert (out / "benchmark_payload-step.png").stat().st_size > 10_000
+    assert (out / "yield_intervals.png").stat().st_size > 10_000  # across the scenarios, the file's named
+    assert (out / "scrap_intervals.png").stat().st_size > 10_000
     assert (out / "episodes" / "fixed-identity__payload-step__s0.jsonl").is_file()
     assert "fixed-identity,payload-step,0," in (out / "repetitions.csv").read_text()
     # the same file resumes the finished run (replayed, nothing simulated again)

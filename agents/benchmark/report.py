@@ -1,16 +1,21 @@
-"""The benchmark's outputs: the per-tuner-and-scenario table, CSV files and one picture per scenario."""
+"""The benchmark's outputs: the per-tuner-and-scenario table, CSV files and the figures (drawn by :mod:`.figures`:
+one per scenario and the yield and scrap with their intervals across scenarios, :func:`write_figures`; again from a
+run's ``benchmark.json``: :func:`figures_from`)."""
 
 from __future__ import annotations
 
 import csv
+import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agents.benchmark import figures
 from agents.benchmark.metrics import aggregate, is_scrap
 from agents.benchmark.stats import bootstrap_interval, paired_comparison
+from winding_env.kpi import KpiTargets
 
 #: The reference of the paired comparisons: the fixed weights a commissioning engineer would set.
 BASELINE = "fixed-nominal-best"
@@ -244,61 +249,64 @@ def write_csvs(out: Path, episodes: Sequence[dict[str, Any]]) -> tuple[Path, Pat
     return ep_path, rep_path
 
 
-def _condition_series(evaluations: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
-    """The conditions that change over an episode, each as a series (per-joint fields: their mean)."""
-    series: dict[str, list[float]] = {}
-    for ev in evaluations:
-        for key, value in ev.get("info", {}).get("conditions", {}).items():
-            series.setdefault(key, []).append(float(np.mean(value)))
-    return {k: np.array(v) for k, v in series.items() if np.ptp(v) > 0}
+def plot_scenario(path: Path, scenario: str, episodes: Sequence[dict[str, Any]], lines: Sequence[str] | None = None,
+                  band: str = "iqr", targets: KpiTargets | None = None) -> Path:
+    """Write the figure of one scenario (:func:`.figures.scenario_figure`) to ``path``."""
+    return figures.save(figures.scenario_figure(scenario, episodes, lines=lines, band=band, targets=targets), path)
 
 
-def plot_scenario(path: Path, scenario: str, episodes: Sequence[dict[str, Any]], rmse_target_mm: float = 1.0,
-                  max_error_target_mm: float = 2.0) -> Path:
-    """RMSE and max error per repetition for each tuner (median over seeds, min-max band), the targets as
-    lines, and the changing conditions of the first seed on a second axis."""
-    import matplotlib
+#: The charts across scenarios :func:`write_figures` writes: (metric, file name).
+CHARTS: tuple[tuple[str, str], ...] = (("yield", "yield_intervals.png"), ("scrap", "scrap_intervals.png"))
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    by_tuner: dict[str, list[dict[str, Any]]] = {}
-    for ep in episodes:
-        by_tuner.setdefault(ep["tuner"], []).append(ep)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True)
-    for k, (tuner, eps) in enumerate(by_tuner.items()):
-        for ax, col, tgt in ((axes[0], 0, rmse_target_mm), (axes[1], 3, max_error_target_mm)):
-            values = np.array([[(ev["e"][col] + 1.0) * tgt for ev in ep["evaluations"]] for ep in eps])
-            reps = np.arange(1, values.shape[1] + 1)
-            style = "-o" if k < 10 else "--s"  # ten colours in the cycle: the next tuners get another line style
-            ax.plot(reps, np.median(values, axis=0), style, ms=3, color=f"C{k % 10}", label=tuner, lw=1.2)
-            if len(eps) > 1:
-                ax.fill_between(reps, values.min(axis=0), values.max(axis=0), color=f"C{k % 10}", alpha=0.12)
-    for ax, tgt, label in ((axes[0], rmse_target_mm, "RMSE [mm]"), (axes[1], max_error_target_mm, "max error [mm]")):
-        ax.axhline(tgt, color="k", ls="--", lw=1, label="target")
-        ax.set_yscale("log")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3, which="both")
-    first = sorted(episodes, key=lambda ep: ep["seed"])[0]
-    twin = axes[0].twinx()
-    series = _condition_series(first["evaluations"])
-    for j, (key, values) in enumerate(series.items()):
-        twin.plot(np.arange(1, len(values) + 1), values / max(abs(values[0]), 1e-12) if values[0] else values,
-                  color="0.4", ls=(0, (1, 1 + j)), lw=1.5, label=f"{key} (seed {first['seed']})")
-    products = [ev.get("info", {}).get("product") for ev in first["evaluations"]]
-    for i in range(1, len(products)):
-        if products[i] != products[i - 1]:
-            for ax in axes:
-                ax.axvline(i + 1, color="0.3", lw=1, ls=":")
-            twin.annotate(f"product: {products[i]}", (i + 1, 0.98), xycoords=("data", "axes fraction"), fontsize=8,
-                          va="top")
-    if series:
-        twin.set_ylabel("condition / its value at repetition 1")
-        twin.legend(loc="upper right", fontsize=7)
-    axes[0].legend(loc="upper left", fontsize=7, ncol=2)
-    axes[1].set_xlabel("repetition of the episode (every repetition counts)")
-    fig.suptitle(f"scenario {scenario}: median over seeds {sorted({ep['seed'] for ep in episodes})}, band min-max")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+def write_figures(out: Path, episodes: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]],
+                  scenarios: Sequence[str] | None = None, lines: Sequence[str] | None = None, band: str = "iqr",
+                  targets: KpiTargets | None = None) -> list[Path]:
+    """``benchmark_<scenario>.png`` for each of ``scenarios`` (None: those of ``episodes``, in order), then
+    the :data:`CHARTS` of ``rows`` (a chart no row has the metric of is left out).
+
+    Args:
+        out: The directory written to.
+        episodes: The run's episodes.
+        rows: Its summary rows (:func:`summarise`).
+        scenarios: The scenarios to draw.
+        lines: The tuners each scenario's figure draws (:func:`.figures.select_lines`).
+        band: The band around the median (:data:`.figures.BANDS`).
+        targets: The run's tracking targets (None: the defaults).
+
+    Returns:
+        The paths written.
+    """
+    names = list(dict.fromkeys(ep["scenario"] for ep in episodes)) if scenarios is None else list(scenarios)
+    paths = [plot_scenario(out / f"benchmark_{s}.png", s, [ep for ep in episodes if ep["scenario"] == s],
+                           lines=lines, band=band, targets=targets) for s in names]
+    for metric, name in CHARTS:
+        if any(metric in r.get("intervals", {}) for r in rows):
+            paths.append(figures.save(figures.interval_chart(rows, metric, baseline=BASELINE), out / name))
+    return paths
+
+
+def figures_from(json_path: Path, out_dir: Path, lines: Sequence[str] | None = None,
+                 band: str = "iqr") -> list[Path]:
+    """The figures of :func:`write_figures` again, from a run's ``benchmark.json``, into ``out_dir`` (made).
+
+    A summary written before the rows carried intervals is computed again from the episodes; the targets
+    are the env's defaults unless the run's env keywords set them.
+
+    Raises:
+        ValueError: If the file holds no episodes (not a benchmark.json).
+    """
+    data = json.loads(Path(json_path).read_text())
+    episodes = data.get("episodes") if isinstance(data, dict) else None
+    if not episodes:
+        raise ValueError(f"{json_path}: no episodes (not a benchmark run's benchmark.json)")
+    rows = data.get("summary") or []
+    if not rows or not all("intervals" in r for r in rows):
+        rows = summarise(episodes, {})  # the offline cost is not drawn
+    env = data.get("config", {}).get("env", {})
+    keys = {"rmse_target_mm": "rmse_mm", "max_error_target_mm": "max_error_mm"}
+    targets = KpiTargets(**{field: float(env[k]) for k, field in keys.items() if k in env})
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return write_figures(out_dir, episodes, rows, scenarios=data.get("config", {}).get("scenarios"), lines=lines,
+                         band=band, targets=targets)

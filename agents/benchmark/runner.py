@@ -4,7 +4,8 @@
 :func:`run_benchmark` prepares the run directory (:func:`prepare_dir`), runs the offline work the
 tuners need (:func:`run_offline`, :mod:`.offline`), then every (scenario, tuner, seed) episode
 (:func:`~agents.benchmark.protocol.run_episode`) on the executor, and writes ``benchmark.json``,
-``episodes.csv``, ``repetitions.csv``, ``table.md`` and one figure per scenario (:mod:`.report`).
+``episodes.csv``, ``repetitions.csv``, ``table.md``, one figure per scenario and ``yield_intervals.png`` and
+``scrap_intervals.png`` across them (:mod:`.report`).
 Every evaluation is logged as it completes, so a killed run resumes. ``python scripts/benchmark.py``
 (:mod:`agents.cli.benchmark`) is the command line.
 """
@@ -199,8 +200,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     table = report.report_text(rows)
     (out / "table.md").write_text(table)
     report.write_csvs(out, episodes)
-    figures = [report.plot_scenario(out / f"benchmark_{s}.png", s, [ep for ep in episodes if ep["scenario"] == s])
-               for s in config["scenarios"]]
+    figures = report.write_figures(out, episodes, rows, config["scenarios"])
     part_check = report.met_but_not_a_part(episodes)
     data = {"env_id": env_id, "config": config, "offline": off, "summary": rows, "part_check": part_check,
             "episodes": episodes}
