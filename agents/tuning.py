@@ -39,7 +39,7 @@ DEFAULT_ENV_ID = "TetraWinding-v0"
 #: machine shared).
 BUILD_COST: dict[str, str] = {
     "TetraWinding-v0": "about 30 s for the default task",
-    "TetraWinding-v1": "about 14 min for the default task (its nozzle-aware planner), about 1.5 min for "
+    "TetraWinding-v1": "3 to 14 min for the default task by the load (its nozzle-aware planner), about 1.5 min for "
                        "--layers 1 --edges 1",
 }
 

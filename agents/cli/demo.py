@@ -6,7 +6,7 @@ repetition — the sensitivity runs marked as such and counted, beside the updat
 and the final (held) weights, and writes ``<out>/result.json`` and ``<out>/evaluations.csv``.
 With ``--env TetraWinding-v1`` the tied law scales Q and R and holds the pose weights at the env's
 initial ones; before building, the demo says whether the task's reference must be planned first
-(v1's default task: about 14 min once, then cached).
+(v1's default task: 3 to 14 min once, by the load, then cached).
 
 Examples:
     python scripts/demo.py                       # the default task (4 layers)

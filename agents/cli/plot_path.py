@@ -10,7 +10,7 @@ The planned reference comes from the disk cache when available (``--no-cache`` t
 The exit status is 1 when the planned reference is not feasible.
 
 With ``--env TetraWinding-v1`` the reference is v1's: planned with the nozzle-body constraint
-(the default task: about 14 min once, then cached).
+(the default task: 3 to 14 min once, by the load, then cached).
 
 Examples:
     python scripts/plot_path.py --layers 1 --edges 3 --out runs/plot_path
