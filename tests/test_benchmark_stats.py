@@ -154,3 +154,19 @@ def test_the_tuners_own_compute_is_measured_apart_from_the_repetitions():
     assert res.tuner_time_s < 4 * 0.02 + 5 * 0.01 + 0.5
     assert res.to_dict()["tuner_time_s"] == res.tuner_time_s
     assert type(res).from_dict(res.to_dict()).tuner_time_s == res.tuner_time_s
+
+
+def test_the_overhead_is_kept_beside_the_metrics_and_tabled_apart_by_hand():
+    eps = [_episode("ilc", 0, [True, True], [False, False]), _episode("ilc", 1, [True, True], [False, False]),
+           _episode("ilc", 0, [True, True], [False, False], scenario="shift"),
+           _episode("bo", 0, [True, True], [False, False])]
+    for ep, ms in zip(eps, (2.0, 4.0, 30.0, 100.0), strict=True):
+        ep.update(tuner_ms_per_rep=ms, wall_time_s=1.0 + 2e-3 * ms, replayed=0)
+    rows = report.summarise(eps, {})
+    assert all("tuner_ms_per_rep" not in r["stats"] for r in rows)  # wall-clock: not a metric
+    assert rows[0]["overhead"] == {"tuner_ms_per_rep": 3.0, "values": [2.0, 4.0]}
+    assert report.repetition_seconds(eps) == pytest.approx(0.5)  # (wall - tuner) / 2 repetitions, every episode
+    text = report.overhead_table(rows, 0.5).splitlines()
+    assert text[2] == "| ilc | 4 | 30 | 0.8 % |"  # median of 2, 4, 30 ms; 4 ms of a 0.5 s repetition
+    assert text[3] == "| bo | 100 | 100 | 20 % |"
+    assert "ms/rep" not in report.markdown_table(rows)  # table.md stays deterministic

@@ -15,9 +15,10 @@ part too). Per episode (see :func:`episode_metrics`):
 * ``worst_max_error_mm``: the largest max error of the episode;
 * ``scrap``: fraction of the repetitions that are scrap (:func:`is_scrap`: a KPI past twice its
   target, an abort, or a collision), whatever the tuner ran them for;
-* ``aborted``: repetitions aborted; ``evaluations``: repetitions run (the budget);
-* ``tuner_ms_per_rep``: the tuner's own compute per repetition (its ask and tell calls,
-  :attr:`agents.base.TuningResult.tuner_time_s`), added by the episode runner: not a function of the records.
+* ``aborted``: repetitions aborted; ``evaluations``: repetitions run (the budget).
+
+The tuner's own compute per repetition is wall-clock, not a function of the records: the episode
+runner keeps it beside the metrics (``tuner_ms_per_rep``), so that the metrics stay deterministic.
 
 Aggregates over seeds (:func:`aggregate`) give the mean, the standard deviation and the largest value of
 each.
@@ -34,7 +35,7 @@ import numpy as np
 #: Metrics aggregated over seeds (the table's columns).
 METRICS: tuple[str, ...] = ("yield", "scrap", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm",
                             "max_rmse_mm", "mean_max_error_mm", "worst_max_error_mm", "mean_effort", "aborted",
-                            "evaluations", "tuner_ms_per_rep")
+                            "evaluations")
 
 #: A repetition is scrap when an element of its error vector exceeds this: e = (KPI - target) / target, so 1
 #: is a KPI at twice its target (on ``TetraWinding-v1``: a tilt past twice its target, or the nozzle 1 mm into

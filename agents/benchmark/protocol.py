@@ -242,6 +242,8 @@ class EpisodeResult:
         summary: The tuner's own summary.
         wall_time_s: Wall time of the episode (replayed evaluations cost none).
         replayed: Evaluations taken from the log instead of simulated.
+        tuner_time_s: The tuner's own compute in it (:attr:`agents.base.TuningResult.tuner_time_s`; replayed
+            evaluations cost it too: the tuner asks and is told again).
     """
 
     job: EpisodeJob
@@ -250,6 +252,7 @@ class EpisodeResult:
     summary: dict[str, Any] = field(default_factory=dict)
     wall_time_s: float = 0.0
     replayed: int = 0
+    tuner_time_s: float = 0.0
 
     @property
     def task(self) -> EpisodeJob:
@@ -279,9 +282,9 @@ def run_episode(job: EpisodeJob) -> EpisodeResult:
     targets = job.env_kwargs
     metrics = episode_metrics(evaluations, float(targets.get("rmse_target_mm", 1.0)),
                               float(targets.get("max_error_target_mm", 2.0)))
-    metrics["tuner_ms_per_rep"] = 1e3 * result.tuner_time_s / max(len(evaluations), 1)
     return EpisodeResult(job=job, evaluations=evaluations, metrics=metrics, summary=result.summary,
-                         wall_time_s=time.perf_counter() - start, replayed=min(replayed, len(evaluations)))
+                         wall_time_s=time.perf_counter() - start, replayed=min(replayed, len(evaluations)),
+                         tuner_time_s=result.tuner_time_s)
 
 
 def episode_log_path(out: Path, tuner: str, scenario: str, seed: int) -> Path:

@@ -37,7 +37,6 @@ TABLE: tuple[tuple[str, str, str, str], ...] = (
     ("mean_recovery", "recovery (reps)", "{:.1f}", "mean"),
     ("unrecovered", "unrecovered", "{:.1f}", "mean"),
     ("mean_rmse_mm", "mean RMSE mm", "{:.3g}", "mean"),
-    ("tuner_ms_per_rep", "tuner ms/rep", "{:.3g}", "mean"),
 )
 
 
@@ -55,6 +54,12 @@ def _cell(stats: dict[str, Any], fmt: str, kind: str = "mean", interval: Sequenc
     if stats["n"] < stats["of"]:
         text += f" ({stats['n']}/{stats['of']})"
     return text
+
+
+def _overhead(ep: dict[str, Any]) -> float | None:
+    """The tuner's own compute per repetition of an episode, ms (wall-clock; None in runs from before it was kept)."""
+    value = ep.get("tuner_ms_per_rep", ep["metrics"].get("tuner_ms_per_rep"))
+    return None if value is None else float(value)
 
 
 def _by_seed(eps: Sequence[dict[str, Any]], metric: str) -> dict[int, float]:
@@ -78,7 +83,9 @@ def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int], 
     interval over the seeds of each of :data:`INTERVAL_METRICS`), and, when the scenario has the
     ``baseline`` tuner, ``paired``: yield and scrap against it, paired by seed (:func:`.stats.paired_comparison`:
     the mean difference, its interval, the sign-flip test). When the scenario has the ``oracle`` tuner,
-    ``regret`` is the oracle's yield minus the row's, paired by seed, with its interval.
+    ``regret`` is the oracle's yield minus the row's, paired by seed, with its interval. ``overhead`` (when
+    the episodes kept it) is the tuner's own compute per repetition, ms: the median over the seeds and every
+    episode's value; wall-clock, it is kept out of ``stats``.
     """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for ep in episodes:
@@ -91,6 +98,9 @@ def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int], 
         row: dict[str, Any] = {"scenario": scenario, "tuner": tuner, "seeds": [ep["seed"] for ep in eps],
                                "offline_repetitions": offline_cost.get(tuner, 0),
                                "stats": aggregate([ep["metrics"] for ep in eps]), "intervals": intervals}
+        overhead = [v for v in (_overhead(ep) for ep in eps) if v is not None]
+        if overhead:
+            row["overhead"] = {"tuner_ms_per_rep": float(np.median(overhead)), "values": overhead}
         ref = groups.get((scenario, baseline))
         if ref is not None and tuner != baseline:
             paired = {m: _paired(eps, ref, m) for m in INTERVAL_METRICS}
@@ -167,6 +177,34 @@ def yield_matrix(rows: Sequence[dict[str, Any]]) -> str:
     return matrix(rows, "yield")
 
 
+def repetition_seconds(episodes: Sequence[dict[str, Any]]) -> float | None:
+    """The median wall time of a simulated repetition, s, without the tuner's own compute, over the episodes
+    that ran whole in this process (none replayed from a log); None if there is none."""
+    per = [(ep["wall_time_s"] - 1e-3 * ep["tuner_ms_per_rep"] * len(ep["evaluations"])) / len(ep["evaluations"])
+           for ep in episodes if ep.get("replayed", 1) == 0 and "tuner_ms_per_rep" in ep and ep["evaluations"]]
+    return float(np.median(per)) if per else None
+
+
+def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = None) -> str:
+    """``overhead.md``: each tuner's own compute per repetition (its ask and tell calls), the median and the
+    largest over all its episodes, ms, and as a share of ``repetition_s`` (a repetition's wall time) if given.
+    Wall-clock and machine-dependent: apart from ``table.md``, which is deterministic."""
+    per: dict[str, list[float]] = {}
+    for row in rows:
+        per.setdefault(row["tuner"], []).extend(row.get("overhead", {}).get("values", []))
+    head = ["tuner", "median ms/rep", "max ms/rep", *(["median / repetition"] if repetition_s else [])]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for tuner, values in per.items():
+        if not values:
+            continue
+        med = float(np.median(values))
+        cells = [tuner, f"{med:.3g}", f"{max(values):.3g}"]
+        if repetition_s:
+            cells.append(f"{100 * med / (1e3 * repetition_s):.2g} %")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def report_text(rows: Sequence[dict[str, Any]]) -> str:
     """``table.md``: the table, the paired comparisons, the yield and the scrap matrices."""
     text = markdown_table(rows)
@@ -217,15 +255,15 @@ def part_check_text(check: dict[str, Any]) -> str:
 def write_csvs(out: Path, episodes: Sequence[dict[str, Any]]) -> tuple[Path, Path]:
     """``episodes.csv`` (one row per episode, its metrics) and ``repetitions.csv`` (one row per repetition)."""
     keys = ("yield", "scrap", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm", "max_rmse_mm",
-            "mean_max_error_mm", "worst_max_error_mm", "mean_effort", "aborted", "evaluations", "tuner_ms_per_rep")
+            "mean_max_error_mm", "worst_max_error_mm", "mean_effort", "aborted", "evaluations")
     ep_path, rep_path = out / "episodes.csv", out / "repetitions.csv"
     with ep_path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["tuner", "scenario", "seed", *keys, "changes", "recoveries"])
+        w.writerow(["tuner", "scenario", "seed", *keys, "changes", "recoveries", "tuner_ms_per_rep"])
         for ep in episodes:
             m = ep["metrics"]
             w.writerow([ep["tuner"], ep["scenario"], ep["seed"], *(m.get(k) for k in keys),
-                        " ".join(map(str, m["changes"])), " ".join(map(str, m["recoveries"]))])
+                        " ".join(map(str, m["changes"])), " ".join(map(str, m["recoveries"])), _overhead(ep)])
     with rep_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["tuner", "scenario", "seed", "index", "purpose", "targets_met", "rmse_mm", "max_error_mm",

@@ -194,11 +194,14 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         scenario = task.scenario if isinstance(task.scenario, str) else task.scenario["name"]
         episodes.append({"tuner": task.name, "scenario": scenario, "seed": task.seed, "metrics": res.metrics,
                          "evaluations": res.evaluations, "summary": res.summary, "wall_time_s": res.wall_time_s,
-                         "replayed": res.replayed})
+                         "replayed": res.replayed,
+                         "tuner_ms_per_rep": 1e3 * res.tuner_time_s / max(len(res.evaluations), 1)})
     offline_cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners if t in NEEDS_OFFLINE}
     rows = report.summarise(episodes, offline_cost)
     table = report.report_text(rows)
     (out / "table.md").write_text(table)
+    overhead = report.overhead_table(rows, report.repetition_seconds(episodes))
+    (out / "overhead.md").write_text(overhead)
     report.write_csvs(out, episodes)
     figures = report.write_figures(out, episodes, rows, config["scenarios"])
     part_check = report.met_but_not_a_part(episodes)
@@ -207,6 +210,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     (out / "benchmark.json").write_text(json.dumps(jsonable(data), allow_nan=True))
     echo("")
     echo(table)
+    echo("the tuners' own compute per repetition (wall-clock, overhead.md):\n\n" + overhead)
     echo(f"{env_id}: " + report.part_check_text(part_check))
     echo("offline work: " + ", ".join(f"{job} {res['repetitions']} repetitions" for job, res in off.items())
          if off else "no offline work")
