@@ -117,12 +117,14 @@ ARGV = ["--layers", "1", "--edges", "2", "--episode-length", "3", "--seeds", "0"
 def test_each_builtin_tuner_is_one_row_of_the_table():
     from agents.benchmark.protocol import BUILTIN, NEEDS_OFFLINE, TUNERS, make_tuner
     from agents.bo import BOTuner
+    from agents.bo_adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
     from agents.fixed import FixedWeightsTuner
     from agents.ilc import ILCTuner
 
     assert tuple(TUNERS) == BUILTIN and all(entry.name == name for name, entry in TUNERS.items())
     assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "bo-offline": "bo-offline",
-                             "bo-offline-tied": "bo-offline-tied", "ilc-monitor-warm": "nominal-best", "rl": "rl"}
+                             "bo-offline-tied": "bo-offline-tied", "ilc-monitor-warm": "nominal-best", "rl": "rl",
+                             "bo-safe": "bo-warm", "bo-et": "bo-warm", "bo-tv": "bo-warm"}
     offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}}
     expected = {  # name -> (class, what its configuration or weights say)
         "fixed-identity": (FixedWeightsTuner, {"Q": [1.0] * 3}),
@@ -135,6 +137,9 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "ilc-monitor": (ILCTuner, {"monitor": True, "param": "tied"}),
         "ilc-monitor-ratio": (ILCTuner, {"monitor": True, "param": "ratio"}),
         "ilc-monitor-warm": (ILCTuner, {"monitor": True, "param": "tied", "initial_q": (50.0,) * 3}),
+        "bo-safe": (SafeBOTuner, {"structure": "tied"}),
+        "bo-et": (ETBOTuner, {"structure": "tied"}),
+        "bo-tv": (TVBOTuner, {"structure": "tied"}),
     }
     assert set(expected) == set(BUILTIN) - {"rl"}  # rl needs a trained model (test_rl_is_trained_...)
     for name, (cls, facts) in expected.items():

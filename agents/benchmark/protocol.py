@@ -19,7 +19,9 @@ hold once met, forever), ``ilc-monitor`` (re-armed whenever a held repetition mi
 ``ilc-monitor-ratio`` (the same law on log10(Q/R) alone: one sensitivity probe instead of two),
 ``ilc-monitor-warm`` (the monitoring law started from the nominal-best weights instead of identity:
 commissioned offline, then kept inside the targets as the plant changes), ``rl`` (an SB3 policy
-trained offline with domain randomisation on training seeds), and any third-party
+trained offline with domain randomisation on training seeds), ``bo-safe``, ``bo-et`` and ``bo-tv``
+(adaptive BO on BoTorch, :mod:`agents.bo_adaptive`: safe, event-triggered reset, forgetting kernel; each
+warm-started from the nominal-best sweep and offline tied BO, both on training seeds), and any third-party
 :class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``.
 
 *Offline* work (the nominal-best sweep, offline BO, RL training) runs once, on seeds disjoint from
@@ -110,6 +112,16 @@ def _ilc(monitor: bool, param: str = "tied", warm: bool = False) -> Callable[[Of
     return build
 
 
+def _bo_adaptive(variant: str) -> Callable[[Offline], Tuner]:
+    def build(offline: Offline) -> Tuner:
+        from agents.bo_adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
+
+        cls = {"bo-tv": TVBOTuner, "bo-et": ETBOTuner, "bo-safe": SafeBOTuner}[variant]
+        return cls(warm=offline)
+
+    return build
+
+
 def _rl(offline: Offline) -> Tuner:
     from dataclasses import replace
 
@@ -132,7 +144,8 @@ class TunerEntry:
         build: ``build(offline)`` -> a fresh tuner; ``offline`` is the result of the offline work
             it needs (None when it needs none).
         offline: The offline work it needs (``"nominal-best"``, ``"bo-offline"``,
-            ``"bo-offline-tied"``, ``"rl"``: :mod:`agents.benchmark.offline`), or None.
+            ``"bo-offline-tied"``, ``"bo-warm"`` (the sweep and tied BO with their evaluations), ``"rl"``:
+            :mod:`agents.benchmark.offline`), or None.
     """
 
     name: str
@@ -153,6 +166,9 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("ilc-monitor-ratio", _ilc(monitor=True, param="ratio")),
     TunerEntry("ilc-monitor-warm", _ilc(monitor=True, warm=True), offline="nominal-best"),
     TunerEntry("rl", _rl, offline="rl"),
+    TunerEntry("bo-safe", _bo_adaptive("bo-safe"), offline="bo-warm"),
+    TunerEntry("bo-et", _bo_adaptive("bo-et"), offline="bo-warm"),
+    TunerEntry("bo-tv", _bo_adaptive("bo-tv"), offline="bo-warm"),
 )}
 
 #: The built-in tuners' names, in table order.

@@ -131,16 +131,28 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
     env_kwargs, env_id = config["env"], config.get("env_id", DEFAULT_ENV_ID)
     jobs = {NEEDS_OFFLINE[t] for t in tuners if t in NEEDS_OFFLINE}
     results: dict[str, dict[str, Any]] = {}
-    if "nominal-best" in jobs:
+    warm = "bo-warm" in jobs  # the adaptive BO tuners: the sweep's and tied BO's evaluations
+    sweep_rows: list[dict[str, Any]] = []
+    tied_evaluations: list[dict[str, Any]] = []
+    if "nominal-best" in jobs or warm:
         with bar(total=len(NOMINAL_BEST_GRID), desc="offline: nominal-best sweep", unit="rep") as b:
-            results["nominal-best"] = offline.nominal_best(env_kwargs, out / "offline" / "nominal_best.jsonl",
-                                                           executor, progress=_counter(b), env_id=env_id)
+            sweep = offline.nominal_best(env_kwargs, out / "offline" / "nominal_best.jsonl", executor,
+                                         progress=_counter(b), env_id=env_id, rows_out=sweep_rows)
+        if "nominal-best" in jobs:
+            results["nominal-best"] = sweep
     for job, param in (("bo-offline", "diag"), ("bo-offline-tied", "tied")):
-        if job in jobs:
+        if job in jobs or (warm and job == "bo-offline-tied"):
             with bar(total=config["bo_offline_budget"], desc=f"offline: {job}", unit="rep") as b:
-                results[job] = offline.bo_offline(env_kwargs, out / "offline" / f"{job}.jsonl", param,
-                                                  config["bo_offline_budget"], callback=_counter(b),
-                                                  env_id=env_id)
+                res = offline.bo_offline(env_kwargs, out / "offline" / f"{job}.jsonl", param,
+                                         config["bo_offline_budget"], callback=_counter(b), env_id=env_id,
+                                         evaluations_out=tied_evaluations if param == "tied" else None)
+            if job in jobs:
+                results[job] = res
+            if param == "tied":
+                tied = res
+    if warm:
+        results["bo-warm"] = offline.warm_start(sweep, sweep_rows, tied, tied_evaluations,
+                                                env_kwargs.get("reward_weights"))
     if "rl" in jobs:
         with bar(total=config["rl_budget"], desc="offline: RL training (domain-randomised)", unit="rep") as b:
             results["rl"] = offline.rl_offline(env_kwargs, out / "offline", config["rl_budget"], callback=_counter(b),
