@@ -15,6 +15,8 @@ never tunes).
   pure functions live in :mod:`agents.ilc_law`.
 * :mod:`agents.bo` — Bayesian optimisation (scikit-optimize, ARD Matern 5/2 GP, EI with
   bayesopt's overexploitation rule), the paper's Controller 1.
+* :mod:`agents.bo_adaptive` — adaptive BO on BoTorch for a changing plant (``bo-safe``, ``bo-et``,
+  ``bo-tv``), warm-started from offline data; needs the ``safebo`` extra.
 * :mod:`agents.rl` — an RL baseline (stable-baselines3 SAC / TD3 / PPO) on a tuning-session
   wrapper.
 * :mod:`agents.fixed` — fixed weights (the baselines).

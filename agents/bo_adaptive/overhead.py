@@ -59,8 +59,10 @@ def overhead(variant: str = "bo-tv", structure: str = "tied", n_points: int = 10
         seed: Seed of the synthetic data and the tuner.
 
     Returns:
-        ``{"variant", "structure", "dims", "n_points", "median_ms", "mean_ms", "max_ms", "fits"}``: per
-        round of ask + tell, in milliseconds, and the hyper-parameter fits in the timed rounds.
+        ``{"variant", "structure", "dims", "n_points", "median_ms", "mean_ms", "max_ms", "fits",
+        "gp_points"}``: per round of ask + tell, in milliseconds, the hyper-parameter fits in the timed
+        rounds and the points the GP holds at the end. ``bo-et`` is timed with its reset disabled (the
+        worst case: a reset only shrinks the data).
 
     Raises:
         ValueError: On an unknown variant or a non-positive ``n_points`` or ``repeats``.
@@ -72,7 +74,9 @@ def overhead(variant: str = "bo-tv", structure: str = "tied", n_points: int = 10
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     cls, cfg_cls = VARIANTS[variant]
     env = _Spaces(pose, 6 if pose else 4)
-    tuner = cls(cfg_cls(structure=structure))  # type: ignore[arg-type]
+    # bo-et with its reset disabled: the worst case (a reset only shrinks the data the GP holds)
+    cfg = ETConfig(structure=structure, threshold=1e6) if variant == "bo-et" else cfg_cls(structure=structure)
+    tuner = cls(cfg)  # type: ignore[arg-type]
     tuner._bind_env(env)  # type: ignore[arg-type]
     tuner.setup(env, seed)  # type: ignore[arg-type]
     rng = np.random.default_rng(seed)
@@ -98,4 +102,4 @@ def overhead(variant: str = "bo-tv", structure: str = "tied", n_points: int = 10
     assert tuner.space is not None
     return {"variant": variant, "structure": structure, "dims": tuner.space.dim, "n_points": n_points,
             "median_ms": median(times), "mean_ms": float(np.mean(times)), "max_ms": max(times),
-            "fits": tuner.gp.n_fits - fits0}
+            "fits": tuner.gp.n_fits - fits0, "gp_points": tuner.gp.n}
