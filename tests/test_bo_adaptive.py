@@ -213,3 +213,12 @@ def test_overhead_times_ask_and_tell():
     assert out["dims"] == 2 and out["n_points"] == 10 and out["median_ms"] > 0
     with pytest.raises(ValueError, match="variant"):
         overhead("bo-x")
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_same_seed_same_proposals_so_a_killed_episode_replays(name):
+    """A resumed benchmark episode replays its log only if the tuner asks exactly what it asked before."""
+    runs = [make_tuner(name, sweep_warm()).run(FakeWindingEnv(shift_at=3, terminate=False), budget=6, seed=7)
+            for _ in range(2)]
+    assert [ev.action for ev in runs[0].evaluations] == [ev.action for ev in runs[1].evaluations]
+    assert runs[0].summary["setup_s"] > 0

@@ -24,6 +24,7 @@ The hyper-parameters (:mod:`agents.bo_adaptive.config`) are to be set on trainin
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -100,6 +101,7 @@ class AdaptiveBOTuner(Tuner):
         self._incumbent: tuple[int, float, FloatArray] | None = None  # (online?, cost, u)
         self._warm_u: FloatArray | None = None
         self._rng = np.random.default_rng()
+        self.setup_time_s = 0.0
 
     # ------------------------------------------------------------------ space
     def _surrogate(self, n_out: int, eps: float | None = None, floor: FloatArray | None = None) -> Surrogate:
@@ -137,7 +139,13 @@ class AdaptiveBOTuner(Tuner):
         return self._u_of_weights(self.action_map.to_weights(np.asarray(action, dtype=np.float64)))
 
     def setup(self, env: gym.Env[Any, Any], seed: int | None) -> None:
-        """Build the space of ``env``, a fresh GP, and tell it the warm start's evaluations at ``t = 0``."""
+        """Build the space of ``env``, a fresh GP, tell it the warm start's evaluations at ``t = 0`` and fit it.
+
+        That fit (and torch's first-call costs in a fresh process) is made before the episode's first
+        repetition, so :meth:`Tuner.run` does not count it as the tuner's own compute per repetition; its
+        wall time is in the summary (``setup_s``).
+        """
+        start = time.perf_counter()
         initial = initial_weights_of(env) or {}
         base: dict[str, Any] = {"Q": [1.0] * wmap.N_Q, "R": [1.0] * wmap.N_R}
         if self.action_map.pose:
@@ -158,6 +166,9 @@ class AdaptiveBOTuner(Tuner):
                 self._observe(u, np.asarray(ev["obs"], dtype=np.float64), float(ev["reward"]), warm=True)
                 self._note(u, float(ev["reward"]), bool(ev["targets_met"]), online=False)
                 self.n_warm += 1
+        if self.gp.n:  # the fit on the offline data belongs to the preparation, before the episode's first part
+            self.gp.fit()
+        self.setup_time_s = time.perf_counter() - start
 
     def _setup_variant(self, n_e: int) -> None:  # noqa: B027  (an optional hook)
         """Per-variant state (after the GP is built, before the warm start is told)."""
@@ -248,9 +259,10 @@ class AdaptiveBOTuner(Tuner):
         self._note(u, float(reward), bool(info.get("targets_met", False)), online=True)
 
     def summary(self) -> dict[str, Any]:
-        """Space, warm-start size, GP size and fits, the fitted length scales."""
+        """Space, warm-start size, GP size and fits, the fitted length scales, the setup's wall time."""
         gp = self.gp
         return {"structure": self.config.structure, "dims": None if self.space is None else self.space.dim,
+                "setup_s": self.setup_time_s,
                 "warm_points": self.n_warm, "gp_points": None if gp is None else gp.n,
                 "gp_fits": None if gp is None else gp.n_fits,
                 "lengthscales": None if gp is None else gp.lengthscales()}
