@@ -222,3 +222,26 @@ def test_same_seed_same_proposals_so_a_killed_episode_replays(name):
             for _ in range(2)]
     assert [ev.action for ev in runs[0].evaluations] == [ev.action for ev in runs[1].evaluations]
     assert runs[0].summary["setup_s"] > 0
+
+
+@pytest.mark.slow  # 15 short-task repetitions and two skopt asks: ~2 min on the loaded 2-core machine
+def test_the_benchmark_offline_phase_hands_the_sweep_and_tied_bo_to_the_adaptive_tuners_once(tmp_path):
+    """Real short task (v0, 1 layer, 1 edge): bo-warm reads the sweep's and tied BO's logs, simulates nothing twice."""
+    from agents.benchmark.runner import benchmark_config, run_offline
+    from winding_env.parallel import make_executor
+
+    config = benchmark_config(tuners=["fixed-nominal-best", "bo-offline-tied", "bo-safe"], scenarios=["nominal"],
+                              seeds=[0], episode_length=1, layers=1, edges=1, bo_offline_budget=2)
+    with make_executor("serial") as ex:
+        off = run_offline(config, config["tuners"], tmp_path, ex)
+    warm = off["bo-warm"]
+    assert warm["repetitions"] == len(NOMINAL_BEST_GRID) + 2
+    assert warm["weights"] == off["nominal-best"]["weights"] and warm["x"] == off["nominal-best"]["x"]
+    assert len(warm["evaluations"]) == len(NOMINAL_BEST_GRID) + 2
+    assert all(len(ev["obs"]) == 4 and np.isfinite(ev["reward"]) for ev in warm["evaluations"])
+    lines = [line for line in (tmp_path / "offline" / "nominal_best.jsonl").read_text().splitlines() if line]
+    assert len(lines) == 1 + len(NOMINAL_BEST_GRID)  # header + one row per setting: swept once
+    logged = (tmp_path / "offline" / "bo-offline-tied.jsonl").read_text().splitlines()
+    assert sum('"type": "evaluation"' in line or '"type":"evaluation"' in line for line in logged) == 2
+    tuner = make_tuner("bo-safe", warm)
+    assert isinstance(tuner, SafeBOTuner)
