@@ -245,3 +245,9 @@ def test_the_benchmark_offline_phase_hands_the_sweep_and_tied_bo_to_the_adaptive
     assert sum('"type": "evaluation"' in line or '"type":"evaluation"' in line for line in logged) == 2
     tuner = make_tuner("bo-safe", warm)
     assert isinstance(tuner, SafeBOTuner)
+
+
+def test_bo_safe_without_a_warm_start_keeps_the_first_weights_while_nothing_is_safe():
+    res = SafeBOTuner().run(FakeWindingEnv(terminate=False), budget=4, seed=0)  # identity: far out of spec
+    assert [ev.weights for ev in res.evaluations[1:]] == [res.evaluations[0].weights] * 3
+    assert res.summary["initial_kept"] == 3 and res.summary["safe_proposals"] == 0

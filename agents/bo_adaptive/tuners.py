@@ -16,7 +16,8 @@ minimiser of the lower confidence bound ``mu - sqrt(beta) sigma`` over a fixed-s
 which keeps the sign: ``g(e) <= 0`` iff ``e <= 0``) besides the cost's, proposes only candidates whose
 upper bound ``mu_i + sqrt(safety_beta) sigma_i <= 0`` for every ``i``, the lowest cost bound among
 them, and otherwise keeps the incumbent (the lowest-cost weights seen, in the episode first, that met
-every target; before any, the warm start's nominal-best weights).
+every target; before any, the warm start's nominal-best weights; without a warm start, the first
+repetition's weights).
 
 The hyper-parameters (:mod:`agents.bo_adaptive.config`) are to be set on training seeds (>= 1000) only.
 """
@@ -101,6 +102,7 @@ class AdaptiveBOTuner(Tuner):
         self._incumbent: tuple[int, float, FloatArray] | None = None  # (online?, cost, u)
         self._warm_u: FloatArray | None = None
         self._rng = np.random.default_rng()
+        self._first_u: FloatArray | None = None
         self.setup_time_s = 0.0
 
     # ------------------------------------------------------------------ space
@@ -156,6 +158,7 @@ class AdaptiveBOTuner(Tuner):
         self.n_warm = 0
         self._incumbent = None
         self._warm_u = None
+        self._first_u = None
         n_e = int(np.prod(env.observation_space.shape or (1,)))
         self.gp = self._make_surrogate(n_e)
         self._setup_variant(n_e)
@@ -198,7 +201,12 @@ class AdaptiveBOTuner(Tuner):
 
     # ------------------------------------------------------------------ candidates, acquisition
     def candidates(self) -> FloatArray:
-        """A fixed-size candidate set: a grid (tied/ratio) or random points, plus points around the incumbent."""
+        """The candidates: a grid (tied/ratio) and random points, in the trust region; points around the incumbent.
+
+        With ``trust_radius < 1`` the grid keeps its points within the radius of a held observation and the
+        random points are drawn in the trust box of random held observations, so that their number stays
+        fixed in any dimension (uniform points of an 11-D box almost never fall near the data).
+        """
         assert self.space is not None
         c, d = self.config, self.space.dim
         n_global = c.n_candidates - c.n_local
@@ -209,22 +217,27 @@ class AdaptiveBOTuner(Tuner):
             grid = np.stack([a.reshape(-1) for a in axes], axis=1)
             parts.append(grid)
             n_global -= len(grid)
-        parts.append(self._rng.random((max(n_global, 0), d)))
-        U = np.concatenate(parts, axis=0)
         assert self.gp is not None
-        if c.trust_radius < 1.0 and self.gp.n:
-            held = np.asarray(self.gp.U)
-            near = np.zeros(len(U), dtype=bool)
+        n_random = max(n_global, 0)
+        held = np.asarray(self.gp.U) if self.gp.n else np.zeros((0, d))
+        if c.trust_radius < 1.0 and len(held):
+            grid = np.concatenate(parts, axis=0) if parts else np.zeros((0, d))
+            near = np.zeros(len(grid), dtype=bool)
             for k in range(0, len(held), 64):  # max-norm distance to the nearest held observation, in chunks
-                gap = np.max(np.abs(U[:, None, :] - held[None, k:k + 64, :]), axis=2)
+                gap = np.max(np.abs(grid[:, None, :] - held[None, k:k + 64, :]), axis=2)
                 near |= np.any(gap <= c.trust_radius, axis=1)
-            U = U[near]
+            # the random points: uniform in the trust box of a random held observation (clipping keeps them there)
+            picks = held[self._rng.integers(len(held), size=n_random)]
+            boxed = np.clip(picks + self._rng.uniform(-c.trust_radius, c.trust_radius, (n_random, d)), 0.0, 1.0)
+            U = np.concatenate([grid[near], boxed], axis=0)
+        else:
+            U = np.concatenate([*parts, self._rng.random((n_random, d))], axis=0)
         centre = self.incumbent_u
         if c.n_local and centre is not None:
             local = np.clip(centre + c.local_scale * self._rng.standard_normal((c.n_local, d)), 0.0, 1.0)
         else:
             local = self._rng.random((c.n_local, d))
-        return np.concatenate([U, local, [] if centre is None else [centre]], axis=0)
+        return np.concatenate([U, local, np.zeros((0, d)) if centre is None else centre[None, :]], axis=0)
 
     def _lcb(self, mu: FloatArray, sd: FloatArray) -> FloatArray:
         return mu - np.sqrt(self.config.beta) * sd
@@ -255,6 +268,8 @@ class AdaptiveBOTuner(Tuner):
         """Tell the GP the repetition (at time ``t``, its 1-based index) and update the incumbent."""
         self.t += 1
         u = self._u_of_action(action)
+        if self._first_u is None:
+            self._first_u = u
         self._observe(u, np.asarray(obs, dtype=np.float64), float(reward))
         self._note(u, float(reward), bool(info.get("targets_met", False)), online=True)
 
@@ -386,11 +401,10 @@ class SafeBOTuner(AdaptiveBOTuner):
                                    "ucb_max": float(ucb[k].max())})
             return U[k]
         held = self.incumbent_u
-        if held is None:  # nothing seen met the spec and no warm start: the most nearly safe candidate
-            k = int(np.argmin(ucb.max(axis=1)))
-            self.decisions.append({"t": self.t + 1, "kind": "least-unsafe", "n_safe": 0,
-                                   "ucb_max": float(ucb[k].max())})
-            return U[k]
+        if held is None:  # nothing seen met the spec and no warm start: keep the first repetition's weights
+            assert self._first_u is not None
+            self.decisions.append({"t": self.t + 1, "kind": "initial", "n_safe": 0, "ucb_max": None})
+            return np.asarray(self._first_u, dtype=np.float64)
         self.decisions.append({"t": self.t + 1, "kind": "incumbent", "n_safe": 0, "ucb_max": None})
         return np.asarray(held, dtype=np.float64)
 
@@ -398,4 +412,4 @@ class SafeBOTuner(AdaptiveBOTuner):
         """The shared summary and how often the incumbent was kept."""
         kinds = [d["kind"] for d in self.decisions]
         return {**super().summary(), "safe_proposals": kinds.count("safe"),
-                "incumbent_kept": kinds.count("incumbent"), "least_unsafe": kinds.count("least-unsafe")}
+                "incumbent_kept": kinds.count("incumbent"), "initial_kept": kinds.count("initial")}
