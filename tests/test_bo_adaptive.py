@@ -251,3 +251,16 @@ def test_bo_safe_without_a_warm_start_keeps_the_first_weights_while_nothing_is_s
     res = SafeBOTuner().run(FakeWindingEnv(terminate=False), budget=4, seed=0)  # identity: far out of spec
     assert [ev.weights for ev in res.evaluations[1:]] == [res.evaluations[0].weights] * 3
     assert res.summary["initial_kept"] == 3 and res.summary["safe_proposals"] == 0
+
+
+def test_the_benchmark_refuses_the_botorch_tuners_before_any_work_when_botorch_is_missing(monkeypatch, capsys,
+                                                                                            tmp_path):
+    import importlib.util
+
+    from agents.cli import benchmark as bench
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "botorch" else real(name, *a))
+    with pytest.raises(SystemExit):
+        bench.main(["--tuners", "fixed-identity", "bo-safe", "--out", str(tmp_path / "b")])
+    assert "bo-safe need BoTorch" in capsys.readouterr().err and not (tmp_path / "b").exists()

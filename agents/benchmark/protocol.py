@@ -112,6 +112,10 @@ def _ilc(monitor: bool, param: str = "tied", warm: bool = False) -> Callable[[Of
     return build
 
 
+#: The tuners that need BoTorch (the ``safebo`` extra).
+NEEDS_BOTORCH: tuple[str, ...] = ("bo-safe", "bo-et", "bo-tv")
+
+
 def _bo_adaptive(variant: str) -> Callable[[Offline], Tuner]:
     def build(offline: Offline) -> Tuner:
         from agents.bo_adaptive import ETBOTuner, SafeBOTuner, TVBOTuner

@@ -37,13 +37,14 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import importlib.util
 from functools import partial
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from agents.benchmark.protocol import BUILTIN, DEFAULT_SEEDS, OFFLINE_SEED, load_plugin
+from agents.benchmark.protocol import BUILTIN, DEFAULT_SEEDS, NEEDS_BOTORCH, OFFLINE_SEED, load_plugin
 from agents.benchmark.runner import RunDirError, benchmark_config, run_benchmark
 from agents.cli import args as _cli
 from agents.runlock import hold_run_dir
@@ -113,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [t for t in tuners if t not in BUILTIN]
     if unknown:
         parser.error(f"unknown tuner(s) {unknown}; built-in: {' '.join(BUILTIN)} (plug-ins: --agent)")
+    missing = [t for t in tuners if t in NEEDS_BOTORCH]
+    if missing and importlib.util.find_spec("botorch") is None:  # before any offline work, not in a worker an hour on
+        parser.error(f"{' '.join(missing)} need BoTorch: pip install -e '.[safebo]' (or leave them out with --tuners)")
     for spec in args.agent:
         try:
             load_plugin(spec)
