@@ -7,8 +7,8 @@ every closed-loop repetition — whatever it was run for — as an :class:`agent
 in a :class:`agents.base.TuningResult`. Its ``purpose`` is one of :data:`PURPOSES`:
 ``initial`` (the reset's repetition), ``sensitivity`` (an ILC perturbation probe), ``update``
 (the ILC law's next weights), ``bo`` (a Bayesian-optimisation point), ``rl`` (a policy step),
-``hold`` (the tuner's weights, kept after it stopped tuning) and ``fixed`` (a baseline that
-never tunes).
+``hold`` (the tuner's weights, kept after it stopped tuning), ``fixed`` (a baseline that
+never tunes) and ``oracle`` (the benchmark's oracle bound, :mod:`agents.benchmark.oracle`: no tuner).
 
 * :mod:`agents.ilc` — the paper's norm-optimal iterative law (eq:ilc:closedform), empirical
   sensitivity by perturbation, secant (Broyden) refresh, signed / hinge error modes; the law's

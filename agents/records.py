@@ -28,8 +28,9 @@ logger = logging.getLogger(__name__)
 
 
 #: The reasons a tuner may run a repetition (``hold``: the tuner's weights, kept after it stopped tuning;
-#: ``fixed``: a baseline that never tunes).
-PURPOSES: frozenset[str] = frozenset({"initial", "sensitivity", "update", "bo", "rl", "hold", "fixed"})
+#: ``fixed``: a baseline that never tunes; ``oracle``: the benchmark's oracle bound, a grid's best weights chosen
+#: knowing the conditions, :mod:`agents.benchmark.oracle`).
+PURPOSES: frozenset[str] = frozenset({"initial", "sensitivity", "update", "bo", "rl", "hold", "fixed", "oracle"})
 
 #: KPIs measured in wall-clock time (not reproducible run to run); any ``solve_time_ms_*`` key counts.
 TIMING_KPIS: frozenset[str] = frozenset(WALL_CLOCK_KPIS)

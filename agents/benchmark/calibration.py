@@ -117,10 +117,21 @@ def scenario_schedule(scenario: Scenario, seed: int, overrides: dict[str, Any],
     Raises:
         ValueError: If an override is refused (as ``gym.make`` would refuse it).
     """
+    return scenario_draw(scenario, seed, overrides, env_id)[0]
+
+
+def scenario_draw(scenario: Scenario, seed: int, overrides: dict[str, Any], env_id: str = DEFAULT_ENV_ID
+                  ) -> tuple[list[tuple[Conditions, str]], list[bool]]:
+    """:func:`scenario_schedule`, and for each repetition whether an abrupt change took effect at it (as
+    ``info["abrupt_change"]`` of the episode says).
+
+    Raises:
+        ValueError: If an override is refused (as ``gym.make`` would refuse it).
+    """
     # validates the overrides as gym.make(env_id) does
     config = config_from_kwargs(**{**version_kwargs(env_id), "scenario": scenario, **overrides})
     rng, _ = seeding.np_random(seed)
-    return config.scenario.schedule(rng, config.episode_steps + 1)
+    return config.scenario.draw(rng, config.episode_steps + 1)
 
 
 def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]]
@@ -204,6 +215,25 @@ def timed_repetition(task: RepetitionJob) -> tuple[RepetitionResult, float]:
     return result, time.perf_counter() - start
 
 
+def distinct_jobs(points: Sequence[Point], settings: Sequence[Setting], base: dict[str, Any],
+                  env_id: str = DEFAULT_ENV_ID) -> tuple[list[RepetitionJob], list[int]]:
+    """The distinct repetitions of every (point, setting), and for each pair (point-major, setting-minor) the index
+    of its job: identical plants and weights run once (the seed counts only on a plant with measurement noise)."""
+    keys: list[int] = []
+    tasks: list[RepetitionJob] = []
+    index: dict[tuple[str, float, float, int | None], int] = {}
+    for point in points:
+        kwargs = env_kwargs_of(point, base)
+        noisy = point.conditions.joint_noise_std > 0.0  # only then does the seed change the result
+        for q, r, _ in settings:
+            key = (env_key(kwargs), q, r, point.seed if noisy else None)
+            if key not in index:
+                index[key] = len(tasks)
+                tasks.append(RepetitionJob(kwargs, (q,) * 3, (r,) * 6, seed=point.seed, env_id=env_id))
+            keys.append(index[key])
+    return tasks, keys
+
+
 def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[str, Any], executor: Any,
              echo: Echo = log_line, bar: BarFactory = no_bar, env_id: str = DEFAULT_ENV_ID) -> list[dict[str, Any]]:
     """One row per (point, setting): KPIs, e, conditions, wall time; identical repetitions run once.
@@ -220,18 +250,7 @@ def evaluate(points: Sequence[Point], settings: Sequence[Setting], base: dict[st
     Returns:
         Rows in the order point-major, setting-minor; each with the repetition's ``weights`` dict.
     """
-    keys: list[int] = []
-    tasks: list[RepetitionJob] = []
-    index: dict[tuple[str, float, float, int | None], int] = {}
-    for point in points:
-        kwargs = env_kwargs_of(point, base)
-        noisy = point.conditions.joint_noise_std > 0.0  # only then does the seed change the result
-        for q, r, _ in settings:
-            key = (env_key(kwargs), q, r, point.seed if noisy else None)
-            if key not in index:
-                index[key] = len(tasks)
-                tasks.append(RepetitionJob(kwargs, (q,) * 3, (r,) * 6, seed=point.seed, env_id=env_id))
-            keys.append(index[key])
+    tasks, keys = distinct_jobs(points, settings, base, env_id)
     echo(f"{len(points)} condition(s) x {len(settings)} setting(s): {len(tasks)} distinct repetition(s)")
     with bar(total=len(tasks), desc="repetitions", unit="rep") as progress:
         results = run_jobs(executor, timed_repetition, tasks, progress=progress.update)

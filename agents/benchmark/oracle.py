@@ -1,0 +1,125 @@
+"""The oracle: the best weights of a grid at every repetition, chosen knowing the repetition's conditions.
+
+The ceiling of every tuner that moves the same weights (tied Q and R, x = log10(Q/R); on ``TetraWinding-v1`` the
+pose weights held at the env's initial ones). For each episode (scenario, held-out seed) the oracle draws the
+schedule the episode's env draws at ``reset`` (:func:`~agents.benchmark.calibration.scenario_draw`), runs every
+repetition's plant at every x of the grid (:func:`~agents.benchmark.grid.grid_results`), and keeps at each
+repetition the x that :func:`oracle_choice` picks: the smallest cost (``-reward``) among the x that meet every
+target, else the smallest cost. Its yield is then the fraction of the repetitions at which some x of the grid
+meets the spec.
+
+Its episodes have the shape of every tuner's (:func:`oracle_episodes`; evaluations with purpose ``"oracle"``,
+metrics by :func:`~agents.benchmark.metrics.episode_metrics`), so that the benchmark's table, the paired tests
+and the regret read them as they read a tuner's. Its evaluations are *hypothetical*: it winds grid-size parts for
+every real one, a count the benchmark reports apart (``hypothetical_repetitions``) and that is no tuner's cost;
+it has no compute of its own per repetition (``tuner_ms_per_rep`` is None). Noise: see :mod:`.grid`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from agents.benchmark.calibration import Point, Scenario, scenario_draw  # the scenarios through the calibration
+from agents.benchmark.grid import GridResult, grid_results
+from agents.benchmark.metrics import episode_metrics
+from agents.benchmark.progress import BarFactory, no_bar
+from agents.records import EvaluationRecorder
+from agents.runlog import RunLog
+from winding_env.parallel import DEFAULT_ENV_ID
+
+#: The oracle's name in results (the one :mod:`.report` measures the regret against).
+ORACLE = "oracle"
+
+#: The purpose of its evaluations.
+PURPOSE = "oracle"
+
+
+def oracle_choice(candidates: Sequence[tuple[bool, float]]) -> int:
+    """The candidate the oracle picks among ``(targets_met, cost)`` pairs (one per grid x, in grid order).
+
+    The smallest cost among those that meet every target; if none does, the smallest cost; ties: the first.
+
+    Raises:
+        ValueError: If there is no candidate.
+    """
+    if not candidates:
+        raise ValueError("the oracle needs at least one candidate")
+    met = [i for i, (ok, _) in enumerate(candidates) if ok]
+    pool = met or list(range(len(candidates)))
+    return min(pool, key=lambda i: (float(candidates[i][1]), i))
+
+
+def oracle_evaluations(per_repetition: Sequence[Sequence[GridResult]], abrupt: Sequence[bool]
+                       ) -> tuple[list[dict[str, Any]], list[int]]:
+    """The oracle's evaluation dicts of one episode and the index of the x it chose at each repetition.
+
+    Args:
+        per_repetition: For each repetition of the episode, its plant's result at every grid x
+            (``{"obs", "reward", "info"}`` of :func:`~agents.benchmark.grid.grid_results`).
+        abrupt: For each repetition, whether an abrupt change took effect at it (its records say so, as the
+            episode's env does, for the recovery metrics).
+
+    Raises:
+        ValueError: If the lengths differ or a repetition has no result.
+    """
+    if len(per_repetition) != len(abrupt):
+        raise ValueError(f"{len(per_repetition)} repetitions but {len(abrupt)} change flags")
+    recorder = EvaluationRecorder()
+    chosen = []
+    for rep, (results, change) in enumerate(zip(per_repetition, abrupt, strict=True)):
+        j = oracle_choice([(bool(r["info"]["targets_met"]), -float(r["reward"])) for r in results])
+        pick = results[j]
+        info = {**pick["info"], "abrupt_change": bool(change), "repetition": rep + 1}  # as in the episode
+        recorder.record(PURPOSE, pick["obs"], float(pick["reward"]), info)
+        chosen.append(j)
+    return [ev.to_dict() for ev in recorder.evaluations], chosen
+
+
+def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode_length: int,
+                    env_kwargs: dict[str, Any], grid: Sequence[float], executor: Any, log_path: Path,
+                    env_id: str = DEFAULT_ENV_ID, bar: BarFactory = no_bar) -> tuple[list[dict[str, Any]], int]:
+    """The oracle's episode of every (scenario, seed), as the benchmark records a tuner's.
+
+    Args:
+        scenarios: The scenarios (each ``episode_length + 1`` repetitions long, as the episodes).
+        seeds: The held-out seeds of the episodes.
+        episode_length: Steps after each episode's reset.
+        env_kwargs: The episodes' ``gym.make`` keywords besides the scenario (layers, edges, targets, ...).
+        grid: The x = log10(Q/R) the oracle chooses from.
+        executor: Where the repetitions run.
+        log_path: The log of its repetitions (a killed run resumes from it).
+        env_id: The registered env.
+        bar: The progress bar of its distinct repetitions.
+
+    Returns:
+        ``(episodes, hypothetical)``: the episode dicts (``tuner``, ``scenario``, ``seed``, ``metrics``,
+        ``evaluations``, ``summary``: the grid and the x chosen at each repetition) in scenario-major, seed-minor
+        order, and the distinct repetitions it took (hypothetical parts: no tuner's cost).
+    """
+    overrides = {"episode_length": episode_length}
+    points: list[Point] = []
+    episodes: list[tuple[str, int, list[bool]]] = []
+    for scenario in scenarios:
+        for seed in seeds:
+            schedule, abrupt = scenario_draw(scenario, seed, overrides, env_id)
+            points += [Point(scenario.name, seed, rep, cond, product) for rep, (cond, product) in enumerate(schedule)]
+            episodes.append((scenario.name, seed, abrupt))
+    header = {"kind": "oracle", "env": env_kwargs, "grid": [float(x) for x in grid]}
+    log = RunLog(log_path, header if env_id == DEFAULT_ENV_ID else {**header, "env_id": env_id})
+    results, distinct = grid_results(points, grid, env_kwargs, executor, log, env_id, bar=bar,
+                                      desc="oracle: every repetition at every grid x")
+    rmse_target = float(env_kwargs.get("rmse_target_mm", 1.0))
+    max_target = float(env_kwargs.get("max_error_target_mm", 2.0))
+    out = []
+    start = 0
+    for name, seed, abrupt in episodes:
+        evaluations, chosen = oracle_evaluations(results[start:start + len(abrupt)], abrupt)
+        start += len(abrupt)
+        metrics = {**episode_metrics(evaluations, rmse_target, max_target), "tuner_ms_per_rep": None}
+        summary = {"grid": [float(x) for x in grid], "x": [float(grid[j]) for j in chosen],
+                   "hypothetical_repetitions_per_repetition": len(grid)}
+        out.append({"tuner": ORACLE, "scenario": name, "seed": seed, "metrics": metrics, "evaluations": evaluations,
+                    "summary": summary, "wall_time_s": 0.0, "replayed": 0})
+    return out, distinct

@@ -1,0 +1,70 @@
+"""The oracle bound: its choice and its records by hand."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from agents.benchmark.calibration import scenario_draw, scenario_schedule
+from agents.benchmark.oracle import oracle_choice, oracle_evaluations
+from winding_env.scenarios import PRESETS
+
+
+# ---------------------------------------------------------------------------------------------- by hand
+def test_the_oracle_picks_the_cheapest_setting_that_meets_the_spec_else_the_cheapest():
+    assert oracle_choice([(False, 0.1), (True, 3.0), (True, 2.0), (False, 0.5)]) == 2  # met beats a lower cost
+    assert oracle_choice([(False, 4.0), (False, 1.5), (False, 2.0)]) == 1  # none meets: the smallest cost
+    assert oracle_choice([(True, 1.0), (True, 1.0)]) == 0  # ties: the first in grid order
+    assert oracle_choice([(False, 1.0), (True, 7.0)]) == 1
+    with pytest.raises(ValueError, match="at least one candidate"):
+        oracle_choice([])
+
+
+def _result(x: float, met: bool, cost: float, rmse_mm: float) -> dict[str, Any]:
+    """A hand-made grid result of tied weights x: e_rmse and e_max from the RMSE, the reward from the cost."""
+    weights = {"Q": [10 ** (x / 2)] * 3, "R": [10 ** (-x / 2)] * 6}
+    return {"obs": [rmse_mm - 1.0, 0.0, 0.0, rmse_mm - 1.0], "reward": -cost,
+            "info": {"targets_met": met, "weights": weights, "kpi": {"rmse_mm": rmse_mm, "control_effort": 1.0},
+                     "conditions": {"payload_mass": 1.0}, "product": "tetra80", "abrupt_change": False,
+                     "aborted": None, "repetition": 1}}
+
+
+def test_oracle_evaluations_by_hand():
+    grid = (2.0, 3.0, 4.0)
+    per_rep = [
+        [_result(2.0, True, 2.0, 0.9), _result(3.0, True, 1.0, 0.5), _result(4.0, False, 0.5, 1.5)],  # x = 3
+        [_result(2.0, False, 5.0, 4.0), _result(3.0, False, 3.0, 2.5), _result(4.0, False, 4.0, 3.5)],  # none: 3
+        [_result(2.0, False, 9.0, 3.0), _result(3.0, False, 2.0, 1.2), _result(4.0, True, 6.0, 0.8)],  # x = 4
+    ]
+    evaluations, chosen = oracle_evaluations(per_rep, [False, True, False])
+    assert chosen == [1, 1, 2]
+    assert [ev["purpose"] for ev in evaluations] == ["oracle"] * 3 and [ev["index"] for ev in evaluations] == [1, 2, 3]
+    assert [ev["targets_met"] for ev in evaluations] == [True, False, True]
+    assert [ev["cost"] for ev in evaluations] == [1.0, 3.0, 6.0]
+    assert [ev["info"]["abrupt_change"] for ev in evaluations] == [False, True, False]  # the episode's, not the grid's
+    assert [ev["info"]["repetition"] for ev in evaluations] == [1, 2, 3]
+    for ev, j in zip(evaluations, chosen, strict=True):
+        np.testing.assert_allclose(ev["weights"]["Q"], [10 ** (grid[j] / 2)] * 3)
+    from agents.benchmark.metrics import episode_metrics
+
+    m = episode_metrics(evaluations)
+    assert m["yield"] == pytest.approx(2 / 3)  # some x meets the spec at 2 of the 3 repetitions
+    assert m["changes"] == [2] and m["recoveries"] == [1]
+    with pytest.raises(ValueError, match="3 repetitions but 2 change flags"):
+        oracle_evaluations(per_rep, [False, True])
+
+
+def test_scenario_draw_is_the_schedule_and_its_change_points():
+    from winding_env.scenarios import Change, Scenario
+
+    steps = Scenario("steps", changes=(Change("step", {"at": 2, "set": {"payload_mass": 6.0}}),
+                                       Change("step", {"at": {"low": 4, "high": 5}, "set": {"payload_mass": 1.0}})))
+    for seed in (0, 7):
+        schedule, abrupt = scenario_draw(steps, seed, {"episode_length": 5})
+        assert schedule == scenario_schedule(steps, seed, {"episode_length": 5}) and len(schedule) == 6
+        jumps = [i for i in range(1, 6) if schedule[i][0].payload_mass != schedule[i - 1][0].payload_mass]
+        assert [i for i, a in enumerate(abrupt) if a] == jumps and jumps[0] == 2 and len(jumps) == 2
+    schedule, abrupt = scenario_draw(PRESETS["tension"], 3, {"episode_length": 5})  # a walk and random jumps
+    assert schedule == scenario_schedule(PRESETS["tension"], 3, {"episode_length": 5}) and len(abrupt) == 6
