@@ -136,7 +136,10 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "ilc-monitor-ratio": (ILCTuner, {"monitor": True, "param": "ratio"}),
         "ilc-monitor-warm": (ILCTuner, {"monitor": True, "param": "tied", "initial_q": (50.0,) * 3}),
     }
-    assert set(expected) == set(BUILTIN) - {"rl"}  # rl needs a trained model (test_rl_is_trained_...)
+    # rl needs a trained model (test_rl_is_trained_...); the oracle is no tuner (tests/test_oracle.py)
+    assert set(expected) == set(BUILTIN) - {"rl", "oracle"}
+    with pytest.raises(ValueError, match="'oracle' is no tuner"):
+        make_tuner("oracle")
     for name, (cls, facts) in expected.items():
         tuner = make_tuner(name, offline if name in NEEDS_OFFLINE else None)
         assert type(tuner) is cls and tuner.name == name
@@ -216,7 +219,7 @@ def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
         bench.main([*ARGV, "--out", str(out)])
 
 
-@pytest.mark.parametrize("bad", [["--seeds", "1000"], ["--seeds", "0", "0"], ["--tuners", "oracle"],
+@pytest.mark.parametrize("bad", [["--seeds", "1000"], ["--seeds", "0", "0"], ["--tuners", "oracel"],
                                  ["--scenarios", "storm"], ["--agent", "os:path"], ["--agent", "nocolon"],
                                  ["--episode-length", "0"], ["--scheduler", "tcp://x:1"]])
 def test_benchmark_flags_are_validated(bad, tmp_path, capsys):

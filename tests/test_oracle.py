@@ -1,7 +1,8 @@
-"""The oracle bound: its choice and its records by hand."""
+"""The oracle bound: its choice and its records by hand, and on a short task end to end."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 
 from agents.benchmark.calibration import scenario_draw, scenario_schedule
 from agents.benchmark.oracle import oracle_choice, oracle_evaluations
+from agents.cli import benchmark as bench
 from winding_env.scenarios import PRESETS
 
 
@@ -68,3 +70,44 @@ def test_scenario_draw_is_the_schedule_and_its_change_points():
         assert [i for i, a in enumerate(abrupt) if a] == jumps and jumps[0] == 2 and len(jumps) == 2
     schedule, abrupt = scenario_draw(PRESETS["tension"], 3, {"episode_length": 5})  # a walk and random jumps
     assert schedule == scenario_schedule(PRESETS["tension"], 3, {"episode_length": 5}) and len(abrupt) == 6
+
+
+# ---------------------------------------------------------------------------------------------- end to end
+ARGV = ["--layers", "1", "--edges", "1", "--episode-length", "2", "--seeds", "0", "1", "--scenarios", "tension",
+        "--grid", "2.5", "4.0", "--executor", "serial"]
+
+
+def test_the_oracle_end_to_end_on_a_short_task(tmp_path):
+    out = tmp_path / "bench"
+    assert bench.main([*ARGV, "--tuners", "oracle", "fixed-nominal-best", "--out", str(out)]) == 0
+    data = json.loads((out / "benchmark.json").read_text())
+    episodes = {(ep["tuner"], ep["seed"]): ep for ep in data["episodes"]}
+    assert [ep["tuner"] for ep in data["episodes"]] == ["oracle"] * 2 + ["fixed-nominal-best"] * 2  # table order
+    rows = {row["tuner"]: row for row in data["summary"]}
+    assert rows["oracle"]["offline_repetitions"] == 0 and data["oracle"]["grid"] == [2.5, 4.0]
+    assert 0 < data["oracle"]["hypothetical_repetitions"] <= 2 * 2 * 3
+    for seed in (0, 1):
+        oracle, fixed = episodes[("oracle", seed)], episodes[("fixed-nominal-best", seed)]
+        assert [ev["purpose"] for ev in oracle["evaluations"]] == ["oracle"] * 3
+        assert oracle["metrics"]["tuner_ms_per_rep"] is None
+        assert oracle["metrics"]["yield"] == np.mean([ev["targets_met"] for ev in oracle["evaluations"]])
+        # the episode's conditions and change points are the oracle's too
+        assert [ev["info"]["abrupt_change"] for ev in oracle["evaluations"]] == \
+            [ev["info"]["abrupt_change"] for ev in fixed["evaluations"]]
+        for ev_o, ev_f, x in zip(oracle["evaluations"], fixed["evaluations"], oracle["summary"]["x"], strict=True):
+            assert ev_o["info"]["conditions"] == ev_f["info"]["conditions"]
+            np.testing.assert_allclose(ev_o["weights"]["Q"], [10 ** (x / 2)] * 3)
+    regret = rows["fixed-nominal-best"]["regret"]  # the oracle's yield minus the row's, paired by seed
+    gaps = [episodes[("oracle", s)]["metrics"]["yield"] - episodes[("fixed-nominal-best", s)]["metrics"]["yield"]
+            for s in (0, 1)]
+    assert regret["against"] == "oracle" and regret["seeds"] == [0, 1]
+    assert regret["mean"] == pytest.approx(np.mean(gaps))
+    assert "regret" not in rows["oracle"]
+    table = (out / "table.md").read_text()
+    assert "| tension | oracle |" in table and "regret (oracle yield - yield)" in table
+
+
+def test_the_grid_is_validated(tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        bench.main([*ARGV, "--tuners", "oracle", "--grid", "3", "3", "--out", str(tmp_path / "x")])
+    assert err.value.code == 2 and "--grid" in capsys.readouterr().err

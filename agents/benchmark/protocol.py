@@ -20,7 +20,9 @@ hold once met, forever), ``ilc-monitor`` (re-armed whenever a held repetition mi
 ``ilc-monitor-warm`` (the monitoring law started from the nominal-best weights instead of identity:
 commissioned offline, then kept inside the targets as the plant changes), ``rl`` (an SB3 policy
 trained offline with domain randomisation on training seeds), and any third-party
-:class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``.
+:class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``. ``oracle`` is no tuner but a bound
+the benchmark computes (:data:`COMPUTED`, :mod:`agents.benchmark.oracle`): a grid's best tied weights at every
+repetition, chosen knowing its conditions; its evaluations are hypothetical.
 
 *Offline* work (the nominal-best sweep, offline BO, RL training) runs once, on seeds disjoint from
 the held-out ones, and its repetitions are reported separately for each tuner that uses it.
@@ -110,6 +112,11 @@ def _ilc(monitor: bool, param: str = "tied", warm: bool = False) -> Callable[[Of
     return build
 
 
+def _oracle(offline: Offline) -> Tuner:
+    raise ValueError("'oracle' is no tuner: the benchmark computes its episodes from a grid "
+                     "(agents.benchmark.oracle.oracle_episodes)")
+
+
 def _rl(offline: Offline) -> Tuner:
     from dataclasses import replace
 
@@ -133,11 +140,14 @@ class TunerEntry:
             it needs (None when it needs none).
         offline: The offline work it needs (``"nominal-best"``, ``"bo-offline"``,
             ``"bo-offline-tied"``, ``"rl"``: :mod:`agents.benchmark.offline`), or None.
+        computed: Not a tuner that runs episodes but a bound the benchmark computes (the oracle,
+            :mod:`agents.benchmark.oracle`); ``build`` refuses.
     """
 
     name: str
     build: Callable[[Offline], Tuner]
     offline: str | None = None
+    computed: bool = False
 
 
 #: The built-in tuners (see the module docstring), in table order: a new tuner is one row.
@@ -153,6 +163,7 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("ilc-monitor-ratio", _ilc(monitor=True, param="ratio")),
     TunerEntry("ilc-monitor-warm", _ilc(monitor=True, warm=True), offline="nominal-best"),
     TunerEntry("rl", _rl, offline="rl"),
+    TunerEntry("oracle", _oracle, computed=True),
 )}
 
 #: The built-in tuners' names, in table order.
@@ -160,6 +171,9 @@ BUILTIN: tuple[str, ...] = tuple(TUNERS)
 
 #: What each built-in tuner needs from the offline phase (the tuners that need something).
 NEEDS_OFFLINE: dict[str, str] = {name: e.offline for name, e in TUNERS.items() if e.offline is not None}
+
+#: The names whose episodes the benchmark computes instead of running a tuner (the oracle).
+COMPUTED: frozenset[str] = frozenset(name for name, e in TUNERS.items() if e.computed)
 
 
 def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:

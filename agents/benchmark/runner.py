@@ -20,8 +20,16 @@ from typing import Any
 from agents.base import jsonable
 from agents.benchmark import offline, report
 from agents.benchmark.calibration import check_schedule, resolve_scenarios
+from agents.benchmark.oracle import ORACLE, oracle_episodes
 from agents.benchmark.progress import Bar, BarFactory, Echo, log_line, no_bar
-from agents.benchmark.protocol import NEEDS_OFFLINE, NOMINAL_BEST_GRID, EpisodeJob, episode_log_path, run_episode
+from agents.benchmark.protocol import (
+    COMPUTED,
+    NEEDS_OFFLINE,
+    NOMINAL_BEST_GRID,
+    EpisodeJob,
+    episode_log_path,
+    run_episode,
+)
 from agents.runlock import move_aside
 from agents.tuning import building_message
 from winding_env.parallel import run_jobs
@@ -35,7 +43,7 @@ class RunDirError(ValueError):
 def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping[str, Any]], seeds: Sequence[int],
                      episode_length: int, layers: int | None = None, edges: int | None = None,
                      bo_offline_budget: int = 100, rl_budget: int = 400, model: Path | None = None,
-                     env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
+                     env_id: str = DEFAULT_ENV_ID, grid: Sequence[float] | None = None) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
@@ -53,10 +61,13 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
         rl_budget: Training repetitions of the RL policy.
         model: A saved SB3 policy (the tuner ``"rl-model"``), or None.
         env_id: The registered env of every episode and of the offline work.
+        grid: The tied x = log10(Q/R) the ``oracle`` chooses from (None: the nominal-best sweep's,
+            :data:`~agents.benchmark.protocol.NOMINAL_BEST_GRID`); recorded only when it runs.
 
     Raises:
         ValueError: If ``env_id`` is not registered, a scenario name is unknown or taken twice (a user-defined
-            scenario may not take a preset's name), or a scenario's schedule fails on one of the ``seeds``.
+            scenario may not take a preset's name), a scenario's schedule fails on one of the ``seeds``, the grid
+            is empty or repeats an x.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
     resolved, definitions = resolve_scenarios(scenarios)
@@ -68,6 +79,11 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
               "model": None if model is None else str(model)}
     if definitions:  # only then: the run.json of a preset-only run stays as it was (its resumes too)
         config["scenario_definitions"] = definitions
+    if "oracle" in tuners:  # likewise: the run.json of runs without them stays as it was
+        xs = [float(x) for x in (NOMINAL_BEST_GRID if grid is None else grid)]
+        if not xs or len(set(xs)) != len(xs):
+            raise ValueError(f"the grid needs at least one x and no x twice, got {xs}")
+        config["grid"] = xs
     return config
 
 
@@ -177,7 +193,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         off["rl-model"] = {"model": config["model"], "repetitions": 0}
     tasks = []
     for scenario in config["scenarios"]:
-        for tuner in tuners:
+        for tuner in (t for t in tuners if t not in COMPUTED):
             job = "rl-model" if tuner == "rl-model" else NEEDS_OFFLINE.get(tuner)
             name = "rl" if tuner == "rl-model" else tuner
             for seed in config["seeds"]:
@@ -188,12 +204,23 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
                 ))
     with bar(total=len(tasks), desc="episodes", unit="episode") as b:
         results = run_jobs(executor, run_episode, tasks, progress=lambda: b.update(1))
-    episodes = []
+    ran = []
     for task, res in zip(tasks, results, strict=True):
         scenario = task.scenario if isinstance(task.scenario, str) else task.scenario["name"]
-        episodes.append({"tuner": task.name, "scenario": scenario, "seed": task.seed, "metrics": res.metrics,
-                         "evaluations": res.evaluations, "summary": res.summary, "wall_time_s": res.wall_time_s,
-                         "replayed": res.replayed})
+        ran.append({"tuner": task.name, "scenario": scenario, "seed": task.seed, "metrics": res.metrics,
+                    "evaluations": res.evaluations, "summary": res.summary, "wall_time_s": res.wall_time_s,
+                    "replayed": res.replayed})
+    bound: list[dict[str, Any]] = []
+    off_oracle: dict[str, Any] = {}
+    if ORACLE in tuners:
+        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]])
+        bound, hypothetical = oracle_episodes(scenarios, config["seeds"], config["episode_length"], env_kwargs,
+                                              config["grid"], executor, out / "offline" / "oracle.jsonl",
+                                              env_id=env_id, bar=bar)
+        off_oracle = {"hypothetical_repetitions": hypothetical, "grid": config["grid"]}
+    # the table's order: scenario by scenario, the tuners as given
+    order = {(s, t): k for k, (s, t) in enumerate((s, t) for s in config["scenarios"] for t in tuners)}
+    episodes = sorted([*ran, *bound], key=lambda ep: order[(ep["scenario"], ep["tuner"])])
     offline_cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners if t in NEEDS_OFFLINE}
     rows = report.summarise(episodes, offline_cost)
     table = report.report_text(rows)
@@ -204,12 +231,17 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     part_check = report.met_but_not_a_part(episodes)
     data = {"env_id": env_id, "config": config, "offline": off, "summary": rows, "part_check": part_check,
             "episodes": episodes}
+    if ORACLE in tuners:  # not offline work of a tuner: the bound's hypothetical parts
+        data["oracle"] = off_oracle
     (out / "benchmark.json").write_text(json.dumps(jsonable(data), allow_nan=True))
     echo("")
     echo(table)
     echo(f"{env_id}: " + report.part_check_text(part_check))
     echo("offline work: " + ", ".join(f"{job} {res['repetitions']} repetitions" for job, res in off.items())
          if off else "no offline work")
+    if ORACLE in tuners:
+        echo(f"oracle: {off_oracle['hypothetical_repetitions']} hypothetical repetitions (every repetition at each "
+             f"of {len(config['grid'])} grid x; a bound, no tuner's cost)")
     echo(f"written: {out / 'benchmark.json'}, {out / 'episodes.csv'}, {out / 'repetitions.csv'}, "
          f"{out / 'table.md'}, " + ", ".join(str(f) for f in figures))
     return data
