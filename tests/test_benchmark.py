@@ -121,12 +121,14 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
     from agents.ilc import ILCTuner
 
     assert tuple(TUNERS) == BUILTIN and all(entry.name == name for name, entry in TUNERS.items())
-    assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "bo-offline": "bo-offline",
-                             "bo-offline-tied": "bo-offline-tied", "ilc-monitor-warm": "nominal-best", "rl": "rl"}
+    assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "fixed-robust": "fixed-robust",
+                             "bo-offline": "bo-offline", "bo-offline-tied": "bo-offline-tied",
+                             "ilc-monitor-warm": "nominal-best", "rl": "rl"}
     offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}}
     expected = {  # name -> (class, what its configuration or weights say)
         "fixed-identity": (FixedWeightsTuner, {"Q": [1.0] * 3}),
         "fixed-nominal-best": (FixedWeightsTuner, {"Q": [50.0] * 3}),
+        "fixed-robust": (FixedWeightsTuner, {"Q": [50.0] * 3}),
         "bo-offline": (FixedWeightsTuner, {"Q": [50.0] * 3}),
         "bo-offline-tied": (FixedWeightsTuner, {"Q": [50.0] * 3}),
         "bo-online": (BOTuner, {"param": "diag"}),

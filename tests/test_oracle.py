@@ -1,4 +1,4 @@
-"""The oracle bound: its choice and its records by hand, and on a short task end to end."""
+"""The oracle bound and the robust fixed baseline: their choices by hand, and both on a short task end to end."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from agents.benchmark.calibration import scenario_draw, scenario_schedule
+from agents.benchmark.offline import robust_choice
 from agents.benchmark.oracle import oracle_choice, oracle_evaluations
 from agents.cli import benchmark as bench
 from winding_env.scenarios import PRESETS
@@ -58,6 +59,13 @@ def test_oracle_evaluations_by_hand():
         oracle_evaluations(per_rep, [False, True])
 
 
+def test_the_robust_choice_is_the_highest_rate_then_the_lowest_mean_cost():
+    assert robust_choice([0.5, 0.8, 0.8, 0.1], [1.0, 3.0, 2.0, 0.1]) == 2
+    assert robust_choice([0.2, 0.2], [1.0, 1.0]) == 0
+    with pytest.raises(ValueError):
+        robust_choice([0.2], [1.0, 2.0])
+
+
 def test_scenario_draw_is_the_schedule_and_its_change_points():
     from winding_env.scenarios import Change, Scenario
 
@@ -105,6 +113,37 @@ def test_the_oracle_end_to_end_on_a_short_task(tmp_path):
     assert "regret" not in rows["oracle"]
     table = (out / "table.md").read_text()
     assert "| tension | oracle |" in table and "regret (oracle yield - yield)" in table
+
+
+def test_fixed_robust_end_to_end_on_a_short_task(tmp_path):
+    out = tmp_path / "bench"
+    argv = [*ARGV, "--robust-seeds", "1", "--tuners", "oracle", "fixed-robust", "--out", str(out)]
+    assert bench.main(argv) == 0
+    data = json.loads((out / "benchmark.json").read_text())
+    robust = data["offline"]["fixed-robust"]
+    # the drift sample: every repetition of the scenario's schedule on the training seed 1000, never a held-out one
+    assert robust["seeds"] == [1000] and robust["scenarios"] == ["tension"] and robust["points"] == 3
+    assert robust["grid"] == [2.5, 4.0] and len(robust["rates"]) == 2 and robust["rate"] == max(robust["rates"])
+    assert 0 < robust["repetitions"] <= 2 * 3 and data["config"]["robust_seeds"] == 1
+    assert robust["x"] == [2.5, 4.0][robust_choice(robust["rates"], robust["mean_costs"])]
+    np.testing.assert_allclose(robust["weights"]["Q"], [10 ** (robust["x"] / 2)] * 3)
+    rows = {row["tuner"]: row for row in data["summary"]}
+    assert rows["fixed-robust"]["offline_repetitions"] == robust["repetitions"]
+    episodes = {(ep["tuner"], ep["seed"]): ep for ep in data["episodes"]}
+    for seed in (0, 1):
+        oracle, fixed = episodes[("oracle", seed)], episodes[("fixed-robust", seed)]
+        assert {ev["purpose"] for ev in fixed["evaluations"]} <= {"initial", "fixed"}
+        for ev in fixed["evaluations"]:  # the reset's repetition too
+            np.testing.assert_allclose(ev["weights"]["Q"], robust["weights"]["Q"])
+        for ev_o, ev_f, x in zip(oracle["evaluations"], fixed["evaluations"], oracle["summary"]["x"], strict=True):
+            # fixed-robust winds with one of the oracle's grid settings: the oracle meets the spec wherever it
+            # does, and where both use the same x the oracle's repetition is the episode's (a deterministic task)
+            assert ev_o["targets_met"] or not ev_f["targets_met"]
+            if x == robust["x"]:
+                np.testing.assert_allclose(ev_o["e"], ev_f["e"], rtol=1e-9, atol=1e-12)
+            elif ev_o["targets_met"] == ev_f["targets_met"]:
+                assert ev_o["cost"] <= ev_f["cost"]
+        assert rows["fixed-robust"]["regret"]["mean"] >= 0.0
 
 
 def test_the_grid_is_validated(tmp_path, capsys):

@@ -10,7 +10,11 @@ cost in repetitions, which the benchmark reports next to the tuners that use it:
   smallest RMSE among those that meet every target; the lowest RMSE overall if none does): the
   "fixed nominal-best" baseline;
 * :func:`bo_offline`: Bayesian optimisation on the nominal plant (the paper's Controller 1),
-  its best evaluation's weights.
+  its best evaluation's weights;
+* :func:`fixed_robust`: the tied weights of a grid with the highest in-spec rate over the drift (every
+  repetition of the benchmark's scenarios drawn with training seeds): the "fixed robust" baseline. A grid,
+  not BO: in the one-dimensional tied space the rate is a step function of x, and the grid evaluates every
+  sample point at every x once (see docs/benchmark.md).
 
 Each takes the registered env id (``env_id``, default ``TetraWinding-v0``). On ``TetraWinding-v1`` the
 sweep's tied weights hold the pose weights at the env's initial ones, and every weights dict it
@@ -28,7 +32,8 @@ from typing import Any
 import gymnasium as gym
 
 from agents.base import Callback
-from agents.benchmark.calibration import initial_pose, nominal_best_x, tied_weights_dict
+from agents.benchmark.calibration import Scenario, initial_pose, nominal_best_x, points_of, tied_weights_dict
+from agents.benchmark.progress import BarFactory, no_bar
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
 from agents.runlog import RunLog
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
@@ -110,6 +115,64 @@ def bo_offline(
     assert res.best is not None
     return {"weights": res.best.weights, "repetitions": len(res.evaluations), "best_evaluation": res.best.index,
             "met": res.best.targets_met, "first_met": res.converged_at_evaluation}
+
+
+def robust_choice(rates: Sequence[float], costs: Sequence[float]) -> int:
+    """The index of the grid x with the highest in-spec rate; ties: the smallest mean cost, then the first.
+
+    Raises:
+        ValueError: If there is no x, or the two lists differ in length.
+    """
+    if not rates or len(rates) != len(costs):
+        raise ValueError(f"need one rate and one cost per x, got {len(rates)} and {len(costs)}")
+    return min(range(len(rates)), key=lambda j: (-float(rates[j]), float(costs[j]), j))
+
+
+def fixed_robust(
+    env_kwargs: dict[str, Any],
+    scenarios: Sequence[Scenario],
+    episode_length: int,
+    log_path: Path,
+    executor: Executor,
+    grid: Sequence[float] = NOMINAL_BEST_GRID,
+    n_seeds: int = 3,
+    bar: BarFactory = no_bar,
+    env_id: str = DEFAULT_ENV_ID,
+) -> dict[str, Any]:
+    """The robust fixed weights: the tied x of ``grid`` with the highest expected in-spec rate over the drift.
+
+    The drift is a fixed sample: every repetition of each scenario's schedule (``episode_length + 1`` of them, as
+    in an episode) drawn with the training seeds ``OFFLINE_SEED .. OFFLINE_SEED + n_seeds - 1`` (never a held-out
+    seed). Every (repetition, x) is one repetition (:func:`~agents.benchmark.grid.grid_results`); the rate of an
+    x is the fraction of the sample at which it meets every target (ties: :func:`robust_choice`). On
+    ``TetraWinding-v1`` the pose weights are held at the env's initial ones.
+
+    Returns:
+        ``{"weights": {"Q", "R"[, "pose"]}, "x", "rate", "rates": [per x], "mean_costs": [per x], "grid",
+        "seeds", "points", "repetitions"}``: ``repetitions`` the distinct repetitions run (the offline cost).
+
+    Raises:
+        ValueError: If ``n_seeds < 1`` or ``grid`` or ``scenarios`` is empty.
+    """
+    from agents.benchmark.grid import grid_results
+
+    if n_seeds < 1 or not scenarios:
+        raise ValueError(f"fixed-robust needs at least one training seed and one scenario, got {n_seeds} seed(s) "
+                         f"and {len(scenarios)} scenario(s)")
+    seeds = list(range(OFFLINE_SEED, OFFLINE_SEED + n_seeds))
+    overrides = {"episode_length": episode_length}
+    points = [p for sc in scenarios for p in points_of(sc, seeds, None, overrides, None, env_id)]
+    log = RunLog(log_path, _header({"kind": "fixed-robust", "env": env_kwargs, "grid": [float(x) for x in grid]},
+                                   env_id))
+    results, distinct = grid_results(points, grid, env_kwargs, executor, log, env_id, bar=bar,
+                                      desc="offline: fixed-robust grid over the training seeds' drift")
+    rates = [sum(bool(row[j]["info"]["targets_met"]) for row in results) / len(results) for j in range(len(grid))]
+    costs = [sum(-float(row[j]["reward"]) for row in results) / len(results) for j in range(len(grid))]
+    best = robust_choice(rates, costs)
+    x = float(grid[best])
+    return {"weights": tied_weights_dict(x, initial_pose(env_id, env_kwargs)), "x": x, "rate": rates[best],
+            "rates": rates, "mean_costs": costs, "grid": [float(g) for g in grid], "seeds": seeds,
+            "scenarios": [sc.name for sc in scenarios], "points": len(points), "repetitions": distinct}
 
 
 def rl_offline(

@@ -11,7 +11,9 @@ must be on a filesystem the workers share), and an episode whose log holds evalu
 replayed and continued (a killed run resumes, a finished episode is not simulated again).
 
 Tuners (:data:`TUNERS`, one row each: name, factory, offline need; :data:`BUILTIN` their names):
-``fixed-identity`` and ``fixed-nominal-best`` (baselines), ``bo-offline``
+``fixed-identity`` and ``fixed-nominal-best`` (baselines), ``fixed-robust`` (the tied weights of a grid
+with the highest in-spec rate over the scenarios' schedules on training seeds:
+:func:`agents.benchmark.offline.fixed_robust`), ``bo-offline``
 and ``bo-offline-tied`` (BO on the nominal plant before the episodes, then fixed: the paper's
 Controller 1, in the 9-D diag and the 2-D tied space), ``bo-online`` and ``bo-online-tied`` (BO
 in the episode, every repetition one evaluation), ``ilc`` (the paper's law with its stop rule:
@@ -139,7 +141,7 @@ class TunerEntry:
         build: ``build(offline)`` -> a fresh tuner; ``offline`` is the result of the offline work
             it needs (None when it needs none).
         offline: The offline work it needs (``"nominal-best"``, ``"bo-offline"``,
-            ``"bo-offline-tied"``, ``"rl"``: :mod:`agents.benchmark.offline`), or None.
+            ``"bo-offline-tied"``, ``"fixed-robust"``, ``"rl"``: :mod:`agents.benchmark.offline`), or None.
         computed: Not a tuner that runs episodes but a bound the benchmark computes (the oracle,
             :mod:`agents.benchmark.oracle`); ``build`` refuses.
     """
@@ -154,6 +156,7 @@ class TunerEntry:
 TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("fixed-identity", _fixed),
     TunerEntry("fixed-nominal-best", _fixed, offline="nominal-best"),
+    TunerEntry("fixed-robust", _fixed, offline="fixed-robust"),
     TunerEntry("bo-offline", _fixed, offline="bo-offline"),
     TunerEntry("bo-offline-tied", _fixed, offline="bo-offline-tied"),
     TunerEntry("bo-online", _bo_online("diag")),

@@ -43,7 +43,8 @@ class RunDirError(ValueError):
 def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping[str, Any]], seeds: Sequence[int],
                      episode_length: int, layers: int | None = None, edges: int | None = None,
                      bo_offline_budget: int = 100, rl_budget: int = 400, model: Path | None = None,
-                     env_id: str = DEFAULT_ENV_ID, grid: Sequence[float] | None = None) -> dict[str, Any]:
+                     env_id: str = DEFAULT_ENV_ID, grid: Sequence[float] | None = None,
+                     robust_seeds: int = 3) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
@@ -61,13 +62,16 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
         rl_budget: Training repetitions of the RL policy.
         model: A saved SB3 policy (the tuner ``"rl-model"``), or None.
         env_id: The registered env of every episode and of the offline work.
-        grid: The tied x = log10(Q/R) the ``oracle`` chooses from (None: the nominal-best sweep's,
-            :data:`~agents.benchmark.protocol.NOMINAL_BEST_GRID`); recorded only when it runs.
+        grid: The tied x = log10(Q/R) the ``oracle`` chooses from and ``fixed-robust`` sweeps (None: the
+            nominal-best sweep's, :data:`~agents.benchmark.protocol.NOMINAL_BEST_GRID`); recorded only when one
+            of them runs.
+        robust_seeds: Training seeds of ``fixed-robust`` 's sample of the drift (from 1000 on); recorded only when
+            it runs.
 
     Raises:
         ValueError: If ``env_id`` is not registered, a scenario name is unknown or taken twice (a user-defined
             scenario may not take a preset's name), a scenario's schedule fails on one of the ``seeds``, the grid
-            is empty or repeats an x.
+            is empty or repeats an x, or ``robust_seeds < 1``.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
     resolved, definitions = resolve_scenarios(scenarios)
@@ -79,11 +83,15 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
               "model": None if model is None else str(model)}
     if definitions:  # only then: the run.json of a preset-only run stays as it was (its resumes too)
         config["scenario_definitions"] = definitions
-    if "oracle" in tuners:  # likewise: the run.json of runs without them stays as it was
+    if {"oracle", "fixed-robust"} & set(tuners):  # likewise: the run.json of runs without them stays as it was
         xs = [float(x) for x in (NOMINAL_BEST_GRID if grid is None else grid)]
         if not xs or len(set(xs)) != len(xs):
             raise ValueError(f"the grid needs at least one x and no x twice, got {xs}")
         config["grid"] = xs
+    if "fixed-robust" in tuners:
+        if robust_seeds < 1:
+            raise ValueError(f"fixed-robust needs at least one training seed, got {robust_seeds}")
+        config["robust_seeds"] = int(robust_seeds)
     return config
 
 
@@ -157,6 +165,11 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
                 results[job] = offline.bo_offline(env_kwargs, out / "offline" / f"{job}.jsonl", param,
                                                   config["bo_offline_budget"], callback=_counter(b),
                                                   env_id=env_id)
+    if "fixed-robust" in jobs:
+        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]])
+        results["fixed-robust"] = offline.fixed_robust(
+            env_kwargs, scenarios, config["episode_length"], out / "offline" / "fixed_robust.jsonl", executor,
+            grid=config["grid"], n_seeds=config["robust_seeds"], bar=bar, env_id=env_id)
     if "rl" in jobs:
         with bar(total=config["rl_budget"], desc="offline: RL training (domain-randomised)", unit="rep") as b:
             results["rl"] = offline.rl_offline(env_kwargs, out / "offline", config["rl_budget"], callback=_counter(b),

@@ -96,8 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rl-budget", type=_positive("--rl-budget", 2, 1_000_000), default=400,
                    help="training repetitions of the RL policy, domain-randomised (default 400)")
     p.add_argument("--grid", type=float, nargs="+", default=None, metavar="X",
-                   help="x = log10(Q/R) of the tied weights the oracle chooses from (default the nominal-best "
-                        "sweep's, 1.5 to 4.5 by 0.25)")
+                   help="x = log10(Q/R) of the tied weights the oracle chooses from and fixed-robust sweeps (default "
+                        "the nominal-best sweep's, 1.5 to 4.5 by 0.25)")
+    p.add_argument("--robust-seeds", type=_positive("--robust-seeds", 1, 1000), default=3,
+                   help=f"training seeds of fixed-robust's sample of the drift, from {OFFLINE_SEED} on (default 3)")
     p.add_argument("--out", type=Path, default=Path("runs") / "benchmark",
                    help="run directory (default runs/benchmark)")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the killed run in DIR")
@@ -139,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = benchmark_config(tuners=tuners, scenarios=scenarios, seeds=seeds, episode_length=args.episode_length,
                                   layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
-                                  rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid)
+                                  rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid,
+                                  robust_seeds=args.robust_seeds)
     except ValueError as exc:  # a preset named twice, a grid with an x twice
         parser.error(f"argument {'--grid' if 'grid' in str(exc) else '--scenarios'}: {exc}")
     try:
