@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from agents.benchmark.calibration import scenario_draw, scenario_schedule
+from agents.benchmark.metrics import is_scrap
 from agents.benchmark.offline import robust_choice
 from agents.benchmark.oracle import oracle_choice, oracle_evaluations
 from agents.cli import benchmark as bench
@@ -16,36 +17,40 @@ from winding_env.scenarios import PRESETS
 
 
 # ---------------------------------------------------------------------------------------------- by hand
-def test_the_oracle_picks_the_cheapest_setting_that_meets_the_spec_else_the_cheapest():
-    assert oracle_choice([(False, 0.1), (True, 3.0), (True, 2.0), (False, 0.5)]) == 2  # met beats a lower cost
-    assert oracle_choice([(False, 4.0), (False, 1.5), (False, 2.0)]) == 1  # none meets: the smallest cost
-    assert oracle_choice([(True, 1.0), (True, 1.0)]) == 0  # ties: the first in grid order
-    assert oracle_choice([(False, 1.0), (True, 7.0)]) == 1
+def test_the_oracle_picks_a_setting_that_meets_the_spec_else_no_scrap_with_the_smallest_worst_error():
+    # (targets_met, scrap, max_i e_i) per grid x
+    assert oracle_choice([(False, False, 0.1), (True, False, -0.2), (True, False, -0.6), (False, False, -0.9)]) == 2
+    assert oracle_choice([(False, True, 0.2), (False, False, 0.8), (False, False, 0.5)]) == 2  # no scrap first
+    assert oracle_choice([(False, True, 3.0), (False, True, 1.5)]) == 1  # all scrap: the smallest miss
+    assert oracle_choice([(True, False, -0.5), (True, False, -0.5)]) == 0  # ties: the first in grid order
     with pytest.raises(ValueError, match="at least one candidate"):
         oracle_choice([])
 
 
-def _result(x: float, met: bool, cost: float, rmse_mm: float) -> dict[str, Any]:
-    """A hand-made grid result of tied weights x: e_rmse and e_max from the RMSE, the reward from the cost."""
+def _result(x: float, met: bool, e: list[float], collision: bool = False) -> dict[str, Any]:
+    """A hand-made grid result of the tied weights x with the error vector e."""
     weights = {"Q": [10 ** (x / 2)] * 3, "R": [10 ** (-x / 2)] * 6}
-    return {"obs": [rmse_mm - 1.0, 0.0, 0.0, rmse_mm - 1.0], "reward": -cost,
-            "info": {"targets_met": met, "weights": weights, "kpi": {"rmse_mm": rmse_mm, "control_effort": 1.0},
+    return {"obs": e, "reward": -float(np.sum(np.square(e))),
+            "info": {"targets_met": met, "weights": weights, "kpi": {"rmse_mm": e[0] + 1.0, "control_effort": 1.0},
                      "conditions": {"payload_mass": 1.0}, "product": "tetra80", "abrupt_change": False,
-                     "aborted": None, "repetition": 1}}
+                     "aborted": None, "collision": {"first": {}} if collision else None, "repetition": 1}}
 
 
 def test_oracle_evaluations_by_hand():
     grid = (2.0, 3.0, 4.0)
-    per_rep = [
-        [_result(2.0, True, 2.0, 0.9), _result(3.0, True, 1.0, 0.5), _result(4.0, False, 0.5, 1.5)],  # x = 3
-        [_result(2.0, False, 5.0, 4.0), _result(3.0, False, 3.0, 2.5), _result(4.0, False, 4.0, 3.5)],  # none: 3
-        [_result(2.0, False, 9.0, 3.0), _result(3.0, False, 2.0, 1.2), _result(4.0, True, 6.0, 0.8)],  # x = 4
+    per_rep = [  # e = [e_rmse, e_du, e_sat, e_max]
+        [_result(2.0, True, [-0.1, -0.5, -0.5, -0.2]), _result(3.0, True, [-0.5, -0.5, -0.5, -0.4]),
+         _result(4.0, False, [0.5, -0.5, -0.5, 0.2])],  # x = 3: met, the widest margin
+        [_result(2.0, False, [3.0, -0.5, -0.5, 2.0]), _result(3.0, False, [0.2, -0.5, -0.5, 0.1], collision=True),
+         _result(4.0, False, [0.8, -0.5, -0.5, 0.6])],  # none met: x = 4, the only one that is no scrap
+        [_result(2.0, False, [0.3, -0.5, -0.5, 0.0]), _result(3.0, False, [0.2, -0.5, -0.5, 0.1]),
+         _result(4.0, True, [-0.05, -0.5, -0.5, -0.1])],  # x = 4
     ]
     evaluations, chosen = oracle_evaluations(per_rep, [False, True, False])
-    assert chosen == [1, 1, 2]
+    assert chosen == [1, 2, 2]
     assert [ev["purpose"] for ev in evaluations] == ["oracle"] * 3 and [ev["index"] for ev in evaluations] == [1, 2, 3]
     assert [ev["targets_met"] for ev in evaluations] == [True, False, True]
-    assert [ev["cost"] for ev in evaluations] == [1.0, 3.0, 6.0]
+    assert [ev["e"] for ev in evaluations] == [per_rep[0][1]["obs"], per_rep[1][2]["obs"], per_rep[2][2]["obs"]]
     assert [ev["info"]["abrupt_change"] for ev in evaluations] == [False, True, False]  # the episode's, not the grid's
     assert [ev["info"]["repetition"] for ev in evaluations] == [1, 2, 3]
     for ev, j in zip(evaluations, chosen, strict=True):
@@ -54,16 +59,18 @@ def test_oracle_evaluations_by_hand():
 
     m = episode_metrics(evaluations)
     assert m["yield"] == pytest.approx(2 / 3)  # some x meets the spec at 2 of the 3 repetitions
+    assert m["scrap"] == 0.0  # and at each some x is no scrap
     assert m["changes"] == [2] and m["recoveries"] == [1]
     with pytest.raises(ValueError, match="3 repetitions but 2 change flags"):
         oracle_evaluations(per_rep, [False, True])
 
 
-def test_the_robust_choice_is_the_highest_rate_then_the_lowest_mean_cost():
-    assert robust_choice([0.5, 0.8, 0.8, 0.1], [1.0, 3.0, 2.0, 0.1]) == 2
-    assert robust_choice([0.2, 0.2], [1.0, 1.0]) == 0
+def test_the_robust_choice_is_the_highest_rate_then_the_lowest_scrap_then_the_smallest_worst_error():
+    assert robust_choice([0.5, 0.8, 0.8, 0.1], [0.0, 0.2, 0.1, 0.0], [0.0] * 4) == 2
+    assert robust_choice([0.8, 0.8], [0.1, 0.1], [0.3, -0.2]) == 1
+    assert robust_choice([0.2, 0.2], [0.0, 0.0], [0.1, 0.1]) == 0
     with pytest.raises(ValueError):
-        robust_choice([0.2], [1.0, 2.0])
+        robust_choice([0.2], [0.0, 0.1], [0.0])
 
 
 def test_scenario_draw_is_the_schedule_and_its_change_points():
@@ -125,7 +132,7 @@ def test_fixed_robust_end_to_end_on_a_short_task(tmp_path):
     assert robust["seeds"] == [1000] and robust["scenarios"] == ["tension"] and robust["points"] == 3
     assert robust["grid"] == [2.5, 4.0] and len(robust["rates"]) == 2 and robust["rate"] == max(robust["rates"])
     assert 0 < robust["repetitions"] <= 2 * 3 and data["config"]["robust_seeds"] == 1
-    assert robust["x"] == [2.5, 4.0][robust_choice(robust["rates"], robust["mean_costs"])]
+    assert robust["x"] == [2.5, 4.0][robust_choice(robust["rates"], robust["scrap_rates"], robust["mean_worst_errors"])]
     np.testing.assert_allclose(robust["weights"]["Q"], [10 ** (robust["x"] / 2)] * 3)
     rows = {row["tuner"]: row for row in data["summary"]}
     assert rows["fixed-robust"]["offline_repetitions"] == robust["repetitions"]
@@ -137,12 +144,13 @@ def test_fixed_robust_end_to_end_on_a_short_task(tmp_path):
             np.testing.assert_allclose(ev["weights"]["Q"], robust["weights"]["Q"])
         for ev_o, ev_f, x in zip(oracle["evaluations"], fixed["evaluations"], oracle["summary"]["x"], strict=True):
             # fixed-robust winds with one of the oracle's grid settings: the oracle meets the spec wherever it
-            # does, and where both use the same x the oracle's repetition is the episode's (a deterministic task)
-            assert ev_o["targets_met"] or not ev_f["targets_met"]
+            # does and is no scrap wherever it is none; where both use the same x the oracle's repetition is the
+            # episode's (a deterministic task)
+            assert ev_o["targets_met"] >= ev_f["targets_met"] and is_scrap(ev_o) <= is_scrap(ev_f)
             if x == robust["x"]:
                 np.testing.assert_allclose(ev_o["e"], ev_f["e"], rtol=1e-9, atol=1e-12)
-            elif ev_o["targets_met"] == ev_f["targets_met"]:
-                assert ev_o["cost"] <= ev_f["cost"]
+            elif (ev_o["targets_met"], is_scrap(ev_o)) == (ev_f["targets_met"], is_scrap(ev_f)):
+                assert max(ev_o["e"]) <= max(ev_f["e"]) + 1e-9
         assert rows["fixed-robust"]["regret"]["mean"] >= 0.0
 
 

@@ -117,15 +117,17 @@ def bo_offline(
             "met": res.best.targets_met, "first_met": res.converged_at_evaluation}
 
 
-def robust_choice(rates: Sequence[float], costs: Sequence[float]) -> int:
-    """The index of the grid x with the highest in-spec rate; ties: the smallest mean cost, then the first.
+def robust_choice(rates: Sequence[float], scraps: Sequence[float], worst: Sequence[float]) -> int:
+    """The index of the grid x with the highest in-spec rate; ties: the lowest scrap rate, then the smallest mean
+    worst error (``max_i e_i``), then the first.
 
     Raises:
-        ValueError: If there is no x, or the two lists differ in length.
+        ValueError: If there is no x, or the lists differ in length.
     """
-    if not rates or len(rates) != len(costs):
-        raise ValueError(f"need one rate and one cost per x, got {len(rates)} and {len(costs)}")
-    return min(range(len(rates)), key=lambda j: (-float(rates[j]), float(costs[j]), j))
+    if not rates or not len(rates) == len(scraps) == len(worst):
+        raise ValueError(f"need a rate, a scrap rate and a worst error per x, got {len(rates)}, {len(scraps)} and "
+                         f"{len(worst)}")
+    return min(range(len(rates)), key=lambda j: (-float(rates[j]), float(scraps[j]), float(worst[j]), j))
 
 
 def fixed_robust(
@@ -144,17 +146,20 @@ def fixed_robust(
     The drift is a fixed sample: every repetition of each scenario's schedule (``episode_length + 1`` of them, as
     in an episode) drawn with the training seeds ``OFFLINE_SEED .. OFFLINE_SEED + n_seeds - 1`` (never a held-out
     seed). Every (repetition, x) is one repetition (:func:`~agents.benchmark.grid.grid_results`); the rate of an
-    x is the fraction of the sample at which it meets every target (ties: :func:`robust_choice`). On
+    x is the fraction of the sample at which it meets every target (ties: :func:`robust_choice`: the lower scrap
+    rate, then the smaller mean worst error). On
     ``TetraWinding-v1`` the pose weights are held at the env's initial ones.
 
     Returns:
-        ``{"weights": {"Q", "R"[, "pose"]}, "x", "rate", "rates": [per x], "mean_costs": [per x], "grid",
-        "seeds", "points", "repetitions"}``: ``repetitions`` the distinct repetitions run (the offline cost).
+        ``{"weights": {"Q", "R"[, "pose"]}, "x", "rate", "rates", "scrap_rates", "mean_worst_errors" (per x),
+        "grid", "seeds", "scenarios", "points", "repetitions"}``: ``repetitions`` the distinct repetitions run
+        (the offline cost).
 
     Raises:
         ValueError: If ``n_seeds < 1`` or ``grid`` or ``scenarios`` is empty.
     """
     from agents.benchmark.grid import grid_results
+    from agents.benchmark.metrics import is_scrap
 
     if n_seeds < 1 or not scenarios:
         raise ValueError(f"fixed-robust needs at least one training seed and one scenario, got {n_seeds} seed(s) "
@@ -166,13 +171,16 @@ def fixed_robust(
                                    env_id))
     results, distinct = grid_results(points, grid, env_kwargs, executor, log, env_id, bar=bar,
                                       desc="offline: fixed-robust grid over the training seeds' drift")
-    rates = [sum(bool(row[j]["info"]["targets_met"]) for row in results) / len(results) for j in range(len(grid))]
-    costs = [sum(-float(row[j]["reward"]) for row in results) / len(results) for j in range(len(grid))]
-    best = robust_choice(rates, costs)
+    n = len(results)
+    rates = [sum(bool(row[j]["info"]["targets_met"]) for row in results) / n for j in range(len(grid))]
+    scraps = [sum(is_scrap({"e": row[j]["obs"], "info": row[j]["info"]}) for row in results) / n
+              for j in range(len(grid))]
+    worst = [sum(max(float(v) for v in row[j]["obs"]) for row in results) / n for j in range(len(grid))]
+    best = robust_choice(rates, scraps, worst)
     x = float(grid[best])
     return {"weights": tied_weights_dict(x, initial_pose(env_id, env_kwargs)), "x": x, "rate": rates[best],
-            "rates": rates, "mean_costs": costs, "grid": [float(g) for g in grid], "seeds": seeds,
-            "scenarios": [sc.name for sc in scenarios], "points": len(points), "repetitions": distinct}
+            "rates": rates, "scrap_rates": scraps, "mean_worst_errors": worst, "grid": [float(g) for g in grid],
+            "seeds": seeds, "scenarios": [sc.name for sc in scenarios], "points": len(points), "repetitions": distinct}
 
 
 def rl_offline(

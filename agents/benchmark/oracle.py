@@ -4,9 +4,12 @@ The ceiling of every tuner that moves the same weights (tied Q and R, x = log10(
 pose weights held at the env's initial ones). For each episode (scenario, held-out seed) the oracle draws the
 schedule the episode's env draws at ``reset`` (:func:`~agents.benchmark.calibration.scenario_draw`), runs every
 repetition's plant at every x of the grid (:func:`~agents.benchmark.grid.grid_results`), and keeps at each
-repetition the x that :func:`oracle_choice` picks: the smallest cost (``-reward``) among the x that meet every
-target, else the smallest cost. Its yield is then the fraction of the repetitions at which some x of the grid
-meets the spec.
+repetition the x that :func:`oracle_choice` picks: one that meets every target if some does, else one that is no
+scrap if some is, and among those the one whose worst error ``max_i e_i`` is smallest (the widest margin, or the
+smallest miss). Its yield is then the fraction of the repetitions at which some x of the grid meets the spec, and
+its scrap the fraction at which every x is scrap: both bounds, repetition by repetition, on every tuner that moves
+the same weights. (Not the env's cost ``-reward``: with signed errors it is smallest for KPIs *at* their targets,
+so it would prefer the part nearest the spec's edge, and could prefer a scrapped part to one that is not.)
 
 Its episodes have the shape of every tuner's (:func:`oracle_episodes`; evaluations with purpose ``"oracle"``,
 metrics by :func:`~agents.benchmark.metrics.episode_metrics`), so that the benchmark's table, the paired tests
@@ -23,7 +26,7 @@ from typing import Any
 
 from agents.benchmark.calibration import Point, Scenario, scenario_draw  # the scenarios through the calibration
 from agents.benchmark.grid import GridResult, grid_results
-from agents.benchmark.metrics import episode_metrics
+from agents.benchmark.metrics import episode_metrics, is_scrap
 from agents.benchmark.progress import BarFactory, no_bar
 from agents.records import EvaluationRecorder
 from agents.runlog import RunLog
@@ -36,19 +39,26 @@ ORACLE = "oracle"
 PURPOSE = "oracle"
 
 
-def oracle_choice(candidates: Sequence[tuple[bool, float]]) -> int:
-    """The candidate the oracle picks among ``(targets_met, cost)`` pairs (one per grid x, in grid order).
+def oracle_choice(candidates: Sequence[tuple[bool, bool, float]]) -> int:
+    """The candidate the oracle picks among ``(targets_met, scrap, worst_error)`` triples (one per grid x, in grid
+    order; ``worst_error`` is ``max_i e_i``).
 
-    The smallest cost among those that meet every target; if none does, the smallest cost; ties: the first.
+    One that meets every target if some does, else one that is no scrap if some is; among those the smallest worst
+    error; ties: the first.
 
     Raises:
         ValueError: If there is no candidate.
     """
     if not candidates:
         raise ValueError("the oracle needs at least one candidate")
-    met = [i for i, (ok, _) in enumerate(candidates) if ok]
-    pool = met or list(range(len(candidates)))
-    return min(pool, key=lambda i: (float(candidates[i][1]), i))
+    return min(range(len(candidates)),
+               key=lambda i: (not candidates[i][0], bool(candidates[i][1]), float(candidates[i][2]), i))
+
+
+def candidate(result: GridResult) -> tuple[bool, bool, float]:
+    """``(targets_met, scrap, worst_error)`` of a grid result (:func:`~agents.benchmark.metrics.is_scrap`)."""
+    return (bool(result["info"]["targets_met"]), is_scrap({"e": result["obs"], "info": result["info"]}),
+            max(float(v) for v in result["obs"]))
 
 
 def oracle_evaluations(per_repetition: Sequence[Sequence[GridResult]], abrupt: Sequence[bool]
@@ -69,7 +79,7 @@ def oracle_evaluations(per_repetition: Sequence[Sequence[GridResult]], abrupt: S
     recorder = EvaluationRecorder()
     chosen = []
     for rep, (results, change) in enumerate(zip(per_repetition, abrupt, strict=True)):
-        j = oracle_choice([(bool(r["info"]["targets_met"]), -float(r["reward"])) for r in results])
+        j = oracle_choice([candidate(r) for r in results])
         pick = results[j]
         info = {**pick["info"], "abrupt_change": bool(change), "repetition": rep + 1}  # as in the episode
         recorder.record(PURPOSE, pick["obs"], float(pick["reward"]), info)
