@@ -120,6 +120,16 @@ def test_the_oracle_end_to_end_on_a_short_task(tmp_path):
     assert "regret" not in rows["oracle"]
     table = (out / "table.md").read_text()
     assert "| tension | oracle |" in table and "regret (oracle yield - yield)" in table
+    assert "oracle" not in data["part_check"]["per_tuner"]  # its parts are hypothetical
+    # a resume reads the oracle's repetitions from its log: none is run again, and its episodes are the same
+    log = out / "offline" / "oracle.jsonl"
+    lines = log.read_text()
+    assert lines.count("\n") == 1 + data["oracle"]["hypothetical_repetitions"]
+    assert bench.main([*ARGV, "--tuners", "oracle", "fixed-nominal-best", "--resume", str(out)]) == 0
+    assert log.read_text() == lines
+    again = json.loads((out / "benchmark.json").read_text())
+    assert [ep["evaluations"] for ep in again["episodes"] if ep["tuner"] == "oracle"] == \
+        [ep["evaluations"] for ep in data["episodes"] if ep["tuner"] == "oracle"]
 
 
 def test_fixed_robust_end_to_end_on_a_short_task(tmp_path):

@@ -241,7 +241,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     report.write_csvs(out, episodes)
     figures = [report.plot_scenario(out / f"benchmark_{s}.png", s, [ep for ep in episodes if ep["scenario"] == s])
                for s in config["scenarios"]]
-    part_check = report.met_but_not_a_part(episodes)
+    part_check = report.met_but_not_a_part([ep for ep in episodes if ep["tuner"] not in COMPUTED])  # real parts
     data = {"env_id": env_id, "config": config, "offline": off, "summary": rows, "part_check": part_check,
             "episodes": episodes}
     if ORACLE in tuners:  # not offline work of a tuner: the bound's hypothetical parts

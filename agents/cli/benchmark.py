@@ -4,9 +4,11 @@ Every episode is one env episode of TetraWinding-v0 (``--env TetraWinding-v1``: 
 add the nozzle's tilt and the core clearance) under a scenario (``--episode-length`` steps
 after its reset, 20 by default: 21 repetitions, the budget), reset with a held-out seed
 (``--seeds``, default 0-4). Every repetition counts, whatever the tuner ran it for (a
-sensitivity probe winds a part too). Offline work (the nominal-best sweep, offline BO, RL
-training) runs first, on the nominal plant or on training seeds from 1000 on, never on the
-held-out seeds, and its repetitions are reported beside the tuners that use it.
+sensitivity probe winds a part too). Offline work (the nominal-best sweep, offline BO, the
+fixed-robust grid, RL training) runs first, on the nominal plant or on training seeds from 1000 on,
+never on the held-out seeds, and its repetitions are reported beside the tuners that use it. The
+``oracle`` row is a bound, not a tuner: every repetition of every episode at each x of ``--grid``,
+the best kept (its repetitions are hypothetical and reported apart; docs/benchmark.md).
 
 Writes to ``--out`` (default ``runs/benchmark``): ``benchmark.json`` (every episode, every
 evaluation, the aggregates), ``episodes.csv``, ``repetitions.csv``, ``table.md`` (printed
