@@ -26,8 +26,8 @@ trained offline with domain randomisation on training seeds), and any third-part
 the benchmark computes (:data:`COMPUTED`, :mod:`agents.benchmark.oracle`): a grid's best tied weights at every
 repetition, chosen knowing its conditions; its evaluations are hypothetical.
 
-*Offline* work (the nominal-best sweep, offline BO, RL training) runs once, on seeds disjoint from
-the held-out ones, and its repetitions are reported separately for each tuner that uses it.
+*Offline* work (the nominal-best sweep, offline BO, the fixed-robust grid, RL training) runs once, on seeds
+disjoint from the held-out ones, and its repetitions are reported separately for each tuner that uses it.
 
 ``EpisodeTask`` (the previous name of :class:`EpisodeJob`) still works, with a
 ``DeprecationWarning``, until the next version.
