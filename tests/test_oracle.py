@@ -132,7 +132,7 @@ def test_the_oracle_end_to_end_on_a_short_task(tmp_path):
         [ep["evaluations"] for ep in data["episodes"] if ep["tuner"] == "oracle"]
 
 
-def test_fixed_robust_end_to_end_on_a_short_task(tmp_path):
+def test_fixed_robust_end_to_end_on_a_short_task(tmp_path, caplog):
     out = tmp_path / "bench"
     argv = [*ARGV, "--robust-seeds", "1", "--tuners", "oracle", "fixed-robust", "--out", str(out)]
     assert bench.main(argv) == 0
@@ -144,6 +144,8 @@ def test_fixed_robust_end_to_end_on_a_short_task(tmp_path):
     assert 0 < robust["repetitions"] <= 2 * 3 and data["config"]["robust_seeds"] == 1
     assert robust["x"] == [2.5, 4.0][robust_choice(robust["rates"], robust["scrap_rates"], robust["mean_worst_errors"])]
     np.testing.assert_allclose(robust["weights"]["Q"], [10 ** (robust["x"] / 2)] * 3)
+    assert robust["at_grid_edge"] is True  # a 2-point grid: either x is an end
+    assert "an end of the grid" in caplog.text
     rows = {row["tuner"]: row for row in data["summary"]}
     assert rows["fixed-robust"]["offline_repetitions"] == robust["repetitions"]
     episodes = {(ep["tuner"], ep["seed"]): ep for ep in data["episodes"]}

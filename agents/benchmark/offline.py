@@ -24,6 +24,7 @@ before the id existed still resume).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from pathlib import Path
@@ -37,6 +38,8 @@ from agents.benchmark.progress import BarFactory, no_bar
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
 from agents.runlog import RunLog
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
+
+logger = logging.getLogger(__name__)
 
 
 def _nominal(env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -152,8 +155,9 @@ def fixed_robust(
 
     Returns:
         ``{"weights": {"Q", "R"[, "pose"]}, "x", "rate", "rates", "scrap_rates", "mean_worst_errors" (per x),
-        "grid", "seeds", "scenarios", "points", "repetitions"}``: ``repetitions`` the distinct repetitions run
-        (the offline cost).
+        "grid", "seeds", "scenarios", "points", "repetitions", "at_grid_edge"}``: ``repetitions`` the distinct
+        repetitions run (the offline cost); ``at_grid_edge`` whether the x is the grid's smallest or largest (the
+        best fixed weights may lie past it: logged as a warning).
 
     Raises:
         ValueError: If ``n_seeds < 1`` or ``grid`` or ``scenarios`` is empty.
@@ -178,9 +182,14 @@ def fixed_robust(
     worst = [sum(max(float(v) for v in row[j]["obs"]) for row in results) / n for j in range(len(grid))]
     best = robust_choice(rates, scraps, worst)
     x = float(grid[best])
+    at_edge = len(grid) > 1 and x in (min(grid), max(grid))
+    if at_edge:
+        logger.warning("fixed-robust: x = %g, an end of the grid, has the highest in-spec rate (%.3f); the best "
+                       "fixed weights may lie past it: widen --grid", x, rates[best])
     return {"weights": tied_weights_dict(x, initial_pose(env_id, env_kwargs)), "x": x, "rate": rates[best],
             "rates": rates, "scrap_rates": scraps, "mean_worst_errors": worst, "grid": [float(g) for g in grid],
-            "seeds": seeds, "scenarios": [sc.name for sc in scenarios], "points": len(points), "repetitions": distinct}
+            "seeds": seeds, "scenarios": [sc.name for sc in scenarios], "points": len(points), "repetitions": distinct,
+            "at_grid_edge": at_edge}
 
 
 def rl_offline(
