@@ -10,7 +10,8 @@ and x, what the repetition returned (its error vector, reward and info). Each di
 
 Each repetition runs on a fresh env of the point's conditions and product under the nominal scenario, reset with
 the point's seed: on a plant without measurement noise it is the repetition the episode's env runs at that
-point; with noise (``joint_noise_std > 0``) the noise is drawn anew.
+point (to rounding: a tuner's weights pass through the action map, which can change their last bit); with noise
+(``joint_noise_std > 0``) the noise is drawn anew.
 """
 
 from __future__ import annotations
