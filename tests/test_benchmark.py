@@ -122,13 +122,15 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
     from agents.ilc import ILCTuner
 
     assert tuple(TUNERS) == BUILTIN and all(entry.name == name for name, entry in TUNERS.items())
-    assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "bo-offline": "bo-offline",
-                             "bo-offline-tied": "bo-offline-tied", "ilc-monitor-warm": "nominal-best", "rl": "rl",
+    assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "fixed-robust": "fixed-robust",
+                             "bo-offline": "bo-offline", "bo-offline-tied": "bo-offline-tied",
+                             "ilc-monitor-warm": "nominal-best", "rl": "rl",
                              "bo-safe": "bo-warm", "bo-et": "bo-warm", "bo-tv": "bo-warm"}
     offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}}
     expected = {  # name -> (class, what its configuration or weights say)
         "fixed-identity": (FixedWeightsTuner, {"Q": [1.0] * 3}),
         "fixed-nominal-best": (FixedWeightsTuner, {"Q": [50.0] * 3}),
+        "fixed-robust": (FixedWeightsTuner, {"Q": [50.0] * 3}),
         "bo-offline": (FixedWeightsTuner, {"Q": [50.0] * 3}),
         "bo-offline-tied": (FixedWeightsTuner, {"Q": [50.0] * 3}),
         "bo-online": (BOTuner, {"param": "diag"}),
@@ -141,7 +143,10 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "bo-et": (ETBOTuner, {"structure": "tied"}),
         "bo-tv": (TVBOTuner, {"structure": "tied"}),
     }
-    assert set(expected) == set(BUILTIN) - {"rl"}  # rl needs a trained model (test_rl_is_trained_...)
+    # rl needs a trained model (test_rl_is_trained_...); the oracle is no tuner (tests/test_oracle.py)
+    assert set(expected) == set(BUILTIN) - {"rl", "oracle"}
+    with pytest.raises(ValueError, match="'oracle' is no tuner"):
+        make_tuner("oracle")
     for name, (cls, facts) in expected.items():
         tuner = make_tuner(name, offline if name in NEEDS_OFFLINE else None)
         assert type(tuner) is cls and tuner.name == name
@@ -221,7 +226,7 @@ def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
         bench.main([*ARGV, "--out", str(out)])
 
 
-@pytest.mark.parametrize("bad", [["--seeds", "1000"], ["--seeds", "0", "0"], ["--tuners", "oracle"],
+@pytest.mark.parametrize("bad", [["--seeds", "1000"], ["--seeds", "0", "0"], ["--tuners", "oracel"],
                                  ["--scenarios", "storm"], ["--agent", "os:path"], ["--agent", "nocolon"],
                                  ["--episode-length", "0"], ["--scheduler", "tcp://x:1"]])
 def test_benchmark_flags_are_validated(bad, tmp_path, capsys):

@@ -11,8 +11,7 @@ import pytest
 from standin import FakeWindingEnv
 
 from agents.base import Tuner
-from agents.benchmark import episode_metrics
-from agents.benchmark import report
+from agents.benchmark import episode_metrics, report
 from agents.benchmark.metrics import is_scrap
 from agents.benchmark.stats import bootstrap_interval, paired_comparison, sign_flip_p_value
 from winding_env.envs import weights as wmap
@@ -65,7 +64,7 @@ def test_sign_flip_test_beyond_the_exact_size_is_a_seeded_monte_carlo():
 def test_bootstrap_interval_brackets_the_mean_and_is_reproducible():
     v = [0.0, 0.2, 0.4, 0.9, 1.0]
     lo, hi = bootstrap_interval(v)
-    assert lo < np.mean(v) < hi and 0.0 <= lo and hi <= 1.0
+    assert lo < np.mean(v) < hi and lo >= 0.0 and hi <= 1.0
     assert (lo, hi) == bootstrap_interval(v)
     assert bootstrap_interval(v, level=0.5)[1] - bootstrap_interval(v, level=0.5)[0] < hi - lo
     assert bootstrap_interval([0.7]) == (0.7, 0.7)

@@ -14,6 +14,10 @@ cost in repetitions, which the benchmark reports next to the tuners that use it:
 * :func:`warm_start`: what the adaptive BO tuners (``bo-tv``, ``bo-et``, ``bo-safe``) start from: the
   nominal-best weights and every evaluation of the sweep and of offline tied BO (the same logs: run
   beside ``fixed-nominal-best`` and ``bo-offline-tied``, nothing is simulated twice).
+* :func:`fixed_robust`: the tied weights of a grid with the highest in-spec rate over the drift (every
+  repetition of the benchmark's scenarios drawn with training seeds): the "fixed robust" baseline. A grid,
+  not BO: in the one-dimensional tied space the rate is a step function of x, and the grid evaluates every
+  sample point at every x once (see docs/benchmark.md).
 
 Each takes the registered env id (``env_id``, default ``TetraWinding-v0``). On ``TetraWinding-v1`` the
 sweep's tied weights hold the pose weights at the env's initial ones, and every weights dict it
@@ -23,6 +27,7 @@ before the id existed still resume).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from pathlib import Path
@@ -32,10 +37,13 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import Callback
-from agents.benchmark.calibration import initial_pose, nominal_best_x, tied_weights_dict
+from agents.benchmark.calibration import Scenario, initial_pose, nominal_best_x, points_of, tied_weights_dict
+from agents.benchmark.progress import BarFactory, no_bar
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
 from agents.runlog import RunLog
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
+
+logger = logging.getLogger(__name__)
 
 
 def _nominal(env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -163,6 +171,78 @@ def warm_start(sweep: dict[str, Any], sweep_rows: Sequence[dict[str, Any]], bo: 
                             "targets_met": bool(ev["targets_met"])})
     return {"weights": sweep["weights"], "x": sweep["x"], "evaluations": evaluations,
             "repetitions": int(sweep["repetitions"]) + int(bo["repetitions"])}
+
+
+def robust_choice(rates: Sequence[float], scraps: Sequence[float], worst: Sequence[float]) -> int:
+    """The index of the grid x with the highest in-spec rate; ties: the lowest scrap rate, then the smallest mean
+    worst error (``max_i e_i``), then the first.
+
+    Raises:
+        ValueError: If there is no x, or the lists differ in length.
+    """
+    if not rates or not len(rates) == len(scraps) == len(worst):
+        raise ValueError(f"need a rate, a scrap rate and a worst error per x, got {len(rates)}, {len(scraps)} and "
+                         f"{len(worst)}")
+    return min(range(len(rates)), key=lambda j: (-float(rates[j]), float(scraps[j]), float(worst[j]), j))
+
+
+def fixed_robust(
+    env_kwargs: dict[str, Any],
+    scenarios: Sequence[Scenario],
+    episode_length: int,
+    log_path: Path,
+    executor: Executor,
+    grid: Sequence[float] = NOMINAL_BEST_GRID,
+    n_seeds: int = 3,
+    bar: BarFactory = no_bar,
+    env_id: str = DEFAULT_ENV_ID,
+) -> dict[str, Any]:
+    """The robust fixed weights: the tied x of ``grid`` with the highest expected in-spec rate over the drift.
+
+    The drift is a fixed sample: every repetition of each scenario's schedule (``episode_length + 1`` of them, as
+    in an episode) drawn with the training seeds ``OFFLINE_SEED .. OFFLINE_SEED + n_seeds - 1`` (never a held-out
+    seed). Every (repetition, x) is one repetition (:func:`~agents.benchmark.grid.grid_results`); the rate of an
+    x is the fraction of the sample at which it meets every target (ties: :func:`robust_choice`: the lower scrap
+    rate, then the smaller mean worst error). On
+    ``TetraWinding-v1`` the pose weights are held at the env's initial ones.
+
+    Returns:
+        ``{"weights": {"Q", "R"[, "pose"]}, "x", "rate", "rates", "scrap_rates", "mean_worst_errors" (per x),
+        "grid", "seeds", "scenarios", "points", "repetitions", "at_grid_edge"}``: ``repetitions`` the distinct
+        repetitions run (the offline cost); ``at_grid_edge`` whether the x is the grid's smallest or largest (the
+        best fixed weights may lie past it: logged as a warning).
+
+    Raises:
+        ValueError: If ``n_seeds < 1`` or ``grid`` or ``scenarios`` is empty.
+    """
+    from agents.benchmark.grid import grid_results
+    from agents.benchmark.metrics import is_scrap
+
+    if n_seeds < 1 or not scenarios:
+        raise ValueError(f"fixed-robust needs at least one training seed and one scenario, got {n_seeds} seed(s) "
+                         f"and {len(scenarios)} scenario(s)")
+    seeds = list(range(OFFLINE_SEED, OFFLINE_SEED + n_seeds))
+    overrides = {"episode_length": episode_length}
+    points = [p for sc in scenarios for p in points_of(sc, seeds, None, overrides, None, env_id)]
+    log = RunLog(log_path, _header({"kind": "fixed-robust", "env": env_kwargs, "grid": [float(x) for x in grid]},
+                                   env_id))
+    results, distinct = grid_results(points, grid, env_kwargs, executor, log, env_id, bar=bar,
+                                      desc="offline: fixed-robust grid over the training seeds' drift")
+    n = len(results)
+    rates = [sum(bool(row[j]["info"]["targets_met"]) for row in results) / n for j in range(len(grid))]
+    scraps = [sum(is_scrap({"e": row[j]["obs"], "info": row[j]["info"]}) for row in results) / n
+              for j in range(len(grid))]
+    worst = [sum(max(float(v) for v in row[j]["obs"]) for row in results) / n for j in range(len(grid))]
+    best = robust_choice(rates, scraps, worst)
+    x = float(grid[best])
+    at_edge = len(grid) > 1 and x in (min(grid), max(grid))
+    if at_edge:
+        logger.warning("fixed-robust: x = %g, an end of the grid, has the highest in-spec rate (%.3f); the best "
+                       "fixed weights may lie past it: widen --grid", x, rates[best])
+    return {"weights": tied_weights_dict(x, initial_pose(env_id, env_kwargs)), "x": x, "rate": rates[best],
+            "rates": rates, "scrap_rates": scraps, "mean_worst_errors": worst, "grid": [float(g) for g in grid],
+            "seeds": seeds, "scenarios": [sc.name for sc in scenarios], "points": len(points), "repetitions": distinct,
+            "at_grid_edge": at_edge}
 
 
 def rl_offline(

@@ -11,7 +11,9 @@ must be on a filesystem the workers share), and an episode whose log holds evalu
 replayed and continued (a killed run resumes, a finished episode is not simulated again).
 
 Tuners (:data:`TUNERS`, one row each: name, factory, offline need; :data:`BUILTIN` their names):
-``fixed-identity`` and ``fixed-nominal-best`` (baselines), ``bo-offline``
+``fixed-identity`` and ``fixed-nominal-best`` (baselines), ``fixed-robust`` (the tied weights of a grid
+with the highest in-spec rate over the scenarios' schedules on training seeds:
+:func:`agents.benchmark.offline.fixed_robust`), ``bo-offline``
 and ``bo-offline-tied`` (BO on the nominal plant before the episodes, then fixed: the paper's
 Controller 1, in the 9-D diag and the 2-D tied space), ``bo-online`` and ``bo-online-tied`` (BO
 in the episode, every repetition one evaluation), ``ilc`` (the paper's law with its stop rule:
@@ -22,10 +24,12 @@ commissioned offline, then kept inside the targets as the plant changes), ``rl``
 trained offline with domain randomisation on training seeds), ``bo-safe``, ``bo-et`` and ``bo-tv``
 (adaptive BO on BoTorch, :mod:`agents.bo_adaptive`: safe, event-triggered reset, forgetting kernel; each
 warm-started from the nominal-best sweep and offline tied BO, both on training seeds), and any third-party
-:class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``.
+:class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``. ``oracle`` is no tuner but a bound
+the benchmark computes (:data:`COMPUTED`, :mod:`agents.benchmark.oracle`): a grid's best tied weights at every
+repetition, chosen knowing its conditions; its evaluations are hypothetical.
 
-*Offline* work (the nominal-best sweep, offline BO, RL training) runs once, on seeds disjoint from
-the held-out ones, and its repetitions are reported separately for each tuner that uses it.
+*Offline* work (the nominal-best sweep, offline BO, the fixed-robust grid, RL training) runs once, on seeds
+disjoint from the held-out ones, and its repetitions are reported separately for each tuner that uses it.
 
 ``EpisodeTask`` (the previous name of :class:`EpisodeJob`) still works, with a
 ``DeprecationWarning``, until the next version.
@@ -126,6 +130,11 @@ def _bo_adaptive(variant: str) -> Callable[[Offline], Tuner]:
     return build
 
 
+def _oracle(offline: Offline) -> Tuner:
+    raise ValueError("'oracle' is no tuner: the benchmark computes its episodes from a grid "
+                     "(agents.benchmark.oracle.oracle_episodes)")
+
+
 def _rl(offline: Offline) -> Tuner:
     from dataclasses import replace
 
@@ -148,19 +157,23 @@ class TunerEntry:
         build: ``build(offline)`` -> a fresh tuner; ``offline`` is the result of the offline work
             it needs (None when it needs none).
         offline: The offline work it needs (``"nominal-best"``, ``"bo-offline"``,
-            ``"bo-offline-tied"``, ``"bo-warm"`` (the sweep and tied BO with their evaluations), ``"rl"``:
-            :mod:`agents.benchmark.offline`), or None.
+            ``"bo-offline-tied"``, ``"bo-warm"`` (the sweep and tied BO with their evaluations), ``"fixed-robust"``,
+            ``"rl"``: :mod:`agents.benchmark.offline`), or None.
+        computed: Not a tuner that runs episodes but a bound the benchmark computes (the oracle,
+            :mod:`agents.benchmark.oracle`); ``build`` refuses.
     """
 
     name: str
     build: Callable[[Offline], Tuner]
     offline: str | None = None
+    computed: bool = False
 
 
 #: The built-in tuners (see the module docstring), in table order: a new tuner is one row.
 TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("fixed-identity", _fixed),
     TunerEntry("fixed-nominal-best", _fixed, offline="nominal-best"),
+    TunerEntry("fixed-robust", _fixed, offline="fixed-robust"),
     TunerEntry("bo-offline", _fixed, offline="bo-offline"),
     TunerEntry("bo-offline-tied", _fixed, offline="bo-offline-tied"),
     TunerEntry("bo-online", _bo_online("diag")),
@@ -173,6 +186,7 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("bo-safe", _bo_adaptive("bo-safe"), offline="bo-warm"),
     TunerEntry("bo-et", _bo_adaptive("bo-et"), offline="bo-warm"),
     TunerEntry("bo-tv", _bo_adaptive("bo-tv"), offline="bo-warm"),
+    TunerEntry("oracle", _oracle, computed=True),
 )}
 
 #: The built-in tuners' names, in table order.
@@ -180,6 +194,9 @@ BUILTIN: tuple[str, ...] = tuple(TUNERS)
 
 #: What each built-in tuner needs from the offline phase (the tuners that need something).
 NEEDS_OFFLINE: dict[str, str] = {name: e.offline for name, e in TUNERS.items() if e.offline is not None}
+
+#: The names whose episodes the benchmark computes instead of running a tuner (the oracle).
+COMPUTED: frozenset[str] = frozenset(name for name, e in TUNERS.items() if e.computed)
 
 
 def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:

@@ -4,9 +4,11 @@ Every episode is one env episode of TetraWinding-v0 (``--env TetraWinding-v1``: 
 add the nozzle's tilt and the core clearance) under a scenario (``--episode-length`` steps
 after its reset, 20 by default: 21 repetitions, the budget), reset with a held-out seed
 (``--seeds``, default 0-4). Every repetition counts, whatever the tuner ran it for (a
-sensitivity probe winds a part too). Offline work (the nominal-best sweep, offline BO, RL
-training) runs first, on the nominal plant or on training seeds from 1000 on, never on the
-held-out seeds, and its repetitions are reported beside the tuners that use it.
+sensitivity probe winds a part too). Offline work (the nominal-best sweep, offline BO, the
+fixed-robust grid, RL training) runs first, on the nominal plant or on training seeds from 1000 on,
+never on the held-out seeds, and its repetitions are reported beside the tuners that use it. The
+``oracle`` row is a bound, not a tuner: every repetition of every episode at each x of ``--grid``,
+the best kept (its repetitions are hypothetical and reported apart; docs/benchmark.md).
 
 Writes to ``--out`` (default ``runs/benchmark``): ``benchmark.json`` (every episode, every
 evaluation, the aggregates), ``episodes.csv``, ``repetitions.csv``, ``table.md`` (printed
@@ -96,6 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluations of offline BO on the nominal plant (default 100, the paper's)")
     p.add_argument("--rl-budget", type=_positive("--rl-budget", 2, 1_000_000), default=400,
                    help="training repetitions of the RL policy, domain-randomised (default 400)")
+    p.add_argument("--grid", type=float, nargs="+", default=None, metavar="X",
+                   help="x = log10(Q/R) of the tied weights the oracle chooses from and fixed-robust sweeps (default "
+                        "the nominal-best sweep's, 1.5 to 4.5 by 0.25)")
+    p.add_argument("--robust-seeds", type=_positive("--robust-seeds", 1, 1000), default=3,
+                   help=f"training seeds of fixed-robust's sample of the drift, from {OFFLINE_SEED} on (default 3)")
     p.add_argument("--out", type=Path, default=Path("runs") / "benchmark",
                    help="run directory (default runs/benchmark)")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the killed run in DIR")
@@ -140,9 +147,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = benchmark_config(tuners=tuners, scenarios=scenarios, seeds=seeds, episode_length=args.episode_length,
                                   layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
-                                  rl_budget=args.rl_budget, model=args.model, env_id=args.env_id)
-    except ValueError as exc:  # a preset named twice
-        parser.error(f"argument --scenarios: {exc}")
+                                  rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid,
+                                  robust_seeds=args.robust_seeds)
+    except ValueError as exc:  # a preset named twice, a grid with an x twice
+        parser.error(f"argument {'--grid' if 'grid' in str(exc) else '--scenarios'}: {exc}")
     try:
         out: Path = args.resume if args.resume is not None else args.out
         # an unreachable scheduler: before any file; then one writer per run directory for the run's whole life
