@@ -550,6 +550,8 @@ SCRIPT_CASES = [
     ("landscape", ["--x", "a"], "--x"),
     ("landscape", ["--scenario", "storm"], "--scenario"),
     ("landscape", ["--scenarios", "wear,storm"], "--scenarios"),
+    ("landscape", ["--calibrate", "--scenario-file", FILE], "--scenario-file"),  # not JSON
+    ("landscape", ["--calibrate", "--scenario-file", "no/such/scenario.json"], "--scenario-file"),
     ("landscape", ["--repetition", "-1"], "--repetition"),
     ("landscape", ["--repetition", "x"], "--repetition"),
     ("landscape", ["--seed", "a-b"], "--seed"),
