@@ -104,7 +104,7 @@ def test_the_oracle_end_to_end_on_a_short_task(tmp_path):
     for seed in (0, 1):
         oracle, fixed = episodes[("oracle", seed)], episodes[("fixed-nominal-best", seed)]
         assert [ev["purpose"] for ev in oracle["evaluations"]] == ["oracle"] * 3
-        assert oracle["metrics"]["tuner_ms_per_rep"] is None
+        assert oracle["tuner_ms_per_rep"] is None and "tuner_ms_per_rep" not in oracle["metrics"]
         assert oracle["metrics"]["yield"] == np.mean([ev["targets_met"] for ev in oracle["evaluations"]])
         # the episode's conditions and change points are the oracle's too
         assert [ev["info"]["abrupt_change"] for ev in oracle["evaluations"]] == \

@@ -127,9 +127,9 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
     for name, seed, abrupt in episodes:
         evaluations, chosen = oracle_evaluations(results[start:start + len(abrupt)], abrupt)
         start += len(abrupt)
-        metrics = {**episode_metrics(evaluations, rmse_target, max_target), "tuner_ms_per_rep": None}
+        metrics = episode_metrics(evaluations, rmse_target, max_target)
         summary = {"grid": [float(x) for x in grid], "x": [float(grid[j]) for j in chosen],
                    "hypothetical_repetitions_per_repetition": len(grid)}
         out.append({"tuner": ORACLE, "scenario": name, "seed": seed, "metrics": metrics, "evaluations": evaluations,
-                    "summary": summary, "wall_time_s": 0.0, "replayed": 0})
+                    "summary": summary, "wall_time_s": 0.0, "replayed": 0, "tuner_ms_per_rep": None})
     return out, distinct

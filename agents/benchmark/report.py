@@ -181,7 +181,8 @@ def repetition_seconds(episodes: Sequence[dict[str, Any]]) -> float | None:
     """The median wall time of a simulated repetition, s, without the tuner's own compute, over the episodes
     that ran whole in this process (none replayed from a log); None if there is none."""
     per = [(ep["wall_time_s"] - 1e-3 * ep["tuner_ms_per_rep"] * len(ep["evaluations"])) / len(ep["evaluations"])
-           for ep in episodes if ep.get("replayed", 1) == 0 and "tuner_ms_per_rep" in ep and ep["evaluations"]]
+           for ep in episodes
+           if ep.get("replayed", 1) == 0 and ep.get("tuner_ms_per_rep") is not None and ep["evaluations"]]
     return float(np.median(per)) if per else None
 
 
