@@ -264,7 +264,10 @@ def test_a_v1_log_replays_on_v1_and_is_refused_elsewhere(env1, tmp_path):
 
 # ---------------------------------------------------------------------------------------------- v0 unchanged
 #: Final weights of v0 runs made by the code before the tuners learnt v1 (commit b7e6ad7, this machine):
-#: the stand-in's are exact functions of the law; the real short task's come from the simulation.
+#: the stand-in's are exact functions of the law; the real short task's come from the simulation. The
+#: stand-in's are compared to 1e-9: on another CPU (2026-12-20, an AMD EPYC without AVX-512) the same code
+#: gives them 8e-12 apart (numpy's vectorised powers and logarithms round differently there), while a change
+#: of the law moves them by far more.
 V0_PINNED = {
     "standin-tied": (11.687138107608233, 0.08556414673974397),
     "standin-monitor": (6.852671382225992, 0.03272785321315724),
@@ -277,7 +280,9 @@ def test_v0_ilc_on_the_stand_in_proposes_what_it_did_before(monitor):
     env = gym.wrappers.TimeLimit(FakeWindingEnv(shift_at=6, terminate=False), 12)
     res = ILCTuner(ILCConfig(monitor=monitor)).run(env, seed=0, budget=14, hold=True)
     q, r = V0_PINNED["standin-monitor" if monitor else "standin-tied"]
-    assert res.final_weights == {"Q": [q] * 3, "R": [r] * 6}
+    assert set(res.final_weights) == {"Q", "R"}
+    np.testing.assert_allclose(res.final_weights["Q"], [q] * 3, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(res.final_weights["R"], [r] * 6, rtol=1e-9, atol=0)
     assert all(len(ev.action) == 9 and set(ev.weights) == {"Q", "R"} and "error_names" not in ev.info
                for ev in res.evaluations)
 
