@@ -46,6 +46,16 @@ BAD: dict[str, tuple[object, str]] = {
 }
 
 
+def _refused(command: str, argv: list[str]) -> object:
+    """The exit code of ``benchmark`` or ``landscape --calibrate`` given ``argv`` (it must exit)."""
+    with pytest.raises(SystemExit) as err:
+        if command == "benchmark":
+            bench.main([*BENCH, *argv])
+        else:
+            landscape.main([*TINY, "--calibrate", "--x", "3", *argv])
+    return err.value.code
+
+
 @pytest.mark.parametrize("command", ["benchmark", "calibrate"])
 @pytest.mark.parametrize("bad", list(BAD))
 def test_a_bad_scenario_file_is_refused_before_anything_runs(command, bad, tmp_path, capsys):
@@ -54,12 +64,7 @@ def test_a_bad_scenario_file_is_refused_before_anything_runs(command, bad, tmp_p
     good = _write(tmp_path / "good.json", STEP)
     out = tmp_path / "out"
     argv = ["--scenario-file", good, path, "--out", str(out)]
-    with pytest.raises(SystemExit) as err:
-        if command == "benchmark":
-            bench.main([*BENCH, *argv])
-        else:
-            landscape.main([*TINY, "--calibrate", "--x", "3", *argv])
-    assert err.value.code == 2
+    assert _refused(command, argv) == 2
     message = capsys.readouterr().err
     assert f"argument --scenario-file: {path}: " in message and says in message
     assert not out.exists()  # nothing planned, simulated or written
@@ -69,12 +74,7 @@ def test_a_bad_scenario_file_is_refused_before_anything_runs(command, bad, tmp_p
 def test_two_files_naming_one_scenario_are_refused(command, tmp_path, capsys):
     a, b = _write(tmp_path / "a.json", STEP), _write(tmp_path / "b.json", {**STEP, "changes": []})
     argv = ["--scenario-file", a, "--scenario-file", b, "--out", str(tmp_path / "out")]
-    with pytest.raises(SystemExit) as err:
-        if command == "benchmark":
-            bench.main([*BENCH, *argv])
-        else:
-            landscape.main([*TINY, "--calibrate", "--x", "3", *argv])
-    assert err.value.code == 2
+    assert _refused(command, argv) == 2
     assert f"{a} and {b} both name their scenario 'payload-step'" in capsys.readouterr().err
 
 
