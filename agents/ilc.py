@@ -64,6 +64,22 @@ Choices made here (all are :class:`ILCConfig` fields):
   first), ``sensitivity`` (a perturbation probe of S), ``update`` (the law's step), ``hold`` (the
   held weights, applied and watched).
 
+* **Safe monitoring** (``safe=True``, with ``monitor``; the benchmark's ``ilc-safe``): the monitoring
+  law above spends real parts on its perturbation probes, whose stiff side can be far outside the
+  targets, and re-arms after every miss even where no weights help. The safe law keeps the held
+  weights unless a step of its own does better:
+
+  - it never probes: ``S`` is given (measured offline, e.g. from the nominal-best sweep) and
+    refreshed by the secant of the law's own steps; a null step holds instead of re-measuring;
+  - every step is at most ``safe_step`` and stays within ``safe_step`` of the box of weights seen
+    making no scrap (no error past twice its target, no abort, no collision; the start's weights
+    included): it widens what is known to do no harm step by step;
+  - a step whose repetition does not improve on the best of its arming (the held weights it left,
+    or a better step since; met first, then the smallest residual) falls back to that best, and
+    the next arming waits for 1, 3, 7, ... (``2^k - 1``) missed held repetitions after the k-th
+    fallback in a row (an exponential back-off where nothing helps); a step that meets every target
+    resets it. ``l_max`` or ``eps`` end an arming on its best, not its last, weights.
+
   ``stop_on_targets=True`` (the default, the paper's rule, used by ``make demo``) holds the first
   weights that meet the targets; they meet them with whatever margin that repetition happened to
   have (on the default task the max error is then 1.94 mm against its 2 mm target).
@@ -133,6 +149,14 @@ class ILCTuner(Tuner):
         self.n_sensitivity_rounds = 0
         self.n_holds = 0
         self.n_rearms = 0
+        # safe monitoring (config.safe)
+        self._held: dict[str, Any] | None = None  # the entry whose weights are held
+        self._arm_best: dict[str, Any] | None = None  # the best entry of the current arming
+        self._ok_lo: FloatArray | None = None  # the box of theta seen making no scrap
+        self._ok_hi: FloatArray | None = None
+        self._failures = 0  # fallbacks in a row
+        self._wait = 0  # missed held repetitions still to sit out before the next arming
+        self.n_fallbacks = 0
 
     # ------------------------------------------------------------------ tuner hooks
     def setup(self, env: gym.Env[Any, Any], seed: int | None) -> None:
@@ -145,6 +169,9 @@ class ILCTuner(Tuner):
         if not self.action_map.pose and (self.config.tune_pose or self.config.initial_pose is not None):
             raise ValueError("tune_pose and initial_pose need an env whose action carries the pose weights "
                              "(TetraWinding-v1); this env's action has none")
+        if self.config.safe and self._S_given is None:
+            raise ValueError("safe=True never probes on real parts: give S (measured offline, e.g. "
+                             "agents.benchmark.offline.sweep_sensitivity) or config.sensitivity")
 
     def initial_weights(self) -> dict[str, list[float]] | None:
         """The configured initial weights, if any."""
@@ -177,6 +204,9 @@ class ILCTuner(Tuner):
         weights of the target-meeting law repetition with the smallest residual ``||r||_alpha`` are
         held instead: the law never ends on weights worse than ones it has already run.
         """
+        if self.config.safe and self._held is not None:
+            w = self._held["weights"]
+            return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
         if not self.history:
             return None
         held = self.history[-1]
@@ -203,6 +233,7 @@ class ILCTuner(Tuner):
             "stop_reason": self._stop_reason,
             "n_hold_repetitions": self.n_holds,
             "n_rearms": self.n_rearms,
+            "n_fallbacks": self.n_fallbacks,
             "parameter_names": None if self.space is None else self.space.names,
             "S": None if self.S is None else self.S.tolist(),
             "history": self.history,
@@ -263,7 +294,10 @@ class ILCTuner(Tuner):
             reason = "l_max"
         if reason is not None:
             self._stop_reason = reason
-            if c.monitor:
+            if c.safe:  # an arming ends on its best weights (they meet the targets, if this one does)
+                assert self._arm_best is not None
+                self._hold(self.history[-1] if reason == "targets_met" else self._arm_best, reason)
+            elif c.monitor:
                 self._holding, self._queue = True, []
             else:
                 self._done = True
@@ -285,11 +319,21 @@ class ILCTuner(Tuner):
         c = self.config
         r, J = self._residual(self.e, self.S)
         dtheta = norm_optimal_update(r, J, self._alpha(r.shape[0]), np.full(self.space.dim, c.beta))
-        if c.max_step is not None:
+        max_step = c.max_step
+        if c.safe:
+            max_step = c.safe_step if max_step is None else min(max_step, c.safe_step)
+        if max_step is not None:
             n = float(np.max(np.abs(dtheta)))
-            if n > c.max_step:
-                dtheta *= c.max_step / n
+            if n > max_step:
+                dtheta *= max_step / n
         pending = self.space.project(self.theta + dtheta)
+        if c.safe:  # no further than safe_step past the weights seen making no scrap
+            assert self._ok_lo is not None and self._ok_hi is not None
+            pending = self.space.project(np.clip(pending, self._ok_lo - c.safe_step, self._ok_hi + c.safe_step))
+            if float(np.max(np.abs(pending - self.theta))) < c.min_step:  # nothing to try: hold the best
+                logger.info("safe ILC: null step at theta %s: holding the best weights", np.round(self.theta, 4))
+                self._fall_back()
+                return self.ask()
         if float(np.max(np.abs(pending - self.theta))) < c.min_step:
             # a null step (zero active gradient, or a step pushed back by the bounds) would only
             # repeat the last repetition: measure S afresh here, once per point
@@ -319,6 +363,9 @@ class ILCTuner(Tuner):
         self._n_told += 1
         if self.purpose == "hold":
             self.n_holds += 1
+            if self.config.safe:
+                self._tell_safe_hold(e, met, info)
+                return
             if not met:  # the conditions moved: re-arm the law from the held weights, with the current S
                 logger.info("held weights missed a target (e=%s): re-arming the law", np.round(e, 3))
                 assert self.space is not None
@@ -344,6 +391,9 @@ class ILCTuner(Tuner):
             self.theta = self.space.from_weights(q, r, pose)
             self.e = e
             self._log(e, met, reward, info, update=0)
+            if self.config.safe:  # the start is where the box of weights known to do no harm begins
+                self._ok_lo, self._ok_hi = self.theta.copy(), self.theta.copy()
+                self._arm_best = self.history[-1]
             self._check_stop(met)
             if not self._done and self.S is None:
                 self._queue_perturbations()
@@ -366,6 +416,9 @@ class ILCTuner(Tuner):
         self.theta, self.e, self._pending = self._pending, e, None
         self.n_updates += 1
         self._log(e, met, reward, info, update=self.n_updates)
+        if self.config.safe:
+            self._tell_safe_update(e, met, info)
+            return
         self._check_stop(met)
         if self._done or self._holding:
             return
@@ -373,6 +426,62 @@ class ILCTuner(Tuner):
             if worse and self.config.refresh != "perturb":
                 logger.info("the step made the residual worse: re-measuring S at theta %s", np.round(self.theta, 4))
             self._queue_perturbations()
+
+    # ------------------------------------------------------------------ safe monitoring (config.safe)
+    def _safe_key(self, entry: dict[str, Any]) -> tuple[bool, float]:
+        """How good a repetition was: it met every target first, then the smaller residual."""
+        return (not entry["targets_met"], self._residual_norm(np.asarray(entry["e"], dtype=np.float64)))
+
+    def _note_ok(self, theta: FloatArray, e: FloatArray, info: dict[str, Any]) -> None:
+        """Widen the box of weights seen making no scrap (every error within twice its target, no abort, no
+        collision: the benchmark's scrap rule, :func:`agents.benchmark.metrics.is_scrap`)."""
+        ok = float(np.max(e)) <= 1.0 and not info.get("aborted") and not info.get("collision")
+        if ok and self._ok_lo is not None and self._ok_hi is not None:
+            self._ok_lo, self._ok_hi = np.minimum(self._ok_lo, theta), np.maximum(self._ok_hi, theta)
+
+    def _hold(self, entry: dict[str, Any], reason: str) -> None:
+        self._held, self._stop_reason = entry, reason
+        self._holding, self._queue = True, []
+
+    def _fall_back(self) -> None:
+        """Hold the best weights of this arming; defer the next arming (exponential back-off)."""
+        assert self._arm_best is not None
+        self._failures += 1
+        self._wait = min(2**self._failures - 1, 1023)
+        self.n_fallbacks += 1
+        self._hold(self._arm_best, "fallback")
+
+    def _tell_safe_hold(self, e: FloatArray, met: bool, info: dict[str, Any]) -> None:
+        assert self.space is not None
+        w = info["weights"]
+        theta = self.space.from_weights(w["Q"], w["R"], w.get("pose"))
+        self._note_ok(theta, e, info)
+        if met:
+            self._failures = self._wait = 0
+            return
+        if self._wait > 0:  # back-off: the last armings found nothing better
+            self._wait -= 1
+            return
+        logger.info("held weights missed a target (e=%s): re-arming the safe law", np.round(e, 3))
+        self.theta, self.e, self._holding = theta, e, False
+        self._armed_at, self._stop_reason = len(self.history), None
+        self._arm_best = {"update": None, "evaluation": self._n_told, "theta": theta.tolist(), "weights": w,
+                          "e": e.tolist(), "targets_met": met, "cost": None}
+        self.n_rearms += 1
+
+    def _tell_safe_update(self, e: FloatArray, met: bool, info: dict[str, Any]) -> None:
+        assert self.theta is not None and self._arm_best is not None
+        entry = self.history[-1]
+        self._note_ok(self.theta, e, info)
+        if met:
+            self._failures = 0
+        if self._safe_key(entry) < self._safe_key(self._arm_best):
+            self._arm_best = entry
+        elif not met:  # the step did not help: back to the best weights of this arming
+            logger.info("safe ILC: the step to theta %s did not improve: falling back", np.round(self.theta, 4))
+            self._fall_back()
+            return
+        self._check_stop(met)
 
     def _residual_norm(self, e: FloatArray) -> float:
         r, _ = self._residual(e, np.zeros((e.shape[0], 1)))

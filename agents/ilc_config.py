@@ -84,6 +84,14 @@ class ILCConfig:
             ``w_axis``, ``w_posture`` as two more parameters (False: hold them at the initial pose;
             ``"diag"`` always tunes them). Refused on a v0 env when the run starts.
         initial_pose: ``[w_axis, w_posture]`` of the first repetition (v1 only; None: the env's).
+        safe: Monitoring that does no harm (needs ``monitor`` and a given ``S``; see the module docstring of
+            :mod:`agents.ilc`): no perturbation probe ever runs (``S`` is measured offline and refreshed by
+            the secant of the law's own steps), every step is at most ``safe_step`` and stays within
+            ``safe_step`` of the weights seen making no scrap, and a step that does not improve on the
+            weights it left falls back to the best weights of that arming, with the next arming deferred
+            (1, 3, 7, ... missed held repetitions: an exponential back-off where no step helps).
+        safe_step: The largest step of the safe law, and how far past the weights known to make no scrap it
+            may go, in the law's parameters (decades on the log10 scale: 0.25, the nominal-best sweep's spacing).
     """
 
     param: str = "tied"
@@ -106,6 +114,8 @@ class ILCConfig:
     monitor: bool = False
     tune_pose: bool = False
     initial_pose: tuple[float, ...] | None = None
+    safe: bool = False
+    safe_step: float = 0.25
 
     def __post_init__(self) -> None:
         """Validate the fields.
@@ -119,7 +129,8 @@ class ILCConfig:
                 ``min_step`` finite non-negative, ``max_step`` None or finite positive,
                 ``stop_on_targets`` a bool, ``initial_q``/``initial_r`` None or 3/6 weights within the
                 bounds of the action space, ``initial_pose`` None or 2 weights within the pose bounds,
-                ``tune_pose`` a bool, ``sensitivity`` None or a path.
+                ``tune_pose`` a bool, ``sensitivity`` None or a path, ``safe`` a bool that needs ``monitor``
+                and a ``refresh`` other than ``"perturb"``, ``safe_step`` in (0, 6].
         """
         for name, allowed in (("param", STRUCTURES), ("scale", SCALES), ("mode", MODES), ("refresh", REFRESH),
                               ("differences", DIFFERENCES)):
@@ -166,6 +177,14 @@ class ILCConfig:
             raise ValueError(f"monitor must be True or False, got {self.monitor!r}")
         if self.monitor and not self.stop_on_targets:
             raise ValueError("monitor=True re-arms the law from held weights: it needs stop_on_targets=True")
+        if not isinstance(self.safe, bool):
+            raise ValueError(f"safe must be True or False, got {self.safe!r}")
+        _check_real("safe_step", self.safe_step, 0.0, 6.0, lo_open=True)
+        if self.safe and not self.monitor:
+            raise ValueError("safe=True is a way of monitoring held weights: it needs monitor=True")
+        if self.safe and self.refresh == "perturb":
+            raise ValueError("safe=True runs no perturbation probe: refresh must be 'secant' or 'none', "
+                             "not 'perturb'")
 
     def alpha_for(self, n_e: int) -> FloatArray:
         """The diagonal of alpha for an error vector of ``n_e`` components (4 weights on a longer e: 1 each after).

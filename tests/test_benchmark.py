@@ -124,9 +124,9 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
     assert tuple(TUNERS) == BUILTIN and all(entry.name == name for name, entry in TUNERS.items())
     assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "fixed-robust": "fixed-robust",
                              "bo-offline": "bo-offline", "bo-offline-tied": "bo-offline-tied",
-                             "ilc-monitor-warm": "nominal-best", "rl": "rl",
+                             "ilc-monitor-warm": "nominal-best", "ilc-safe": "nominal-best", "rl": "rl",
                              "bo-safe": "bo-warm", "bo-et": "bo-warm", "bo-tv": "bo-warm"}
-    offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}}
+    offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}, "sensitivity": [[-1.0], [1.0], [0.0], [0.0]]}
     expected = {  # name -> (class, what its configuration or weights say)
         "fixed-identity": (FixedWeightsTuner, {"Q": [1.0] * 3}),
         "fixed-nominal-best": (FixedWeightsTuner, {"Q": [50.0] * 3}),
@@ -139,6 +139,7 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "ilc-monitor": (ILCTuner, {"monitor": True, "param": "tied"}),
         "ilc-monitor-ratio": (ILCTuner, {"monitor": True, "param": "ratio"}),
         "ilc-monitor-warm": (ILCTuner, {"monitor": True, "param": "tied", "initial_q": (50.0,) * 3}),
+        "ilc-safe": (ILCTuner, {"monitor": True, "safe": True, "param": "ratio", "initial_q": (50.0,) * 3}),
         "bo-safe": (SafeBOTuner, {"structure": "tied"}),
         "bo-et": (ETBOTuner, {"structure": "tied"}),
         "bo-tv": (TVBOTuner, {"structure": "tied"}),

@@ -16,7 +16,7 @@ from agents.benchmark.stats import bootstrap_interval
 
 #: A v1 run's tuners (issue 19), in table order.
 RUN = ("fixed-identity", "fixed-nominal-best", "fixed-robust", "bo-offline", "bo-online-tied", "ilc", "ilc-monitor",
-       "ilc-monitor-warm", "bo-tv", "bo-et", "bo-safe", "rl", "oracle")
+       "ilc-monitor-warm", "ilc-safe", "bo-tv", "bo-et", "bo-safe", "rl", "oracle")
 
 
 def _episode(tuner: str, scenario: str, seed: int, reps: int = 3, level: float = -0.2) -> dict[str, Any]:
@@ -41,8 +41,8 @@ def _run(tuners: tuple[str, ...] = RUN, scenarios: tuple[str, ...] = ("shift",),
 
 # ---------------------------------------------------------------------------------------------- selection
 def test_the_default_lines_are_the_oracle_the_best_fixed_weights_and_the_adaptive_tuners():
-    assert figures.select_lines(RUN) == ["oracle", "fixed-nominal-best", "fixed-robust", "ilc-monitor-warm", "bo-tv",
-                                         "bo-et", "bo-safe"]
+    assert figures.select_lines(RUN) == ["oracle", "fixed-nominal-best", "fixed-robust", "ilc-monitor-warm",
+                                         "ilc-safe", "bo-tv", "bo-et", "bo-safe"]
     # a v0 run of before: none of issue 19's adaptive tuners, so the first four adaptive ones of the run
     v0 = ("fixed-identity", "fixed-nominal-best", "bo-offline", "bo-offline-tied", "bo-online", "bo-online-tied",
           "ilc", "ilc-monitor", "ilc-monitor-ratio", "rl")

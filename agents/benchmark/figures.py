@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 REFERENCE_LINES: tuple[str, ...] = ("oracle", "fixed-nominal-best", "fixed-robust")
 
 #: The adaptive tuners a scenario's figure draws when the run has them (warm-started, issue 19).
-ADAPTIVE_LINES: tuple[str, ...] = ("ilc-monitor-warm", "bo-tv", "bo-et", "bo-safe")
+ADAPTIVE_LINES: tuple[str, ...] = ("ilc-monitor-warm", "ilc-safe", "bo-tv", "bo-et", "bo-safe")
 
 #: Without any of :data:`ADAPTIVE_LINES`, this many of the run's other adaptive tuners are drawn.
 MAX_ADAPTIVE = 4

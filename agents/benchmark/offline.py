@@ -8,7 +8,8 @@ cost in repetitions, which the benchmark reports next to the tuners that use it:
 * :func:`nominal_best`: a sweep of tied weights over x = log10(Q/R) on the nominal plant; the
   setting of the nominal-best rule (:func:`~agents.benchmark.calibration.nominal_best_x`: the
   smallest RMSE among those that meet every target; the lowest RMSE overall if none does): the
-  "fixed nominal-best" baseline;
+  "fixed nominal-best" baseline; its result also carries the sweep's KPI-error sensitivity at that
+  setting (:func:`sweep_sensitivity`), which ``ilc-safe`` starts from instead of probing real parts;
 * :func:`bo_offline`: Bayesian optimisation on the nominal plant (the paper's Controller 1),
   its best evaluation's weights;
 * :func:`warm_start`: what the adaptive BO tuners (``bo-tv``, ``bo-et``, ``bo-safe``) start from: the
@@ -76,7 +77,8 @@ def nominal_best(
             holds it, ``targets_met``, ``kpi``, ``weights``), in grid order.
 
     Returns:
-        ``{"weights": {"Q", "R"[, "pose"]}, "x": x, "repetitions": len(grid), "rows": [...]}``.
+        ``{"weights": {"Q", "R"[, "pose"]}, "x": x, "repetitions": len(grid), "rows": [...], "sensitivity":
+        [[...]]}`` (:func:`sweep_sensitivity` at ``x``).
     """
     from winding_env.parallel import RepetitionJob, run_jobs, run_repetition_job
 
@@ -105,7 +107,32 @@ def nominal_best(
     x = nominal_best_x((r["x"], r["targets_met"], r["kpi"]["rmse_mm"]) for r in rows)
     best = done[x] if x is not None else min(rows, key=lambda r: (r["kpi"]["rmse_mm"], r["x"]))  # none meets
     return {"weights": best["weights"], "x": best["x"], "repetitions": len(grid),
-            "met": [r["x"] for r in met], "rows": [{k: r[k] for k in ("x", "targets_met", "kpi")} for r in rows]}
+            "met": [r["x"] for r in met], "rows": [{k: r[k] for k in ("x", "targets_met", "kpi")} for r in rows],
+            "sensitivity": sweep_sensitivity([r["x"] for r in rows], [r["obs"] for r in rows], best["x"]).tolist()}
+
+
+def sweep_sensitivity(xs: Sequence[float], errors: Sequence[Sequence[float]], x: float) -> np.ndarray:
+    """de/dx at ``x`` from a sweep: the KPI-error vectors ``errors[i]`` measured at ``xs[i]`` (ascending).
+
+    The central difference of the neighbours of ``x`` (one-sided at an end of the sweep): an ``(n_e, 1)``
+    sensitivity matrix in the ratio space (one parameter, x = log10(Q/R)), what ``ilc-safe`` starts from.
+
+    Raises:
+        ValueError: If the sweep has fewer than two settings, is not ascending, its error vectors differ in
+            length, or ``x`` is not one of its settings.
+    """
+    grid = [float(v) for v in xs]
+    if len(grid) < 2 or len(errors) != len(grid) or any(b <= a for a, b in zip(grid, grid[1:], strict=False)):
+        raise ValueError(f"a sensitivity needs two or more ascending settings with one error vector each, got "
+                         f"{len(grid)} settings and {len(errors)} vectors")
+    e = [np.asarray(v, dtype=np.float64) for v in errors]
+    if len({v.shape for v in e}) != 1 or e[0].ndim != 1:
+        raise ValueError("the sweep's error vectors differ in length")
+    if float(x) not in grid:
+        raise ValueError(f"x = {x} is not a setting of the sweep ({grid})")
+    i = grid.index(float(x))
+    lo, hi = max(i - 1, 0), min(i + 1, len(grid) - 1)
+    return ((e[hi] - e[lo]) / (grid[hi] - grid[lo])).reshape(-1, 1)
 
 
 def bo_offline(

@@ -20,7 +20,9 @@ in the episode, every repetition one evaluation), ``ilc`` (the paper's law with 
 hold once met, forever), ``ilc-monitor`` (re-armed whenever a held repetition misses a target),
 ``ilc-monitor-ratio`` (the same law on log10(Q/R) alone: one sensitivity probe instead of two),
 ``ilc-monitor-warm`` (the monitoring law started from the nominal-best weights instead of identity:
-commissioned offline, then kept inside the targets as the plant changes), ``rl`` (an SB3 policy
+commissioned offline, then kept inside the targets as the plant changes), ``ilc-safe`` (the same start, the
+safe monitoring law of :class:`agents.ilc.ILCConfig` ``safe=True`` in the ratio space: no probes on real parts,
+the sweep's sensitivity, steps inside the known-good weights, a fallback to the best weights), ``rl`` (an SB3 policy
 trained offline with domain randomisation on training seeds), ``bo-safe``, ``bo-et`` and ``bo-tv``
 (adaptive BO on BoTorch, :mod:`agents.bo_adaptive`: safe, event-triggered reset, forgetting kernel; each
 warm-started from the nominal-best sweep and offline tied BO, both on training seeds), and any third-party
@@ -116,6 +118,15 @@ def _ilc(monitor: bool, param: str = "tied", warm: bool = False) -> Callable[[Of
     return build
 
 
+def _ilc_safe(offline: Offline) -> Tuner:
+    from agents.ilc import ILCConfig, ILCTuner
+
+    assert offline is not None
+    w = offline["weights"]
+    config = ILCConfig(monitor=True, safe=True, param="ratio", initial_q=tuple(w["Q"]), initial_r=tuple(w["R"]))
+    return ILCTuner(config, S=offline["sensitivity"])
+
+
 #: The tuners that need BoTorch (the ``safebo`` extra).
 NEEDS_BOTORCH: tuple[str, ...] = ("bo-safe", "bo-et", "bo-tv")
 
@@ -182,6 +193,7 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("ilc-monitor", _ilc(monitor=True)),
     TunerEntry("ilc-monitor-ratio", _ilc(monitor=True, param="ratio")),
     TunerEntry("ilc-monitor-warm", _ilc(monitor=True, warm=True), offline="nominal-best"),
+    TunerEntry("ilc-safe", _ilc_safe, offline="nominal-best"),
     TunerEntry("rl", _rl, offline="rl"),
     TunerEntry("bo-safe", _bo_adaptive("bo-safe"), offline="bo-warm"),
     TunerEntry("bo-et", _bo_adaptive("bo-et"), offline="bo-warm"),
