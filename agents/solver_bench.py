@@ -286,7 +286,10 @@ def run_profile(layers: int = 4, setting: str = "good", repeats: int = 5, env_id
     :data:`SETTINGS`.
 
     Before it, ``repeats`` repetitions without the timing hook give the real-time factor (``rtf``: their
-    median; ``rtf_all``: each, in order).
+    median; ``rtf_all``: each, in order). After it, PyBullet's own calls of as many control steps, alone
+    (:meth:`~winding_env.envs.tetra_winding.TetraWindingEnv.physics_floor_s`), give the floor of a repetition with
+    this plant on this machine: ``physics_floor_s`` and ``rtf_ceiling``, the real-time factor no change of the
+    Python around those calls can pass.
     """
     if setting not in SETTINGS:
         raise ValueError(f"unknown setting {setting!r}; one of {', '.join(SETTINGS)}")
@@ -296,14 +299,17 @@ def run_profile(layers: int = 4, setting: str = "good", repeats: int = 5, env_id
     env: Any = gym.make(env_id, layers=layers)
     try:
         q, r = SETTINGS[setting]
-        time_repetition(env, q, r)  # once untimed: first-call costs stay out of the profile
+        first = time_repetition(env, q, r)  # once untimed: first-call costs stay out of the profile
         rtf = [time_repetition(env, q, r)["rtf"] for _ in range(repeats)]
         profile = profile_repetition(env, q, r)
         backend = env.unwrapped.config.controller.solver
+        floor = env.unwrapped.physics_floor_s(profile["steps"])
+        sim_time = first["rtf"] * first["repetition_s"]
     finally:
         env.close()
     return {"env_id": env_id, "backend": backend, "layers": layers, "setting": setting, "Q": q, "R": r, **profile,
-            "rtf": float(np.median(rtf)), "rtf_all": rtf, "machine": machine(load_start)}
+            "rtf": float(np.median(rtf)), "rtf_all": rtf, "physics_floor_s": floor, "rtf_ceiling": sim_time / floor,
+            "machine": machine(load_start)}
 
 
 def profile_text(profile: dict[str, Any]) -> str:
@@ -324,6 +330,10 @@ def profile_text(profile: dict[str, Any]) -> str:
         rtf = profile["rtf_all"]
         lines.append(f"real-time factor without the timing hook: median {profile['rtf']:.1f} of {len(rtf)} "
                      f"repetitions (min {min(rtf):.1f}, max {max(rtf):.1f})")
+    if "physics_floor_s" in profile:
+        floor = profile["physics_floor_s"]
+        lines.append(f"PyBullet's own calls alone: {floor:.3f} s, {1e3 * floor / max(steps, 1):.4f} ms/step: "
+                     f"a real-time factor of {profile['rtf_ceiling']:.1f} at most with this plant on this machine")
     lines.append(f"load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at the start, "
                  f"{' '.join(f'{x:.2f}' for x in m['loadavg_end'])} at the end ({m['cores']} cores)")
     return "\n".join(lines)

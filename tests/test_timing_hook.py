@@ -108,6 +108,27 @@ def test_solver_bench_profile_splits_one_repetition(capsys):
     assert len(profile["rtf_all"]) == 2 and profile["rtf"] == pytest.approx(sum(profile["rtf_all"]) / 2)
     assert min(profile["rtf_all"]) > 0.0
     assert "real-time factor without the timing hook: median" in profile_text(profile)
+    # the floor: PyBullet's calls alone take part of the plant's time, so their ceiling is above the factor
+    assert 0.0 < profile["physics_floor_s"] < profile["seconds"]["plant"]
+    assert profile["rtf_ceiling"] > profile["rtf"]
+    assert "PyBullet's own calls alone" in profile_text(profile)
+
+
+def test_the_physics_floor_leaves_the_next_repetition_as_it_was():
+    import gymnasium as gym
+
+    env = gym.make("TetraWinding-v0", layers=1, edges=1)
+    try:
+        before, _ = env.reset(seed=0)
+        seconds = env.unwrapped.physics_floor_s(50)
+        after, _ = env.reset(seed=0)
+        for bad in (0, -3, 2.5, True):
+            with pytest.raises(ValueError, match="steps must be a positive integer"):
+                env.unwrapped.physics_floor_s(bad)
+    finally:
+        env.close()
+    assert seconds > 0.0
+    np.testing.assert_array_equal(before, after)
 
 
 @pytest.mark.parametrize("repeats", [0, -1, 1.5, True])

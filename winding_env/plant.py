@@ -42,6 +42,7 @@ from __future__ import annotations
 import logging
 import math
 import numbers
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import ge
@@ -336,6 +337,36 @@ class PybulletPlant:
     def state_is_finite(self) -> bool:
         """Whether the measured joint state is finite (a diverged simulation is not)."""
         return math.isfinite(np.add.reduce(self._q) + np.add.reduce(self._qd))  # the sums of ndarray.sum
+
+    def time_physics_calls(self, steps: int) -> float:
+        """Seconds that ``steps`` control steps of PyBullet's own calls take here, with nothing of the plant's Python.
+
+        Each control step makes the calls :meth:`step` makes, :attr:`PlantConfig.substeps` times: the joint torques
+        (the gravity torques of the present pose, held: the arm stays near it), the load force at the TCP,
+        ``stepSimulation`` and the joint states. What no change of the Python
+        around them can go below: the floor of a repetition with this plant (the solver bench's ``--profile``
+        prints it). It moves the simulated robot: :meth:`reset` before using the plant again.
+
+        Raises:
+            ValueError: If ``steps`` is not a positive integer.
+        """
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise ValueError(f"steps must be a positive integer, got {steps!r}")
+        cid = self._require_client()
+        body, joints, flange = self._body, self._joints, self._flange_link
+        hold = pinocchio.computeGeneralizedGravity(self._pin_model, self._pin_data, self._q).tolist()
+        load, point = (0.0, 0.0, -GRAVITY), self.tcp_position().tolist()
+        set_torques, apply_force, step_sim, joint_states = (
+            pb.setJointMotorControlArray, pb.applyExternalForce, pb.stepSimulation, pb.getJointStates
+        )
+        torque_control, world_frame = pb.TORQUE_CONTROL, pb.WORLD_FRAME
+        start = time.perf_counter()
+        for _ in range(steps * self.config.substeps):
+            set_torques(body, joints, torque_control, forces=hold, physicsClientId=cid)
+            apply_force(body, flange, load, point, world_frame, cid)
+            step_sim(cid)
+            joint_states(body, joints, cid)
+        return time.perf_counter() - start
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent; a client that already died is fine)."""

@@ -271,6 +271,17 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         finally:
             self._on_step = saved
 
+    def physics_floor_s(self, steps: int) -> float:
+        """Seconds that PyBullet's own calls of ``steps`` control steps take on this machine, with none of the
+        plant's Python around them (:meth:`~winding_env.plant.PybulletPlant.time_physics_calls`): the floor of a
+        repetition of ``steps`` steps with this plant. It moves the simulated robot; the next ``reset`` starts
+        from the task's initial state as always.
+
+        Raises:
+            ValueError: If ``steps`` is not a positive integer.
+        """
+        return self._plant.time_physics_calls(steps)
+
     @property
     def last_solver_stats(self) -> dict[str, Any]:
         """CasADi's ``Function.stats()`` of the NMPC's last solve (IPOPT: ``iter_count``, ``t_wall_nlp_*``, ...)."""
