@@ -40,8 +40,8 @@ from __future__ import annotations
 import importlib
 import time
 import warnings
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +130,35 @@ def _bo_adaptive(variant: str) -> Callable[[Offline], Tuner]:
     return build
 
 
+def adaptive_config(variant: str, overrides: Mapping[str, Any]) -> Any:
+    """The config of the adaptive BO tuner ``variant`` (:data:`NEEDS_BOTORCH`): its defaults with ``overrides``.
+
+    Raises:
+        ValueError: On an unknown variant, an unknown field or a bad value (the config's own check).
+    """
+    from agents.bo_adaptive.config import ETConfig, SafeConfig, TVConfig
+
+    classes: dict[str, type] = {"bo-tv": TVConfig, "bo-et": ETConfig, "bo-safe": SafeConfig}
+    if variant not in classes:
+        raise ValueError(f"only the adaptive BO tuners {', '.join(classes)} take a config, got {variant!r}")
+    cls = classes[variant]
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"{variant}: unknown config field(s) {unknown}; {cls.__name__} has {sorted(known)}")
+    return cls(**dict(overrides))
+
+
+def _bo_adaptive_configured(variant: str) -> Callable[[Offline, Mapping[str, Any]], Tuner]:
+    def build(offline: Offline, overrides: Mapping[str, Any]) -> Tuner:
+        from agents.bo_adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
+
+        cls: Any = {"bo-tv": TVBOTuner, "bo-et": ETBOTuner, "bo-safe": SafeBOTuner}[variant]
+        return cls(adaptive_config(variant, overrides), warm=offline)  # type: ignore[no-any-return]
+
+    return build
+
+
 def _oracle(offline: Offline) -> Tuner:
     raise ValueError("'oracle' is no tuner: the benchmark computes its episodes from a grid "
                      "(agents.benchmark.oracle.oracle_episodes)")
@@ -161,12 +190,16 @@ class TunerEntry:
             ``"rl"``: :mod:`agents.benchmark.offline`), or None.
         computed: Not a tuner that runs episodes but a bound the benchmark computes (the oracle,
             :mod:`agents.benchmark.oracle`); ``build`` refuses.
+        configure: ``configure(offline, overrides)`` -> a fresh tuner whose config is its defaults with
+            ``overrides`` (a dict of config fields), for the tuners that take one (the adaptive BO ones: the
+            selection study of :mod:`agents.benchmark.hyper`); None: the tuner takes no config.
     """
 
     name: str
     build: Callable[[Offline], Tuner]
     offline: str | None = None
     computed: bool = False
+    configure: Callable[[Offline, Mapping[str, Any]], Tuner] | None = None
 
 
 #: The built-in tuners (see the module docstring), in table order: a new tuner is one row.
@@ -183,11 +216,16 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("ilc-monitor-ratio", _ilc(monitor=True, param="ratio")),
     TunerEntry("ilc-monitor-warm", _ilc(monitor=True, warm=True), offline="nominal-best"),
     TunerEntry("rl", _rl, offline="rl"),
-    TunerEntry("bo-safe", _bo_adaptive("bo-safe"), offline="bo-warm"),
-    TunerEntry("bo-et", _bo_adaptive("bo-et"), offline="bo-warm"),
-    TunerEntry("bo-tv", _bo_adaptive("bo-tv"), offline="bo-warm"),
+    TunerEntry("bo-safe", _bo_adaptive("bo-safe"), offline="bo-warm", configure=_bo_adaptive_configured("bo-safe")),
+    TunerEntry("bo-et", _bo_adaptive("bo-et"), offline="bo-warm", configure=_bo_adaptive_configured("bo-et")),
+    TunerEntry("bo-tv", _bo_adaptive("bo-tv"), offline="bo-warm", configure=_bo_adaptive_configured("bo-tv")),
     TunerEntry("oracle", _oracle, computed=True),
 )}
+
+def configurable() -> tuple[str, ...]:
+    """The built-in tuners that take a config (:attr:`TunerEntry.configure`), in table order."""
+    return tuple(name for name, e in TUNERS.items() if e.configure is not None)
+
 
 #: The built-in tuners' names, in table order.
 BUILTIN: tuple[str, ...] = tuple(TUNERS)
@@ -199,7 +237,7 @@ NEEDS_OFFLINE: dict[str, str] = {name: e.offline for name, e in TUNERS.items() i
 COMPUTED: frozenset[str] = frozenset(name for name, e in TUNERS.items() if e.computed)
 
 
-def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
+def make_tuner(name: str, offline: dict[str, Any] | None = None, config: Mapping[str, Any] | None = None) -> Tuner:
     """A fresh tuner for one episode.
 
     Args:
@@ -208,15 +246,25 @@ def make_tuner(name: str, offline: dict[str, Any] | None = None) -> Tuner:
         offline: The offline results the tuner needs (:data:`NEEDS_OFFLINE`): ``{"weights": {"Q",
             "R"}}`` for the fixed ones and ``ilc-monitor-warm`` (its first weights), ``{"model": path}``
             for RL.
+        config: Overrides of the tuner's config fields (only for the tuners with
+            :attr:`TunerEntry.configure`); None: its defaults, as the benchmark runs it.
 
     Raises:
-        ValueError: On an unknown name or a missing offline result.
+        ValueError: On an unknown name, a missing offline result, or a config the tuner does not take.
     """
     entry = TUNERS.get(name)
     if entry is not None:
         if entry.offline is not None and not offline:
             raise ValueError(f"tuner {name!r} needs the offline result {entry.offline!r}")
-        tuner = entry.build(offline if entry.offline is not None else None)
+        given = offline if entry.offline is not None else None
+        if config is None:
+            tuner = entry.build(given)
+        elif entry.configure is None:
+            raise ValueError(f"tuner {name!r} takes no config (only {', '.join(configurable())} do)")
+        else:
+            tuner = entry.configure(given, config)
+    elif config is not None:
+        raise ValueError(f"tuner {name!r} takes no config (only {', '.join(configurable())} do)")
     elif ":" in name:
         tuner = load_plugin(name)()
     else:
@@ -240,6 +288,8 @@ class EpisodeJob:
         label: The tuner's name in results (default ``tuner``; e.g. ``"rl-model"`` for a given policy).
         env_id: The registered env (default ``TetraWinding-v0``); in the log's header unless it is v0's, so
             that the logs of v0 runs made before the id existed still resume.
+        config: Overrides of the tuner's config fields (:func:`make_tuner`), or None (its defaults, what the
+            benchmark runs); in the log's header only when given.
     """
 
     tuner: str
@@ -251,6 +301,7 @@ class EpisodeJob:
     offline: dict[str, Any] | None = None
     label: str | None = None
     env_id: str = DEFAULT_ENV_ID
+    config: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         check_env_id(self.env_id)
@@ -265,7 +316,9 @@ class EpisodeJob:
         """What the episode's log must match to be resumed."""
         header = {"kind": "benchmark-episode", "tuner": self.tuner, "scenario": self.scenario, "seed": self.seed,
                   "env": self.env_kwargs, "budget": self.budget, "offline": self.offline}
-        return header if self.env_id == DEFAULT_ENV_ID else {**header, "env_id": self.env_id}
+        if self.env_id != DEFAULT_ENV_ID:
+            header["env_id"] = self.env_id
+        return header if self.config is None else {**header, "config": self.config}
 
 
 @dataclass
@@ -309,7 +362,7 @@ def run_episode(job: EpisodeJob) -> EpisodeResult:
     with hold_log(job.log_path, "benchmark episode"):  # a worker its client outlived, or a lost one, may still run it
         log = RunLog(job.log_path, job.header)
         replayed = len(log.evaluations())
-        tuner = make_tuner(job.tuner, job.offline)
+        tuner = make_tuner(job.tuner, job.offline, job.config)
         start = time.perf_counter()
         result: TuningResult = with_warm_env(
             _episode_env_kwargs(job), lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log,
