@@ -14,6 +14,7 @@ from agents.benchmark.hyper import (  # noqa: E402
     SelectionConfig,
     choose,
     config_label,
+    normalise,
     run_selection,
     score_rows,
 )
@@ -123,6 +124,14 @@ def test_an_episode_job_records_its_config_in_the_header_only_when_given(tmp_pat
 def test_the_command_line_parses_candidates_and_refuses_held_out_seeds(capsys):
     assert candidate("bo-et:threshold=2,patience=2") == ("bo-et", {"threshold": 2, "patience": 2})
     assert candidate("bo-safe:") == ("bo-safe", {})
+    # an integer typed for a float field is that float: one config, one label and one log name
+    assert normalise("bo-et", {"threshold": 2, "patience": 2}) == {"threshold": 2.0, "patience": 2}
+    assert isinstance(normalise("bo-et", {"threshold": 2})["threshold"], float)
+    with pytest.raises(ValueError, match="unknown config field"):
+        normalise("bo-safe", {"beta_safe": 1})
+    with pytest.raises(SystemExit) as exc:
+        select_main(["--seeds", "1000", "--candidate", "bo-tv:epsilon=0.1"])
+    assert exc.value.code == 2 and "unknown config field" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         select_main(["--env", "TetraWinding-v1", "--layers", "1", "--seeds", "3", "1000"])
     assert exc.value.code == 2 and "training seeds (>= 1000) only" in capsys.readouterr().err

@@ -47,6 +47,23 @@ DEFAULT_CANDIDATES: dict[str, tuple[dict[str, Any], ...]] = {
 }
 
 
+def normalise(variant: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``overrides`` with an integer given for a float field made a float (``threshold=2`` is ``2.0``), so that
+    one config has one label and one log name however it was typed.
+
+    Raises:
+        ValueError: As :func:`~agents.benchmark.protocol.adaptive_config`.
+    """
+    defaults = adaptive_config(variant, {})
+    out = {}
+    for key, value in overrides.items():
+        if isinstance(getattr(defaults, key, None), float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        out[key] = value
+    adaptive_config(variant, out)
+    return out
+
+
 def config_label(variant: str, overrides: Mapping[str, Any]) -> str:
     """A candidate's name in the results: ``"bo-tv[eps=0.01]"`` (``"bo-tv[default]"`` without overrides)."""
     inner = ",".join(f"{k}={overrides[k]:g}" if isinstance(overrides[k], float) else f"{k}={overrides[k]}"

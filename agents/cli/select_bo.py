@@ -28,7 +28,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from agents.benchmark.hyper import DEFAULT_CANDIDATES, SelectionConfig, run_selection
+from agents.benchmark.hyper import DEFAULT_CANDIDATES, SelectionConfig, normalise, run_selection
 from agents.benchmark.protocol import NEEDS_BOTORCH, OFFLINE_SEED
 from agents.cli import args as _cli
 from agents.runlock import hold_run_dir
@@ -101,7 +101,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown scenario(s) {bad}; presets: {' '.join(PRESETS)}")
     candidates: dict[str, list[dict[str, Any]]] = {}
     for variant, overrides in args.candidate:
-        candidates.setdefault(variant, []).append(overrides)
+        try:
+            candidates.setdefault(variant, []).append(normalise(variant, overrides))
+        except ValueError as exc:
+            parser.error(f"--candidate: {exc}")
     env_kwargs = {k: v for k, v in (("layers", args.layers), ("edges", args.edges)) if v is not None}
     try:
         study = SelectionConfig(
