@@ -44,23 +44,23 @@ def _episodes(variant: str, config: dict[str, Any], met: int, scrap: int, study:
 def _study(**kw: Any) -> SelectionConfig:
     base: dict[str, Any] = {"env_id": "TetraWinding-v1", "env_kwargs": dict(TINY), "scenarios": ("nominal", "wear"),
                             "seeds": (1000, 1001), "episode_length": 20, "offline_budget": 3,
-                            "candidates": {"bo-tv": ({"eps": 0.01}, {"eps": 0.03}, {"eps": 0.1})}}
+                            "candidates": {"bo-tv": ({"eps": 0.01}, {"eps": 0.1}, {"eps": 0.3})}}
     return SelectionConfig(**{**base, **kw})
 
 
 def test_the_study_picks_the_clearly_better_config_and_ties_go_to_lower_scrap():
     study = _study()
-    episodes = (_episodes("bo-tv", {"eps": 0.01}, 8, 0, study) + _episodes("bo-tv", {"eps": 0.03}, 15, 0, study)
-                + _episodes("bo-tv", {"eps": 0.1}, 15, 3, study))
+    episodes = (_episodes("bo-tv", {"eps": 0.01}, 8, 0, study) + _episodes("bo-tv", {"eps": 0.1}, 15, 0, study)
+                + _episodes("bo-tv", {"eps": 0.3}, 15, 3, study))
     rows = score_rows(episodes, study)
-    assert [r["label"] for r in rows] == ["bo-tv[eps=0.01]", "bo-tv[eps=0.03]", "bo-tv[eps=0.1]"]
+    assert [r["label"] for r in rows] == ["bo-tv[eps=0.01]", "bo-tv[eps=0.1]", "bo-tv[eps=0.3]"]
     assert rows[0]["yield"] == pytest.approx(8 / 21) and rows[1]["yield"] == pytest.approx(15 / 21)
     assert rows[2]["scrap"] == pytest.approx(3 / 21) and [r["is_default"] for r in rows] == [False, True, False]
     choice = choose(rows, study.repetitions)["bo-tv"]
-    assert choice["best"] == choice["chosen"] == "bo-tv[eps=0.03]"  # same yield as eps=0.1, less scrap
+    assert choice["best"] == choice["chosen"] == "bo-tv[eps=0.1]"  # same yield as eps=0.3, less scrap
     # a clearly better non-default config wins
-    episodes = (_episodes("bo-tv", {"eps": 0.01}, 20, 0, study) + _episodes("bo-tv", {"eps": 0.03}, 10, 0, study)
-                + _episodes("bo-tv", {"eps": 0.1}, 5, 0, study))
+    episodes = (_episodes("bo-tv", {"eps": 0.01}, 20, 0, study) + _episodes("bo-tv", {"eps": 0.1}, 10, 0, study)
+                + _episodes("bo-tv", {"eps": 0.3}, 5, 0, study))
     choice = choose(score_rows(episodes, study), study.repetitions)["bo-tv"]
     assert choice == {"best": "bo-tv[eps=0.01]", "chosen": "bo-tv[eps=0.01]", "config": {"eps": 0.01},
                       "kept_default": False, "margin_repetitions": pytest.approx(10 * 4)}
@@ -68,13 +68,13 @@ def test_the_study_picks_the_clearly_better_config_and_ties_go_to_lower_scrap():
 
 def test_the_default_stays_when_the_best_beats_it_by_one_repetition_at_most():
     study = _study(scenarios=("nominal",), seeds=(1000,),  # 21 repetitions per config
-                   candidates={"bo-tv": ({"eps": 0.01}, {"eps": 0.03})})
+                   candidates={"bo-tv": ({"eps": 0.01}, {"eps": 0.1})})
     rows = score_rows(_episodes("bo-tv", {"eps": 0.01}, 11, 0, study)
-                      + _episodes("bo-tv", {"eps": 0.03}, 10, 0, study), study)
+                      + _episodes("bo-tv", {"eps": 0.1}, 10, 0, study), study)
     choice = choose(rows, study.repetitions)["bo-tv"]
-    assert choice["best"] == "bo-tv[eps=0.01]" and choice["chosen"] == "bo-tv[eps=0.03]" and choice["kept_default"]
+    assert choice["best"] == "bo-tv[eps=0.01]" and choice["chosen"] == "bo-tv[eps=0.1]" and choice["kept_default"]
     rows = score_rows(_episodes("bo-tv", {"eps": 0.01}, 12, 0, study)
-                      + _episodes("bo-tv", {"eps": 0.03}, 10, 0, study), study)
+                      + _episodes("bo-tv", {"eps": 0.1}, 10, 0, study), study)
     assert choose(rows, study.repetitions)["bo-tv"]["chosen"] == "bo-tv[eps=0.01]"
 
 
@@ -91,9 +91,9 @@ def test_the_study_refuses_a_held_out_seed_naming_the_rule():
 
 @pytest.mark.parametrize("candidates, match", [
     ({"bo-online": ({},)}, "unknown variant"),
-    ({"bo-tv": ({"epsilon": 0.1},)}, "unknown config field"),
+    ({"bo-tv": ({"epsilon": 0.3},)}, "unknown config field"),
     ({"bo-tv": ({"eps": 2.0},)}, "eps must be"),
-    ({"bo-tv": ({"eps": 0.1}, {"eps": 0.1})}, "twice"),
+    ({"bo-tv": ({"eps": 0.3}, {"eps": 0.3})}, "twice"),
     ({"bo-tv": ()}, "no candidate"),
 ])
 def test_the_study_refuses_bad_candidates(candidates, match):
@@ -117,8 +117,8 @@ def test_an_episode_job_records_its_config_in_the_header_only_when_given(tmp_pat
                      log_path=str(tmp_path / "a.jsonl"))
     assert "config" not in job.header  # the benchmark's logs resume as before
     configured = EpisodeJob(tuner="bo-tv", scenario="wear", seed=1000, env_kwargs=TINY, budget=3,
-                            log_path=str(tmp_path / "b.jsonl"), config={"eps": 0.1})
-    assert configured.header["config"] == {"eps": 0.1}
+                            log_path=str(tmp_path / "b.jsonl"), config={"eps": 0.3})
+    assert configured.header["config"] == {"eps": 0.3}
 
 
 def test_the_command_line_parses_candidates_and_refuses_held_out_seeds(capsys):
@@ -130,7 +130,7 @@ def test_the_command_line_parses_candidates_and_refuses_held_out_seeds(capsys):
     with pytest.raises(ValueError, match="unknown config field"):
         normalise("bo-safe", {"beta_safe": 1})
     with pytest.raises(SystemExit) as exc:
-        select_main(["--seeds", "1000", "--candidate", "bo-tv:epsilon=0.1"])
+        select_main(["--seeds", "1000", "--candidate", "bo-tv:epsilon=0.3"])
     assert exc.value.code == 2 and "unknown config field" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         select_main(["--env", "TetraWinding-v1", "--layers", "1", "--seeds", "3", "1000"])
@@ -138,7 +138,8 @@ def test_the_command_line_parses_candidates_and_refuses_held_out_seeds(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--candidate", "ilc:gain=1"])
     assert set(DEFAULT_CANDIDATES) == {"bo-tv", "bo-et", "bo-safe"}
-    assert sum(len(c) for c in DEFAULT_CANDIDATES.values()) <= 9
+    assert {"eps": TVConfig().eps} in DEFAULT_CANDIDATES["bo-tv"]  # the study brackets the current defaults
+    assert {"safety_beta": SafeConfig().safety_beta} in DEFAULT_CANDIDATES["bo-safe"]
 
 
 def test_the_study_runs_on_a_tiny_real_task_and_writes_its_files(tmp_path):

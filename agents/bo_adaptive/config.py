@@ -2,6 +2,10 @@
 
 Every value here is a *default*: set them on training seeds (>= 1000, the benchmark's
 ``OFFLINE_SEED`` on) only, never on the held-out seeds 0-4 (or any seed a comparison reports).
+``eps``, ``threshold``/``patience`` and ``safety_beta`` were set so, by the selection study
+(:mod:`agents.benchmark.hyper`, ``scripts/select_bo.py``) on training seeds 1000-1001 of the 1-layer v1 task
+(docs/v1.md, "Hyper-parameters of the adaptive BO, set on training seeds"); the other fields were chosen on
+the analytic stand-in env of the tests and not swept.
 """
 
 from __future__ import annotations
@@ -61,7 +65,9 @@ class GPConfig:
         refit_every: Refit the GP's hyper-parameters (marginal likelihood) after this many new
             observations; in between, the GP is conditioned on the new data with the hyper-parameters
             held (this keeps the tuner's own compute per repetition bounded).
-        fit_maxiter: L-BFGS iterations of one hyper-parameter fit.
+        fit_maxiter: L-BFGS iterations of the first hyper-parameter fit (on the warm start, at setup).
+        refit_maxiter: L-BFGS iterations of each later fit, which starts from the previous hyper-parameters
+            (None: :attr:`fit_maxiter`).
         noise_floor: Lower bound of the GP's noise variance (of the standardised targets).
         lengthscale_min: Lower bound of the Matern 5/2 length scales (unit-cube coordinates).
         lengthscale_max: Upper bound of the length scales.
@@ -82,6 +88,7 @@ class GPConfig:
     local_scale: float = 0.05
     refit_every: int = 10
     fit_maxiter: int = 60
+    refit_maxiter: int | None = None
     noise_floor: float = 1e-4
     lengthscale_min: float = 0.02
     lengthscale_max: float = 5.0
@@ -107,6 +114,8 @@ class GPConfig:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
         _int("refit_every", self.refit_every, 1, 100_000)
         _int("fit_maxiter", self.fit_maxiter, 1, 10_000)
+        if self.refit_maxiter is not None:
+            _int("refit_maxiter", self.refit_maxiter, 1, 10_000)
         _real("noise_floor", self.noise_floor, 0.0, 1.0, open_lo=True)
         _real("lengthscale_min", self.lengthscale_min, 0.0, 100.0, open_lo=True)
         _real("lengthscale_max", self.lengthscale_max, 0.0, 1000.0, open_lo=True)
@@ -127,9 +136,15 @@ class TVConfig(GPConfig):
     Attributes:
         eps: Forgetting rate per repetition, in (0, 1): after ``n`` repetitions an observation's
             correlation with the present is ``(1 - eps)^(n / 2)`` (offline points sit at ``t = 0``).
+            0.1: set by ``python scripts/select_bo.py --env TetraWinding-v1 --layers 1 --seeds 1000 1001``
+            (training seeds 1000-1001; scenarios nominal wear random shift, episode length 20: 168 repetitions
+            per value; warm start: the nominal-best sweep and 30 evaluations of offline tied BO; the full
+            command with its candidates is in docs/v1.md; 2026-12-20): yield 0.863 (145 of 168) against
+            0.851 (143) for the earlier default 0.03, 0.839 for 0.01, 0.851 for 0.2, 0.845 for 0.3; scrap
+            0.012 against 0.018.
     """
 
-    eps: float = 0.03
+    eps: float = 0.1
 
     def __post_init__(self) -> None:
         """Validate the fields (see :class:`GPConfig`; ``eps`` in (0, 1)).
@@ -159,6 +174,11 @@ class ETConfig(GPConfig):
             this rule, calm episodes reset every few repetitions).
         patience: The reset fires after this many surprises in a row (a change of the plant persists, a
             model error is learnt once its point is in the data); the newest ``patience`` points are kept.
+
+    ``threshold`` 4 with ``patience`` 2: kept by ``python scripts/select_bo.py --env TetraWinding-v1 --layers 1
+    --seeds 1000 1001`` (training seeds 1000-1001, the 1-layer v1 task, 168 repetitions per value; docs/v1.md;
+    2026-12-20): yield 0.821 (138 of 168) for threshold 4 and for 8 (the tie stays with the default), 0.786
+    (132) for 2, whose extra resets scrap 0.083 against 0.042. ``confidence`` was not swept.
     """
 
     threshold: float = 4.0
@@ -188,6 +208,10 @@ class SafeConfig(GPConfig):
         safety_beta: A candidate is safe when ``mu_i + sqrt(safety_beta) sigma_i <= 0`` for every
             component ``i`` of the (sign-preserving log-transformed) error vector; among the safe ones
             the proposal minimises the lower bound ``mu - sqrt(beta) sigma`` of the modelled cost.
+            4: kept by ``python scripts/select_bo.py --env TetraWinding-v1 --layers 1 --seeds 1000 1001``
+            (training seeds 1000-1001, the 1-layer v1 task, 168 repetitions per value; docs/v1.md;
+            2026-12-20): yield 0.845 (142 of 168) against 0.851 (143) for 9, one repetition, within which
+            the study keeps a default; 0.839 for 1, 0.833 for 16; scrap 0.018 for all four.
         prior_error: With ``pessimistic``, the least prior mean of every error GP, as a value of ``e``
             (positive: out of spec), so that weights far from the data are never predicted safe.
         refit_every: As :class:`GPConfig`, 20 here: one fit of the batched error GPs costs several

@@ -10,8 +10,8 @@ Writes ``selection.json`` and ``selection.md`` (printed too) to ``--out``; every
 ``--out/episodes`` as it completes, and the same command resumes a killed study.
 
 Candidates: ``--candidate VARIANT:FIELD=VALUE[,FIELD=VALUE...]`` (repeatable; ``VARIANT:`` alone is the variant's
-defaults); without any, the default set (bo-tv eps 0.01/0.03/0.1, bo-et threshold 2/4 with patience 2, bo-safe
-safety_beta 1/4/9).
+defaults); without any, the set that set the defaults (bo-tv eps 0.01/0.03/0.1/0.2/0.3, bo-et threshold 2/4/8 with
+patience 2, bo-safe safety_beta 1/4/9/16: 12 configs, about 10 min on 2 workers for the 1-layer v1 task).
 
 Examples:
     python scripts/select_bo.py --env TetraWinding-v1 --layers 1 --seeds 1000 1001 --out runs/select_bo_v1
