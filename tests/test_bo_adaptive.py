@@ -264,24 +264,3 @@ def test_the_benchmark_refuses_the_botorch_tuners_before_any_work_when_botorch_i
     with pytest.raises(SystemExit):
         bench.main(["--tuners", "fixed-identity", "bo-safe", "--out", str(tmp_path / "b")])
     assert "bo-safe need BoTorch" in capsys.readouterr().err and not (tmp_path / "b").exists()
-
-
-def test_a_refit_starts_from_the_last_fit_with_refit_maxiter_iterations():
-    from agents.bo_adaptive.gp import Surrogate
-
-    rng = np.random.default_rng(0)
-    gp = Surrogate(2, 1, refit_every=5, fit_maxiter=60, refit_maxiter=7)
-    for _ in range(8):
-        u = rng.uniform(0, 1, 2)
-        gp.add(u, 0, np.array([float(np.sum((u - 0.5) ** 2))]))
-    gp.fit()
-    assert gp.last_fit_maxiter == 60  # the first fit: from the priors
-    for _ in range(5):
-        u = rng.uniform(0, 1, 2)
-        gp.add(u, 0, np.array([float(np.sum((u - 0.5) ** 2))]))
-    gp.predict(rng.uniform(0, 1, (4, 2)))  # due: a refit from the last fit's hyper-parameters
-    assert gp.n_fits == 2 and gp.last_fit_maxiter == 7
-    assert Surrogate(2, 1, fit_maxiter=30).refit_maxiter == 30  # None: as the first fit
-    assert SafeConfig().refit_maxiter == SafeConfig().refit_maxiter  # a field of every config
-    with pytest.raises(ValueError, match="refit_maxiter"):
-        GPConfig(refit_maxiter=0)

@@ -65,9 +65,7 @@ class GPConfig:
         refit_every: Refit the GP's hyper-parameters (marginal likelihood) after this many new
             observations; in between, the GP is conditioned on the new data with the hyper-parameters
             held (this keeps the tuner's own compute per repetition bounded).
-        fit_maxiter: L-BFGS iterations of the first hyper-parameter fit (on the warm start, at setup).
-        refit_maxiter: L-BFGS iterations of each later fit, which starts from the previous hyper-parameters
-            (None: :attr:`fit_maxiter`).
+        fit_maxiter: L-BFGS iterations of one hyper-parameter fit.
         noise_floor: Lower bound of the GP's noise variance (of the standardised targets).
         lengthscale_min: Lower bound of the Matern 5/2 length scales (unit-cube coordinates).
         lengthscale_max: Upper bound of the length scales.
@@ -88,7 +86,6 @@ class GPConfig:
     local_scale: float = 0.05
     refit_every: int = 10
     fit_maxiter: int = 60
-    refit_maxiter: int | None = None
     noise_floor: float = 1e-4
     lengthscale_min: float = 0.02
     lengthscale_max: float = 5.0
@@ -114,8 +111,6 @@ class GPConfig:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
         _int("refit_every", self.refit_every, 1, 100_000)
         _int("fit_maxiter", self.fit_maxiter, 1, 10_000)
-        if self.refit_maxiter is not None:
-            _int("refit_maxiter", self.refit_maxiter, 1, 10_000)
         _real("noise_floor", self.noise_floor, 0.0, 1.0, open_lo=True)
         _real("lengthscale_min", self.lengthscale_min, 0.0, 100.0, open_lo=True)
         _real("lengthscale_max", self.lengthscale_max, 0.0, 1000.0, open_lo=True)

@@ -76,9 +76,7 @@ class Surrogate:
         n_out: Number of targets (GPs).
         eps: Forgetting rate of the time kernel (None: no time input, a plain GP).
         refit_every: New observations between hyper-parameter fits.
-        fit_maxiter: L-BFGS iterations of the first fit.
-        refit_maxiter: L-BFGS iterations of a later fit, which starts from the previous hyper-parameters (None:
-            ``fit_maxiter``).
+        fit_maxiter: L-BFGS iterations per fit.
         noise_floor: Lower bound of the noise variance (standardised units).
         lengthscale_bounds: Bounds of the length scales.
         pessimistic: The prior mean of each target is the worst (largest) value observed, at least ``floor``
@@ -90,7 +88,7 @@ class Surrogate:
     """
 
     def __init__(self, dim: int, n_out: int, *, eps: float | None = None, refit_every: int = 10,
-                 fit_maxiter: int = 60, refit_maxiter: int | None = None, noise_floor: float = 1e-4,
+                 fit_maxiter: int = 60, noise_floor: float = 1e-4,
                  lengthscale_bounds: tuple[float, float] = (0.02, 5.0), threads: int = 1,
                  pessimistic: bool = True, floor: FloatArray | None = None) -> None:
         require_botorch()
@@ -98,8 +96,6 @@ class Surrogate:
 
         self.dim, self.n_out, self.eps = dim, n_out, eps
         self.refit_every, self.fit_maxiter, self.noise_floor = refit_every, fit_maxiter, noise_floor
-        self.refit_maxiter = fit_maxiter if refit_maxiter is None else refit_maxiter
-        self.last_fit_maxiter = 0  # the L-BFGS iterations allowed to the latest fit (0: none yet)
         self.lengthscale_bounds, self.threads = lengthscale_bounds, threads
         self.pessimistic = pessimistic
         self.floor = np.full(n_out, -np.inf) if floor is None else np.asarray(floor, dtype=np.float64).reshape(n_out)
@@ -200,16 +196,14 @@ class Surrogate:
         spread = Y.std(axis=0) if len(Y) > 1 else np.zeros(self.n_out)
         self.y_std = np.maximum(np.maximum(spread, np.abs(self.y_mean - Y.mean(axis=0))), 1e-3)
         X = self._inputs(np.asarray(self.U), np.asarray(self.T))
-        maxiter = self.fit_maxiter if self._model is None else self.refit_maxiter  # a refit starts from the last fit
         model = self._build(X, self._targets())
         if self.n >= 3:
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model),
-                                     optimizer_kwargs={"options": {"maxiter": maxiter}})
+                                     optimizer_kwargs={"options": {"maxiter": self.fit_maxiter}})
                 self.n_fits += 1
-                self.last_fit_maxiter = maxiter
             except Exception as exc:  # botorch's ModelFittingError and linear-algebra failures: keep the last fit
                 logger.warning("GP hyper-parameter fit failed (%s); keeping the previous hyper-parameters", exc)
                 if self._model is not None:

@@ -110,9 +110,8 @@ class AdaptiveBOTuner(Tuner):
         c = self.config
         assert self.space is not None
         return Surrogate(self.space.dim, n_out, eps=eps, refit_every=c.refit_every, fit_maxiter=c.fit_maxiter,
-                         refit_maxiter=c.refit_maxiter, noise_floor=c.noise_floor,
-                         lengthscale_bounds=(c.lengthscale_min, c.lengthscale_max), threads=c.torch_threads,
-                         pessimistic=c.pessimistic, floor=floor)
+                         noise_floor=c.noise_floor, lengthscale_bounds=(c.lengthscale_min, c.lengthscale_max),
+                         threads=c.torch_threads, pessimistic=c.pessimistic, floor=floor)
 
     def _make_surrogate(self, n_e: int) -> Surrogate:
         """The GP of the cost (one output)."""
