@@ -41,7 +41,7 @@ from winding_env.parallel.jobs import check_env_id
 
 #: The candidate configs of the study by default, every other field at its default: the set that set the
 #: defaults of :mod:`agents.bo_adaptive.config` (docs/v1.md), so that the command without ``--candidate``
-#: reproduces that table.
+#: reruns that study.
 DEFAULT_CANDIDATES: dict[str, tuple[dict[str, Any], ...]] = {
     "bo-tv": ({"eps": 0.01}, {"eps": 0.03}, {"eps": 0.1}, {"eps": 0.2}, {"eps": 0.3}),
     "bo-et": ({"threshold": 2.0, "patience": 2}, {"threshold": 4.0, "patience": 2}, {"threshold": 8.0, "patience": 2}),
