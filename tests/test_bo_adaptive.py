@@ -215,6 +215,20 @@ def test_overhead_times_ask_and_tell():
         overhead("bo-x")
 
 
+def test_the_overhead_command_prints_every_variant_in_both_spaces_with_its_share(capsys):
+    from agents.cli import bo_overhead
+
+    assert bo_overhead.main(["--points", "6", "--repeats", "2", "--repetition-s", "0.5"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| bo-")]
+    assert [tuple(r.split(" | ")[:3]) for r in rows] == [
+        (f"| {v}", s, d) for v in ("bo-tv", "bo-et", "bo-safe") for s, d in (("tied", "2"), ("diag", "11"))]
+    for r in rows:  # the share is the median over the repetition's 500 ms
+        median_ms, share = float(r.split(" | ")[3]), float(r.split(" | ")[7].rstrip(" %|"))
+        assert share == pytest.approx(100 * median_ms / 500, abs=0.06)
+    with pytest.raises(SystemExit):
+        bo_overhead.main(["--repetition-s", "0"])
+
+
 @pytest.mark.parametrize("name", list(VARIANTS))
 def test_same_seed_same_proposals_so_a_killed_episode_replays(name):
     """A resumed benchmark episode replays its log only if the tuner asks exactly what it asked before."""

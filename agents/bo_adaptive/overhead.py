@@ -103,3 +103,26 @@ def overhead(variant: str = "bo-tv", structure: str = "tied", n_points: int = 10
     return {"variant": variant, "structure": structure, "dims": tuner.space.dim, "n_points": n_points,
             "median_ms": median(times), "mean_ms": float(np.mean(times)), "max_ms": max(times),
             "fits": tuner.gp.n_fits - fits0, "gp_points": tuner.gp.n}
+
+
+def overhead_table(n_points: int = 100, repeats: int = 40, pose: bool = True, seed: int = 0) -> list[dict[str, Any]]:
+    """:func:`overhead` of every variant in the tied space and the full diag one (v1's 11-D, or v0's 9-D)."""
+    return [overhead(variant, structure, n_points=n_points, repeats=repeats, pose=pose, seed=seed)
+            for variant in VARIANTS for structure in ("tied", "diag")]
+
+
+def overhead_text(rows: list[dict[str, Any]], repetition_s: float | None = None) -> str:
+    """The rows of :func:`overhead_table` as a markdown table; with ``repetition_s`` (a simulated repetition's
+    seconds), each median as a share of it beside issue 19's bound of 20 %."""
+    head = "| tuner | space | dims | median ms | mean ms | max ms | refits timed |"
+    rule = "|---|---|---|---|---|---|---|"
+    if repetition_s is not None:
+        head, rule = head + " median / repetition |", rule + "---|"
+    lines = [head, rule]
+    for r in rows:
+        line = (f"| {r['variant']} | {r['structure']} | {r['dims']} | {r['median_ms']:.1f} | {r['mean_ms']:.1f} | "
+                f"{r['max_ms']:.0f} | {r['fits']} |")
+        if repetition_s is not None:
+            line += f" {100 * r['median_ms'] / (1e3 * repetition_s):.1f} % |"
+        lines.append(line)
+    return "\n".join(lines)
