@@ -13,23 +13,24 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from standin import FakeWindingEnv
 
 from agents.benchmark.metrics import is_scrap
 from agents.ilc import ILCConfig, ILCTuner
-from winding_env.envs import weights as wmap
 
 SLOPE = 0.5  # decades per unit of error
 S_TRUE = np.array([[-1.0 / SLOPE], [1.0 / SLOPE], [0.0], [0.0]])  # de/dx (ratio space)
 START = 2.0  # x of the warm start: the middle of the first window
 
 
-class WindowEnv(gym.Env):
-    """The window ``[lo, hi]`` of x at repetition ``n`` (from 1) is ``window(n)``; v0's action and error layout."""
+class WindowEnv(FakeWindingEnv):
+    """The window ``[lo, hi]`` of x at repetition ``n`` (from 1) is ``window(n)``; v0's action and error layout
+    (the stand-in's reset and step, another plant)."""
 
     def __init__(self, window: Callable[[int], tuple[float, float]]) -> None:
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (9,), np.float32)
+        super().__init__(terminate=False)
         self.observation_space = gym.spaces.Box(-10.0, 1e4, (4,), np.float32)
-        self.window, self.n = window, 0
+        self.window = window
 
     def _run(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         self.n += 1
@@ -41,18 +42,6 @@ class WindowEnv(gym.Env):
                 "weights": {"Q": q.tolist(), "R": r.tolist()}, "targets_met": met, "x": x,
                 "reward_terms": {f"e{i}": -float(v**2) for i, v in enumerate(e)}, "trajectory": {}}
         return e.astype(np.float64), info
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        q, r = np.ones(3), np.ones(6)
-        if options:
-            q, r = np.asarray(options.get("Q", q), float), np.asarray(options.get("R", r), float)
-        return self._run(q, r)
-
-    def step(self, action):
-        q, r = wmap.action_to_weights(np.clip(np.asarray(action, np.float64), -1, 1))
-        e, info = self._run(q, r)
-        return e, float(sum(info["reward_terms"].values())), False, False, info
 
 
 def warm(x: float = START) -> dict[str, tuple[float, ...]]:
