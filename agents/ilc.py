@@ -77,8 +77,8 @@ Choices made here (all are :class:`ILCConfig` fields):
   - a step whose repetition does not improve on the best of its arming (the held weights it left,
     or a better step since; met first, then the smallest residual) falls back to that best, and
     the next arming waits for 1, 3, 7, ... (``2^k - 1``) missed held repetitions after the k-th
-    fallback in a row (an exponential back-off where nothing helps); a step that meets every target
-    resets it. ``l_max`` or ``eps`` end an arming on its best, not its last, weights.
+    fallback in a row (an exponential back-off where nothing helps); a repetition that meets every
+    target resets it. ``l_max`` or ``eps`` end an arming on its best, not its last, weights.
 
   ``stop_on_targets=True`` (the default, the paper's rule, used by ``make demo``) holds the first
   weights that meet the targets; they meet them with whatever margin that repetition happened to
