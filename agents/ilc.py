@@ -103,13 +103,14 @@ from numpy.typing import ArrayLike, NDArray
 from agents.base import Evaluation, Tuner
 from agents.ilc_config import DIFFERENCES, MODES, REFRESH, ILCConfig, load_sensitivity, save_sensitivity
 from agents.ilc_law import norm_optimal_update, secant_update
+from agents.ilc_safe import SafeMonitoring
 from agents.space import WeightSpace
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
-class ILCTuner(Tuner):
+class ILCTuner(SafeMonitoring, Tuner):
     """Norm-optimal iterative tuning of the NMPC weights (Algorithm alg:ilc_nmpc).
 
     Args:
@@ -426,62 +427,6 @@ class ILCTuner(Tuner):
             if worse and self.config.refresh != "perturb":
                 logger.info("the step made the residual worse: re-measuring S at theta %s", np.round(self.theta, 4))
             self._queue_perturbations()
-
-    # ------------------------------------------------------------------ safe monitoring (config.safe)
-    def _safe_key(self, entry: dict[str, Any]) -> tuple[bool, float]:
-        """How good a repetition was: it met every target first, then the smaller residual."""
-        return (not entry["targets_met"], self._residual_norm(np.asarray(entry["e"], dtype=np.float64)))
-
-    def _note_ok(self, theta: FloatArray, e: FloatArray, info: dict[str, Any]) -> None:
-        """Widen the box of weights seen making no scrap (every error within twice its target, no abort, no
-        collision: the benchmark's scrap rule, :func:`agents.benchmark.metrics.is_scrap`)."""
-        ok = float(np.max(e)) <= 1.0 and not info.get("aborted") and not info.get("collision")
-        if ok and self._ok_lo is not None and self._ok_hi is not None:
-            self._ok_lo, self._ok_hi = np.minimum(self._ok_lo, theta), np.maximum(self._ok_hi, theta)
-
-    def _hold(self, entry: dict[str, Any], reason: str) -> None:
-        self._held, self._stop_reason = entry, reason
-        self._holding, self._queue = True, []
-
-    def _fall_back(self) -> None:
-        """Hold the best weights of this arming; defer the next arming (exponential back-off)."""
-        assert self._arm_best is not None
-        self._failures += 1
-        self._wait = min(2**self._failures - 1, 1023)
-        self.n_fallbacks += 1
-        self._hold(self._arm_best, "fallback")
-
-    def _tell_safe_hold(self, e: FloatArray, met: bool, info: dict[str, Any]) -> None:
-        assert self.space is not None
-        w = info["weights"]
-        theta = self.space.from_weights(w["Q"], w["R"], w.get("pose"))
-        self._note_ok(theta, e, info)
-        if met:
-            self._failures = self._wait = 0
-            return
-        if self._wait > 0:  # back-off: the last armings found nothing better
-            self._wait -= 1
-            return
-        logger.info("held weights missed a target (e=%s): re-arming the safe law", np.round(e, 3))
-        self.theta, self.e, self._holding = theta, e, False
-        self._armed_at, self._stop_reason = len(self.history), None
-        self._arm_best = {"update": None, "evaluation": self._n_told, "theta": theta.tolist(), "weights": w,
-                          "e": e.tolist(), "targets_met": met, "cost": None}
-        self.n_rearms += 1
-
-    def _tell_safe_update(self, e: FloatArray, met: bool, info: dict[str, Any]) -> None:
-        assert self.theta is not None and self._arm_best is not None
-        entry = self.history[-1]
-        self._note_ok(self.theta, e, info)
-        if met:
-            self._failures = 0
-        if self._safe_key(entry) < self._safe_key(self._arm_best):
-            self._arm_best = entry
-        elif not met:  # the step did not help: back to the best weights of this arming
-            logger.info("safe ILC: the step to theta %s did not improve: falling back", np.round(self.theta, 4))
-            self._fall_back()
-            return
-        self._check_stop(met)
 
     def _residual_norm(self, e: FloatArray) -> float:
         r, _ = self._residual(e, np.zeros((e.shape[0], 1)))
