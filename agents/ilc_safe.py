@@ -43,11 +43,10 @@ class SafeMonitoring:
     n_fallbacks: int
     n_rearms: int
 
-    def _residual_norm(self, e: FloatArray) -> float:  # the law's, in agents.ilc
-        raise NotImplementedError
+    if TYPE_CHECKING:  # the law's, defined by the tuner (agents.ilc)
+        def _residual_norm(self, e: FloatArray) -> float: ...
 
-    def _check_stop(self, targets_met: bool) -> None:  # the law's, in agents.ilc
-        raise NotImplementedError
+        def _check_stop(self, targets_met: bool) -> None: ...
 
     def _safe_key(self, entry: dict[str, Any]) -> tuple[bool, float]:
         """How good a repetition was: it met every target first, then the smaller residual."""
