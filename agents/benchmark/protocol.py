@@ -265,18 +265,13 @@ def make_tuner(name: str, offline: dict[str, Any] | None = None, config: Mapping
         ValueError: On an unknown name, a missing offline result, or a config the tuner does not take.
     """
     entry = TUNERS.get(name)
+    if config is not None and (entry is None or entry.configure is None):
+        raise ValueError(f"tuner {name!r} takes no config (only {', '.join(configurable())} do)")
     if entry is not None:
         if entry.offline is not None and not offline:
             raise ValueError(f"tuner {name!r} needs the offline result {entry.offline!r}")
         given = offline if entry.offline is not None else None
-        if config is None:
-            tuner = entry.build(given)
-        elif entry.configure is None:
-            raise ValueError(f"tuner {name!r} takes no config (only {', '.join(configurable())} do)")
-        else:
-            tuner = entry.configure(given, config)
-    elif config is not None:
-        raise ValueError(f"tuner {name!r} takes no config (only {', '.join(configurable())} do)")
+        tuner = entry.build(given) if config is None else entry.configure(given, config)  # type: ignore[misc]
     elif ":" in name:
         tuner = load_plugin(name)()
     else:
