@@ -4,12 +4,7 @@
 The command line is :mod:`agents.cli.compare` (also the console entry point ``tetrawinding-compare``).
 """
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, also in the workers
-
-from agents.cli.compare import main  # noqa: E402
+from agents.cli.compare import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

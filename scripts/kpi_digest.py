@@ -17,16 +17,12 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import sys
-from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import gymnasium as gym
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-
-import winding_env  # noqa: E402,F401  (registers the id)
+import winding_env  # noqa: F401  (registers the id)
 
 #: (label, env kwargs, seed, diag Q value, diag R value)
 CASES: tuple[tuple[str, dict[str, Any], int, float, float], ...] = (

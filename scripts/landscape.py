@@ -4,12 +4,7 @@
 The command line is :mod:`agents.cli.landscape` (also the console entry point ``tetrawinding-landscape``).
 """
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's package, also in the workers
-
-from agents.cli.landscape import main  # noqa: E402
+from agents.cli.landscape import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

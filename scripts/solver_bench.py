@@ -5,12 +5,7 @@ The command is :mod:`agents.cli.solver_bench` (``python scripts/solver_bench.py 
 ``tetrawinding-solver-bench``.
 """
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone without installing
-
-from agents.cli.solver_bench import main  # noqa: E402
+from agents.cli.solver_bench import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -5,12 +5,7 @@ The command is :mod:`agents.cli.tune` (``python scripts/tune.py --help``); insta
 ``tetrawinding-tune``.
 """
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone without installing
-
-from agents.cli.tune import main  # noqa: E402
+from agents.cli.tune import main
 
 if __name__ == "__main__":
     raise SystemExit(main())
