@@ -27,21 +27,19 @@ def env():
     e.close()
 
 
-def test_gymnasium_check_env_with_warnings_as_errors():
-    # check_env compares the infos of repeated steps: the defaults keep wall-clock solve times out of them.
-    e = gym.make("TetraWinding-v0", **CHECK)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        check_env(e.unwrapped, skip_render_check=True)
-    e.close()
-
-
-def test_stable_baselines3_check_env():
+def test_make_and_both_checkers_with_warnings_as_errors():
+    """The design's headline call warns of nothing, and both checkers pass with warnings as errors (v1 too:
+    tests/test_v1.py). check_env compares the infos of repeated steps: the defaults keep wall-clock solve
+    times out of them."""
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    e = gym.make("TetraWinding-v0", **CHECK)
-    sb3_check_env(e.unwrapped, warn=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        e = gym.make("TetraWinding-v0", **CHECK)
+        check_env(e.unwrapped, skip_render_check=True)
+        sb3_check_env(e.unwrapped, warn=True)
     e.close()
+    assert gym.spec("TetraWinding-v1").id == "TetraWinding-v1"  # v1 stays registered beside it
 
 
 def test_spaces_and_weight_mapping(env):

@@ -56,10 +56,15 @@ def test_v0_keeps_the_papers_spaces_and_weights():
     assert winding_env.version_kwargs("TetraWinding-v0") == {}
 
 
-def test_gymnasium_check_env_with_warnings_as_errors(env):
+def test_make_and_both_checkers_with_warnings_as_errors():
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        check_env(env.unwrapped, skip_render_check=True)
+        e = gym.make(V1, **TINY)
+        check_env(e.unwrapped, skip_render_check=True)
+        sb3_check_env(e.unwrapped, warn=True)
+    e.close()
 
 
 def test_stable_baselines3_check_env(env):
