@@ -52,7 +52,10 @@ def test_a_repetition_of_the_schedule_is_evaluated_under_its_conditions():
 def test_argument_parsers():
     assert cli.parse_x("2:3:0.25") == [2.0, 2.25, 2.5, 2.75, 3.0]
     assert cli.parse_x("1.5,4") == [1.5, 4.0]
-    assert cli.parse_ints("0-3", "--seed") == [0, 1, 2, 3] and cli.parse_ints("5,1", "--seed") == [5, 1]
+    assert cli.parse_repetition("0-3") == [0, 1, 2, 3] and cli.parse_repetition("5,1") == [5, 1]
+    assert cli.parse_repetition("all") is None
+    with pytest.raises(Exception, match="--repetition"):
+        cli.parse_repetition("x")
     viscous = cli.per_joint("viscous_friction")
     assert viscous("2") == 2.0 and viscous("1,2,3,4,5,6") == (1, 2, 3, 4, 5, 6)
     assert cli.parse_layers("product") is None and cli.parse_layers("4") == 4
@@ -63,6 +66,18 @@ def test_argument_parsers():
         viscous("1,2")
     with pytest.raises(Exception, match="lie in"):
         viscous("1000")
+
+
+def test_list_flags_take_spaces_and_commas_alike():
+    parser = cli.build_parser()
+    for argv in (["--scenarios", "wear", "shift"], ["--scenarios", "wear,shift"]):
+        assert cli._cli.flatten(parser.parse_args(argv).scenarios) == ["wear", "shift"]
+    assert parser.parse_args(["--scenarios"]).scenarios == []
+    args = parser.parse_args(["--x", "2", "3,3.5", "4:5:0.5", "--repetition", "0-1", "4"])
+    assert [x for xs in args.x for x in xs] == [2.0, 3.0, 3.5, 4.0, 4.5, 5.0]
+    assert cli._cli.flatten(args.repetition) == [0, 1, 4]
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--scenarios", "wear", "no-such-preset"])
 
 
 def test_seeds_flag_and_its_former_name():

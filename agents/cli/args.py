@@ -13,9 +13,9 @@ import argparse
 import json
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:
     from winding_env.scenarios import Scenario
@@ -23,6 +23,8 @@ if TYPE_CHECKING:
 #: Largest seed the scripts accept (numpy and Gymnasium take any non-negative integer; 2^32 - 1 is the
 #: largest that every seeding API in the stack, torch's included, takes as it is).
 MAX_SEED = 2**32 - 1
+
+T = TypeVar("T")
 
 
 def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
@@ -97,9 +99,32 @@ def seed_items(lo: int = 0, hi: int = MAX_SEED) -> Callable[[str], list[int]]:
     return parse
 
 
-def flatten(items: Sequence[Sequence[int]]) -> list[int]:
-    """The seeds of a ``nargs="+"`` list of :func:`seed_items`, in order, each once."""
+def flatten(items: Sequence[Sequence[T]]) -> list[T]:
+    """The values of a ``nargs`` list of items (:func:`seed_items`, :func:`name_items`), in order, each once."""
     return list(dict.fromkeys(s for item in items for s in item))
+
+
+def name_items(known: Collection[str] | None = None, what: str = "name") -> Callable[[str], list[str]]:
+    """One item of a list of names, the syntax of every list flag (as of the seed lists): ``"wear"`` or
+    ``"wear,shift"``; used with ``nargs`` (``--scenarios wear shift``), :func:`flatten` joins the items.
+
+    Args:
+        known: The accepted names (None: any non-empty name).
+        what: What a name is, for the error message.
+    """
+
+    def parse(text: str) -> list[str]:
+        names = [part.strip() for part in text.split(",")]
+        if not all(names):
+            raise argparse.ArgumentTypeError(f"a list of {what}s is names separated by spaces or commas, "
+                                             f"got {text!r}")
+        bad = [n for n in names if known is not None and n not in known]
+        if bad:
+            raise argparse.ArgumentTypeError(f"unknown {what} {bad[0]!r}; one of: {', '.join(known or ())}")
+        return names
+
+    parse.__name__ = f"{what} list"
+    return parse
 #: Finite numbers > 0 and >= 0.
 positive = float_in(0.0, math.inf, lo_open=True)
 non_negative = float_in(0.0, math.inf)

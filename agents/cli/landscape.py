@@ -52,9 +52,9 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.benchmark.calibration import CONDITION_FIELDS, DRIFTING, Setting, tied_setting
-from agents.benchmark.landscape import plan_landscape, run_landscape
 from agents.cli import args as _cli
-from agents.runlock import hold_run_dir
+from agents.readings.landscape import plan_landscape, run_landscape
+from agents.runs.lock import hold_run_dir
 from winding_env.conditions import LIMITS
 from winding_env.nmpc import SOLVERS
 from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
@@ -83,21 +83,6 @@ def parse_x(text: str) -> list[float]:
                                          ) from exc
     if not all(0.0 <= v <= 12.0 for v in values):  # Q in [1, 1e6], R in [1e-6, 1]
         raise argparse.ArgumentTypeError(f"tied x = log10(Q/R) must lie in [0, 12], got {text!r}")
-    return values
-
-
-def parse_ints(text: str, name: str) -> list[int]:
-    """``"3"``, ``"0,2,5"`` or ``"0-4"`` -> the non-negative integers."""
-    try:
-        if "-" in text:
-            lo, hi = (int(v) for v in text.split("-"))
-            values = list(range(lo, hi + 1))
-        else:
-            values = [int(v) for v in text.split(",")]
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{name} is 'N', 'N1,N2,...' or 'LO-HI'; got {text!r}") from exc
-    if not values or min(values) < 0:
-        raise argparse.ArgumentTypeError(f"{name} needs non-negative integers, got {text!r}")
     return values
 
 
@@ -134,19 +119,14 @@ def parse_scenario(text: str) -> str:
     raise argparse.ArgumentTypeError(f"not a preset ({', '.join(PRESETS)}) nor a scenario JSON file: {text!r}")
 
 
-def parse_repetition(text: str) -> str:
-    """``all``, or what :func:`parse_ints` accepts."""
-    if text != "all":
-        parse_ints(text, "--repetition")
-    return text
-
-
-def parse_scenarios(text: str) -> str:
-    """Comma-separated preset names; ``""`` (``--scenarios`` alone): none."""
-    bad = [n for n in text.split(",") if n and n not in PRESETS]
-    if bad or (text and not any(text.split(","))):
-        raise argparse.ArgumentTypeError(f"unknown preset(s) {bad}; presets: {', '.join(PRESETS)}")
-    return text
+def parse_repetition(text: str) -> list[int] | None:
+    """``all`` (None), or one item of a list of repetitions, the seed lists' syntax (``L``, ``L1,L2``, ``LO-HI``)."""
+    if text == "all":
+        return None
+    try:
+        return _cli.seed_items()(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"--repetition is 'L', 'L1,L2', 'LO-HI' or 'all'; got {text!r}") from None
 
 
 # ---------------------------------------------------------------------------------------------- command
@@ -158,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="winding layers, or 'product' for each product's own (default 1: the short task)")
     parser.add_argument("--edges", type=_cli.edges, default=None, help="keep only the first N edges")
     parser.add_argument("--setting", type=parse_setting, action="append", help="Q,R (repeatable)")
-    parser.add_argument("--x", type=parse_x, action="append", help="tied settings Q=10^(x/2), R=10^(-x/2)")
+    parser.add_argument("--x", type=parse_x, nargs="+", action="extend",
+                        help="tied settings Q=10^(x/2), R=10^(-x/2): values, or START:STOP:STEP (inclusive)")
     parser.add_argument("--solver", choices=SOLVERS, default=None, help="NMPC backend (default: the env's)")
     parser.add_argument("--scenario", type=parse_scenario, default=None,
                         help="preset name or scenario JSON file (default: nominal)")
@@ -166,8 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="seeds of the schedule and the repetition: S, S1,S2, LO-HI or 'LO-HI S' (default 0)")
     parser.add_argument("--seed", type=_cli.seed_items(), nargs="+", dest="seeds", default=argparse.SUPPRESS,
                         help=argparse.SUPPRESS)  # the former name of --seeds
-    parser.add_argument("--repetition", type=parse_repetition, default="0",
-                        help="repetition(s) of the schedule: L, L1,L2, LO-HI or all")
+    parser.add_argument("--repetition", type=parse_repetition, nargs="+", default=[[0]],
+                        help="repetition(s) of the schedule: L, L1,L2, LO-HI (e.g. '0-4 7'), or all")
     parser.add_argument("--payload-mass", type=_cli.float_in(*LIMITS["payload_mass"], unit="kg"), default=None,
                         help="TCP payload, kg (nominal 1)")
     parser.add_argument("--thread-tension", type=_cli.float_in(*LIMITS["thread_tension"], unit="N"), default=None,
@@ -183,9 +164,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--product", choices=sorted(PRODUCTS), default=None,
                         help="product (default: the scenario's, tetra80)")
     parser.add_argument("--calibrate", action="store_true", help="print the calibration table (see above)")
-    parser.add_argument("--scenarios", type=parse_scenarios, nargs="?", const="", default=",".join(DRIFTING),
-                        help="with --calibrate: the drifting presets, comma-separated (default all); '--scenarios' "
-                             "with no name: none, to calibrate the --scenario-file ones only")
+    parser.add_argument("--scenarios", type=_cli.name_items(PRESETS, "scenario preset"), nargs="*",
+                        default=[list(DRIFTING)], metavar="NAME",
+                        help="with --calibrate: the drifting presets (default all); '--scenarios' with no name: "
+                             "none, to calibrate the --scenario-file ones only")
     _cli.add_scenario_file_argument(parser, help="with --calibrate: your own scenarios, JSON files in the format of "
                                                  "Scenario.from_dict, beside the presets and named by their "
                                                  "\"name\"; repeatable")
@@ -211,9 +193,9 @@ def main(argv: list[str] | None = None) -> int:
         plan = plan_landscape(
             layers=args.layers, edges=args.edges, solver=args.solver, settings=settings, scenario=args.scenario,
             seeds=_cli.flatten(args.seeds),
-            repetitions=None if args.repetition == "all" else parse_ints(args.repetition, "--repetition"),
+            repetitions=None if None in args.repetition else _cli.flatten(args.repetition),
             overrides={f: getattr(args, f) for f in CONDITION_FIELDS if getattr(args, f) is not None},
-            product=args.product, calibrate=args.calibrate, scenarios=[*args.scenarios.split(","), *files],
+            product=args.product, calibrate=args.calibrate, scenarios=[*_cli.flatten(args.scenarios), *files],
             env_id=args.env_id)
     except (ValueError, OSError) as exc:
         parser.error(str(exc))

@@ -31,8 +31,8 @@ from tqdm import tqdm
 from agents.benchmark.hyper import DEFAULT_CANDIDATES, SelectionConfig, normalise, run_selection
 from agents.benchmark.protocol import NEEDS_BOTORCH, OFFLINE_SEED
 from agents.cli import args as _cli
-from agents.runlock import hold_run_dir
-from agents.runlog import RunLogDamaged, RunLogMismatch
+from agents.runs.lock import hold_run_dir
+from agents.runs.log import RunLogDamaged, RunLogMismatch
 from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
 from winding_env.scenarios import PRESETS
 
@@ -75,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     _cli.add_env_argument(p)
     p.add_argument("--layers", type=_cli.int_in(1, 20), default=None, help="winding layers (default: the products')")
     p.add_argument("--edges", type=_cli.int_in(1, 160), default=None, help="keep only the first n edges")
-    p.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS), metavar="NAME",
+    p.add_argument("--scenarios", nargs="+", type=_cli.name_items(PRESETS, "scenario preset"),
+                   default=[list(DEFAULT_SCENARIOS)], metavar="NAME",
                    help=f"scenario presets (default {' '.join(DEFAULT_SCENARIOS)})")
     p.add_argument("--seeds", nargs="+", type=_cli.seed_items(), default=[[OFFLINE_SEED, OFFLINE_SEED + 1]],
                    help=f"training seeds of the episodes, each >= {OFFLINE_SEED} (default {OFFLINE_SEED} "
@@ -96,9 +97,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     check_executor_arguments(parser, args)
-    bad = [s for s in args.scenarios if s not in PRESETS]
-    if bad:
-        parser.error(f"unknown scenario(s) {bad}; presets: {' '.join(PRESETS)}")
     candidates: dict[str, list[dict[str, Any]]] = {}
     for variant, overrides in args.candidate:
         try:
@@ -108,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {k: v for k, v in (("layers", args.layers), ("edges", args.edges)) if v is not None}
     try:
         study = SelectionConfig(
-            env_id=args.env_id, env_kwargs=env_kwargs, scenarios=tuple(args.scenarios),
+            env_id=args.env_id, env_kwargs=env_kwargs, scenarios=tuple(_cli.flatten(args.scenarios)),
             seeds=tuple(s for item in args.seeds for s in item), episode_length=args.episode_length,
             offline_budget=args.offline_budget,
             candidates={v: tuple(c) for v, c in candidates.items()} if candidates else dict(DEFAULT_CANDIDATES))
