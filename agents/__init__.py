@@ -10,24 +10,22 @@ in a :class:`agents.base.TuningResult`. Its ``purpose`` is one of :data:`PURPOSE
 ``hold`` (the tuner's weights, kept after it stopped tuning), ``fixed`` (a baseline that
 never tunes) and ``oracle`` (the benchmark's oracle bound, :mod:`agents.benchmark.oracle`: no tuner).
 
-* :mod:`agents.ilc` — the paper's norm-optimal iterative law (eq:ilc:closedform), empirical
-  sensitivity by perturbation, secant (Broyden) refresh, signed / hinge error modes; the law's
-  pure functions live in :mod:`agents.ilc_law`.
-* :mod:`agents.bo` — Bayesian optimisation (scikit-optimize, ARD Matern 5/2 GP, EI with
-  bayesopt's overexploitation rule), the paper's Controller 1.
-* :mod:`agents.bo_adaptive` — adaptive BO on BoTorch for a changing plant (``bo-safe``, ``bo-et``,
-  ``bo-tv``), warm-started from offline data; needs the ``safebo`` extra.
-* :mod:`agents.rl` — an RL baseline (stable-baselines3 SAC / TD3 / PPO) on a tuning-session
-  wrapper.
-* :mod:`agents.fixed` — fixed weights (the baselines).
-* :mod:`agents.space` — the parameterisations (``diag`` / ``tied``, ``log10`` / ``raw``).
-* :mod:`agents.report` — JSON / CSV / table output used by the scripts.
-* :mod:`agents.jobs` — a whole tuning run as an executor job; :mod:`agents.batch` — a tuner's
-  batch of repetitions on an executor; :mod:`agents.runlog` — resumable run logs.
-* :mod:`agents.benchmark` — the held-out benchmark of the tuners under changing conditions.
+The package keeps one room per concern; the tuner API sits at its top (:mod:`agents.base`,
+:mod:`agents.records`, :mod:`agents.space`) beside the fixed-weights baselines (:mod:`agents.fixed`):
+
+* :mod:`agents.ilc` — the paper's norm-optimal iterative law (eq:ilc:closedform): config, the law's
+  pure functions, the safe monitoring law, the tuner;
+* :mod:`agents.bo` — Bayesian optimisation: the paper's Controller 1 on scikit-optimize, and the
+  adaptive tuners on BoTorch for a changing plant (:mod:`agents.bo.adaptive`, the ``safebo`` extra);
+* :mod:`agents.rl` — an RL baseline (stable-baselines3 SAC / TD3 / PPO) on a tuning-session wrapper;
+* :mod:`agents.runs` — run plumbing: resumable logs, run locks, executor jobs and batches, result files;
+* :mod:`agents.benchmark` — the held-out benchmark of the tuners under changing conditions;
+* :mod:`agents.readings` — readings that are not tuners (the paper's tables, the landscape, the solver
+  bench, the soak check, ...);
+* :mod:`agents.cli` — the command-line front ends.
 
 The heavy dependencies (scikit-optimize, stable-baselines3, torch) are imported only when a BO or
-RL tuner is built. See ``agents/README.md`` for the measurements behind the ILC defaults.
+RL tuner is built.
 """
 
 from agents.base import PURPOSES, Evaluation, Tuner, TuningResult

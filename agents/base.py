@@ -13,9 +13,9 @@ learns from the repetition they produced (``tell(action, obs, reward, info)``). 
   and a ``purpose`` in :data:`PURPOSES`; nothing a tuner runs is left out of the record;
 * with ``hold=True`` a tuner whose stopping rule has fired keeps its final weights until the
   budget is spent (purpose ``"hold"``): every part wound counts, also after tuning stops;
-* with a :class:`~agents.runlog.RunLog`, every evaluation is appended to the log (and flushed)
-  as it completes, and a log left by a killed run is replayed first (see :mod:`agents.runlog`);
-* with an ``evaluator`` (:class:`agents.batch.ExecutorEvaluator`), the proposals a tuner makes
+* with a :class:`~agents.runs.log.RunLog`, every evaluation is appended to the log (and flushed)
+  as it completes, and a log left by a killed run is replayed first (see :mod:`agents.runs.log`);
+* with an ``evaluator`` (:class:`agents.runs.batch.ExecutorEvaluator`), the proposals a tuner makes
   together (:meth:`Tuner.ask_batch`) run as independent repetitions on an executor's workers.
 
 A third party adds a tuner by subclassing :class:`Tuner` and implementing :meth:`Tuner.ask`,
@@ -28,7 +28,7 @@ for either env version ``env.unwrapped.action_map``).
 On v1 a tuner may still propose 9 elements (a tuner written for v0): the loop then holds the pose
 weights at the env's initial pose (``env.unwrapped.config.initial_weights()["pose"]``), and held
 weights without ``"pose"`` are held with that pose too. A log written on one version is refused
-on the other (:class:`~agents.runlog.RunLogMismatch`).
+on the other (:class:`~agents.runs.log.RunLogMismatch`).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ from agents.records import (
     split_timing,
     weights_of,
 )
-from agents.runlog import RunLog, RunLogMismatch
+from agents.runs.log import RunLog, RunLogMismatch
 from agents.space import action_map_of, initial_weights_of
 from winding_env.envs import weights as wmap
 
@@ -327,7 +327,7 @@ class Tuner(ABC):
             hold: Once the tuner's stopping rule fires, keep running its held weights
                 (:meth:`hold_weights`, purpose ``"hold"``) until the budget is spent.
             evaluator: Runs a batch of weights as independent repetitions and returns
-                ``(obs, reward, info, timing)`` per item (:class:`agents.batch.ExecutorEvaluator`);
+                ``(obs, reward, info, timing)`` per item (:class:`agents.runs.batch.ExecutorEvaluator`);
                 used for the proposals of :meth:`ask_batch`.
 
         Returns:

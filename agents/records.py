@@ -1,7 +1,7 @@
 """The records of a tuning run: one :class:`Evaluation` per repetition, a :class:`TuningResult` per run.
 
 Shared by every tuner (:mod:`agents.base` re-exports these names): the run loop records each
-repetition with an :class:`EvaluationRecorder`, the scripts write them out (:mod:`agents.report`).
+repetition with an :class:`EvaluationRecorder`, the scripts write them out (:mod:`agents.runs.report`).
 Wall-clock figures (``solve_time_ms_*``) are kept apart (``Evaluation.timing``) so that records
 compare exactly run to run. The error-vector names (:data:`ERROR_NAMES`, owned by
 :mod:`winding_env.kpi`) and :func:`jsonable` (owned by :mod:`winding_env.cache_paths`) are

@@ -128,9 +128,6 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.plant": ("winding_env.robot", "winding_env.conditions"),
     # the clearance truth, a layer beside the plant: PyBullet bodies of the robot, the nozzle and the cores
     "winding_env.clearance": ("winding_env.clearance", "winding_env.robot", "winding_env.geometry"),
-    # the two ways of computing clearances timed against each other: the plant's client, and the env by its id
-    "winding_env.clearance.timing": ("winding_env", "winding_env.clearance", "winding_env.geometry",
-                                     "winding_env.plant"),
     "winding_env.rollout": ("winding_env.nmpc", "winding_env.plant", "winding_env.reference",
                             "winding_env.trajectory", "winding_env.conditions"),
     "winding_env.envs": ("winding_env.envs", "winding_env.cache_paths", "winding_env.geometry", "winding_env.nmpc",
@@ -149,10 +146,55 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     # their conditions and the config that validates overrides as gym.make does
     **{layer: ("agents", "winding_env", "winding_env.cache_paths", "winding_env.kpi", "winding_env.parallel",
                "winding_env.conditions", "winding_env.scenarios", "winding_env.envs.config")
-       for layer in ("agents.benchmark.calibration", "agents.benchmark.landscape")},
+       for layer in ("agents.benchmark.calibration", "agents.readings.landscape")},
+    # the readings that are not tuners measure what the tuners use: the env through its id and documented helpers
+    "agents.readings": ("agents", "winding_env", "winding_env.cache_paths", "winding_env.envs.weights",
+                        "winding_env.kpi", "winding_env.parallel"),
+    # the two ways of computing clearances timed against each other: the plant's client, and the env by its id
+    "agents.readings.clearance_timing": ("winding_env", "winding_env.clearance", "winding_env.geometry",
+                                         "winding_env.plant"),
     # the command-line front ends sit on top of everything
     "agents.cli": ("agents", "winding_env", "winding_env.*"),
 }
+
+
+#: The rooms of ``agents/`` and the rooms each may import (its own included). ``api`` is the top of the package:
+#: the tuner interface (base, records, space), fixed weights and the optional imports; ``runs.files`` (the run log
+#: the run loop appends to, and the lock that keeps one writer on it) lies below the families, the rest of ``runs``
+#: above them. The families do not know each other.
+ROOMS: dict[str, set[str]] = {
+    "api": {"api", "runs.files"},
+    "runs.files": {"runs.files"},
+    "ilc": {"api", "ilc"},
+    "bo": {"api", "bo"},
+    "rl": {"api", "rl", "runs.files"},
+    "runs": {"api", "runs", "runs.files", "ilc", "bo", "rl"},
+    "benchmark": {"api", "runs", "runs.files", "ilc", "bo", "rl", "benchmark"},
+    "readings": {"api", "runs", "runs.files", "ilc", "bo", "rl", "benchmark", "readings"},
+    "cli": {"api", "runs", "runs.files", "ilc", "bo", "rl", "benchmark", "readings", "cli"},
+}
+
+
+def _room(module: str) -> str | None:
+    """The room of ``agents/`` a module lies in (None outside ``agents``)."""
+    parts = module.split(".")
+    if parts[0] != "agents":
+        return None
+    if module in ("agents.runs.log", "agents.runs.lock"):
+        return "runs.files"
+    return parts[1] if len(parts) > 1 and parts[1] in ROOMS else "api"
+
+
+def test_the_rooms_of_agents_import_only_the_rooms_below_them():
+    graph = import_graph()
+    rooms = {_room(m) for m in graph} - {None}
+    assert rooms == set(ROOMS), f"rooms in the tree: {sorted(rooms)}; the table: {sorted(ROOMS)}"
+    bad = sorted((m, dep) for m, deps in graph.items() if _room(m) is not None for dep in deps
+                 if _room(dep) is not None and _room(dep) != _room(m)
+                 and _room(dep) not in ROOMS[_room(m)])
+    assert not bad, f"imports that run up or across the rooms of agents/: {bad}"
+    assert _room("agents.ilc.tuner") == "ilc" and _room("agents.base") == "api" and _room("winding_env.kpi") is None
+    assert _room("agents.runs.lock") == "runs.files" and _room("agents.runs.jobs") == "runs"
 
 
 def _layer(module: str) -> str | None:
@@ -282,21 +324,38 @@ def test_the_repository_refers_to_nothing_outside_it():
     assert not offenders, f"files referring outside the repository: {offenders}"
 
 
-def test_readme_layout_lists_the_package_tree():
-    """Every module and sub-package of winding_env/ is in the README's Layout block, and nothing else is."""
-    readme = (ROOT / "README.md").read_text()
-    block = readme.split("## Layout", 1)[1].split("```", 2)[1]
+def _layout_block() -> str:
+    return (ROOT / "docs" / "architecture.md").read_text().split("## Layout", 1)[1].split("```", 2)[1]
+
+
+def _listed_under(block: str, top: str) -> set[str]:
+    """The entries the layout block lists one level under ``top`` (``winding_env/``, ``agents/``)."""
     listed, inside = set(), False
     for line in block.splitlines():
-        if line.startswith("winding_env/"):
+        if line.startswith(top):
             inside = True
             continue
         if inside and line.startswith("  ") and not line.startswith("   "):
             listed.add(line.split()[0])
         elif inside and line and not line.startswith(" "):
             inside = False
-    actual = {p.name + "/" if p.is_dir() else p.name for p in (ROOT / "winding_env").iterdir()
+    return listed
+
+
+@pytest.mark.parametrize("package", ["winding_env", "agents"])
+def test_the_layout_lists_the_package_tree(package):
+    """Every module and sub-package of the package is in the Layout block of docs/architecture.md, and nothing
+    else is."""
+    block = _layout_block()
+    listed = _listed_under(block, f"{package}/")
+    actual = {p.name + "/" if p.is_dir() else p.name for p in (ROOT / package).iterdir()
               if p.name not in ("__init__.py", "__pycache__") and (p.is_dir() or p.suffix == ".py")}
-    assert listed == actual, f"README lists {sorted(listed - actual)} not in the tree; misses {sorted(actual - listed)}"
-    for entry in ("agents/", "scripts/", "tests/", "docs/"):
-        assert f"\n{entry}" in block, f"README layout misses {entry}"
+    assert listed == actual, f"the layout lists {sorted(listed - actual)}, not in the tree; " \
+                             f"misses {sorted(actual - listed)}"
+    for entry in ("winding_env/", "agents/", "scripts/", "tests/", "docs/"):
+        assert f"\n{entry}" in block, f"the layout misses {entry}"
+
+
+def test_the_layout_reader_sees_a_missing_entry():
+    block = "\nagents/   the tuners\n  base.py   x\n  ilc/   y\n                z\nscripts/  s\n"
+    assert _listed_under(block, "agents/") == {"base.py", "ilc/"}

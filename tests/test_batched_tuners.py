@@ -10,11 +10,11 @@ import gymnasium as gym
 import pytest
 
 import winding_env  # noqa: F401  (registers the id)
-from agents.batch import ExecutorEvaluator
 from agents.bo import BOConfig, BOTuner
 from agents.cli import tune
 from agents.ilc import ILCConfig, ILCTuner
-from agents.runlog import RunLog
+from agents.runs.batch import ExecutorEvaluator
+from agents.runs.log import RunLog
 from winding_env.parallel import make_executor
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import signal
@@ -117,7 +118,7 @@ ARGV = ["--layers", "1", "--edges", "2", "--episode-length", "3", "--seeds", "0"
 def test_each_builtin_tuner_is_one_row_of_the_table():
     from agents.benchmark.protocol import BUILTIN, NEEDS_OFFLINE, TUNERS, make_tuner
     from agents.bo import BOTuner
-    from agents.bo_adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
+    from agents.bo.adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
     from agents.fixed import FixedWeightsTuner
     from agents.ilc import ILCTuner
 
@@ -163,34 +164,17 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         make_tuner("ilc-typo")
 
 
-def test_the_previous_job_names_still_work_with_a_deprecation_warning():
+def test_the_removed_job_names_are_gone():
     import agents.benchmark
-    import agents.benchmark.protocol
-    import agents.jobs
-    import agents.tasks
     import winding_env.parallel
-    import winding_env.parallel.jobs
-    import winding_env.parallel.tasks
 
-    renamed = [(winding_env.parallel, "RepetitionTask", winding_env.parallel.RepetitionJob),
-               (winding_env.parallel, "run_repetition_task", winding_env.parallel.run_repetition_job),
-               (winding_env.parallel, "run_tasks", winding_env.parallel.run_jobs),
-               (winding_env.parallel.tasks, "RepetitionTask", winding_env.parallel.jobs.RepetitionJob),
-               (winding_env.parallel.tasks, "with_warm_env", winding_env.parallel.jobs.with_warm_env),
-               (agents.tasks, "TuningTask", agents.jobs.TuningJob),
-               (agents.tasks, "run_tuning_task", agents.jobs.run_tuning_job),
-               (agents.tasks, "load_trajectory", agents.jobs.load_trajectory),
-               (agents.benchmark, "EpisodeTask", agents.benchmark.protocol.EpisodeJob),
-               (agents.benchmark.protocol, "EpisodeTask", agents.benchmark.protocol.EpisodeJob)]
-    for module, old, new in renamed:
-        with pytest.warns(DeprecationWarning, match=old):
-            assert getattr(module, old) is new
-    for module in (winding_env.parallel, winding_env.parallel.tasks, agents.tasks, agents.benchmark):
-        with pytest.raises(AttributeError):
-            module.NoSuchName  # noqa: B018
-    result = agents.benchmark.protocol.EpisodeResult(job="a job", evaluations=[], metrics={})  # type: ignore[arg-type]
-    with pytest.warns(DeprecationWarning, match="EpisodeResult.task"):
-        assert result.task == "a job"
+    for module in ("agents.tasks", "winding_env.parallel.tasks"):
+        with pytest.raises(ModuleNotFoundError):
+            importlib.import_module(module)
+    for module, old in [(winding_env.parallel, "RepetitionTask"), (winding_env.parallel, "run_tasks"),
+                        (agents.benchmark, "EpisodeTask"), (agents.benchmark.protocol, "EpisodeTask")]:
+        assert not hasattr(module, old)
+    assert not hasattr(agents.benchmark.protocol.EpisodeResult, "task")
 
 
 def test_benchmark_end_to_end_with_a_plug_in_tuner(tmp_path):
@@ -310,7 +294,7 @@ def test_an_episode_whose_worker_is_killed_is_retried_and_logged_once(tmp_path, 
     import threading
 
     from agents.benchmark.protocol import EpisodeJob, run_episode
-    from agents.runlog import RunLog
+    from agents.runs.log import RunLog
     from winding_env.parallel import make_executor, run_jobs
 
     monkeypatch.setenv("TW_VICTIM_DIR", str(tmp_path))

@@ -14,7 +14,7 @@ from standin import FakeWindingEnv  # noqa: E402
 from agents.benchmark.calibration import tied_weights_dict  # noqa: E402
 from agents.benchmark.offline import warm_start  # noqa: E402
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, TUNERS, make_tuner  # noqa: E402
-from agents.bo_adaptive import (  # noqa: E402
+from agents.bo.adaptive import (  # noqa: E402
     ETBOTuner,
     ETConfig,
     GPConfig,
@@ -22,8 +22,8 @@ from agents.bo_adaptive import (  # noqa: E402
     SafeConfig,
     TVBOTuner,
     TVConfig,
-    overhead,
 )
+from agents.readings.bo_overhead import overhead  # noqa: E402
 from winding_env.envs import weights as wmap  # noqa: E402
 
 VARIANTS = {"bo-safe": SafeBOTuner, "bo-et": ETBOTuner, "bo-tv": TVBOTuner}

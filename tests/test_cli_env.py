@@ -27,8 +27,8 @@ from agents.benchmark.offline import nominal_best
 from agents.benchmark.runner import RunDirError, benchmark_config, prepare_dir
 from agents.cli import solver_bench as bench_cli
 from agents.cli.demo import plan_is_cached
-from agents.runlog import RunLog, RunLogMismatch
-from agents.tuning import check_resumed_env
+from agents.runs.log import RunLog, RunLogMismatch
+from agents.runs.tuning import check_resumed_env
 from winding_env.parallel import RepetitionJob, env_key, make_executor, run_repetition_job
 from winding_env.parallel.jobs import warm_key
 from winding_env.scenarios import PRESETS
@@ -78,7 +78,7 @@ def test_the_solver_bench_compares_v1_with_v0_by_default():
     assert bench_cli.compare_env_of(V1, None) == V0
     assert bench_cli.compare_env_of(V1, "none") is None
     assert bench_cli.compare_env_of(V0, V1) == V1
-    from agents.solver_bench import run_solver_bench
+    from agents.readings.solver_bench import run_solver_bench
 
     with pytest.raises(ValueError, match="compare_env"):
         run_solver_bench(layers=1, env_id=V1, compare_env=V1, scale_out=False)
@@ -216,7 +216,7 @@ def test_the_benchmark_protocol_on_v1_one_tuner_one_seed(tmp_path, capsys):
 
 
 def test_the_soak_check_steps_v1_with_its_11_element_actions(tmp_path):
-    from agents.benchmark.soak import run_soak
+    from agents.readings.soak import run_soak
 
     path = tmp_path / "soak.json"
     assert run_soak(TINY, path, cycles=0, repetitions=2, warmup=0, rss_limit_mb=1e6, env_id=V1)

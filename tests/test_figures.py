@@ -14,7 +14,7 @@ from agents.base import jsonable
 from agents.benchmark import episode_metrics, figures, report
 from agents.benchmark.stats import bootstrap_interval
 
-#: A v1 run's tuners (issue 19), in table order.
+#: A v1 run's tuners, in table order.
 RUN = ("fixed-identity", "fixed-nominal-best", "fixed-robust", "bo-offline", "bo-online-tied", "ilc", "ilc-monitor",
        "ilc-monitor-warm", "ilc-safe", "bo-tv", "bo-et", "bo-safe", "rl", "oracle")
 
@@ -43,7 +43,7 @@ def _run(tuners: tuple[str, ...] = RUN, scenarios: tuple[str, ...] = ("shift",),
 def test_the_default_lines_are_the_oracle_the_best_fixed_weights_and_the_adaptive_tuners():
     assert figures.select_lines(RUN) == ["oracle", "fixed-nominal-best", "fixed-robust", "ilc-monitor-warm",
                                          "ilc-safe", "bo-tv", "bo-et", "bo-safe"]
-    # a v0 run of before: none of issue 19's adaptive tuners, so the first four adaptive ones of the run
+    # a v0 run without the warm-started adaptive tuners: the first four adaptive ones of the run
     v0 = ("fixed-identity", "fixed-nominal-best", "bo-offline", "bo-offline-tied", "bo-online", "bo-online-tied",
           "ilc", "ilc-monitor", "ilc-monitor-ratio", "rl")
     assert figures.select_lines(v0) == ["fixed-nominal-best", "bo-online", "bo-online-tied", "ilc", "ilc-monitor"]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import math
 
 import numpy as np
@@ -312,13 +311,8 @@ def test_slightly_perturbed_rotation_accepted() -> None:
 
 
 def test_dh_forward_matches_pinocchio_model() -> None:
-    try:
-        robot = importlib.import_module("winding_env.robot")
-    except ImportError as exc:  # package or its dependencies not there yet
-        pytest.skip(f"winding_env.robot is not importable: {exc}")
-    flange_pose = getattr(robot, "flange_pose", None)
-    if flange_pose is None:
-        pytest.skip("winding_env.robot.flange_pose does not exist yet")
+    from winding_env.robot import flange_pose
+
     rng = np.random.default_rng(7)
     for _ in range(50):
         q = rng.uniform(np.array(DEFAULT_Q_MIN), np.array(DEFAULT_Q_MAX))

@@ -4,7 +4,7 @@
   (``agents/space.py``);
 * the KPIs and the error vector (``winding_env/kpi.py``) on synthetic repetition logs;
 * the closed-form IK (``winding_env/robot/ik.py``) against the DH product (``robot/dh.py``);
-* the ILC law (``agents/ilc_law.py``).
+* the ILC law (``agents/ilc/law.py``).
 
 Every test runs a fixed, derandomised set of examples with no example database, so a run in CI
 draws exactly what a run on a laptop draws. Tolerances are stated in units of the float64 machine
@@ -22,7 +22,7 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import array_shapes, arrays
 
-from agents.ilc_law import norm_optimal_update, secant_update
+from agents.ilc.law import norm_optimal_update, secant_update
 from agents.space import SCALES, STRUCTURES, WeightSpace
 from winding_env.envs import weights as wmap
 from winding_env.kpi import ERROR_NAMES, KpiTargets, compute_kpis, error_vector, targets_met, weighted_cost

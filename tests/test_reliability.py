@@ -5,7 +5,7 @@ Every test breaks the system the way it breaks in the field (weights past the st
 gains in the servo, exceptions from the solver, a disconnected physics server) and checks what the env promises
 afterwards: the repetition's outcome, a finite observation, the reward ordering, and that the next repetition is
 exactly what a healthy env computes. All on the short task (``layers=1, edges=2``). Last, the soak checks of
-``scripts/soak.py`` (:mod:`agents.benchmark.soak`: no client, thread or file descriptor left by make/close cycles;
+``scripts/soak.py`` (:mod:`agents.readings.soak`: no client, thread or file descriptor left by make/close cycles;
 a flat RSS over a long run) at a small scale, and a planted leak that they must see.
 """
 
@@ -21,8 +21,8 @@ import pybullet as pb
 import pytest
 
 import winding_env  # noqa: F401  (registers the id)
-from agents.benchmark import soak
 from agents.cli import soak as soak_cli
+from agents.readings import soak
 from winding_env.plant import PlantError
 
 SHORT = {"layers": 1, "edges": 2}

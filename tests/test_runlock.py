@@ -18,8 +18,8 @@ import pytest
 from script_loader import load_script as _script
 
 from agents.cli import repair
-from agents.runlock import LOCK_NAME, RunDirBusy, RunLock, hold_log, hold_run_dir
-from agents.runlog import RunLog, RunLogDamaged, repair_run, scan_log
+from agents.runs.lock import LOCK_NAME, RunDirBusy, RunLock, hold_log, hold_run_dir
+from agents.runs.log import RunLog, RunLogDamaged, repair_run, scan_log
 
 ROOT = Path(__file__).resolve().parents[1]
 MISLEADING = "the code or the configuration changed"
@@ -45,7 +45,7 @@ def test_a_live_holder_refuses_a_second_process_naming_itself(tmp_path):
     with hold_run_dir(run, "first"):
         lock = run / LOCK_NAME
         assert json.loads(lock.read_text())["pid"] == os.getpid()
-        code = (f"import sys; from agents.runlock import hold_run_dir\n"
+        code = (f"import sys; from agents.runs.lock import hold_run_dir\n"
                 f"with hold_run_dir({str(run)!r}, 'second', on_busy=sys.exit): print('got it')")
         other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
         assert other.returncode == 1 and "got it" not in other.stdout
@@ -59,7 +59,7 @@ def test_a_live_holder_refuses_a_second_process_naming_itself(tmp_path):
 
 def test_a_lock_whose_process_died_is_taken_over_with_a_warning(tmp_path, caplog):
     run = tmp_path / "run"
-    code = (f"import os, signal; from agents.runlock import hold_run_dir\n"
+    code = (f"import os, signal; from agents.runs.lock import hold_run_dir\n"
             f"with hold_run_dir({str(run)!r}, 'victim'): os.kill(os.getpid(), signal.SIGKILL)")
     victim = subprocess.run([sys.executable, "-c", code], timeout=120)
     assert victim.returncode == -signal.SIGKILL
@@ -294,7 +294,7 @@ def test_a_doubled_benchmark_log_is_refused_as_damaged_repaired_and_resumed_to_t
     run = tmp_path / "doubled"
     assert bench.main([*ARGV["benchmark"], "--out", str(run)]) == 0
     (run / "benchmark.json").unlink()
-    # the log: two processes ran the same episode, every evaluation twice (1, 1, 2, 2); cut after 2
+    # a doubled log: two processes ran the same episode, every evaluation twice (1, 1, 2, 2); cut after 2
     log = run / "episodes" / "ilc-monitor__nominal__s0.jsonl"
     head, *evs = _lines(log)
     log.write_text("\n".join([head, evs[0], evs[0], evs[1], evs[1]]) + "\n")

@@ -20,7 +20,7 @@ import winding_env  # noqa: F401  (registers the id)
 from agents.bo import BOConfig, BOTuner
 from agents.cli import compare, tune
 from agents.ilc import ILCConfig, ILCTuner
-from agents.runlog import RunLog, RunLogMismatch, open_run_log
+from agents.runs.log import RunLog, RunLogMismatch, open_run_log
 from winding_env.envs import TetraWindingEnv
 
 ROOT = Path(__file__).resolve().parents[1]

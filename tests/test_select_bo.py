@@ -20,7 +20,7 @@ from agents.benchmark.hyper import (  # noqa: E402
 )
 from agents.benchmark.metrics import episode_metrics  # noqa: E402
 from agents.benchmark.protocol import EpisodeJob, adaptive_config, make_tuner  # noqa: E402
-from agents.bo_adaptive import ETConfig, SafeConfig, TVConfig  # noqa: E402
+from agents.bo.adaptive import ETConfig, SafeConfig, TVConfig  # noqa: E402
 from agents.cli.select_bo import build_parser, candidate  # noqa: E402
 from agents.cli.select_bo import main as select_main  # noqa: E402
 

@@ -9,7 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import data_equivalence
 
 import winding_env  # noqa: F401
-from agents.solver_bench import profile_fractions, profile_text
+from agents.readings.solver_bench import profile_fractions, profile_text
 from winding_env.nmpc import ControllerConfig, TrackingNMPC
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
@@ -133,7 +133,7 @@ def test_the_physics_floor_leaves_the_next_repetition_as_it_was():
 
 @pytest.mark.parametrize("repeats", [0, -1, 1.5, True])
 def test_the_profile_refuses_a_repeat_count_that_is_not_a_positive_integer(repeats):
-    from agents.solver_bench import run_profile
+    from agents.readings.solver_bench import run_profile
 
     with pytest.raises(ValueError, match="repeats"):
         run_profile(layers=1, repeats=repeats)

@@ -21,7 +21,7 @@ from agents.base import Tuner, weights_of
 from agents.bo import BOConfig, BOTuner
 from agents.fixed import FixedWeightsTuner
 from agents.ilc import ILCConfig, ILCTuner
-from agents.runlog import RunLog, RunLogMismatch
+from agents.runs.log import RunLog, RunLogMismatch
 from agents.space import STRUCTURES, WeightSpace
 from winding_env.envs import weights as wmap
 
@@ -187,7 +187,7 @@ def test_fixed_weights_on_v1(env1):
         assert "planned" in ev.info["clearance"] and len(ev.info["joint_deviation_rad"]) == 6
         assert "collision" in ev.info and ev.info["targets"]["rms_du"] >= 0.025
     # the printed table shows the tilt and the clearance of a v1 part, and only there
-    from agents.report import kpi_table
+    from agents.runs.report import kpi_table
 
     table = kpi_table(res.evaluations)
     first = res.evaluations[0]
@@ -263,11 +263,10 @@ def test_a_v1_log_replays_on_v1_and_is_refused_elsewhere(env1, tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- v0 unchanged
-#: Final weights of v0 runs made by the code before the tuners learnt v1 (commit b7e6ad7, this machine):
-#: the stand-in's are exact functions of the law; the real short task's come from the simulation. The
-#: stand-in's are compared to 1e-9: on another CPU (2026-12-20, an AMD EPYC without AVX-512) the same code
-#: gives them 8e-12 apart (numpy's vectorised powers and logarithms round differently there), while a change
-#: of the law moves them by far more.
+#: Final weights of v0 runs of the tuners as they are on v0: the stand-in's are exact functions of the law; the
+#: real short task's come from the simulation. The stand-in's are compared to 1e-9: on another CPU (an AMD EPYC
+#: without AVX-512) the same code gives them 8e-12 apart (numpy's vectorised powers and logarithms round
+#: differently there), while a change of the law moves them by far more.
 V0_PINNED = {
     "standin-tied": (11.687138107608233, 0.08556414673974397),
     "standin-monitor": (6.852671382225992, 0.03272785321315724),
@@ -303,7 +302,7 @@ def test_v0_ilc_on_the_tiny_task_proposes_what_it_did_before():
 @pytest.mark.parametrize("tune_pose", [False, True])
 def test_batched_ilc_probes_on_v1_give_the_serial_run(env1, tune_pose):
     """The probes of a round as independent jobs (v0's env built with v1's keywords): the same KPIs, in order."""
-    from agents.batch import ExecutorEvaluator
+    from agents.runs.batch import ExecutorEvaluator
     from winding_env.parallel import make_executor
 
     cfg = ILCConfig(param="ratio", tune_pose=tune_pose, l_max=2)

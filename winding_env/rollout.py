@@ -21,7 +21,7 @@ FloatArray = NDArray[np.float64]
 
 #: Default bound on the TCP error beyond which a repetition is aborted, m. The identity weights
 #: (the paper's starting point) lag the default task by up to 100 mm and every product by less than
-#: 250 mm (docs/reliability.md); past 500 mm the arm has left the core's neighbourhood: nothing the
+#: 250 mm; past 500 mm the arm has left the core's neighbourhood: nothing the
 #: rest of such a repetition could tell a tuner.
 ABORT_ERROR = 0.5
 

@@ -25,10 +25,10 @@ drawn uniformly once per episode (``a``/``b`` numbers or six-lists, drawn joint 
 an integer or ``{"low": a, "high": b}``: an integer drawn uniformly in ``[a, b]``. Per-joint fields
 (friction, servo bandwidth) accept a number for all joints. ``Scenario.from_dict`` reads this
 format (e.g. from JSON), so users define scenarios without code; :data:`PRESETS` holds the named
-ones, calibrated on the default task (docs/conditions.md): each
+ones, calibrated on the default task (docs/results/calibration.md): each
 drifting preset stays within the ranges documented in :mod:`winding_env.conditions`, makes the
 weights that are best at the nominal plant miss the targets at some repetition, and leaves other
-tied weights that meet them there (where it does not, docs/conditions.md says so):
+tied weights that meet them there (where it does not, docs/results/calibration.md says so):
 
 * ``nominal``: the paper's plant, unchanged, 10 repetitions (``TetraWinding-v0``'s default);
 * ``wear``: joint friction rises and the servo bandwidth falls, monotonically, over the episode
@@ -415,7 +415,7 @@ _WORN_COULOMB = (8.0, 8.0, 5.0, 1.5, 1.5, 1.5)
 _TENSION = 15.0
 _TENSION_BAND = (5.0, 20.0)
 
-#: The named scenarios (see the module docstring; calibrated in docs/conditions.md).
+#: The named scenarios (see the module docstring; calibrated in docs/results/calibration.md).
 PRESETS: dict[str, Scenario] = {
     "nominal": Scenario("nominal", episode_length=10, description="the paper's plant, unchanged"),
     "wear": Scenario(

@@ -13,9 +13,6 @@ scenarios, the nominal-best rule) and :mod:`.landscape` (``scripts/landscape.py`
 and :mod:`.soak` (leaks: ``scripts/soak.py``); :mod:`.progress` is how they report progress.
 """
 
-import warnings
-from typing import Any
-
 from agents.benchmark.metrics import METRICS, aggregate, episode_metrics
 from agents.benchmark.protocol import (
     BUILTIN,
@@ -30,14 +27,6 @@ from agents.benchmark.protocol import (
     make_tuner,
     run_episode,
 )
-
-
-def __getattr__(name: str) -> Any:
-    if name == "EpisodeTask":
-        warnings.warn("agents.benchmark.EpisodeTask is deprecated: use EpisodeJob", DeprecationWarning, stacklevel=2)
-        return EpisodeJob
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 
 __all__ = [
     "BUILTIN",

@@ -19,7 +19,7 @@ KPIs depend on ``x = log10(Q/R)`` only, so a sweep over x is a one-dimensional p
   (:func:`agents.benchmark.offline.nominal_best`): the smallest RMSE among the x that meet every
   target at the nominal plant (ties: the smallest x).
 
-``python scripts/landscape.py --calibrate`` (:mod:`agents.benchmark.landscape`) is the command line.
+``python scripts/landscape.py --calibrate`` (:mod:`agents.readings.landscape`) is the command line.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from typing import Any
 
 from gymnasium.utils import seeding
 
-from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from agents.runs.progress import BarFactory, Echo, log_line, no_bar
 from winding_env import version_kwargs
 from winding_env.conditions import Conditions
 from winding_env.envs.config import config_from_kwargs

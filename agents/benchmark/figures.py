@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 #: The references a scenario's figure draws when the run has them: the ceiling and the best fixed weights.
 REFERENCE_LINES: tuple[str, ...] = ("oracle", "fixed-nominal-best", "fixed-robust")
 
-#: The adaptive tuners a scenario's figure draws when the run has them (warm-started, issue 19).
+#: The adaptive tuners a scenario's figure draws when the run has them (the warm-started ones).
 ADAPTIVE_LINES: tuple[str, ...] = ("ilc-monitor-warm", "ilc-safe", "bo-tv", "bo-et", "bo-safe")
 
 #: Without any of :data:`ADAPTIVE_LINES`, this many of the run's other adaptive tuners are drawn.

@@ -6,7 +6,7 @@ x = log10(Q/R) of the tied weights (:func:`~agents.benchmark.calibration.tied_we
 at the env's initial pose weights). :func:`grid_results` runs every distinct (plant, x) once on an executor
 (:func:`~agents.benchmark.calibration.distinct_jobs`: the machinery of the calibration) and returns, per plant
 and x, what the repetition returned (its error vector, reward and info). Each distinct repetition is appended to a
-:class:`~agents.runlog.RunLog` as it completes, so a killed run resumes without running it again.
+:class:`~agents.runs.log.RunLog` as it completes, so a killed run resumes without running it again.
 
 Each repetition runs on a fresh env of the point's conditions and product under the nominal scenario, reset with
 the point's seed: on a plant without measurement noise it is the repetition the episode's env runs at that
@@ -21,8 +21,8 @@ from typing import Any
 
 from agents.base import jsonable
 from agents.benchmark.calibration import Point, distinct_jobs, tied_setting
-from agents.benchmark.progress import BarFactory, no_bar
-from agents.runlog import RunLog
+from agents.runs.log import RunLog
+from agents.runs.progress import BarFactory, no_bar
 from winding_env.parallel import DEFAULT_ENV_ID, RepetitionJob, env_key, run_jobs, run_repetition_job
 
 #: What :func:`grid_results` keeps of a repetition: ``{"obs": e, "reward": r, "info": info}``.

@@ -1,7 +1,7 @@
 """Set the adaptive BO tuners' hyper-parameters on training seeds: a small selection study.
 
 For each variant of :data:`~agents.benchmark.protocol.NEEDS_BOTORCH` (``bo-safe``, ``bo-et``, ``bo-tv``) and each
-candidate config (overrides of its :mod:`agents.bo_adaptive.config` fields), every (scenario, seed) episode runs as
+candidate config (overrides of its :mod:`agents.bo.adaptive.config` fields), every (scenario, seed) episode runs as
 the benchmark runs it (:class:`~agents.benchmark.protocol.EpisodeJob`, :func:`~agents.benchmark.protocol.run_episode`,
 ``hold=True``, ``episode_length + 1`` repetitions), warm-started from the same offline work as the benchmark's
 ``bo-warm`` (the nominal-best sweep and offline tied BO on the nominal plant, :func:`agents.benchmark.runner.
@@ -33,14 +33,14 @@ import numpy as np
 
 from agents.base import jsonable
 from agents.benchmark.calibration import check_schedule, resolve_scenarios
-from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
 from agents.benchmark.protocol import NEEDS_BOTORCH, OFFLINE_SEED, EpisodeJob, adaptive_config, run_episode
 from agents.benchmark.runner import run_offline
+from agents.runs.progress import BarFactory, Echo, log_line, no_bar
 from winding_env.parallel import run_jobs
 from winding_env.parallel.jobs import check_env_id
 
 #: The candidate configs of the study by default, every other field at its default: the set that set the
-#: defaults of :mod:`agents.bo_adaptive.config` (docs/v1.md), so that the command without ``--candidate``
+#: defaults of :mod:`agents.bo.adaptive.config` (docs/results/v1.md), so that the command without ``--candidate``
 #: reruns that study.
 DEFAULT_CANDIDATES: dict[str, tuple[dict[str, Any], ...]] = {
     "bo-tv": ({"eps": 0.01}, {"eps": 0.03}, {"eps": 0.1}, {"eps": 0.2}, {"eps": 0.3}),

@@ -2,7 +2,7 @@
 
 Each job runs once per benchmark on seeds disjoint from the held-out ones (from
 :data:`~agents.benchmark.protocol.OFFLINE_SEED` on), logs every repetition to its own
-:class:`~agents.runlog.RunLog` (a killed benchmark resumes it), and returns its result and its
+:class:`~agents.runs.log.RunLog` (a killed benchmark resumes it), and returns its result and its
 cost in repetitions, which the benchmark reports next to the tuners that use it:
 
 * :func:`nominal_best`: a sweep of tied weights over x = log10(Q/R) on the nominal plant; the
@@ -39,9 +39,9 @@ import numpy as np
 
 from agents.base import Callback
 from agents.benchmark.calibration import Scenario, initial_pose, nominal_best_x, points_of, tied_weights_dict
-from agents.benchmark.progress import BarFactory, no_bar
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
-from agents.runlog import RunLog
+from agents.runs.log import RunLog
+from agents.runs.progress import BarFactory, no_bar
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
 
 logger = logging.getLogger(__name__)

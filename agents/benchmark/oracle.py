@@ -27,9 +27,9 @@ from typing import Any
 from agents.benchmark.calibration import Point, Scenario, scenario_draw  # the scenarios through the calibration
 from agents.benchmark.grid import GridResult, grid_results
 from agents.benchmark.metrics import episode_metrics, is_scrap
-from agents.benchmark.progress import BarFactory, no_bar
 from agents.records import EvaluationRecorder
-from agents.runlog import RunLog
+from agents.runs.log import RunLog
+from agents.runs.progress import BarFactory, no_bar
 from winding_env.parallel import DEFAULT_ENV_ID
 
 #: The oracle's name in results (the one :mod:`.report` measures the regret against).

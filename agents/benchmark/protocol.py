@@ -6,7 +6,7 @@ An *episode* is one env episode of a registered env (``TetraWinding-v0`` by defa
 with ``hold=True``: once its own stopping rule fires it keeps its weights, and every repetition counts,
 whatever it was for. An episode is an importable, picklable job (:class:`EpisodeJob`,
 :func:`run_episode`), so episodes run on any executor of :mod:`winding_env.parallel`; each writes its
-evaluations to its own :class:`~agents.runlog.RunLog` as they complete (on a cluster, the run directory
+evaluations to its own :class:`~agents.runs.log.RunLog` as they complete (on a cluster, the run directory
 must be on a filesystem the workers share), and an episode whose log holds evaluations already is
 replayed and continued (a killed run resumes, a finished episode is not simulated again).
 
@@ -24,7 +24,7 @@ commissioned offline, then kept inside the targets as the plant changes), ``ilc-
 safe monitoring law of :class:`agents.ilc.ILCConfig` ``safe=True`` in the ratio space: no probes on real parts,
 the sweep's sensitivity, steps inside the known-good weights, a fallback to the best weights), ``rl`` (an SB3 policy
 trained offline with domain randomisation on training seeds), ``bo-safe``, ``bo-et`` and ``bo-tv``
-(adaptive BO on BoTorch, :mod:`agents.bo_adaptive`: safe, event-triggered reset, forgetting kernel; each
+(adaptive BO on BoTorch, :mod:`agents.bo.adaptive`: safe, event-triggered reset, forgetting kernel; each
 warm-started from the nominal-best sweep and offline tied BO, both on training seeds), and any third-party
 :class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``. ``oracle`` is no tuner but a bound
 the benchmark computes (:data:`COMPUTED`, :mod:`agents.benchmark.oracle`): a grid's best tied weights at every
@@ -32,16 +32,12 @@ repetition, chosen knowing its conditions; its evaluations are hypothetical.
 
 *Offline* work (the nominal-best sweep, offline BO, the fixed-robust grid, RL training) runs once, on seeds
 disjoint from the held-out ones, and its repetitions are reported separately for each tuner that uses it.
-
-``EpisodeTask`` (the previous name of :class:`EpisodeJob`) still works, with a
-``DeprecationWarning``, until the next version.
 """
 
 from __future__ import annotations
 
 import importlib
 import time
-import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -51,8 +47,8 @@ import numpy as np
 
 from agents.base import Tuner, TuningResult
 from agents.benchmark.metrics import episode_metrics
-from agents.runlock import hold_log
-from agents.runlog import RunLog
+from agents.runs.lock import hold_log
+from agents.runs.log import RunLog
 from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
 
 #: Held-out seeds of the episodes by default; offline work uses seeds from :data:`OFFLINE_SEED` on.
@@ -133,7 +129,7 @@ NEEDS_BOTORCH: tuple[str, ...] = ("bo-safe", "bo-et", "bo-tv")
 
 def _bo_adaptive(variant: str) -> Callable[[Offline], Tuner]:
     def build(offline: Offline) -> Tuner:
-        from agents.bo_adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
+        from agents.bo.adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
 
         cls = {"bo-tv": TVBOTuner, "bo-et": ETBOTuner, "bo-safe": SafeBOTuner}[variant]
         return cls(warm=offline)
@@ -147,7 +143,7 @@ def adaptive_config(variant: str, overrides: Mapping[str, Any]) -> Any:
     Raises:
         ValueError: On an unknown variant, an unknown field or a bad value (the config's own check).
     """
-    from agents.bo_adaptive.config import ETConfig, SafeConfig, TVConfig
+    from agents.bo.adaptive.config import ETConfig, SafeConfig, TVConfig
 
     classes: dict[str, type] = {"bo-tv": TVConfig, "bo-et": ETConfig, "bo-safe": SafeConfig}
     if variant not in classes:
@@ -162,7 +158,7 @@ def adaptive_config(variant: str, overrides: Mapping[str, Any]) -> Any:
 
 def _bo_adaptive_configured(variant: str) -> Callable[[Offline, Mapping[str, Any]], Tuner]:
     def build(offline: Offline, overrides: Mapping[str, Any]) -> Tuner:
-        from agents.bo_adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
+        from agents.bo.adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
 
         cls: Any = {"bo-tv": TVBOTuner, "bo-et": ETBOTuner, "bo-safe": SafeBOTuner}[variant]
         return cls(adaptive_config(variant, overrides), warm=offline)  # type: ignore[no-any-return]
@@ -351,13 +347,6 @@ class EpisodeResult:
     replayed: int = 0
     tuner_time_s: float = 0.0
 
-    @property
-    def task(self) -> EpisodeJob:
-        """Deprecated: :attr:`job`."""
-        warnings.warn("EpisodeResult.task is deprecated: use EpisodeResult.job", DeprecationWarning, stacklevel=2)
-        return self.job
-
-
 def _episode_env_kwargs(job: EpisodeJob) -> dict[str, Any]:
     return {**job.env_kwargs, "scenario": job.scenario, "episode_length": job.budget - 1}
 
@@ -389,10 +378,3 @@ def episode_log_path(out: Path, tuner: str, scenario: str, seed: int) -> Path:
     safe = tuner.replace(":", "_").replace("/", "_")
     return out / "episodes" / f"{safe}__{scenario}__s{seed}.jsonl"
 
-
-def __getattr__(name: str) -> Any:
-    if name == "EpisodeTask":
-        warnings.warn("agents.benchmark.protocol.EpisodeTask is deprecated: use EpisodeJob", DeprecationWarning,
-                      stacklevel=2)
-        return EpisodeJob
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

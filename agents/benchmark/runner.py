@@ -22,7 +22,6 @@ from agents.base import jsonable
 from agents.benchmark import offline, report
 from agents.benchmark.calibration import check_schedule, resolve_scenarios
 from agents.benchmark.oracle import ORACLE, oracle_episodes
-from agents.benchmark.progress import Bar, BarFactory, Echo, log_line, no_bar
 from agents.benchmark.protocol import (
     COMPUTED,
     NEEDS_OFFLINE,
@@ -31,8 +30,9 @@ from agents.benchmark.protocol import (
     episode_log_path,
     run_episode,
 )
-from agents.runlock import move_aside
-from agents.tuning import building_message
+from agents.runs.lock import move_aside
+from agents.runs.progress import Bar, BarFactory, Echo, log_line, no_bar
+from agents.runs.tuning import building_message
 from winding_env.parallel import run_jobs
 from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
 
@@ -209,7 +209,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
 
     Raises:
         RunDirError: See :func:`prepare_dir`.
-        agents.runlog.RunLogMismatch: If a log in ``out`` belongs to another run.
+        agents.runs.log.RunLogMismatch: If a log in ``out`` belongs to another run.
     """
     tuners, env_kwargs, env_id = config["tuners"], config["env"], config.get("env_id", DEFAULT_ENV_ID)
     out = prepare_dir(out, config, resume=resume, force=force, echo=echo)

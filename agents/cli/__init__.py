@@ -4,8 +4,8 @@
 they run lives in the package modules below them (``agents``, ``winding_env``). :mod:`.args` holds the
 argument types every command shares (a nonsense value is an argparse error before anything runs).
 
-Commands (module / console entry point / logic): :mod:`.demo` / ``tetrawinding-demo`` / :mod:`agents.tuning`;
-:mod:`.tune` / ``tetrawinding-tune`` / :mod:`agents.tuning`, :mod:`agents.rl.runner`; :mod:`.solver_bench` /
-``tetrawinding-solver-bench`` / :mod:`agents.solver_bench`; :mod:`.plot_path` / ``tetrawinding-plot-path`` /
+Commands (module / console entry point / logic): :mod:`.demo` / ``tetrawinding-demo`` / :mod:`agents.runs.tuning`;
+:mod:`.tune` / ``tetrawinding-tune`` / :mod:`agents.runs.tuning`, :mod:`agents.rl.runner`; :mod:`.solver_bench` /
+``tetrawinding-solver-bench`` / :mod:`agents.readings.solver_bench`; :mod:`.plot_path` / ``tetrawinding-plot-path`` /
 :mod:`winding_env.planner.plots`; and ``compare``, ``benchmark``, ``landscape``, ``soak`` likewise.
 """

@@ -49,8 +49,8 @@ from tqdm import tqdm
 from agents.benchmark.protocol import BUILTIN, DEFAULT_SEEDS, NEEDS_BOTORCH, OFFLINE_SEED, load_plugin
 from agents.benchmark.runner import RunDirError, benchmark_config, run_benchmark
 from agents.cli import args as _cli
-from agents.runlock import hold_run_dir
-from agents.runlog import RunLogDamaged, RunLogMismatch
+from agents.runs.lock import hold_run_dir
+from agents.runs.log import RunLogDamaged, RunLogMismatch
 from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
 from winding_env.scenarios import PRESETS
 
@@ -75,12 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     _cli.add_env_argument(p)
-    p.add_argument("--tuners", nargs="+", default=None, metavar="NAME",
+    p.add_argument("--tuners", nargs="+", type=_cli.name_items(what="tuner"), default=None, metavar="NAME",
                    help=f"built-in tuners (default all: {' '.join(BUILTIN)})")
     p.add_argument("--agent", action="append", default=[], metavar="PACKAGE.MODULE:CLASS",
                    help="a third-party tuner (a subclass of agents.base.Tuner built with no arguments); repeatable")
     p.add_argument("--model", type=Path, default=None, help="a saved SB3 policy (scripts/tune.py --agent rl) to add")
-    p.add_argument("--scenarios", nargs="*", default=list(PRESETS), metavar="NAME",
+    p.add_argument("--scenarios", nargs="*", type=_cli.name_items(PRESETS, "scenario preset"), default=[list(PRESETS)],
+                   metavar="NAME",
                    help=f"scenario presets (default all: {' '.join(PRESETS)}); '--scenarios' with no name: none, "
                         "to run the --scenario-file ones only")
     _cli.add_scenario_file_argument(p, help="your own scenarios, JSON files in the format of Scenario.from_dict, "
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     check_executor_arguments(parser, args)
-    tuners = list(args.tuners) if args.tuners is not None else list(DEFAULT_TUNERS)
+    tuners = _cli.flatten(args.tuners) if args.tuners is not None else list(DEFAULT_TUNERS)
     unknown = [t for t in tuners if t not in BUILTIN]
     if unknown:
         parser.error(f"unknown tuner(s) {unknown}; built-in: {' '.join(BUILTIN)} (plug-ins: --agent)")
@@ -134,14 +135,11 @@ def main(argv: list[str] | None = None) -> int:
         if not args.model.is_file():
             parser.error(f"--model {args.model}: no such file")
         tuners.append("rl-model")
-    bad = [s for s in args.scenarios if s not in PRESETS]
-    if bad:
-        parser.error(f"unknown scenario(s) {bad}; presets: {' '.join(PRESETS)} (your own: --scenario-file)")
     seeds = [s for item in args.seeds for s in item]
     if len(set(seeds)) != len(seeds):
         parser.error("--seeds must not repeat")
     files = _cli.file_scenarios(parser, args.scenario_files, seeds, args.episode_length)
-    scenarios = [*args.scenarios, *(scenario.to_dict() for scenario in files)]
+    scenarios = [*_cli.flatten(args.scenarios), *(scenario.to_dict() for scenario in files)]
     if not scenarios:
         parser.error("no scenario to run: name presets with --scenarios, or give --scenario-file")
     try:

@@ -40,9 +40,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from agents.benchmark.paper import ComparisonConfig, prepare_comparison, run_comparison
 from agents.cli import args as _cli
-from agents.runlock import hold_run_dir
+from agents.readings.paper import ComparisonConfig, prepare_comparison, run_comparison
+from agents.runs.lock import hold_run_dir
 from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
 
 

@@ -88,7 +88,7 @@ def _progress(total: int | None, desc: str, heartbeat: Heartbeat | None = None) 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the demo; returns the exit status (0)."""
-    from agents.tuning import building_message, demo_report, run_demo
+    from agents.runs.tuning import building_message, demo_report, run_demo
 
     parser = build_parser()
     args = parser.parse_args(argv)

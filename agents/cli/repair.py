@@ -1,7 +1,7 @@
 """Repair run logs that two processes wrote at once: ``python -m agents.cli.repair RUN_DIR_OR_LOG ...``.
 
 A damaged log (evaluations twice or out of order, a second header, a torn line) is refused by
-``--resume`` with :class:`agents.runlog.RunLogDamaged`, naming the file and the lines. This command
+``--resume`` with :class:`agents.runs.log.RunLogDamaged`, naming the file and the lines. This command
 rewrites it with the first complete copy of each evaluation, in order, and keeps the damaged file
 beside it (``<name>.damaged-<UTC time>``); an intact log is left as it is. Then ``--resume`` continues
 the run. A directory is repaired whole (every run log under it); a live run's directory is refused.
@@ -16,8 +16,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.runlock import RunDirBusy
-from agents.runlog import repair_run
+from agents.runs.lock import RunDirBusy
+from agents.runs.log import repair_run
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -28,8 +28,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from agents.benchmark.soak import run_soak
 from agents.cli import args as _cli
+from agents.readings.soak import run_soak
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,6 +1,6 @@
 """Time the NMPC backends on one repetition of the winding task and print one JSON object (``solver_bench``).
 
-The measurements are :mod:`agents.solver_bench`'s: three backends at four weight settings, where
+The measurements are :mod:`agents.readings.solver_bench`'s: three backends at four weight settings, where
 IPOPT's time goes, IPOPT against a 100x tighter IPOPT, a profile of the default backend's
 repetition, and the scale-out of benchmark episodes on the process pool and dask.
 ``--profile`` only profiles one repetition of the default backend and prints its time split
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the bench (or the profile) and print it; returns the exit status (0)."""
     from tqdm import tqdm
 
-    from agents import solver_bench as bench
+    from agents.readings import solver_bench as bench
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -129,8 +129,8 @@ def _progress(total: int | None, desc: str) -> tuple[Any, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the tuner and print its results (written to ``<out>/result.json``); returns the exit status (0)."""
-    from agents.runlock import hold_run_dir
-    from agents.tuning import building_message, run_tune, tune_report
+    from agents.runs.lock import hold_run_dir
+    from agents.runs.tuning import building_message, run_tune, tune_report
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import Evaluation
-from agents.runlog import first_difference
+from agents.runs.log import first_difference
 
 logger = logging.getLogger(__name__)
 

@@ -38,7 +38,7 @@ one problem (:mod:`winding_env.nmpc.problem`):
 * ``"ipopt"``: the paper's solver, a full interior-point NLP solve per sample
   (:mod:`winding_env.nmpc.ipopt`).
 
-``python scripts/solver_bench.py`` measures both on the same repetitions (docs/performance.md).
+``python scripts/solver_bench.py`` measures both on the same repetitions (docs/results/performance.md).
 
 Each solve is warm-started from the previous solution shifted by one step. A solve that fails
 (IPOPT status other than success/acceptable; for ``rti`` a QP answer that violates the KKT

@@ -35,9 +35,6 @@ not retried.
 :func:`measure.task_overhead` and :func:`measure.repetition_throughput` measure what an executor
 costs.
 
-The names of the previous version (``RepetitionTask``, ``run_repetition_task``, ``run_tasks``, the
-module ``winding_env.parallel.tasks``) still work, with a ``DeprecationWarning``, until the next.
-
 Example (the main module must be import-safe: workers are spawned)::
 
     from winding_env.parallel import RepetitionJob, make_executor, run_jobs, run_repetition_job
@@ -50,9 +47,6 @@ Example (the main module must be import-safe: workers are spawned)::
                                on_result=lambda i, res: print(i, res.info["kpi"]["rmse_mm"]))
         rewards = [res.reward for res in results]
 """
-
-import warnings
-from typing import Any
 
 from winding_env.parallel.executors import (
     DEFAULT_CONNECT_TIMEOUT,
@@ -73,19 +67,6 @@ from winding_env.parallel.jobs import (
     with_warm_env,
 )
 from winding_env.parallel.runner import DEFAULT_RETRIES, WorkerLostError, is_worker_lost, run_jobs
-
-#: Names of the previous version -> their new names (importable, with a DeprecationWarning, until the next).
-RENAMED: dict[str, str] = {"RepetitionTask": "RepetitionJob", "run_repetition_task": "run_repetition_job",
-                           "run_tasks": "run_jobs"}
-
-
-def __getattr__(name: str) -> Any:
-    if name in RENAMED:
-        warnings.warn(f"winding_env.parallel.{name} is deprecated: use {RENAMED[name]}", DeprecationWarning,
-                      stacklevel=2)
-        return globals()[RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 
 __all__ = [
     "DEFAULT_CONNECT_TIMEOUT",

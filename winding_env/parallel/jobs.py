@@ -28,15 +28,14 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import ArrayLike
 
+from winding_env import DEFAULT_ENV_ID
+
 logger = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
 #: Warm environments (configurations) a process keeps; the least recently used is closed first.
 MAX_WARM_ENVS = 4
-
-#: The env id of a job that names none: the paper's task.
-DEFAULT_ENV_ID = "TetraWinding-v0"
 
 #: Loggers whose records during an env's construction mean that its disk cache was cold: the
 #: planner cache logs only when it stores (or rejects) an entry, the code generator when it

@@ -29,7 +29,7 @@ With ``nozzle=Nozzle()`` the planner also keeps the nozzle body (:class:`~windin
 On the default task the planner without it runs the 10 mm body 0.14 mm into the core (sample
 2128), with it the body stays 3.99 mm clear (both the engine's distance,
 ``winding_env.clearance.ClearanceScene().check(ref.q, task.core.vertices).core``; the
-nozzle axis the issue found 11 mm clear ends 80 % of the way to the TCP, the body 85 %).
+nozzle axis, 11 mm clear, ends 80 % of the way to the TCP, the body 85 %).
 """
 
 from __future__ import annotations

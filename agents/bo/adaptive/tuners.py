@@ -19,7 +19,7 @@ them, and otherwise keeps the incumbent (the lowest-cost weights seen, in the ep
 every target; before any, the warm start's nominal-best weights; without a warm start, the first
 repetition's weights).
 
-The hyper-parameters (:mod:`agents.bo_adaptive.config`) are to be set on training seeds (>= 1000) only.
+The hyper-parameters (:mod:`agents.bo.adaptive.config`) are to be set on training seeds (>= 1000) only.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.base import Tuner
-from agents.bo_adaptive.config import ETConfig, GPConfig, SafeConfig, TVConfig
-from agents.bo_adaptive.gp import Surrogate
+from agents.bo.adaptive.config import ETConfig, GPConfig, SafeConfig, TVConfig
+from agents.bo.adaptive.gp import Surrogate
 from agents.space import WeightSpace, initial_weights_of
 from winding_env.envs import weights as wmap
 

@@ -2,7 +2,7 @@
 
 :func:`prepare_comparison` opens a run log per tuning run of a :class:`ComparisonConfig` (``ILC``: the
 law with its stop rule; ``ILC refined``: the law for all of its repetitions; ``BO``, and more BO seeds)
-and returns the runs as :class:`~agents.jobs.TuningJob`; :func:`run_comparison` runs them on an
+and returns the runs as :class:`~agents.runs.jobs.TuningJob`; :func:`run_comparison` runs them on an
 executor (and a trained RL policy if one is given), then writes the tables (:func:`table1`,
 :func:`tables23`, as Markdown and CSV), the figures (:func:`figures`, :func:`convergence_plot`),
 ``compare.json`` and ``evaluations.csv``. ``python scripts/compare.py`` (:mod:`agents.cli.compare`)
@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 
 from agents.base import Evaluation, TuningResult, jsonable
-from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
-from agents.jobs import TuningJob, load_trajectory, run_tuning_job
-from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json
-from agents.runlog import open_run_log
-from agents.tuning import building_message, check_resumed_env, with_env_id
+from agents.runs.jobs import TuningJob, load_trajectory, run_tuning_job
+from agents.runs.log import open_run_log
+from agents.runs.progress import BarFactory, Echo, log_line, no_bar
+from agents.runs.report import kpi_table, weights_text, write_evaluations_csv, write_json
+from agents.runs.tuning import building_message, check_resumed_env, with_env_id
 from winding_env.parallel import run_jobs
 from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
 

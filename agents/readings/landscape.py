@@ -30,7 +30,7 @@ from agents.benchmark.calibration import (
     points_of,
     resolve_scenarios,
 )
-from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from agents.runs.progress import BarFactory, Echo, log_line, no_bar
 from winding_env.conditions import PER_JOINT_FIELDS
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
 from winding_env.scenarios import PRESETS, Scenario

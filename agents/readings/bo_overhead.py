@@ -3,7 +3,8 @@
 :func:`overhead` builds a tuner on a stand-in of an env's spaces (v0's or v1's action, an error vector
 of ``n_e``), tells it ``n_points`` synthetic observations (a smooth bowl of the weights with an
 in-spec region), then times ``repeats`` rounds of ``ask`` + ``tell`` (the hyper-parameter refits that
-fall in those rounds included, as in an episode). Issue 19 bounds it by 20 % of a simulated repetition.
+fall in those rounds included, as in an episode). The tuners' own compute is held to at most 20 % of a
+simulated repetition (:data:`BOUND`).
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.bo_adaptive.config import ETConfig, GPConfig, SafeConfig, TVConfig
-from agents.bo_adaptive.tuners import AdaptiveBOTuner, ETBOTuner, SafeBOTuner, TVBOTuner
+from agents.bo.adaptive.config import ETConfig, GPConfig, SafeConfig, TVConfig
+from agents.bo.adaptive.tuners import AdaptiveBOTuner, ETBOTuner, SafeBOTuner, TVBOTuner
 from winding_env.envs import weights as wmap
+
+#: The share of a simulated repetition the adaptive tuners' own compute may take.
+BOUND = 0.20
 
 VARIANTS: dict[str, tuple[type[AdaptiveBOTuner], type[GPConfig]]] = {
     "bo-tv": (TVBOTuner, TVConfig), "bo-et": (ETBOTuner, ETConfig), "bo-safe": (SafeBOTuner, SafeConfig)}
@@ -53,7 +57,7 @@ def overhead(variant: str = "bo-tv", structure: str = "tied", n_points: int = 10
     Args:
         variant: ``"bo-tv"``, ``"bo-et"`` or ``"bo-safe"``.
         structure: ``"tied"``, ``"ratio"`` or ``"diag"`` (9-D on v0, 11-D on v1).
-        n_points: Observations told before the timing (the issue's figure is at 100).
+        n_points: Observations told before the timing.
         repeats: Timed ask + tell rounds.
         pose: The v1 action (11 elements, e of 6); False: v0's (9, e of 4).
         seed: Seed of the synthetic data and the tuner.
@@ -113,11 +117,11 @@ def overhead_table(n_points: int = 100, repeats: int = 40, pose: bool = True, se
 
 def overhead_text(rows: list[dict[str, Any]], repetition_s: float | None = None) -> str:
     """The rows of :func:`overhead_table` as a markdown table; with ``repetition_s`` (a simulated repetition's
-    seconds), each median as a share of it beside issue 19's bound of 20 %."""
+    seconds), each median as a share of it beside the bound of :data:`BOUND` (20 %)."""
     head = "| tuner | space | dims | median ms | mean ms | max ms | refits timed |"
     rule = "|---|---|---|---|---|---|---|"
     if repetition_s is not None:
-        head, rule = head + " median / repetition |", rule + "---|"
+        head, rule = head + f" median / repetition (bound {100 * BOUND:.0f} %) |", rule + "---|"
     lines = [head, rule]
     for r in rows:
         line = (f"| {r['variant']} | {r['structure']} | {r['dims']} | {r['median_ms']:.1f} | {r['mean_ms']:.1f} | "

@@ -3,7 +3,7 @@
 :func:`run_tuning_job` builds the tuner a :class:`TuningJob` names, runs it on the worker's warm
 env for the job's configuration (:func:`winding_env.parallel.with_warm_env`), appends every
 evaluation to the job's run log (created, and checked against an older one, by the caller with
-:func:`agents.runlog.open_run_log`; a log with records is replayed first) and saves the trajectories
+:func:`agents.runs.log.open_run_log`; a log with records is replayed first) and saves the trajectories
 the caller will draw to ``.npz`` files (``<trajectories>/<index>.npz``). It returns the result as
 a dict (:meth:`agents.base.TuningResult.to_dict`), small enough to travel back from a worker.
 """
@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from agents.records import Evaluation
-from agents.runlock import hold_log
-from agents.runlog import RunLog
+from agents.runs.lock import hold_log
+from agents.runs.log import RunLog
 
 #: What a job may keep the trajectories of: every law repetition but probes ("candidates"), the
 #: best evaluation ("best"), the last one but probes ("last_candidate").

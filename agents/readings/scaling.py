@@ -108,7 +108,7 @@ def measure_scaling(
 
 
 def markdown(result: dict[str, Any]) -> str:
-    """The throughput table and projection of docs/cluster.md."""
+    """The throughput table and projection of docs/results/scale_out.md."""
     lines = ["| executor | workers | episodes/s | repetitions/s | speed-up vs 1 worker | per-task overhead ms "
              "(alone / in a batch) |", "|---|---|---|---|---|---|"]
     for key, t in result["throughput"].items():

@@ -16,7 +16,7 @@ machine):
   how much the chaotic closed loop amplifies solver round-off (the floor of any agreement claim);
 * a profile of the default backend's repetition (:func:`profile_repetition`: plant, NMPC solve,
   NMPC parameters, the loop's own work, and the env's work outside the loop);
-* scale-out (:func:`agents.benchmark.scaling.measure_scaling`): a mix of benchmark episodes
+* scale-out (:func:`agents.readings.scaling.measure_scaling`): a mix of benchmark episodes
   with 1 and 2 workers on the local process pool and on a local dask cluster, in alternating
   rounds; the per-task overhead of each executor; and from those measured figures a projection of
   a 1000-episode benchmark on 1, 2, 8 and 32 workers (Amdahl's law), labelled as a projection.
@@ -44,9 +44,9 @@ import casadi
 import gymnasium as gym
 import numpy as np
 
-import winding_env  # noqa: F401  (registers the id)
-from agents.benchmark.scaling import markdown as scaling_markdown
-from agents.benchmark.scaling import measure_scaling
+from agents.readings.scaling import markdown as scaling_markdown
+from agents.readings.scaling import measure_scaling
+from winding_env import DEFAULT_ENV_ID  # importing the package registers the ids
 
 SETTINGS: dict[str, tuple[float, float]] = {
     "identity": (1.0, 1.0),
@@ -157,10 +157,6 @@ def machine(load_start: tuple[float, float, float]) -> dict[str, Any]:
         "loadavg_start": load_start,
         "loadavg_end": os.getloadavg(),
     }
-
-
-#: The env of the bench when none is given.
-DEFAULT_ENV_ID = "TetraWinding-v0"
 
 
 def progress_steps(rounds: int, scale_out: bool = True, compare: bool = False) -> int:

@@ -101,16 +101,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Evaluation, Tuner
-from agents.ilc_config import DIFFERENCES, MODES, REFRESH, ILCConfig, load_sensitivity, save_sensitivity
-from agents.ilc_law import norm_optimal_update, secant_update
-from agents.ilc_safe import SafeMonitoring
+from agents.ilc.config import DIFFERENCES, MODES, REFRESH, ILCConfig, load_sensitivity, save_sensitivity
+from agents.ilc.law import norm_optimal_update, secant_update
+from agents.ilc.safe import SafeLaw
 from agents.space import WeightSpace
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
-class ILCTuner(SafeMonitoring, Tuner):
+class ILCTuner(Tuner):
     """Norm-optimal iterative tuning of the NMPC weights (Algorithm alg:ilc_nmpc).
 
     Args:
@@ -150,14 +150,7 @@ class ILCTuner(SafeMonitoring, Tuner):
         self.n_sensitivity_rounds = 0
         self.n_holds = 0
         self.n_rearms = 0
-        # safe monitoring (config.safe)
-        self._held: dict[str, Any] | None = None  # the entry whose weights are held
-        self._arm_best: dict[str, Any] | None = None  # the best entry of the current arming
-        self._ok_lo: FloatArray | None = None  # the box of theta seen making no scrap
-        self._ok_hi: FloatArray | None = None
-        self._failures = 0  # fallbacks in a row
-        self._wait = 0  # missed held repetitions still to sit out before the next arming
-        self.n_fallbacks = 0
+        self._safe = SafeLaw(self.config.safe_step, self._residual_norm) if self.config.safe else None
 
     # ------------------------------------------------------------------ tuner hooks
     def setup(self, env: gym.Env[Any, Any], seed: int | None) -> None:
@@ -205,8 +198,8 @@ class ILCTuner(SafeMonitoring, Tuner):
         weights of the target-meeting law repetition with the smallest residual ``||r||_alpha`` are
         held instead: the law never ends on weights worse than ones it has already run.
         """
-        if self.config.safe and self._held is not None:
-            w = self._held["weights"]
+        if self._safe is not None and self._safe.held is not None:
+            w = self._safe.held["weights"]
             return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
         if not self.history:
             return None
@@ -234,7 +227,7 @@ class ILCTuner(SafeMonitoring, Tuner):
             "stop_reason": self._stop_reason,
             "n_hold_repetitions": self.n_holds,
             "n_rearms": self.n_rearms,
-            "n_fallbacks": self.n_fallbacks,
+            "n_fallbacks": 0 if self._safe is None else self._safe.n_fallbacks,
             "parameter_names": None if self.space is None else self.space.names,
             "S": None if self.S is None else self.S.tolist(),
             "history": self.history,
@@ -295,9 +288,9 @@ class ILCTuner(SafeMonitoring, Tuner):
             reason = "l_max"
         if reason is not None:
             self._stop_reason = reason
-            if c.safe:  # an arming ends on its best weights (they meet the targets, if this one does)
-                assert self._arm_best is not None
-                self._hold(self.history[-1] if reason == "targets_met" else self._arm_best, reason)
+            if self._safe is not None:  # an arming ends on its best weights (they meet the targets, if this one does)
+                assert self._safe.arm_best is not None
+                self._hold(self.history[-1] if reason == "targets_met" else self._safe.arm_best, reason)
             elif c.monitor:
                 self._holding, self._queue = True, []
             else:
@@ -328,12 +321,11 @@ class ILCTuner(SafeMonitoring, Tuner):
             if n > max_step:
                 dtheta *= max_step / n
         pending = self.space.project(self.theta + dtheta)
-        if c.safe:  # no further than safe_step past the weights seen making no scrap
-            assert self._ok_lo is not None and self._ok_hi is not None
-            pending = self.space.project(np.clip(pending, self._ok_lo - c.safe_step, self._ok_hi + c.safe_step))
+        if self._safe is not None:  # no further than safe_step past the weights seen making no scrap
+            pending = self._safe.limit(self.space, pending)
             if float(np.max(np.abs(pending - self.theta))) < c.min_step:  # nothing to try: hold the best
                 logger.info("safe ILC: null step at theta %s: holding the best weights", np.round(self.theta, 4))
-                self._fall_back()
+                self._hold(self._safe.fall_back(), "fallback")
                 return self.ask()
         if float(np.max(np.abs(pending - self.theta))) < c.min_step:
             # a null step (zero active gradient, or a step pushed back by the bounds) would only
@@ -364,7 +356,7 @@ class ILCTuner(SafeMonitoring, Tuner):
         self._n_told += 1
         if self.purpose == "hold":
             self.n_holds += 1
-            if self.config.safe:
+            if self._safe is not None:
                 self._tell_safe_hold(e, met, info)
                 return
             if not met:  # the conditions moved: re-arm the law from the held weights, with the current S
@@ -392,9 +384,8 @@ class ILCTuner(SafeMonitoring, Tuner):
             self.theta = self.space.from_weights(q, r, pose)
             self.e = e
             self._log(e, met, reward, info, update=0)
-            if self.config.safe:  # the start is where the box of weights known to do no harm begins
-                self._ok_lo, self._ok_hi = self.theta.copy(), self.theta.copy()
-                self._arm_best = self.history[-1]
+            if self._safe is not None:  # the start is where the box of weights known to do no harm begins
+                self._safe.start(self.theta, self.history[-1])
             self._check_stop(met)
             if not self._done and self.S is None:
                 self._queue_perturbations()
@@ -417,8 +408,11 @@ class ILCTuner(SafeMonitoring, Tuner):
         self.theta, self.e, self._pending = self._pending, e, None
         self.n_updates += 1
         self._log(e, met, reward, info, update=self.n_updates)
-        if self.config.safe:
-            self._tell_safe_update(e, met, info)
+        if self._safe is not None:
+            if self._safe.after_update(self.history[-1], self.theta, e, met, info):
+                self._hold(self._safe.fall_back(), "fallback")
+            else:
+                self._check_stop(met)
             return
         self._check_stop(met)
         if self._done or self._holding:
@@ -427,6 +421,23 @@ class ILCTuner(SafeMonitoring, Tuner):
             if worse and self.config.refresh != "perturb":
                 logger.info("the step made the residual worse: re-measuring S at theta %s", np.round(self.theta, 4))
             self._queue_perturbations()
+
+    def _hold(self, entry: dict[str, Any], reason: str) -> None:
+        """Safe law: hold the weights of ``entry`` (a law entry) and watch them."""
+        assert self._safe is not None
+        self._safe.held, self._stop_reason = entry, reason
+        self._holding, self._queue = True, []
+
+    def _tell_safe_hold(self, e: FloatArray, met: bool, info: dict[str, Any]) -> None:
+        """Safe law: a held repetition widens the box of weights known to do no harm, and may re-arm the law."""
+        assert self.space is not None and self._safe is not None
+        w = info["weights"]
+        theta = self.space.from_weights(w["Q"], w["R"], w.get("pose"))
+        if self._safe.after_hold(theta, e, met, info, self._n_told):
+            logger.info("held weights missed a target (e=%s): re-arming the safe law", np.round(e, 3))
+            self.theta, self.e, self._holding = theta, e, False
+            self._armed_at, self._stop_reason = len(self.history), None
+            self.n_rearms += 1
 
     def _residual_norm(self, e: FloatArray) -> float:
         r, _ = self._residual(e, np.zeros((e.shape[0], 1)))

@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as pb
 
 import winding_env  # noqa: F401  (registers the id)
-from agents.benchmark.progress import BarFactory, Echo, log_line, no_bar
+from agents.runs.progress import BarFactory, Echo, log_line, no_bar
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
 
 #: PyBullet's client ids run from 0 to its MAX_PHYSICS_CLIENTS (1024) - 1.

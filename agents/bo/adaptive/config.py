@@ -1,10 +1,10 @@
-"""Hyper-parameters of the adaptive BO tuners (:mod:`agents.bo_adaptive`), as frozen dataclasses.
+"""Hyper-parameters of the adaptive BO tuners (:mod:`agents.bo.adaptive`), as frozen dataclasses.
 
 Every value here is a *default*: set them on training seeds (>= 1000, the benchmark's
 ``OFFLINE_SEED`` on) only, never on the held-out seeds 0-4 (or any seed a comparison reports).
 ``eps``, ``threshold``/``patience`` and ``safety_beta`` were set so, by the selection study
 (:mod:`agents.benchmark.hyper`, ``scripts/select_bo.py``) on training seeds 1000-1001 of the 1-layer v1 task
-(docs/v1.md, "Hyper-parameters of the adaptive BO, set on training seeds"); the other fields were chosen on
+(docs/results/v1.md, "Hyper-parameters of the adaptive BO, set on training seeds"); the other fields were chosen on
 the analytic stand-in env of the tests and not swept.
 """
 
@@ -131,12 +131,9 @@ class TVConfig(GPConfig):
     Attributes:
         eps: Forgetting rate per repetition, in (0, 1): after ``n`` repetitions an observation's
             correlation with the present is ``(1 - eps)^(n / 2)`` (offline points sit at ``t = 0``).
-            0.1: set by ``python scripts/select_bo.py --env TetraWinding-v1 --layers 1 --seeds 1000 1001``
-            (training seeds 1000-1001; scenarios nominal wear random shift, episode length 20: 168 repetitions
-            per value; warm start: the nominal-best sweep and 30 evaluations of offline tied BO; the full
-            command with its candidates is in docs/v1.md; 2026-12-20): yield 0.863 (145 of 168) against
-            0.851 (143) for the earlier default 0.03, 0.839 for 0.01, 0.851 for 0.2, 0.845 for 0.3; scrap
-            0.012 against 0.018.
+            0.1: the best yield of the selection study on training seeds
+            (``python scripts/select_bo.py --env TetraWinding-v1 --layers 1 --seeds 1000 1001``; its table and
+            candidates: docs/results/v1.md).
     """
 
     eps: float = 0.1
@@ -170,10 +167,9 @@ class ETConfig(GPConfig):
         patience: The reset fires after this many surprises in a row (a change of the plant persists, a
             model error is learnt once its point is in the data); the newest ``patience`` points are kept.
 
-    ``threshold`` 4 with ``patience`` 2: kept by ``python scripts/select_bo.py --env TetraWinding-v1 --layers 1
-    --seeds 1000 1001`` (training seeds 1000-1001, the 1-layer v1 task, 168 repetitions per value; docs/v1.md;
-    2026-12-20): yield 0.821 (138 of 168) for threshold 4 and for 8 (the tie stays with the default), 0.786
-    (132) for 2, whose extra resets scrap 0.083 against 0.042. ``confidence`` was not swept.
+    ``threshold`` 4 with ``patience`` 2: kept by the selection study on training seeds (``python
+    scripts/select_bo.py --env TetraWinding-v1 --layers 1 --seeds 1000 1001``; its table: docs/results/v1.md), where
+    a tie stays with the default; ``confidence`` was not swept.
     """
 
     threshold: float = 4.0
@@ -203,10 +199,9 @@ class SafeConfig(GPConfig):
         safety_beta: A candidate is safe when ``mu_i + sqrt(safety_beta) sigma_i <= 0`` for every
             component ``i`` of the (sign-preserving log-transformed) error vector; among the safe ones
             the proposal minimises the lower bound ``mu - sqrt(beta) sigma`` of the modelled cost.
-            4: kept by ``python scripts/select_bo.py --env TetraWinding-v1 --layers 1 --seeds 1000 1001``
-            (training seeds 1000-1001, the 1-layer v1 task, 168 repetitions per value; docs/v1.md;
-            2026-12-20): yield 0.845 (142 of 168) against 0.851 (143) for 9, one repetition, within which
-            the study keeps a default; 0.839 for 1, 0.833 for 16; scrap 0.018 for all four.
+            4: kept by the selection study on training seeds (``python scripts/select_bo.py --env TetraWinding-v1
+            --layers 1 --seeds 1000 1001``; its table: docs/results/v1.md): 9 was one repetition better, within
+            which the study keeps a default.
         prior_error: With ``pessimistic``, the least prior mean of every error GP, as a value of ``e``
             (positive: out of spec), so that weights far from the data are never predicted safe.
         refit_every: As :class:`GPConfig`, 20 here: one fit of the batched error GPs costs several

@@ -18,7 +18,7 @@ per repetition; a loaded machine inflates all of them alike.
 
 Run::
 
-    python -c "from winding_env.clearance.timing import time_methods; print(time_methods())"
+    python -c "from agents.readings.clearance_timing import time_methods; print(time_methods())"
 """
 
 from __future__ import annotations

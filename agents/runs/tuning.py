@@ -19,24 +19,20 @@ from typing import Any
 
 import gymnasium as gym
 
-import winding_env  # noqa: F401  (registers the id)
+from winding_env import DEFAULT_ENV_ID  # importing the package registers the ids
 from agents.base import Callback, TuningResult, jsonable
-from agents.report import kpi_table, weights_text, write_evaluations_csv, write_json
-from agents.runlog import RunLog, open_run_log
+from agents.runs.report import kpi_table, weights_text, write_evaluations_csv, write_json
+from agents.runs.log import RunLog, open_run_log
 
 logger = logging.getLogger(__name__)
 
 #: ``(total or None, label) -> (callback per evaluation, close)``: a progress display of a run.
 Progress = Callable[[int | None, str], tuple[Callback, Callable[[], object]]]
 
-#: The env id when none is given: the paper's task.
-DEFAULT_ENV_ID = "TetraWinding-v0"
-
-#: What building an env costs on a cold disk cache, per registered id, on the 2-core machine of the README:
-#: v0's default task as the README gives it; v1's default task: 853 s, the ``wall_time`` the planner cache
-#: recorded when it was first planned on that machine; v1's short task:
-#: ``gym.make("TetraWinding-v1", layers=1, edges=1)`` on an empty cache, 86 s (planning and compiling, the
-#: machine shared).
+#: What building an env costs on a cold disk cache, per registered id, on a 2-core machine: v1's default task
+#: took 853 s (the ``wall_time`` the planner cache recorded when it was first planned, the machine loaded); v1's
+#: short task, ``gym.make("TetraWinding-v1", layers=1, edges=1)`` on an empty cache, 86 s (planning and
+#: compiling, the machine shared).
 BUILD_COST: dict[str, str] = {
     "TetraWinding-v0": "about 30 s for the default task",
     "TetraWinding-v1": "3 to 14 min for the default task by the load (its nozzle-aware planner), about 1.5 min for "
@@ -75,7 +71,7 @@ def check_resumed_env(log_path: Path, env_id: str, run_dir: Path | None = None) 
     """
     if not log_path.is_file():
         return
-    from agents.runlog import scan_log
+    from agents.runs.log import scan_log
 
     try:
         header = scan_log(log_path).header
@@ -148,7 +144,7 @@ def run_tune(
     out.mkdir(parents=True, exist_ok=True)
     env = gym.make(env_id, **env_kwargs)
     try:
-        from agents.batch import ExecutorEvaluator
+        from agents.runs.batch import ExecutorEvaluator
 
         evaluator = None if executor is None else ExecutorEvaluator(executor, env_kwargs, seed=seed, env_id=env_id)
         if agent == "rl":
@@ -222,7 +218,7 @@ def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int 
 
     On v0 the ILC runs with its defaults (the tied space, the paper's). On v1 it runs in the ratio
     space (:data:`DEMO_PARAM`): from identity weights the tied law stalls there with Q pinned at its
-    lower bound (docs/v1.md), which was seen before this choice was made.
+    lower bound (docs/results/v1.md).
     """
     from agents.ilc import ILCConfig, ILCTuner
 

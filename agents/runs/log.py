@@ -19,7 +19,7 @@ A log two processes wrote at once (evaluations twice or out of order, a second h
 in the middle) is refused as damaged, :class:`RunLogDamaged`, naming the file and the lines;
 :func:`repair_log` (the command ``python -m agents.cli.repair RUN_DIR_OR_LOG``) keeps the first
 complete copy of each evaluation, and the repaired run resumes. A run holds its directory
-(:mod:`agents.runlock`), so that a second writer cannot damage a log in the first place.
+(:mod:`agents.runs.lock`), so that a second writer cannot damage a log in the first place.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ class RunLogDamaged(ValueError):
     """The log on disk is damaged: evaluations twice or out of order, a second header, a torn line.
 
     Two processes writing one log at once leave it so (before runs held their directory, see
-    :mod:`agents.runlock`). :func:`repair_log` keeps the first complete copy of each evaluation.
+    :mod:`agents.runs.lock`). :func:`repair_log` keeps the first complete copy of each evaluation.
 
     Attributes:
         path: The log.
@@ -161,7 +161,7 @@ def repair_log(path: str | Path) -> RepairReport:
     """Rewrite a damaged log with the first complete copy of each evaluation, in order (:func:`scan_log`).
 
     The damaged file is kept beside it as ``<name>.damaged-<UTC time>``; an intact log is left as it
-    is. The caller must hold the log (:mod:`agents.runlock`): :mod:`agents.cli.repair` does.
+    is. The caller must hold the log (:mod:`agents.runs.lock`): :mod:`agents.cli.repair` does.
     """
     path = Path(path)
     scan = scan_log(path)
@@ -309,17 +309,17 @@ def _is_run_log(path: Path) -> bool:
 def repair_run(path: str | Path) -> list[RepairReport]:
     """Repair every damaged run log of a run directory, or the one log ``path`` (:func:`repair_log`).
 
-    Holds what a run holds while it repairs (:mod:`agents.runlock`): the directory (for a log, every
+    Holds what a run holds while it repairs (:mod:`agents.runs.lock`): the directory (for a log, every
     directory above it that has a run's lock file) and each log, so a live run is never repaired
     under its feet.
 
     Raises:
-        agents.runlock.RunDirBusy: If a live run holds the directory or a log.
+        agents.runs.lock.RunDirBusy: If a live run holds the directory or a log.
         ValueError: If ``path`` is missing, or a file that is not a run log.
     """
     import contextlib
 
-    from agents.runlock import LOCK_NAME, hold_log, hold_run_dir
+    from agents.runs.lock import LOCK_NAME, hold_log, hold_run_dir
 
     p = Path(path)
     if not p.exists():
