@@ -116,8 +116,8 @@ def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int], 
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The benchmark table (docs/benchmark.md; its readings: docs/results/benchmark.md): per column, what :data:`TABLE` says (a count when some
-    seeds have no value)."""
+    """The benchmark table (docs/benchmark.md; its readings: docs/results/benchmark.md): per column, what
+    :data:`TABLE` says (a count when some seeds have no value)."""
     head = ["scenario", "tuner", *(h for _, h, _, _ in TABLE), "offline reps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
