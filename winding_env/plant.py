@@ -52,7 +52,7 @@ import pinocchio
 import pybullet as pb
 from numpy.typing import NDArray
 
-from winding_env import robot
+from winding_env import robot, servo
 from winding_env.conditions import NOMINAL, Conditions
 
 FloatArray = NDArray[np.float64]
@@ -108,9 +108,12 @@ class PybulletPlant:
     Args:
         config: Simulator parameters.
         tcp_offset: TCP position in the flange frame, m.
+        compiled: Run the physics steps of a control period in compiled C (:mod:`winding_env.servo`:
+            the same calls and the same arithmetic, IEEE-identical results); False, or where it cannot be
+            built, in Python.
     """
 
-    def __init__(self, config: PlantConfig, tcp_offset: FloatArray) -> None:
+    def __init__(self, config: PlantConfig, tcp_offset: FloatArray, compiled: bool = True) -> None:
         self.config = config
         self.tcp_offset = np.asarray(tcp_offset, dtype=float).reshape(3)
         self.limits = robot.joint_limits()
@@ -131,6 +134,7 @@ class PybulletPlant:
         self._neg_tau_max: list[float] = (-np.array(self.limits.tau_max)).tolist()
         self._qd_max: list[float] = self.limits.qd_max.tolist()
         self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
+        self._substeps = servo.compiled_substeps() if compiled else None
 
     def _connect(self) -> None:
         """Start a physics server and load the robot (frames, damping off, default motors off)."""
@@ -156,6 +160,11 @@ class PybulletPlant:
         for link in range(-1, pb.getNumJoints(self._body, physicsClientId=cid)):
             pb.changeDynamics(self._body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         self._set_coulomb((0.0,) * 6)
+        # The fixed arguments of the calls of a physics step (the compiled loop's).
+        self._set_args = (self._body, self._joints, pb.TORQUE_CONTROL)
+        self._set_kwargs: dict[str, object] = {"physicsClientId": cid}
+        self._step_args = (cid,)
+        self._state_args = (self._body, self._joints, cid)
 
     def _set_coulomb(self, coulomb: Sequence[float]) -> None:
         # The velocity motors, target speed 0: with force 0 they are off (the servo torques are the only
@@ -164,6 +173,11 @@ class PybulletPlant:
             self._body, self._joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 6, forces=list(coulomb),
             physicsClientId=self._client,
         )
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the physics steps run compiled (:mod:`winding_env.servo`)."""
+        return self._substeps is not None
 
     @property
     def client_id(self) -> int | None:
@@ -266,7 +280,8 @@ class PybulletPlant:
         The arithmetic is the servo law of the module docstring evaluated joint by joint on
         Python floats, in the same order as written there (IEEE-identical to the elementwise
         numpy form); gravity comes from pinocchio's ``computeGeneralizedGravity`` on a workspace
-        owned by the plant (the same algorithm as :func:`winding_env.robot.gravity_torques`).
+        owned by the plant (the same algorithm as :func:`winding_env.robot.gravity_torques`). The compiled
+        loop (:mod:`winding_env.servo`) makes the same calls with the same operations.
 
         Args:
             u_cmd: Joint-velocity command, rad/s.
@@ -291,6 +306,18 @@ class PybulletPlant:
                 force = (fx, fy, fz - payload * GRAVITY)
         viscous = list(cond.viscous_friction) if any(cond.viscous_friction) else None
         body, joints, flange = self._body, self._joints, self._flange_link
+        if self._substeps is not None:
+            # The measured positions of every physics step are written into q_now (gravity reads it).
+            q_now = np.array(self._q)
+            tau, integral, qd, saturated = self._substeps(
+                self.config.substeps, dt, u, self._qd, self._integral, self._kp, self._ki, self._neg_tau_max,
+                self._tau_max, viscous, self._qd_max, saturated, q_now, pinocchio.computeGeneralizedGravity,
+                self._pin_model, self._pin_data, pb.setJointMotorControlArray, self._set_args, self._set_kwargs,
+                None if load_point is None else pb.applyExternalForce,
+                (body, flange, force, load_point, pb.WORLD_FRAME, cid), pb.stepSimulation, self._step_args,
+                pb.getJointStates, self._state_args,
+            )
+            return self._finish(q_now, qd, integral, tau, saturated)
         gravity_of, model, data, q_now = pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data, self._q
         set_torques, apply_force, step_sim, joint_states = (
             pb.setJointMotorControlArray, pb.applyExternalForce, pb.stepSimulation, pb.getJointStates
@@ -330,8 +357,13 @@ class PybulletPlant:
             q_now = np.array(q)
             if not saturated and any(map(ge, map(abs, qd), qd_max)):
                 saturated = True
+        return self._finish(q_now, qd, integral, tau, saturated)
+
+    def _finish(self, q: FloatArray, qd: Sequence[float], integral: Sequence[float], tau: Sequence[float],
+                saturated: bool) -> PlantStep:
+        """Keep the state after a control period and report it."""
         self._integral = np.array(integral)
-        self._q, self._qd, self._tcp = q_now, np.array(qd), None
+        self._q, self._qd, self._tcp = q, np.array(qd), None
         return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
     def state_is_finite(self) -> bool:

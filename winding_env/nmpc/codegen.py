@@ -113,12 +113,12 @@ def _artefact_ok(lib: Path) -> bool:
     return sidecar.read_text().strip() == _sha256(lib)
 
 
-def _compile(source: Path, lib: Path, cc: str) -> None:
+def _compile(source: Path, lib: Path, cc: str, flags: Sequence[str] = ()) -> None:
     fd, tmp_name = tempfile.mkstemp(prefix=lib.stem + ".", suffix=".so.tmp", dir=lib.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        cmd = [cc, *CFLAGS, str(source), "-o", str(tmp), "-lm"]
+        cmd = [cc, *CFLAGS, *flags, str(source), "-o", str(tmp), "-lm"]
         logger.info("compiling %s (%s)", lib.name, " ".join(cmd))
         subprocess.run(cmd, check=True, capture_output=True, text=True)
         digest = _sha256(tmp)
@@ -141,7 +141,8 @@ def source_fingerprint(*parts: bytes | str) -> bytes:
 
 
 def compiled_library(
-    generate: Callable[[Path], Path], load: Callable[[str], _T], name: str, fingerprint: bytes
+    generate: Callable[[Path], Path], load: Callable[[str], _T], name: str, fingerprint: bytes,
+    flags: Sequence[str] = (),
 ) -> _T | None:
     """A shared object compiled from generated C, cached on disk, handed to ``load``.
 
@@ -157,6 +158,7 @@ def compiled_library(
             raises ``RuntimeError`` if the library is unusable.
         name: Stem of the artefact's file name.
         fingerprint: Everything the generated code depends on (see :func:`source_fingerprint`).
+        flags: Compiler flags after :data:`CFLAGS` (e.g. an include directory); part of the key.
 
     Returns:
         What ``load`` returns; None when no C compiler exists (a warning is logged and the caller
@@ -166,7 +168,7 @@ def compiled_library(
     if cc is None:
         logger.warning("no C compiler found (set CC or install gcc): %s runs uncompiled (slower)", name)
         return None
-    key = hashlib.sha256(fingerprint + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:20]
+    key = hashlib.sha256(fingerprint + " ".join([cc, *CFLAGS, *flags]).encode()).hexdigest()[:20]
     memo = f"{name}_{key}"
     if memo in _LOADED:
         try:
@@ -190,7 +192,7 @@ def compiled_library(
                 _touch(lib)
         if not ok:
             with tempfile.TemporaryDirectory(prefix="tetrawinding-gen-") as work:
-                _compile(generate(Path(work)), lib, cc)
+                _compile(generate(Path(work)), lib, cc, flags)
             loaded, built = load(str(lib)), True
     _LOADED[memo] = str(lib)
     if built:
