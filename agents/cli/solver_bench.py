@@ -7,6 +7,11 @@ repetition, and the scale-out of benchmark episodes on the process pool and dask
 (plant, NMPC solve, NMPC parameters, loop), after ``--repeats`` repetitions without the timing hook
 whose median real-time factor it prints.
 
+``--against DIR`` only times the default backend's repetition (good setting) in this checkout and in the
+checkout ``DIR`` (e.g. ``git worktree add /tmp/base <commit>``), each in a process of its own with its own
+``PYTHONPATH``, alternating, ``--repeats`` rounds; it prints both real-time factors, their ratio and
+PyBullet's calls alone (the floor of ``--profile``).
+
 ``--env TetraWinding-v1`` runs every backend on v1 and times the default backend's repetition on
 v0 beside it (``--compare-env``; ``none`` to skip): the per-repetition cost of v1 against v0 in one run.
 
@@ -15,6 +20,7 @@ Usage::
     python scripts/solver_bench.py [--layers 4] [--json] [--rounds 3] [--skip-scale-out]
     python scripts/solver_bench.py --profile [--layers 4] [--repeats 5] [--json]
     python scripts/solver_bench.py --env TetraWinding-v1 --skip-scale-out     # v1, and v1 against v0
+    python scripts/solver_bench.py --against /tmp/base [--env ID] [--repeats 5] [--json]
 
 The first run compiles IPOPT's NLP functions (tens of seconds, cached on disk), before the timed
 repetitions.
@@ -24,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from agents.cli import args as _cli
@@ -48,8 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-scale-out", action="store_true", help="measure the backends only")
     p.add_argument("--profile", action="store_true",
                    help="only profile one repetition of the default backend (good setting) and print its time split")
+    p.add_argument("--against", metavar="DIR", default=None,
+                   help="only time the default backend's repetition (good setting) here and in the checkout DIR, "
+                        "side by side, alternating; print both real-time factors and their ratio")
     p.add_argument("--repeats", type=_cli.int_in(1, 1000), default=5,
-                   help="with --profile: repetitions without the timing hook for the real-time factor (default 5)")
+                   help="with --profile: repetitions without the timing hook for the real-time factor; with "
+                        "--against: alternating rounds (default 5)")
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     return p
 
@@ -73,6 +84,16 @@ def main(argv: list[str] | None = None) -> int:
     compare = compare_env_of(args.env_id, args.compare_env)
     if compare == args.env_id:
         parser.error(f"argument --compare-env: {compare} is the --env of the bench; give another id or none")
+    if args.against is not None:
+        if args.profile:
+            parser.error("argument --against: not with --profile (it prints the floor of --profile itself)")
+        if not os.path.isdir(os.path.join(args.against, "winding_env")):
+            parser.error(f"argument --against: {args.against} is not a checkout (no winding_env/ in it)")
+        with tqdm(total=args.repeats + 2, disable=args.json, desc="side by side", file=sys.stderr) as bar:
+            result = bench.run_against(args.against, layers=args.layers, repeats=args.repeats, env_id=args.env_id,
+                                       progress=lambda: bar.update(1))
+        print(json.dumps(result, indent=2) if args.json else bench.against_text(result))
+        return 0
     if args.profile:
         profile = bench.run_profile(layers=args.layers, repeats=args.repeats, env_id=args.env_id)
         print(json.dumps(profile, indent=2) if args.json else bench.profile_text(profile))

@@ -394,3 +394,187 @@ def scale_out_text(parallel: dict[str, Any], scale_layers: int) -> str:
             f"repetitions (layers={scale_layers}), median of {parallel['rounds']} alternating rounds; "
             f"same KPIs as serial: {parallel['same_kpis_as_serial']}; dask 2 workers / process 2 workers: "
             f"{parallel['dask_2_vs_process_2']:.3f}\n\n" + scaling_markdown(parallel))
+
+
+#: The worker of :func:`run_against`, run with ``python -c`` in a checkout (its working directory and
+#: ``PYTHONPATH``): it uses only the public API (``gym.make``, ``reset`` with weights, ``info["trajectory"]``,
+#: ``info["kpi"]``, ``physics_floor_s``), so that it runs on older commits too. Its answers are the lines of
+#: its stdout that start with :data:`WORKER_MARK` (PyBullet prints to stdout as well).
+WORKER_MARK = "@@tetrawinding-rtf "
+WORKER_SOURCE = """
+import json, os, sys, time
+import gymnasium as gym
+import numpy as np
+import winding_env
+MARK, KEYS = %r, %r
+def say(obj):
+    sys.stdout.write(MARK + json.dumps(obj) + "\\n")
+    sys.stdout.flush()
+say({"imported": os.path.realpath(winding_env.__file__)})
+envs = {}
+for line in sys.stdin:
+    cmd = json.loads(line)
+    if cmd["op"] == "quit":
+        break
+    key = (cmd["env"], cmd["layers"])
+    if key not in envs:
+        envs[key] = gym.make(cmd["env"], layers=cmd["layers"])
+    env = envs[key]
+    if cmd["op"] == "rep":
+        options = {"Q": np.full(3, float(cmd["Q"])), "R": np.full(6, float(cmd["R"]))}
+        start = time.perf_counter()
+        _, info = env.reset(options=options)
+        wall = time.perf_counter() - start
+        t = info["trajectory"]["t"]
+        say({"wall_s": wall, "sim_s": float(t[-1] - t[0]), "steps": int(len(t) - 1),
+             "kpi": {k: float(info["kpi"][k]) for k in KEYS}})
+    else:
+        say({"floor_s": float(env.unwrapped.physics_floor_s(int(cmd["steps"])))})
+for env in envs.values():
+    env.close()
+""" % (WORKER_MARK, KPI_KEYS)
+
+
+class _Worker:
+    """A process timing repetitions in one checkout (:data:`WORKER_SOURCE`)."""
+
+    def __init__(self, checkout: str, python: str) -> None:
+        import subprocess
+
+        self.checkout = os.path.realpath(checkout)
+        env = {**os.environ, "PYTHONPATH": self.checkout}
+        self._proc = subprocess.Popen([python, "-c", WORKER_SOURCE], cwd=self.checkout, env=env, text=True,
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self.imported = str(self._read()["imported"])
+        package = os.path.join(self.checkout, "winding_env") + os.sep
+        if not self.imported.startswith(package):
+            self.close()
+            raise RuntimeError(f"the worker in {self.checkout} imported {self.imported}, not its own winding_env")
+
+    def _read(self) -> dict[str, Any]:
+        import json
+
+        assert self._proc.stdout is not None
+        for line in self._proc.stdout:
+            if line.startswith(WORKER_MARK):
+                out: dict[str, Any] = json.loads(line[len(WORKER_MARK):])
+                return out
+        raise RuntimeError(f"the worker in {self.checkout} exited with status {self._proc.wait()}")
+
+    def ask(self, **cmd: Any) -> dict[str, Any]:
+        import json
+
+        assert self._proc.stdin is not None
+        self._proc.stdin.write(json.dumps(cmd) + "\n")
+        self._proc.stdin.flush()
+        return self._read()
+
+    def close(self) -> None:
+        if self._proc.poll() is None:
+            assert self._proc.stdin is not None
+            try:
+                self._proc.stdin.write('{"op": "quit"}\n')
+                self._proc.stdin.close()
+            except OSError:
+                pass
+            try:
+                self._proc.wait(timeout=60)
+            except Exception:
+                self._proc.kill()
+                self._proc.wait()
+
+
+def run_against(against: str, layers: int = 4, setting: str = "good", repeats: int = 5,
+                env_id: str = DEFAULT_ENV_ID, here: str | None = None, python: str | None = None,
+                progress: Callable[[], object] | None = None) -> dict[str, Any]:
+    """The real-time factor of this checkout against another one's, side by side in one run.
+
+    Two worker processes (:data:`WORKER_SOURCE`), one per checkout (``here``: this one, found from the
+    imported package; ``against``: the other, e.g. ``git worktree add /tmp/base <commit>``), each with its
+    own ``PYTHONPATH`` and working directory, the same interpreter, and a check of which package each
+    imported. Each builds ``env_id`` once and runs one untimed repetition; then ``repeats`` rounds of one
+    repetition in each, one at a time and alternating which goes first (ABBA), so that a change of the
+    machine's load hits both alike. Last, each times PyBullet's own calls of as many control steps
+    (``physics_floor_s``, as ``--profile``).
+
+    Returns:
+        Per side (``base``: ``against``; ``new``: ``here``): the checkout, the package imported, the real-time
+        factors of the rounds and their median, the floor and the ceiling it gives; ``rtf_ratio`` (median new /
+        median base), the per-round ratios and their median, whether the KPIs agree exactly, the machine.
+
+    Raises:
+        ValueError: For an unknown setting, a bad ``repeats`` or the same checkout twice.
+        RuntimeError: If a worker fails or imports another checkout's package.
+    """
+    import sys
+
+    import winding_env
+
+    if setting not in SETTINGS:
+        raise ValueError(f"unknown setting {setting!r}; one of {', '.join(SETTINGS)}")
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
+    here = here or os.path.dirname(os.path.dirname(os.path.realpath(winding_env.__file__)))
+    if os.path.realpath(here) == os.path.realpath(against):
+        raise ValueError(f"the checkout to compare against is this one: {here}")
+    tick = progress or (lambda: None)
+    load_start = os.getloadavg()
+    q, r = SETTINGS[setting]
+    workers: dict[str, _Worker] = {}
+    try:
+        workers["base"] = _Worker(against, python or sys.executable)
+        workers["new"] = _Worker(here, python or sys.executable)
+        names = list(workers)
+        for name in names:  # once untimed: planning, compiling and first-call costs stay out of it
+            workers[name].ask(op="rep", env=env_id, layers=layers, Q=q, R=r)
+        tick()
+        runs: dict[str, list[dict[str, Any]]] = {name: [] for name in names}
+        for i in range(repeats):
+            for name in names if i % 2 == 0 else names[::-1]:
+                runs[name].append(workers[name].ask(op="rep", env=env_id, layers=layers, Q=q, R=r))
+            tick()
+        steps = runs["new"][0]["steps"]
+        floors = {name: workers[name].ask(op="floor", env=env_id, layers=layers, steps=steps)["floor_s"]
+                  for name in names}
+        tick()
+        imported = {name: w.imported for name, w in workers.items()}
+        checkouts = {name: w.checkout for name, w in workers.items()}
+    finally:
+        for w in workers.values():
+            w.close()
+    sides: dict[str, dict[str, Any]] = {}
+    for name, reps in runs.items():
+        rtf = [x["sim_s"] / x["wall_s"] for x in reps]
+        sim = reps[0]["sim_s"]
+        sides[name] = {"checkout": checkouts[name], "imported": imported[name], "rtf": float(np.median(rtf)),
+                       "rtf_all": rtf, "repetition_s": float(np.median([x["wall_s"] for x in reps])),
+                       "physics_floor_s": floors[name], "rtf_ceiling": sim / floors[name]}
+    per_round = [n / b for n, b in zip(sides["new"]["rtf_all"], sides["base"]["rtf_all"], strict=True)]
+    kpis = [x["kpi"] for reps in runs.values() for x in reps]
+    return {"env_id": env_id, "layers": layers, "setting": setting, "Q": q, "R": r, "repeats": repeats,
+            "steps": steps, "base": sides["base"], "new": sides["new"],
+            "rtf_ratio": sides["new"]["rtf"] / sides["base"]["rtf"], "rtf_ratio_per_round": per_round,
+            "rtf_ratio_per_round_median": float(np.median(per_round)),
+            "same_kpis": all(k == kpis[0] for k in kpis), "machine": machine(load_start)}
+
+
+def against_text(result: dict[str, Any]) -> str:
+    """A :func:`run_against` result as a small table and a line of verdict."""
+    m = result["machine"]
+    lines = [f"side by side on {result['env_id']} ({result['setting']}: Q={result['Q']:g}, R={result['R']:g}; "
+             f"layers={result['layers']}; {result['steps']} control steps), {result['repeats']} alternating "
+             f"rounds, one repetition per checkout each",
+             f"{'checkout':<10} {'real-time factor: median (min-max)':<36} {'repetition s':>12} "
+             f"{'PyBullet alone ms/step':>23} {'ceiling':>8}  imported"]
+    for name in ("base", "new"):
+        s = result[name]
+        lines.append(f"{name:<10} {s['rtf']:6.2f} ({min(s['rtf_all']):.2f}-{max(s['rtf_all']):.2f}){'':<20} "
+                     f"{s['repetition_s']:12.3f} {1e3 * s['physics_floor_s'] / max(result['steps'], 1):23.4f} "
+                     f"{s['rtf_ceiling']:8.1f}  {s['imported']}")
+    lines.append(f"ratio new / base of the medians: {result['rtf_ratio']:.3f}; median of the per-round ratios "
+                 f"{result['rtf_ratio_per_round_median']:.3f} (min {min(result['rtf_ratio_per_round']):.3f}, "
+                 f"max {max(result['rtf_ratio_per_round']):.3f}); the same KPIs in every repetition: "
+                 f"{result['same_kpis']}")
+    lines.append(f"load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at the start, "
+                 f"{' '.join(f'{x:.2f}' for x in m['loadavg_end'])} at the end ({m['cores']} cores)")
+    return "\n".join(lines)
