@@ -135,6 +135,8 @@ class PybulletPlant:
         self._qd_max: list[float] = self.limits.qd_max.tolist()
         self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
         self._substeps = servo.compiled_substeps() if compiled else None
+        self._viscous: list[float] | None = None
+        self._compiled_args: tuple[object, ...] = ()
 
     def _connect(self) -> None:
         """Start a physics server and load the robot (frames, damping off, default motors off)."""
@@ -160,11 +162,6 @@ class PybulletPlant:
         for link in range(-1, pb.getNumJoints(self._body, physicsClientId=cid)):
             pb.changeDynamics(self._body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         self._set_coulomb((0.0,) * 6)
-        # The fixed arguments of the calls of a physics step (the compiled loop's).
-        self._set_args = (self._body, self._joints, pb.TORQUE_CONTROL)
-        self._set_kwargs: dict[str, object] = {"physicsClientId": cid}
-        self._step_args = (cid,)
-        self._state_args = (self._body, self._joints, cid)
 
     def _set_coulomb(self, coulomb: Sequence[float]) -> None:
         # The velocity motors, target speed 0: with force 0 they are off (the servo torques are the only
@@ -230,6 +227,14 @@ class PybulletPlant:
         self._kp = w * m_diag
         self._ki = 0.25 * w**2 * m_diag
         self._integral = np.zeros(6)
+        self._viscous = list(conditions.viscous_friction) if any(conditions.viscous_friction) else None
+        # What the compiled physics steps take that stays fixed until the next reset (see winding_env.servo).
+        self._compiled_args = (
+            self.config.substeps, self.config.physics_dt, self._kp, self._ki, self._neg_tau_max, self._tau_max,
+            self._qd_max, self._qd_sat, pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data,
+            pb.setJointMotorControlArray, (self._body, self._joints, pb.TORQUE_CONTROL), {"physicsClientId": cid},
+            pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (self._body, self._joints, cid),
+        )
         self._read_state()
 
     def _read_state(self) -> None:
@@ -289,9 +294,6 @@ class PybulletPlant:
                 thread tension of the conditions pulls the TCP toward it. None: no tension.
         """
         cid = self._require_client()
-        u = np.asarray(u_cmd, dtype=float).reshape(6).tolist()
-        dt = self.config.physics_dt
-        saturated = any(map(ge, map(abs, u), self._qd_sat))
         cond = self._conditions
         payload = cond.payload_mass
         tension = cond.thread_tension if anchor is not None else 0.0
@@ -304,20 +306,20 @@ class PybulletPlant:
             if length > 1e-9:
                 fx, fy, fz = (tension / length * span).tolist()
                 force = (fx, fy, fz - payload * GRAVITY)
-        viscous = list(cond.viscous_friction) if any(cond.viscous_friction) else None
+        viscous = self._viscous
         body, joints, flange = self._body, self._joints, self._flange_link
         if self._substeps is not None:
-            # The measured positions of every physics step are written into q_now (gravity reads it).
-            q_now = np.array(self._q)
-            tau, integral, qd, saturated = self._substeps(
-                self.config.substeps, dt, u, self._qd, self._integral, self._kp, self._ki, self._neg_tau_max,
-                self._tau_max, viscous, self._qd_max, saturated, q_now, pinocchio.computeGeneralizedGravity,
-                self._pin_model, self._pin_data, pb.setJointMotorControlArray, self._set_args, self._set_kwargs,
-                None if load_point is None else pb.applyExternalForce,
-                (body, flange, force, load_point, pb.WORLD_FRAME, cid), pb.stepSimulation, self._step_args,
-                pb.getJointStates, self._state_args,
-            )
-            return self._finish(q_now, qd, integral, tau, saturated)
+            out = np.empty((4, 6))  # q, qd, tau, integral after the control period
+            saturated = self._substeps(
+                self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), viscous, None if load_point is None else
+                (body, flange, force, load_point, pb.WORLD_FRAME, cid), self._q, self._qd, self._integral, out)
+            out.flags.writeable = False  # its rows are the plant's state and the step's report: no copies
+            q_now, qd_now, tau_now, self._integral = out
+            self._q, self._qd, self._tcp = q_now, qd_now, None
+            return PlantStep(q=q_now, qd=qd_now, tau=tau_now, saturated=saturated)
+        u = np.asarray(u_cmd, dtype=float).reshape(6).tolist()
+        dt = self.config.physics_dt
+        saturated = any(map(ge, map(abs, u), self._qd_sat))
         gravity_of, model, data, q_now = pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data, self._q
         set_torques, apply_force, step_sim, joint_states = (
             pb.setJointMotorControlArray, pb.applyExternalForce, pb.stepSimulation, pb.getJointStates
@@ -357,13 +359,8 @@ class PybulletPlant:
             q_now = np.array(q)
             if not saturated and any(map(ge, map(abs, qd), qd_max)):
                 saturated = True
-        return self._finish(q_now, qd, integral, tau, saturated)
-
-    def _finish(self, q: FloatArray, qd: Sequence[float], integral: Sequence[float], tau: Sequence[float],
-                saturated: bool) -> PlantStep:
-        """Keep the state after a control period and report it."""
         self._integral = np.array(integral)
-        self._q, self._qd, self._tcp = q, np.array(qd), None
+        self._q, self._qd, self._tcp = q_now, np.array(qd), None
         return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
     def state_is_finite(self) -> bool:

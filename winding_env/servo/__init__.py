@@ -43,10 +43,10 @@ MODULE = "servo_step"
 #: Compiler flags that keep the arithmetic IEEE-identical to Python's floats (after the cache's ``-O2``).
 EXACT_FLAGS: tuple[str, ...] = ("-ffp-contract=off", "-fno-fast-math")
 
-#: The compiled loop: ``substeps(n, dt, u, qd, integral, kp, ki, neg_tau_max, tau_max, viscous, qd_max,
-#: saturated, q, gravity, model, data, set_torques, set_args, set_kwargs, apply_force, force_args, step_sim,
-#: step_args, joint_states, state_args) -> (tau, integral, qd, saturated)`` (see ``servo_step.c``).
-Substeps = Callable[..., tuple[list[float], list[float], list[float], bool]]
+#: The compiled loop: ``substeps(plant, u, viscous, force_args, q, qd, integral, out) -> saturated``, with
+#: ``plant`` what stays fixed between resets of the plant and ``out`` (4 x 6) receiving q, qd, tau and the
+#: servo's integral after the control period (see ``servo_step.c``).
+Substeps = Callable[..., bool]
 
 
 def _load(path: str) -> Substeps:

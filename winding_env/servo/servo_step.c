@@ -7,15 +7,17 @@
  * contraction (-ffp-contract=off) and without -ffast-math, the results are IEEE-identical to the
  * Python floats of winding_env/plant.py.
  *
- * substeps(n, dt, u, qd, integral, kp, ki, neg_tau_max, tau_max, viscous, qd_max, saturated, q,
- *          gravity, model, data, set_torques, set_args, set_kwargs, apply_force, force_args,
- *          step_sim, step_args, joint_states, state_args)
- *   -> (tau, integral, qd, saturated)
+ * substeps(plant, u, viscous, force_args, q, qd, integral, out) -> saturated
  *
- * u, qd, integral, kp, ki, neg_tau_max, tau_max, qd_max: 6 floats each; viscous: 6 floats or None;
- * q: a float64 array of 6, the configuration of the first gravity evaluation, overwritten with the
- * measured joint positions after every physics step; set_kwargs: a dict that receives "forces";
- * apply_force: None when no load is applied. tau: the last physics step's clipped servo torques.
+ * plant: (n, dt, kp, ki, -tau_max, tau_max, qd_max, qd_sat, gravity, model, data, set_torques, set_args,
+ *         set_kwargs, apply_force, step_sim, step_args, joint_states, state_args): what stays fixed from one
+ *         reset of the plant to the next (set_kwargs: a dict that receives "forces" for each call);
+ * u: the command; viscous: the viscous friction coefficients or None; force_args: the arguments of
+ * applyExternalForce, or None when no load is applied; q, qd, integral: the state before the control
+ * period (6 floats each; every vector of 6 may be a float64 array or a sequence of numbers); out: a
+ * writable C-contiguous float64 array of 4 x 6 that receives q, qd, tau and the integral after it (its
+ * first row is also the configuration of each gravity evaluation). tau: the last physics step's clipped
+ * servo torques. saturated: as in the Python loop.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -103,41 +105,58 @@ static int read_states(PyObject *states, double *q, double *qd)
 static PyObject *substeps(PyObject *self, PyObject *args)
 {
     (void)self;
-    int n, saturated;
-    double dt;
-    PyObject *u_o, *qd_o, *int_o, *kp_o, *ki_o, *lo_o, *hi_o, *visc_o, *qdmax_o, *q_o;
-    PyObject *gravity, *model, *data, *set_torques, *set_args, *set_kwargs, *apply_force, *force_args;
-    PyObject *step_sim, *step_args, *joint_states, *state_args;
-    if (!PyArg_ParseTuple(args, "idOOOOOOOOOpOOOOOOO!OOOOOO", &n, &dt, &u_o, &qd_o, &int_o, &kp_o, &ki_o,
-                          &lo_o, &hi_o, &visc_o, &qdmax_o, &saturated, &q_o, &gravity, &model, &data,
-                          &set_torques, &set_args, &PyDict_Type, &set_kwargs, &apply_force, &force_args,
-                          &step_sim, &step_args, &joint_states, &state_args))
+    PyObject *plant, *u_o, *visc_o, *force_args, *q0_o, *qd0_o, *int0_o, *out_o;
+    if (!PyArg_ParseTuple(args, "O!OOOOOOO", &PyTuple_Type, &plant, &u_o, &visc_o, &force_args, &q0_o, &qd0_o,
+                          &int0_o, &out_o))
         return NULL;
-    if (!PyTuple_Check(set_args) || !PyTuple_Check(step_args) || !PyTuple_Check(state_args)
-        || (apply_force != Py_None && !PyTuple_Check(force_args))) {
-        PyErr_SetString(PyExc_TypeError, "substeps: call arguments must be tuples");
+    int n;
+    double dt;
+    PyObject *kp_o, *ki_o, *lo_o, *hi_o, *qdmax_o, *qdsat_o, *gravity, *model, *data, *set_torques, *set_args;
+    PyObject *set_kwargs, *apply_force, *step_sim, *step_args, *joint_states, *state_args;
+    if (!PyArg_ParseTuple(plant, "idOOOOOOOOOOO!O!OOO!OO!;plant: (n, dt, kp, ki, -tau_max, tau_max, qd_max, qd_sat, "
+                          "gravity, model, data, set_torques, set_args, set_kwargs, apply_force, step_sim, step_args, "
+                          "joint_states, state_args)",
+                          &n, &dt, &kp_o, &ki_o, &lo_o, &hi_o, &qdmax_o, &qdsat_o, &gravity, &model, &data,
+                          &set_torques, &PyTuple_Type, &set_args, &PyDict_Type, &set_kwargs, &apply_force, &step_sim,
+                          &PyTuple_Type, &step_args, &joint_states, &PyTuple_Type, &state_args))
+        return NULL;
+    int loaded = force_args != Py_None;
+    if (loaded && !PyTuple_Check(force_args)) {
+        PyErr_SetString(PyExc_TypeError, "substeps: force_args must be a tuple or None");
         return NULL;
     }
-    double u[NJ], v[NJ], integral[NJ], kp[NJ], ki[NJ], lo[NJ], hi[NJ], visc[NJ], qdmax[NJ];
+    double u[NJ], v[NJ], integral[NJ], kp[NJ], ki[NJ], lo[NJ], hi[NJ], visc[NJ], qdmax[NJ], qdsat[NJ];
     double g[NJ], tau[NJ] = {0.0}, applied[NJ], qs[NJ];
     int viscous = visc_o != Py_None;
-    if (read_doubles(u_o, u, "u") || read_doubles(qd_o, v, "qd") || read_doubles(int_o, integral, "integral")
-        || read_doubles(kp_o, kp, "kp") || read_doubles(ki_o, ki, "ki") || read_doubles(lo_o, lo, "neg_tau_max")
+    if (read_doubles(u_o, u, "u") || read_doubles(qd0_o, v, "qd") || read_doubles(int0_o, integral, "integral")
+        || read_doubles(kp_o, kp, "kp") || read_doubles(ki_o, ki, "ki") || read_doubles(lo_o, lo, "-tau_max")
         || read_doubles(hi_o, hi, "tau_max") || read_doubles(qdmax_o, qdmax, "qd_max")
-        || (viscous && read_doubles(visc_o, visc, "viscous")))
+        || read_doubles(qdsat_o, qdsat, "qd_sat") || (viscous && read_doubles(visc_o, visc, "viscous")))
         return NULL;
-    Py_buffer qv;
-    if (PyObject_GetBuffer(q_o, &qv, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
+    /* out: 4 x 6 float64, rows q (also the configuration of each gravity evaluation), qd, tau, integral. */
+    Py_buffer ov;
+    if (PyObject_GetBuffer(out_o, &ov, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
         return NULL;
-    if (qv.len != (Py_ssize_t)(NJ * sizeof(double)) || qv.format == NULL || strcmp(qv.format, "d") != 0) {
-        PyBuffer_Release(&qv);
-        PyErr_SetString(PyExc_ValueError, "substeps: q must be a writable float64 array of 6");
+    if (ov.len != (Py_ssize_t)(4 * NJ * sizeof(double)) || ov.format == NULL || strcmp(ov.format, "d") != 0) {
+        PyBuffer_Release(&ov);
+        PyErr_SetString(PyExc_ValueError, "substeps: out must be a writable C-contiguous float64 array of 4 x 6");
         return NULL;
     }
-    double *q = (double *)qv.buf;
-    PyObject *grav_args = PyTuple_Pack(3, model, data, q_o);
+    double *q = (double *)ov.buf;
+    if (read_doubles(q0_o, q, "q")) {
+        PyBuffer_Release(&ov);
+        return NULL;
+    }
+    int saturated = 0;
+    for (int j = 0; j < NJ; j++)
+        if (fabs(u[j]) >= qdsat[j])  /* the command at a joint-velocity limit (a NaN is not) */
+            saturated = 1;
+    /* q as the float64 array of 6 that gravity reads: the first row of out. */
+    PyObject *q_row = PySequence_GetItem(out_o, 0);
+    PyObject *grav_args = q_row == NULL ? NULL : PyTuple_Pack(3, model, data, q_row);
+    Py_XDECREF(q_row);
     if (grav_args == NULL) {
-        PyBuffer_Release(&qv);
+        PyBuffer_Release(&ov);
         return NULL;
     }
     for (int s = 0; s < n; s++) {
@@ -179,7 +198,7 @@ static PyObject *substeps(PyObject *self, PyObject *args)
         if (r == NULL)
             goto fail;
         Py_DECREF(r);
-        if (apply_force != Py_None) {
+        if (loaded) {
             r = PyObject_Call(apply_force, force_args, NULL);
             if (r == NULL)
                 goto fail;
@@ -203,20 +222,16 @@ static PyObject *substeps(PyObject *self, PyObject *args)
                     saturated = 1;
     }
     Py_DECREF(grav_args);
-    PyBuffer_Release(&qv);
     PyDict_DelItemString(set_kwargs, "forces");
     PyErr_Clear();
-    PyObject *tau_l = list_of(tau), *int_l = list_of(integral), *qd_l = list_of(v);
-    if (tau_l == NULL || int_l == NULL || qd_l == NULL) {
-        Py_XDECREF(tau_l);
-        Py_XDECREF(int_l);
-        Py_XDECREF(qd_l);
-        return NULL;
-    }
-    return Py_BuildValue("(NNNO)", tau_l, int_l, qd_l, saturated ? Py_True : Py_False);
+    memcpy(q + NJ, v, sizeof v);
+    memcpy(q + 2 * NJ, tau, sizeof tau);
+    memcpy(q + 3 * NJ, integral, sizeof integral);
+    PyBuffer_Release(&ov);
+    return PyBool_FromLong(saturated);
 fail:
     Py_DECREF(grav_args);
-    PyBuffer_Release(&qv);
+    PyBuffer_Release(&ov);
     return NULL;
 }
 
