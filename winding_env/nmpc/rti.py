@@ -253,6 +253,15 @@ class RtiBackend:
         self._dummy_params[sl["M"]] = np.eye(form.layout.nq).reshape(-1)
         self._out = [np.zeros(n_x), np.zeros(n_x), np.zeros(n_a), np.zeros(1)]
         self._template = _shared_step_function(self._funcs, config)
+        # The unconstrained minimiser alone, on its own buffer (the step function's first branch; see solve).
+        self._unc_u, self._unc_x = np.zeros(n_x), np.zeros(n_x)
+        self._unc_inside, self._unc_res = np.zeros(1), np.zeros(1)
+        unc_buffer, self._unc_eval = self._funcs.unconstrained.buffer()
+        for i, arr in enumerate((self._unc_u, self._in[1])):
+            unc_buffer.set_arg(i, memoryview(arr))  # type: ignore[call-arg,arg-type]  # stub wants a size
+        for i, arr in enumerate((self._unc_x, self._unc_inside, self._unc_res)):
+            unc_buffer.set_res(i, memoryview(arr))  # type: ignore[call-arg,arg-type]  # stub wants a size
+        self._unc_buffer = unc_buffer
         self.reset()
 
     @property
@@ -291,7 +300,8 @@ class RtiBackend:
         if not math.isfinite(np.add.reduce(params) + np.add.reduce(x0)):
             return False, x0, time.perf_counter() - start, "non-finite input"
         try:
-            self._eval()
+            if not self._unconstrained_steps():
+                self._eval()
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             logger.debug("RTI solve raised %s", exc)
             return False, x0, time.perf_counter() - start, "exception"
@@ -303,6 +313,40 @@ class RtiBackend:
             self._in[3][:] = la_out
             return True, x_out.copy(), elapsed, "ok"
         return False, x0, elapsed, f"kkt residual {kkt:.3g}"
+
+
+    def _unconstrained_steps(self) -> bool:
+        """The step function's outputs when each of its Gauss-Newton steps takes the unconstrained minimiser.
+
+        The step function (``_step_function``) evaluates the compiled unconstrained minimiser and, when it
+        satisfies every constraint, passes it through with zero multipliers and its solve residual as the
+        metric; a further step is taken while the last one moved some input by more than ``gn_step_tol``.
+        Here the same compiled function is called directly, without the step function's graph around it:
+        the same values (max of absolute differences and comparisons are exact). When some step would need
+        the QP (or gives a non-finite point), nothing is written and False is returned: the step function
+        is then evaluated from the start, the QP solver seeing the same calls as ever.
+        """
+        if self._in[4][0] != 0.0:
+            return False
+        u, x, inside, res = self._unc_u, self._unc_x, self._unc_inside, self._unc_res
+        u[:] = self._in[0]
+        iterations, tol = self.config.gn_iterations, self.config.gn_step_tol
+        for i in range(iterations):
+            self._unc_eval()
+            if inside[0] != 1.0 or not math.isfinite(np.add.reduce(x)):
+                return False
+            if i + 1 == iterations:
+                break
+            diff = np.subtract(x, u, out=u)
+            if not float(np.maximum.reduce(np.abs(diff, out=diff))) > tol:
+                break
+            u[:] = x
+        x_out, lx_out, la_out, metric = self._out
+        x_out[:] = x
+        lx_out.fill(0.0)
+        la_out.fill(0.0)
+        metric[0] = res[0]
+        return True
 
 
 @functools.lru_cache(maxsize=8)
