@@ -406,7 +406,7 @@ import json, os, sys, time
 import gymnasium as gym
 import numpy as np
 import winding_env
-MARK, KEYS = %r, %r
+MARK, KEYS = @MARK@, @KEYS@
 def say(obj):
     sys.stdout.write(MARK + json.dumps(obj) + "\\n")
     sys.stdout.flush()
@@ -422,17 +422,17 @@ for line in sys.stdin:
     env = envs[key]
     if cmd["op"] == "rep":
         options = {"Q": np.full(3, float(cmd["Q"])), "R": np.full(6, float(cmd["R"]))}
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         _, info = env.reset(options=options)
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         t = info["trajectory"]["t"]
-        say({"wall_s": wall, "sim_s": float(t[-1] - t[0]), "steps": int(len(t) - 1),
+        say({"wall_s": wall, "cpu_s": cpu, "sim_s": float(t[-1] - t[0]), "steps": int(len(t) - 1),
              "kpi": {k: float(info["kpi"][k]) for k in KEYS}})
     else:
         say({"floor_s": float(env.unwrapped.physics_floor_s(int(cmd["steps"])))})
 for env in envs.values():
     env.close()
-""" % (WORKER_MARK, KPI_KEYS)
+""".replace("@MARK@", repr(WORKER_MARK)).replace("@KEYS@", repr(KPI_KEYS))
 
 
 class _Worker:
@@ -499,8 +499,10 @@ def run_against(against: str, layers: int = 4, setting: str = "good", repeats: i
 
     Returns:
         Per side (``base``: ``against``; ``new``: ``here``): the checkout, the package imported, the real-time
-        factors of the rounds and their median, the floor and the ceiling it gives; ``rtf_ratio`` (median new /
-        median base), the per-round ratios and their median, whether the KPIs agree exactly, the machine.
+        factors of the rounds and their median, the median CPU time of a repetition (``time.process_time``), the
+        floor and the ceiling it gives; ``rtf_ratio`` (median new / median base), the per-round ratios and their
+        median, ``cpu_ratio`` (median CPU time base / new: less sensitive to other processes' load), whether the
+        KPIs agree exactly, the machine.
 
     Raises:
         ValueError: For an unknown setting, a bad ``repeats`` or the same checkout twice.
@@ -548,6 +550,7 @@ def run_against(against: str, layers: int = 4, setting: str = "good", repeats: i
         sim = reps[0]["sim_s"]
         sides[name] = {"checkout": checkouts[name], "imported": imported[name], "rtf": float(np.median(rtf)),
                        "rtf_all": rtf, "repetition_s": float(np.median([x["wall_s"] for x in reps])),
+                       "cpu_s": float(np.median([x["cpu_s"] for x in reps])), "cpu_all": [x["cpu_s"] for x in reps],
                        "physics_floor_s": floors[name], "rtf_ceiling": sim / floors[name]}
     per_round = [n / b for n, b in zip(sides["new"]["rtf_all"], sides["base"]["rtf_all"], strict=True)]
     kpis = [x["kpi"] for reps in runs.values() for x in reps]
@@ -555,6 +558,7 @@ def run_against(against: str, layers: int = 4, setting: str = "good", repeats: i
             "steps": steps, "base": sides["base"], "new": sides["new"],
             "rtf_ratio": sides["new"]["rtf"] / sides["base"]["rtf"], "rtf_ratio_per_round": per_round,
             "rtf_ratio_per_round_median": float(np.median(per_round)),
+            "cpu_ratio": sides["base"]["cpu_s"] / sides["new"]["cpu_s"],
             "same_kpis": all(k == kpis[0] for k in kpis), "machine": machine(load_start)}
 
 
@@ -573,8 +577,8 @@ def against_text(result: dict[str, Any]) -> str:
                      f"{s['rtf_ceiling']:8.1f}  {s['imported']}")
     lines.append(f"ratio new / base of the medians: {result['rtf_ratio']:.3f}; median of the per-round ratios "
                  f"{result['rtf_ratio_per_round_median']:.3f} (min {min(result['rtf_ratio_per_round']):.3f}, "
-                 f"max {max(result['rtf_ratio_per_round']):.3f}); the same KPIs in every repetition: "
-                 f"{result['same_kpis']}")
+                 f"max {max(result['rtf_ratio_per_round']):.3f}); by CPU time (median base / median new): "
+                 f"{result['cpu_ratio']:.3f}; the same KPIs in every repetition: {result['same_kpis']}")
     lines.append(f"load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at the start, "
                  f"{' '.join(f'{x:.2f}' for x in m['loadavg_end'])} at the end ({m['cores']} cores)")
     return "\n".join(lines)
