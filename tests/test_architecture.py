@@ -125,7 +125,9 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "winding_env.conditions": (),
     "winding_env.products": ("winding_env.geometry", "winding_env.reference"),
     "winding_env.scenarios": ("winding_env.conditions", "winding_env.products"),
-    "winding_env.plant": ("winding_env.robot", "winding_env.conditions"),
+    "winding_env.plant": ("winding_env.robot", "winding_env.conditions", "winding_env.servo"),
+    # the plant's physics steps compiled: built and cached by the compile cache of nmpc/ (nothing else of it)
+    "winding_env.servo": ("winding_env.nmpc.codegen",),
     # the clearance truth, a layer beside the plant: PyBullet bodies of the robot, the nozzle and the cores
     "winding_env.clearance": ("winding_env.clearance", "winding_env.robot", "winding_env.geometry"),
     "winding_env.rollout": ("winding_env.nmpc", "winding_env.plant", "winding_env.reference",

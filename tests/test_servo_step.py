@@ -74,10 +74,13 @@ def test_a_step_reports_the_state_without_letting_it_be_changed(plants):
 def test_the_compiled_loop_rejects_malformed_arguments(plants):
     compiled, _ = plants
     compiled.reset(build_reference(TaskConfig(**SHORT)).q[0])
+    compiled.step(np.zeros(6))
     substeps = servo.compiled_substeps()
     assert substeps is not None
-    args = compiled._compiled_args  # noqa: SLF001: the call the plant makes, with one argument broken
-    good = (args, np.zeros(6), None, None, compiled.q, compiled.qd, np.zeros(6))
+    args = compiled._compiled_args  # the call the plant makes, with one argument broken
+    gains = (np.ones(6), np.ones(6))
+    good = (args, np.zeros(6), *gains, None, None, compiled.q, compiled.qd, np.zeros(6))
+    assert substeps(*good, np.empty((4, 6))) in (True, False)
     with pytest.raises(ValueError, match="out must be"):
         substeps(*good, np.empty((3, 6)))
     with pytest.raises(ValueError, match="expected 6"):
@@ -121,7 +124,7 @@ def test_without_the_python_headers_the_plant_runs_python(fresh_build, monkeypat
 
 
 def test_the_extension_is_cached_under_its_key(fresh_build, tmp_path):
-    if codegen._compiler() is None:  # noqa: SLF001
+    if codegen._compiler() is None:
         pytest.skip("no C compiler")
     first = servo.compiled_substeps()
     assert first is not None
@@ -147,8 +150,8 @@ def _logs_equal(a, b):
 def test_the_direct_unconstrained_steps_give_the_step_functions_bits(loop_parts, monkeypatch, weights):
     ref, ctrl, plant = loop_parts
     q, r = np.full(3, weights[0]), np.full(6, weights[1])
-    backend = ctrl._backend  # noqa: SLF001: the path under test is the backend's
-    direct = backend._unconstrained_steps  # noqa: SLF001
+    backend = ctrl._backend  # the path under test is the backend's
+    direct = backend._unconstrained_steps
     taken = []
 
     def counted() -> bool:

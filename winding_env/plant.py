@@ -32,6 +32,10 @@ If the PyBullet client dies (it is a separate physics server), :meth:`PybulletPl
 new one and reloads the robot (logged as a warning); a failure to do so raises one
 :class:`PlantError`.
 
+The physics steps of a control period run compiled where a C compiler and the Python headers exist
+(:mod:`winding_env.servo`: the same calls and the same double operations, IEEE-identical results), else
+in Python.
+
 A control step is *saturated* when, in any of its substeps, a servo torque was clipped or a
 measured joint speed reached its limit, or when the command itself sits at a joint-velocity limit
 (within 0.1 %).
@@ -136,7 +140,6 @@ class PybulletPlant:
         self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
         self._substeps = servo.compiled_substeps() if compiled else None
         self._viscous: list[float] | None = None
-        self._compiled_args: tuple[object, ...] = ()
 
     def _connect(self) -> None:
         """Start a physics server and load the robot (frames, damping off, default motors off)."""
@@ -162,6 +165,7 @@ class PybulletPlant:
         for link in range(-1, pb.getNumJoints(self._body, physicsClientId=cid)):
             pb.changeDynamics(self._body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         self._set_coulomb((0.0,) * 6)
+        self._compiled_args: tuple[object, ...] | None = None  # built at the first compiled step of this server
 
     def _set_coulomb(self, coulomb: Sequence[float]) -> None:
         # The velocity motors, target speed 0: with force 0 they are off (the servo torques are the only
@@ -228,13 +232,6 @@ class PybulletPlant:
         self._ki = 0.25 * w**2 * m_diag
         self._integral = np.zeros(6)
         self._viscous = list(conditions.viscous_friction) if any(conditions.viscous_friction) else None
-        # What the compiled physics steps take that stays fixed until the next reset (see winding_env.servo).
-        self._compiled_args = (
-            self.config.substeps, self.config.physics_dt, self._kp, self._ki, self._neg_tau_max, self._tau_max,
-            self._qd_max, self._qd_sat, pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data,
-            pb.setJointMotorControlArray, (self._body, self._joints, pb.TORQUE_CONTROL), {"physicsClientId": cid},
-            pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (self._body, self._joints, cid),
-        )
         self._read_state()
 
     def _read_state(self) -> None:
@@ -309,10 +306,16 @@ class PybulletPlant:
         viscous = self._viscous
         body, joints, flange = self._body, self._joints, self._flange_link
         if self._substeps is not None:
+            if self._compiled_args is None:  # what stays fixed while this physics server lives
+                self._compiled_args = (
+                    self.config.substeps, self.config.physics_dt, self._neg_tau_max, self._tau_max, self._qd_max,
+                    self._qd_sat, pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data,
+                    pb.setJointMotorControlArray, (body, joints, pb.TORQUE_CONTROL), {"physicsClientId": cid},
+                    pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (body, joints, cid))
             out = np.empty((4, 6))  # q, qd, tau, integral after the control period
-            saturated = self._substeps(
-                self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), viscous, None if load_point is None else
-                (body, flange, force, load_point, pb.WORLD_FRAME, cid), self._q, self._qd, self._integral, out)
+            force_args = None if load_point is None else (body, flange, force, load_point, pb.WORLD_FRAME, cid)
+            saturated = self._substeps(self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), self._kp,
+                                       self._ki, viscous, force_args, self._q, self._qd, self._integral, out)
             out.flags.writeable = False  # its rows are the plant's state and the step's report: no copies
             q_now, qd_now, tau_now, self._integral = out
             self._q, self._qd, self._tcp = q_now, qd_now, None

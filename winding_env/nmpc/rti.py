@@ -32,6 +32,10 @@ Implementation:
   constraint it is the QP's solution and is taken as it is (accepted by its own solve residual);
   only otherwise are the dense QP data built and qpOASES called (the banded step compiles to
   about 17k instructions, the dense QP data to 84k: ``Function.n_instructions``);
+* when every Gauss-Newton step of a sample takes the unconstrained minimiser, the backend calls that
+  compiled function directly on buffers of its own instead of evaluating the step function's graph around
+  it (:meth:`RtiBackend._unconstrained_steps`: the same values; the step function runs from the start
+  whenever some step needs the QP, so qpOASES sees the same calls);
 * qpOASES hot-starts from its own previous active set. To make a repetition depend only on its
   weights, :meth:`RtiBackend.reset` instantiates a fresh QP solver and cold-starts it on a fixed
   dummy problem (a few milliseconds, outside the timed solves; it also silences qpOASES' banner).

@@ -43,9 +43,9 @@ MODULE = "servo_step"
 #: Compiler flags that keep the arithmetic IEEE-identical to Python's floats (after the cache's ``-O2``).
 EXACT_FLAGS: tuple[str, ...] = ("-ffp-contract=off", "-fno-fast-math")
 
-#: The compiled loop: ``substeps(plant, u, viscous, force_args, q, qd, integral, out) -> saturated``, with
-#: ``plant`` what stays fixed between resets of the plant and ``out`` (4 x 6) receiving q, qd, tau and the
-#: servo's integral after the control period (see ``servo_step.c``).
+#: The compiled loop: ``substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> saturated``,
+#: with ``plant`` what stays fixed while the plant's physics server lives and ``out`` (4 x 6) receiving q, qd,
+#: tau and the servo's integral after the control period (see ``servo_step.c``).
 Substeps = Callable[..., bool]
 
 

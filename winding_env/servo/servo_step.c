@@ -7,12 +7,12 @@
  * contraction (-ffp-contract=off) and without -ffast-math, the results are IEEE-identical to the
  * Python floats of winding_env/plant.py.
  *
- * substeps(plant, u, viscous, force_args, q, qd, integral, out) -> saturated
+ * substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> saturated
  *
- * plant: (n, dt, kp, ki, -tau_max, tau_max, qd_max, qd_sat, gravity, model, data, set_torques, set_args,
- *         set_kwargs, apply_force, step_sim, step_args, joint_states, state_args): what stays fixed from one
- *         reset of the plant to the next (set_kwargs: a dict that receives "forces" for each call);
- * u: the command; viscous: the viscous friction coefficients or None; force_args: the arguments of
+ * plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, model, data, set_torques, set_args, set_kwargs,
+ *         apply_force, step_sim, step_args, joint_states, state_args): what stays fixed while the plant's
+ *         physics server lives (set_kwargs: a dict that receives "forces" for each call);
+ * u: the command; kp, ki: the servo gains; viscous: the viscous friction coefficients or None; force_args: the arguments of
  * applyExternalForce, or None when no load is applied; q, qd, integral: the state before the control
  * period (6 floats each; every vector of 6 may be a float64 array or a sequence of numbers); out: a
  * writable C-contiguous float64 array of 4 x 6 that receives q, qd, tau and the integral after it (its
@@ -105,18 +105,18 @@ static int read_states(PyObject *states, double *q, double *qd)
 static PyObject *substeps(PyObject *self, PyObject *args)
 {
     (void)self;
-    PyObject *plant, *u_o, *visc_o, *force_args, *q0_o, *qd0_o, *int0_o, *out_o;
-    if (!PyArg_ParseTuple(args, "O!OOOOOOO", &PyTuple_Type, &plant, &u_o, &visc_o, &force_args, &q0_o, &qd0_o,
-                          &int0_o, &out_o))
+    PyObject *plant, *u_o, *kp_o, *ki_o, *visc_o, *force_args, *q0_o, *qd0_o, *int0_o, *out_o;
+    if (!PyArg_ParseTuple(args, "O!OOOOOOOOO", &PyTuple_Type, &plant, &u_o, &kp_o, &ki_o, &visc_o, &force_args,
+                          &q0_o, &qd0_o, &int0_o, &out_o))
         return NULL;
     int n;
     double dt;
-    PyObject *kp_o, *ki_o, *lo_o, *hi_o, *qdmax_o, *qdsat_o, *gravity, *model, *data, *set_torques, *set_args;
+    PyObject *lo_o, *hi_o, *qdmax_o, *qdsat_o, *gravity, *model, *data, *set_torques, *set_args;
     PyObject *set_kwargs, *apply_force, *step_sim, *step_args, *joint_states, *state_args;
-    if (!PyArg_ParseTuple(plant, "idOOOOOOOOOOO!O!OOO!OO!;plant: (n, dt, kp, ki, -tau_max, tau_max, qd_max, qd_sat, "
-                          "gravity, model, data, set_torques, set_args, set_kwargs, apply_force, step_sim, step_args, "
+    if (!PyArg_ParseTuple(plant, "idOOOOOOOOO!O!OOO!OO!;plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, "
+                          "model, data, set_torques, set_args, set_kwargs, apply_force, step_sim, step_args, "
                           "joint_states, state_args)",
-                          &n, &dt, &kp_o, &ki_o, &lo_o, &hi_o, &qdmax_o, &qdsat_o, &gravity, &model, &data,
+                          &n, &dt, &lo_o, &hi_o, &qdmax_o, &qdsat_o, &gravity, &model, &data,
                           &set_torques, &PyTuple_Type, &set_args, &PyDict_Type, &set_kwargs, &apply_force, &step_sim,
                           &PyTuple_Type, &step_args, &joint_states, &PyTuple_Type, &state_args))
         return NULL;
