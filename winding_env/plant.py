@@ -32,6 +32,10 @@ If the PyBullet client dies (it is a separate physics server), :meth:`PybulletPl
 new one and reloads the robot (logged as a warning); a failure to do so raises one
 :class:`PlantError`.
 
+The physics steps of a control period run compiled where a C compiler and the Python headers exist
+(:mod:`winding_env.servo`: the same calls and the same double operations, IEEE-identical results), else
+in Python.
+
 A control step is *saturated* when, in any of its substeps, a servo torque was clipped or a
 measured joint speed reached its limit, or when the command itself sits at a joint-velocity limit
 (within 0.1 %).
@@ -52,7 +56,7 @@ import pinocchio
 import pybullet as pb
 from numpy.typing import NDArray
 
-from winding_env import robot
+from winding_env import robot, servo
 from winding_env.conditions import NOMINAL, Conditions
 
 FloatArray = NDArray[np.float64]
@@ -108,9 +112,12 @@ class PybulletPlant:
     Args:
         config: Simulator parameters.
         tcp_offset: TCP position in the flange frame, m.
+        compiled: Run the physics steps of a control period in compiled C (:mod:`winding_env.servo`:
+            the same calls and the same arithmetic, IEEE-identical results); False, or where it cannot be
+            built, in Python.
     """
 
-    def __init__(self, config: PlantConfig, tcp_offset: FloatArray) -> None:
+    def __init__(self, config: PlantConfig, tcp_offset: FloatArray, compiled: bool = True) -> None:
         self.config = config
         self.tcp_offset = np.asarray(tcp_offset, dtype=float).reshape(3)
         self.limits = robot.joint_limits()
@@ -131,6 +138,8 @@ class PybulletPlant:
         self._neg_tau_max: list[float] = (-np.array(self.limits.tau_max)).tolist()
         self._qd_max: list[float] = self.limits.qd_max.tolist()
         self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
+        self._substeps = servo.compiled_substeps() if compiled else None
+        self._viscous: list[float] | None = None
 
     def _connect(self) -> None:
         """Start a physics server and load the robot (frames, damping off, default motors off)."""
@@ -156,6 +165,7 @@ class PybulletPlant:
         for link in range(-1, pb.getNumJoints(self._body, physicsClientId=cid)):
             pb.changeDynamics(self._body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         self._set_coulomb((0.0,) * 6)
+        self._compiled_args: tuple[object, ...] | None = None  # built at the first compiled step of this server
 
     def _set_coulomb(self, coulomb: Sequence[float]) -> None:
         # The velocity motors, target speed 0: with force 0 they are off (the servo torques are the only
@@ -164,6 +174,11 @@ class PybulletPlant:
             self._body, self._joints, pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 6, forces=list(coulomb),
             physicsClientId=self._client,
         )
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the physics steps run compiled (:mod:`winding_env.servo`)."""
+        return self._substeps is not None
 
     @property
     def client_id(self) -> int | None:
@@ -216,6 +231,7 @@ class PybulletPlant:
         self._kp = w * m_diag
         self._ki = 0.25 * w**2 * m_diag
         self._integral = np.zeros(6)
+        self._viscous = list(conditions.viscous_friction) if any(conditions.viscous_friction) else None
         self._read_state()
 
     def _read_state(self) -> None:
@@ -266,7 +282,8 @@ class PybulletPlant:
         The arithmetic is the servo law of the module docstring evaluated joint by joint on
         Python floats, in the same order as written there (IEEE-identical to the elementwise
         numpy form); gravity comes from pinocchio's ``computeGeneralizedGravity`` on a workspace
-        owned by the plant (the same algorithm as :func:`winding_env.robot.gravity_torques`).
+        owned by the plant (the same algorithm as :func:`winding_env.robot.gravity_torques`). The compiled
+        loop (:mod:`winding_env.servo`) makes the same calls with the same operations.
 
         Args:
             u_cmd: Joint-velocity command, rad/s.
@@ -274,9 +291,6 @@ class PybulletPlant:
                 thread tension of the conditions pulls the TCP toward it. None: no tension.
         """
         cid = self._require_client()
-        u = np.asarray(u_cmd, dtype=float).reshape(6).tolist()
-        dt = self.config.physics_dt
-        saturated = any(map(ge, map(abs, u), self._qd_sat))
         cond = self._conditions
         payload = cond.payload_mass
         tension = cond.thread_tension if anchor is not None else 0.0
@@ -289,8 +303,26 @@ class PybulletPlant:
             if length > 1e-9:
                 fx, fy, fz = (tension / length * span).tolist()
                 force = (fx, fy, fz - payload * GRAVITY)
-        viscous = list(cond.viscous_friction) if any(cond.viscous_friction) else None
+        viscous = self._viscous
         body, joints, flange = self._body, self._joints, self._flange_link
+        if self._substeps is not None:
+            if self._compiled_args is None:  # what stays fixed while this physics server lives
+                self._compiled_args = (
+                    self.config.substeps, self.config.physics_dt, self._neg_tau_max, self._tau_max, self._qd_max,
+                    self._qd_sat, pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data,
+                    pb.setJointMotorControlArray, (body, joints, pb.TORQUE_CONTROL), {"physicsClientId": cid},
+                    pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (body, joints, cid))
+            out = np.empty((4, 6))  # q, qd, tau, integral after the control period
+            force_args = None if load_point is None else (body, flange, force, load_point, pb.WORLD_FRAME, cid)
+            saturated = self._substeps(self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), self._kp,
+                                       self._ki, viscous, force_args, self._q, self._qd, self._integral, out)
+            out.flags.writeable = False  # its rows are the plant's state and the step's report: no copies
+            q_now, qd_now, tau_now, self._integral = out
+            self._q, self._qd, self._tcp = q_now, qd_now, None
+            return PlantStep(q=q_now, qd=qd_now, tau=tau_now, saturated=saturated)
+        u = np.asarray(u_cmd, dtype=float).reshape(6).tolist()
+        dt = self.config.physics_dt
+        saturated = any(map(ge, map(abs, u), self._qd_sat))
         gravity_of, model, data, q_now = pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data, self._q
         set_torques, apply_force, step_sim, joint_states = (
             pb.setJointMotorControlArray, pb.applyExternalForce, pb.stepSimulation, pb.getJointStates
