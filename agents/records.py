@@ -219,6 +219,9 @@ def action_of(weights: dict[str, Any]) -> FloatArray:
 #: Keys of a repetition's ``info`` that an :class:`Evaluation` keeps besides KPIs, e and weights.
 KEPT_INFO: tuple[str, ...] = ("conditions", "product", "abrupt_change", "aborted", "repetition")
 
+#: The per-sample arrays of ``info`` that no record or run log keeps (a tuner reads them in ``tell``).
+TRAJECTORY_INFO: tuple[str, ...] = ("trajectory", "tracking_error")
+
 #: What a record keeps besides, when the env's e is not v0's (``TetraWinding-v1``).
 V1_KEPT_INFO: tuple[str, ...] = ("collision", "clearance", "joint_deviation_rad", "targets")
 
@@ -261,6 +264,8 @@ class EvaluationRecorder:
             # what makes a v1 part good or scrap beyond the KPIs: the collision, the clearances (the
             # planned path's too), the joint deviation from the plan, the repetition's targets
             kept.update({k: info[k] for k in V1_KEPT_INFO if k in info})
+        if info.get("correction") is not None:  # the size of a feedforward correction (none: not kept)
+            kept["correction"] = info["correction"]
         ev = Evaluation(
             index=len(self.evaluations) + 1,
             purpose=purpose,
@@ -282,6 +287,7 @@ class EvaluationRecorder:
 __all__ = [
     "ERROR_NAMES",
     "KEPT_INFO",
+    "TRAJECTORY_INFO",
     "PURPOSES",
     "TIMING_KPIS",
     "Callback",

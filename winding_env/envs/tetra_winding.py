@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -17,6 +18,7 @@ from winding_env.clearance import ClearanceReport, ClearanceScene
 from winding_env.conditions import Conditions
 from winding_env.envs import weights as wmap
 from winding_env.envs.config import EnvConfig, checked_pose, checked_weights, config_from_kwargs
+from winding_env.envs.correction import ReferenceCorrection, as_correction
 from winding_env.envs.score import repetition_targets, score
 from winding_env.envs.snapshot import EpisodeState, decode
 from winding_env.envs.task import TaskData, task_data
@@ -215,6 +217,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._schedule: list[tuple[Conditions, str]] = []
         self._abrupt: list[bool] = []
         self._current = config.scenario.product
+        self._correction: ReferenceCorrection | None = None
 
     # ------------------------------------------------------------------ weights
     @staticmethod
@@ -299,6 +302,26 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """The current episode's ``(conditions, product)`` per repetition (hidden from tuners)."""
         return list(self._schedule)
 
+    # ------------------------------------------------------------------ feedforward correction
+    @property
+    def correction(self) -> ReferenceCorrection | None:
+        """The correction of the reference the next repetitions run with (None: the true reference)."""
+        return self._correction
+
+    def set_correction(self, correction: ReferenceCorrection | dict[str, Any] | None) -> None:
+        """Track ``reference + correction`` from the next repetition on, until replaced (None: none) or ``reset``.
+
+        The NMPC is handed the corrected TCP path (and, with ``joints``, the corrected planned joints); the
+        KPIs, the error vector, ``info["trajectory"]`` (``p_ref``, ``q_ref``) and ``info["tracking_error"]``
+        stay those of the true reference. A correction with another number of samples than the current
+        product's reference (after a product change) is not applied: ``info["correction"]`` is None then.
+
+        Raises:
+            ValueError: If ``correction`` is not None, a :class:`~winding_env.envs.correction.ReferenceCorrection`
+                or its dict form ``{"tcp": (K, 3), "joints": (K, 6)}``, or its arrays are invalid.
+        """
+        self._correction = as_correction(correction)
+
     # ------------------------------------------------------------------ gym API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -308,7 +331,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         q_diag = np.array(self.config.initial_q)
         r_diag = np.array(self.config.initial_r)
         pose = (self.config.axis_weight, self.config.posture_weight)
-        keys = [*self.action_map.keys, "snapshot"]
+        keys = [*self.action_map.keys, "correction", "snapshot"]
         if options is not None and not isinstance(options, Mapping):
             raise ValueError(f"options must be None or a dict with keys {keys}, got {options!r}")
         if options:
@@ -323,6 +346,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                                              "options['Q']", "options['R']")
             if "pose" in options:
                 pose = checked_pose(self.config, options["pose"])
+        self._correction = as_correction(options.get("correction")) if options else None
         self._schedule, self._abrupt = self.config.scenario.draw(self.np_random, self.episode_length + 1)
         self._repetition = 0
         self._steps = 0
@@ -365,13 +389,17 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     # ------------------------------------------------------------------ one repetition
     def _simulate(self, task: TaskData, cond: Conditions, q_diag: FloatArray, r_diag: FloatArray,
-                  pose: tuple[float, float]) -> tuple[RepetitionLog, Abort | None]:
-        return run_repetition(
-            task.reference, self._controller, self._plant, q_diag, r_diag, rng=self.np_random,
+                  pose: tuple[float, float], reference: Reference) -> tuple[RepetitionLog, Abort | None]:
+        log, abort = run_repetition(
+            reference, self._controller, self._plant, q_diag, r_diag, rng=self.np_random,
             conditions=cond, anchors=task.anchor if cond.thread_tension > 0.0 else None,
             abort_error=1e-3 * self.config.abort_error_mm, on_step=self._on_step, axis_weight=pose[0],
             posture_weight=pose[1], tool_axis_ref=task.tool_axis,
         )
+        if reference is not task.reference:  # the log of the true path: the KPIs never see the correction
+            n = log.t.shape[0]
+            log = dataclasses.replace(log, p_ref=np.array(task.reference.p[:n]), q_ref=np.array(task.reference.q[:n]))
+        return log, abort
 
     def _run(self, q_diag: FloatArray, r_diag: FloatArray, pose: tuple[float, float]
              ) -> tuple[FloatArray, dict[str, Any], float]:
@@ -383,15 +411,22 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._current = product
         task = self._tasks[product]
         rng_state = self.np_random.bit_generator.state
+        reference, corrected = task.reference, None
+        if self._correction is not None:
+            if self._correction.n_samples == task.reference.n_samples:
+                reference, corrected = self._correction.apply(task.reference), self._correction.summary()
+            else:
+                logger.info("correction of %d samples not applied to the reference of %d (product %s)",
+                            self._correction.n_samples, task.reference.n_samples, product)
         try:
-            log, abort = self._simulate(task, cond, q_diag, r_diag, pose)
+            log, abort = self._simulate(task, cond, q_diag, r_diag, pose, reference)
         except pb.error as exc:  # the physics server died mid-repetition: restart it, rerun from the same state
             logger.warning("PyBullet failed during a repetition (%s): restarting it and running the repetition again",
                            exc)
             self.np_random.bit_generator.state = rng_state
             if not self._plant.ensure_connected():
                 raise PlantError(f"PyBullet failed during a repetition, its client still connected: {exc}") from exc
-            log, abort = self._simulate(task, cond, q_diag, r_diag, pose)
+            log, abort = self._simulate(task, cond, q_diag, r_diag, pose, reference)
         self._last_log = log
         self._repetition += 1
         kpi = compute_kpis(log)
@@ -434,6 +469,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "clearance": {**clearance.to_info(), "planned": self._planned_clearance[product].to_info()},
             "joint_deviation_rad": deviation.tolist(),
             "trajectory": trajectory,
+            "tracking_error": {"tcp": log.p_meas - log.p_ref, "joints": log.q - log.q_ref},
+            "correction": corrected,
         }
         self._last_obs = e.astype(np.float32)
         return e, info, result.reward
@@ -462,6 +499,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._np_random_seed = state.np_random_seed
         self._schedule, self._repetition, self._steps = state.schedule, state.repetition, state.steps
         self._current, self._abrupt, self._last_obs = state.product, state.abrupt, state.obs
+        self._correction = None
         return state.obs, {"restored": True, "repetition": state.repetition}
 
     # ------------------------------------------------------------------ rendering and lifetime
@@ -495,6 +533,7 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             "current": self._current,
             "last_log": self._last_log,
             "last_obs": self._last_obs,
+            "correction": self._correction,
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -508,3 +547,4 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._current = state["current"]
         self._last_log = state["last_log"]
         self._last_obs = state["last_obs"]
+        self._correction = state.get("correction")

@@ -104,7 +104,8 @@ class RepetitionJob:
         seed: Seed of the repetition. ``None`` leaves the env's random generator as it is: fine
             for the deterministic default task (``joint_noise_std=0``); give every job of a noisy
             task its own seed, or its result depends on what the worker ran before.
-        trajectory: Keep ``info["trajectory"]`` in the result (large: off by default).
+        trajectory: Keep ``info["trajectory"]`` and ``info["tracking_error"]`` in the result (large: off by
+            default).
         env_id: The registered env (default ``TetraWinding-v0``; :data:`winding_env.ENV_VERSIONS`).
         pose: ``[w_axis, w_posture]`` of the pose-aware NMPC (``TetraWinding-v1``); None: the env's
             initial pose (v1: (0.1, 1.0)). An env without the pose weights refuses one when it runs.
@@ -343,7 +344,7 @@ def run_repetition_job(job: RepetitionJob) -> RepetitionResult:
 
     obs, info, timing = with_warm_env(job.env_kwargs, run, env_id=job.env_id)
     if not job.trajectory:
-        info = {k: v for k, v in info.items() if k != "trajectory"}
+        info = {k: v for k, v in info.items() if k not in ("trajectory", "tracking_error")}
     reward = float(sum(info["reward_terms"].values()))
     return RepetitionResult(obs=np.asarray(obs).tolist(), reward=reward, info=info, worker=worker_name(),
                             timing=timing)
