@@ -50,6 +50,7 @@ from agents.records import (
     KEPT_INFO,
     PURPOSES,
     TIMING_KPIS,
+    TRAJECTORY_INFO,
     Callback,
     Evaluation,
     EvaluationRecorder,
@@ -78,6 +79,10 @@ class Tuner(ABC):
 
     name: str = "tuner"
 
+    #: Whether :meth:`tell` is still called for the held repetitions once :attr:`done` (``hold=True``): False
+    #: for a weight tuner (its stopping rule has fired); True for one that keeps learning something else.
+    learns_while_holding: bool = False
+
     def __init__(self) -> None:
         self.purpose: str = "initial"
         self._env_ref: gym.Env[Any, Any] | None = None
@@ -101,6 +106,14 @@ class Tuner(ABC):
     def initial_weights(self) -> dict[str, list[float]] | None:
         """Weights of the first repetition (``reset`` options), None for the env's default."""
         return None
+
+    def reset_options(self) -> dict[str, Any]:
+        """Further ``reset`` options of the next episode's first repetition, beside its weights (default none).
+
+        E.g. ``{"correction": ...}`` (:class:`agents.feedforward.FeedforwardTuner`): a ``reset`` clears what the
+        previous episode set on the env, so a tuner that sets more than the weights hands it again here.
+        """
+        return {}
 
     @property
     def done(self) -> bool:
@@ -212,7 +225,7 @@ class Tuner(ABC):
             "action": None if action is None else [float(x) for x in action],
             "obs": [float(x) for x in np.asarray(obs, dtype=np.float64)], "reward": reward,
             "terminated": bool(terminated), "truncated": bool(truncated),
-            "info": {k: v for k, v in info.items() if k != "trajectory"}, "timing": timing,
+            "info": {k: v for k, v in info.items() if k not in TRAJECTORY_INFO}, "timing": timing,
             "snapshot": snapshot() if callable(snapshot) else None,
         })
 
@@ -370,6 +383,10 @@ class Tuner(ABC):
                     continue
             if first:
                 purpose, call, options = "initial", "reset", self.initial_weights()
+                with self._own_compute():
+                    extra = self.reset_options()
+                if extra:
+                    options = {**(options or {}), **extra}
             else:
                 if self.done and not hold:
                     break
@@ -383,6 +400,9 @@ class Tuner(ABC):
                     purpose = self.purpose
                 call = "reset" if need_reset else "step"
                 options = weights_of(action) if call == "reset" else None
+                if options is not None:
+                    with self._own_compute():
+                        options.update(self.reset_options())
             i = len(rec.evaluations)
             if i < len(replay):
                 obs, reward, terminated, truncated, info, timing = self._replayed(replay[i], i, call, purpose, action)
@@ -408,7 +428,7 @@ class Tuner(ABC):
             self.purpose = purpose
             ev = rec.record(purpose, obs, reward, info, timing)
             need_reset = bool(terminated or truncated)
-            if purpose != "hold" or not self.done:
+            if purpose != "hold" or not self.done or self.learns_while_holding:
                 with self._own_compute():
                     self.tell(np.asarray(ev.action), np.asarray(obs, dtype=np.float64), float(reward), info)
             if callback is not None and callback(ev, info) is False:
