@@ -140,8 +140,8 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     # independent repetitions through gym.make: knows the env only by its registered id
     "winding_env.parallel": ("winding_env", "winding_env.parallel"),
     # the tuners use the Gymnasium API and the env's documented helpers only
-    "agents": ("agents", "winding_env", "winding_env.cache_paths", "winding_env.envs.weights", "winding_env.kpi",
-               "winding_env.parallel"),
+    "agents": ("agents", "winding_env", "winding_env.cache_paths", "winding_env.envs.weights",
+               "winding_env.envs.correction", "winding_env.kpi", "winding_env.parallel"),
     # the landscape and calibration (no tuner) draw the schedules reset draws, without an env: the scenarios,
     # their conditions and the config that validates overrides as gym.make does
     **{layer: ("agents", "winding_env", "winding_env.cache_paths", "winding_env.kpi", "winding_env.parallel",
@@ -168,10 +168,11 @@ ROOMS: dict[str, set[str]] = {
     "ilc": {"api", "ilc"},
     "bo": {"api", "bo"},
     "rl": {"api", "rl", "runs.files"},
-    "runs": {"api", "runs", "runs.files", "ilc", "bo", "rl"},
-    "benchmark": {"api", "runs", "runs.files", "ilc", "bo", "rl", "benchmark"},
-    "readings": {"api", "runs", "runs.files", "ilc", "bo", "rl", "benchmark", "readings"},
-    "cli": {"api", "runs", "runs.files", "ilc", "bo", "rl", "benchmark", "readings", "cli"},
+    "feedforward": {"api", "feedforward"},
+    "runs": {"api", "runs", "runs.files", "ilc", "bo", "rl", "feedforward"},
+    "benchmark": {"api", "runs", "runs.files", "ilc", "bo", "rl", "feedforward", "benchmark"},
+    "readings": {"api", "runs", "runs.files", "ilc", "bo", "rl", "feedforward", "benchmark", "readings"},
+    "cli": {"api", "runs", "runs.files", "ilc", "bo", "rl", "feedforward", "benchmark", "readings", "cli"},
 }
 
 
