@@ -166,6 +166,23 @@ def _bo_adaptive_configured(variant: str) -> Callable[[Offline, Mapping[str, Any
     return build
 
 
+def _feedforward(base: str) -> Callable[[Offline], Tuner]:
+    """The row ``base`` of :data:`TUNERS` with the feedforward learner beside it (its offline need is the base's)."""
+    def build(offline: Offline) -> Tuner:
+        from agents.feedforward import FeedforwardTuner
+
+        return FeedforwardTuner(TUNERS[base].build(offline))
+
+    return build
+
+
+def feedforward_entry(name: str, base: str) -> TunerEntry:
+    """A row of :data:`TUNERS`: the row ``base`` (built as the table builds it, with the same offline need) and
+    the feedforward learner of :mod:`agents.feedforward` beside it. ``TUNERS`` holds ``ff-fixed``
+    (``fixed-nominal-best`` with the learner); any other weight tuner is one more such row."""
+    return TunerEntry(name, _feedforward(base), offline=TUNERS[base].offline)
+
+
 def _oracle(offline: Offline) -> Tuner:
     raise ValueError("'oracle' is no tuner: the benchmark computes its episodes from a grid "
                      "(agents.benchmark.oracle.oracle_episodes)")
@@ -229,6 +246,9 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("bo-tv", _bo_adaptive("bo-tv"), offline="bo-warm", configure=_bo_adaptive_configured("bo-tv")),
     TunerEntry("oracle", _oracle, computed=True),
 )}
+TUNERS.update({entry.name: entry for entry in (
+    feedforward_entry("ff-fixed", "fixed-nominal-best"),
+)})
 
 def configurable() -> tuple[str, ...]:
     """The built-in tuners that take a config (:attr:`TunerEntry.configure`), in table order."""
