@@ -20,6 +20,7 @@ import pytest
 
 import winding_env  # noqa: F401  (registers the id)
 from agents.bo import BOConfig
+from agents.feedforward import FeedforwardConfig
 from agents.ilc import ILCConfig, ILCTuner
 from agents.rl import RLConfig, RLTuner
 from agents.space import WeightSpace
@@ -251,6 +252,14 @@ RESET_OPTIONS = [
     pytest.param({"snapshot": {"version": 1}}, "snapshot", id="snapshot-incomplete"),
     pytest.param({"snapshot": {"version": 99}}, "snapshot", id="snapshot-other-version"),
     pytest.param({"snapshot": {}, "Q": [1] * 3}, "snapshot", id="snapshot-with-Q"),
+    pytest.param({"snapshot": {}, "correction": None}, "snapshot", id="snapshot-with-correction"),
+    pytest.param({"correction": 5}, "correction", id="correction-not-a-dict"),
+    pytest.param({"correction": {"joints": [[0.0] * 6]}}, "correction", id="correction-without-tcp"),
+    pytest.param({"correction": {"tcp": [[NAN] * 3]}}, "non-finite", id="correction-nan"),
+    pytest.param({"correction": {"tcp": [[0.0] * 2]}}, r"shape \(K, 3\)", id="correction-two-columns"),
+    pytest.param({"correction": {"tcp": [[1.0] * 3]}}, "exceeds the bound", id="correction-beyond-bound"),
+    pytest.param({"correction": {"tcp": [[0.0] * 3] * 2, "joints": [[0.0] * 6] * 3}}, "samples",
+                 id="correction-joints-other-length"),
 ]
 
 
@@ -417,6 +426,10 @@ TUNER_CONFIGS = [pytest.param(cls, name, v, id=f"{cls.__name__}.{name}={_case_id
                 ("n_steps", [0, 1]), ("net_arch", [(0,), (-1,), "ab", (1.5,), 64]), ("gradient_steps", [0, 1.5]),
                 ("device", [5, "gpu"]), ("buffer_size", [0, 1.5, True]), ("torch_threads", [-1, 2.5]),
                 ("stop_on_targets", ["no", 0])]),
+    (FeedforwardConfig, [("gain", [0, -0.5, 2.0, NAN, "x", True]), ("lead", [-1, 51, 1.5, "2"]),
+                         ("q_filter", ["x", 5]), ("window", [0, 4, 203, 1.5]), ("cutoff_hz", [0, 62.5, NAN]),
+                         ("joints", ["yes", 1]), ("growth_tolerance", [-0.1, 11, NAN]),
+                         ("max_backoffs", [-1, 11, 1.5]), ("reset_ratio", [0.4, 101, NAN])]),
     (WeightSpace, [("structure", ["x"]), ("scale", ["x"]), ("base_q", [(NAN,) * 3, (1,) * 2, (1e7,) * 3]),
                    ("base_r", [(2,) * 6, "abcdef"]), ("pose", ["yes", 1]), ("tune_pose", ["yes", 1]),
                    ("base_pose", [(0.1,), (1e3, 1.0), (0.1, 1e4), (NAN, 1.0)])]),
@@ -451,7 +464,7 @@ def test_every_tuner_config_field_has_a_case():
     from dataclasses import fields
 
     covered = {(p.values[0], p.values[1]) for p in TUNER_CONFIGS}
-    for cls in (ILCConfig, BOConfig, RLConfig, WeightSpace):
+    for cls in (ILCConfig, BOConfig, RLConfig, FeedforwardConfig, WeightSpace):
         missing = [f.name for f in fields(cls) if (cls, f.name) not in covered]
         assert not missing, f"{cls.__name__} fields without a bad-input case: {missing}"
 

@@ -119,6 +119,7 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
     from agents.benchmark.protocol import BUILTIN, NEEDS_OFFLINE, TUNERS, make_tuner
     from agents.bo import BOTuner
     from agents.bo.adaptive import ETBOTuner, SafeBOTuner, TVBOTuner
+    from agents.feedforward import FeedforwardTuner
     from agents.fixed import FixedWeightsTuner
     from agents.ilc import ILCTuner
 
@@ -126,7 +127,8 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
     assert NEEDS_OFFLINE == {"fixed-nominal-best": "nominal-best", "fixed-robust": "fixed-robust",
                              "bo-offline": "bo-offline", "bo-offline-tied": "bo-offline-tied",
                              "ilc-monitor-warm": "nominal-best", "ilc-safe": "nominal-best", "rl": "rl",
-                             "bo-safe": "bo-warm", "bo-et": "bo-warm", "bo-tv": "bo-warm"}
+                             "bo-safe": "bo-warm", "bo-et": "bo-warm", "bo-tv": "bo-warm",
+                             "ff-fixed": "nominal-best"}
     offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}, "sensitivity": [[-1.0], [1.0], [0.0], [0.0]]}
     expected = {  # name -> (class, what its configuration or weights say)
         "fixed-identity": (FixedWeightsTuner, {"Q": [1.0] * 3}),
@@ -144,6 +146,7 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "bo-safe": (SafeBOTuner, {"structure": "tied"}),
         "bo-et": (ETBOTuner, {"structure": "tied"}),
         "bo-tv": (TVBOTuner, {"structure": "tied"}),
+        "ff-fixed": (FeedforwardTuner, {"gain": 0.8}),
     }
     # rl needs a trained model (test_rl_is_trained_...); the oracle is no tuner (tests/test_oracle.py)
     assert set(expected) == set(BUILTIN) - {"rl", "oracle"}
@@ -157,6 +160,9 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
                 np.testing.assert_allclose(tuner.initial_weights()[key], value, rtol=1e-12)
             else:
                 assert getattr(tuner.config, key) == value
+    ff = make_tuner("ff-fixed", offline)  # the row of fixed-nominal-best, the learner beside it
+    assert type(ff.base) is FixedWeightsTuner
+    np.testing.assert_allclose(ff.base.initial_weights()["Q"], [50.0] * 3, rtol=1e-12)
     for name in NEEDS_OFFLINE:
         with pytest.raises(ValueError, match=f"needs the offline result '{NEEDS_OFFLINE[name]}'"):
             make_tuner(name)

@@ -11,11 +11,13 @@ The safeguard watches the error norm ``||e_j||`` (the RMS over the samples of th
 * a corrected repetition whose norm exceeds ``1 + growth_tolerance`` times that of the last accepted one is
   a failed step: the learner backs off, making the update again from the last accepted correction and its
   error with the gain halved for each failed step in a row (a line search along the same direction); a
-  backed-off repetition no worse than the failed one is accepted (the plant moved, a step change: learning
-  goes on from the new level, the gain doubling back toward its configured value);
+  backed-off repetition within ``growth_tolerance`` of the failed one is accepted (the plant moved, a step
+  change, not the step: learning goes on from the new level, the gain doubling back after each accepted
+  repetition);
 * after ``max_backoffs`` failed steps in a row, or as soon as the norm exceeds ``reset_ratio`` times that of
   the last repetition run without a correction, it falls back to no correction (a reset): the next
-  repetition runs on the true reference, and learning starts again from it with the configured gain;
+  repetition runs on the true reference, and learning starts again from it, with the configured gain halved
+  for every reset so far (a law that diverged once is not run at the same gain again);
 * an aborted repetition, one without an error trajectory (replayed from a run log) or one of another
   product (another number of samples) also resets the learner.
 
@@ -84,10 +86,15 @@ class FeedforwardLearner:
         """The correction for the next repetition (None: run the true reference)."""
         return self._next
 
+    @property
+    def _start_gain(self) -> float:
+        """The gain learning starts with: the configured one, halved for every reset so far."""
+        return self.config.gain * 0.5**self.resets
+
     def restart(self) -> None:
-        """Forget everything learnt: the next repetition runs without a correction."""
+        """Forget the correction: the next repetition runs without one (the resets so far are remembered)."""
         self._next, self._accepted, self._baseline = None, None, None
-        self._gain, self._failed = self.config.gain, 0
+        self._gain, self._failed = self._start_gain, 0
 
     @staticmethod
     def error_norm(e_tcp: FloatArray) -> float:
@@ -146,30 +153,32 @@ class FeedforwardLearner:
         cfg = self.config
         zeros_tcp, zeros_joints = np.zeros((n, 3)), np.zeros((n, 6))
         if applied is None:  # ran on the true reference: a baseline, and the first step from it
-            self._baseline, self._gain, self._failed = norm, cfg.gain, 0
+            self._baseline, self._gain, self._failed = norm, self._start_gain, 0
             self._accept(_Accepted(zeros_tcp, zeros_joints, e_tcp, e_joints, norm))
             return "update"
         assert self._baseline is not None and self._accepted is not None
         if norm > cfg.reset_ratio * self._baseline:
             return self._reset(f"error norm {1e3 * norm:.3f} mm above {cfg.reset_ratio:g} x the uncorrected "
                                f"{1e3 * self._baseline:.3f} mm")
-        # after a failed step, the reference is the failed norm: a backed-off step no worse than it means the
-        # plant moved (a step change), not the law; accepted, learning goes on from the new level
-        reference = self._accepted.norm if self._failed == 0 else self._failed_norm
-        if norm > (1.0 + cfg.growth_tolerance) * reference:
+        tol = cfg.growth_tolerance
+        ok = norm <= (1.0 + tol) * self._accepted.norm
+        if not ok and self._failed:  # a backed-off step about as bad as the failed one: the plant moved (a step
+            # change), not the law; accepted, learning goes on from the new level. Much better: the step was at fault
+            ok = (1.0 - tol) * self._failed_norm <= norm <= (1.0 + tol) * self._failed_norm
+        if not ok:
             self._failed += 1
             if self._failed > cfg.max_backoffs:
                 return self._reset(f"{self._failed} failed steps in a row")
             self.backoffs += 1
-            self._gain = cfg.gain * 0.5**self._failed
+            self._gain *= 0.5  # half the gain of the step that failed
             self._failed_norm = norm
             last = self._accepted
             self._next = self._update(last.tcp, last.joints, last.e_tcp, last.e_joints, self._gain)
             logger.info("feedforward: error norm %.3f mm, above %.3f mm: backing off (gain %.3g)",
-                        1e3 * norm, 1e3 * reference, self._gain)
+                        1e3 * norm, 1e3 * self._accepted.norm, self._gain)
             return "backoff"
         self._failed = 0
-        self._gain = min(cfg.gain, 2.0 * self._gain)
+        self._gain = min(self._start_gain, 2.0 * self._gain)
         joints = applied.joints if applied.joints is not None else zeros_joints
         self._accept(_Accepted(np.array(applied.tcp), np.array(joints), e_tcp, e_joints, norm))
         return "update"
