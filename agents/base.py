@@ -13,6 +13,10 @@ learns from the repetition they produced (``tell(action, obs, reward, info)``). 
   and a ``purpose`` in :data:`PURPOSES`; nothing a tuner runs is left out of the record;
 * with ``hold=True`` a tuner whose stopping rule has fired keeps its final weights until the
   budget is spent (purpose ``"hold"``): every part wound counts, also after tuning stops;
+  a tuner that learns something besides the weights (:attr:`Tuner.learns_while_holding`, e.g. the
+  feedforward learner of :mod:`agents.feedforward`) is told the held repetitions too;
+* a ``reset`` gets the weights, and whatever else :meth:`Tuner.reset_options` returns (e.g. the
+  feedforward learner's ``"correction"``, which a reset would otherwise clear);
 * with a :class:`~agents.runs.log.RunLog`, every evaluation is appended to the log (and flushed)
   as it completes, and a log left by a killed run is replayed first (see :mod:`agents.runs.log`);
 * with an ``evaluator`` (:class:`agents.runs.batch.ExecutorEvaluator`), the proposals a tuner makes

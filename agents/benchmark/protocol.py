@@ -25,7 +25,10 @@ safe monitoring law of :class:`agents.ilc.ILCConfig` ``safe=True`` in the ratio 
 the sweep's sensitivity, steps inside the known-good weights, a fallback to the best weights), ``rl`` (an SB3 policy
 trained offline with domain randomisation on training seeds), ``bo-safe``, ``bo-et`` and ``bo-tv``
 (adaptive BO on BoTorch, :mod:`agents.bo.adaptive`: safe, event-triggered reset, forgetting kernel; each
-warm-started from the nominal-best sweep and offline tied BO, both on training seeds), and any third-party
+warm-started from the nominal-best sweep and offline tied BO, both on training seeds), ``ff-fixed``
+(``fixed-nominal-best`` with the feedforward learner of :mod:`agents.feedforward` beside it: the weights held,
+the reference corrected across repetitions; :func:`feedforward_entry` pairs any other row with it), and any
+third-party
 :class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``. ``oracle`` is no tuner but a bound
 the benchmark computes (:data:`COMPUTED`, :mod:`agents.benchmark.oracle`): a grid's best tied weights at every
 repetition, chosen knowing its conditions; its evaluations are hypothetical.

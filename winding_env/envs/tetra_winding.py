@@ -108,6 +108,8 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     reference sample. Same seed and same actions give bit-identical observations and infos.
     ``options={"snapshot": s}`` instead restores a state taken by :meth:`snapshot` (for resuming
     a run) without simulating anything and returns that state's observation.
+    ``options={"correction": c}`` runs the episode on ``reference + c`` (:meth:`set_correction`); a ``reset``
+    without it clears any correction.
 
     ## Episode End
 
@@ -150,7 +152,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     the episode), ``conditions`` (the hidden conditions of the repetition, for analysis: a tuner
     that reads them cheats), ``product``, ``abrupt_change`` (a step, jump or product switch of the
     scenario took effect at this repetition; hidden too), ``aborted`` (None or ``{"reason", "step", "error_mm"}``),
-    ``action_clipped``, ``collision``, ``clearance`` and ``trajectory``. The NMPC's wall times are in
+    ``action_clipped``, ``collision``, ``clearance``, ``trajectory``, ``tracking_error`` (``{"tcp": (K, 3) m,
+    "joints": (K, 6) rad}``: the measured TCP path and joints minus the true reference, what a learner of the
+    reference reads) and ``correction`` (None, or the size of the correction of the reference the repetition
+    ran with: :meth:`set_correction`; the KPIs are always the true path's). The NMPC's wall times are in
     :attr:`last_timing`; :meth:`timing_hook` times every control step (plant, NMPC, loop).
 
     Clearances come from the physics engine (:mod:`winding_env.clearance`: the core and the
@@ -176,7 +181,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     * v0: initial version (planned reference, tracking NMPC); conditions, scenarios and products
       added with ``nominal`` as the default, which keeps v0's results bit-identical; the physics
       engine's clearances and collisions added to ``info`` (reported only: observation, reward
-      and ``targets_met`` unchanged).
+      and ``targets_met`` unchanged); a correction of the reference
+      (:meth:`set_correction`, ``reset(options={"correction": ...})``) and ``info["tracking_error"]`` added, without
+      a correction every result bit-identical (both versions).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
