@@ -268,3 +268,16 @@ def test_any_row_of_the_benchmark_pairs_with_the_learner():
     with pytest.raises(ValueError, match="wraps a Tuner"):
         FeedforwardTuner(object())  # type: ignore[arg-type]
     assert issubclass(FeedforwardTuner, Tuner) and FeedforwardTuner.learns_while_holding
+
+
+def test_the_learner_beside_the_ilc_law_on_the_short_task(worn_env):
+    """A weight tuner with probes and updates of its own: its purposes and weights pass through, the learner
+    learns from every repetition, probes included."""
+    from agents.benchmark.protocol import feedforward_entry
+
+    tuner = feedforward_entry("ff-ilc-monitor", "ilc-monitor").build(None)
+    result = tuner.run(worn_env, budget=5, seed=0, hold=True)
+    purposes = [ev.purpose for ev in result.evaluations]
+    assert purposes[0] == "initial" and "sensitivity" in purposes
+    assert len(tuner.learner.history) == 5 and tuner.learner.history[0]["action"] == "update"
+    assert result.evaluations[1].weights != result.evaluations[0].weights  # the ILC's probe moved the weights
