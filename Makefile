@@ -1,8 +1,8 @@
 # Two set-up commands on a fresh machine with Python 3.11+:
 #   make demo   creates .venv if missing, installs the package, runs the main job on TetraWinding-v0 (the
 #               paper's task) and then on TetraWinding-v1 (the winding-complete task), printing each result;
-#               v1's nozzle-aware reference of the default task is planned once (3 to 14 min by the load:
-#               the demo says so, and how long it has been, while it plans), then cached.
+#               the planned references of both default tasks ship with the package (nothing is planned);
+#               another configuration plans once (minutes: the demo says so, and how long it has been), cached.
 #               make demo-v0 / make demo-v1 run one of the two.
 #   make test   creates/updates .venv, installs with the dev extra, runs the whole test suite
 PYTHON ?= python3

@@ -5,8 +5,9 @@ hinge error mode, forward-difference sensitivity with secant refresh), prints th
 repetition — the sensitivity runs marked as such and counted, beside the update repetitions —
 and the final (held) weights, and writes ``<out>/result.json`` and ``<out>/evaluations.csv``.
 With ``--env TetraWinding-v1`` the tied law scales Q and R and holds the pose weights at the env's
-initial ones; before building, the demo says whether the task's reference must be planned first
-(v1's default task: 3 to 14 min once, by the load, then cached).
+initial ones; before building, the demo says whether the task's reference must be planned first (the
+references of the registered tasks ship with the package: only another configuration plans, once, then
+cached).
 
 Examples:
     python scripts/demo.py                       # the default task (4 layers)
@@ -40,20 +41,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def plan_is_cached(env_id: str, env_kwargs: Mapping[str, Any]) -> bool:
-    """Whether ``gym.make(env_id, **env_kwargs)`` finds its planned reference in the disk cache (builds nothing).
+    """Whether ``gym.make(env_id, **env_kwargs)`` finds its planned reference in the disk cache or among the
+    references shipped with the package (builds nothing).
 
     Raises:
         ValueError: On an unknown id or keywords the env refuses.
     """
     from winding_env import version_kwargs
     from winding_env.envs.config import config_from_kwargs
-    from winding_env.planner.cache import cache_key, default_cache_dir, entry_paths
+    from winding_env.planner.cache import cache_key, default_cache_dir, entry_dir
 
     config = config_from_kwargs(**{**version_kwargs(env_id), **dict(env_kwargs)})
     if config.reference != "planned":
         return True
-    npz, manifest = entry_paths(default_cache_dir(), cache_key(config.task, config.planner))
-    return npz.is_file() and manifest.is_file()
+    return entry_dir(default_cache_dir(), cache_key(config.task, config.planner)) is not None
 
 
 class Heartbeat:
@@ -96,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {"layers": args.layers, "edges": args.edges}
     heartbeat = None
     if plan_is_cached(args.env_id, env_kwargs):
-        print(f"{args.env_id}: the planned reference of this task is in the disk cache; building the env",
+        print(f"{args.env_id}: the planned reference of this task is shipped or in the disk cache; building the env",
               flush=True)
     else:
         print(f"{args.env_id}: this task's reference is not in the disk cache: planning it first. "

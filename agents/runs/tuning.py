@@ -34,9 +34,9 @@ Progress = Callable[[int | None, str], tuple[Callback, Callable[[], object]]]
 #: short task, ``gym.make("TetraWinding-v1", layers=1, edges=1)`` on an empty cache, 86 s (planning and
 #: compiling, the machine shared).
 BUILD_COST: dict[str, str] = {
-    "TetraWinding-v0": "about 30 s for the default task",
-    "TetraWinding-v1": "3 to 14 min for the default task by the load (its nozzle-aware planner), about 1.5 min for "
-                       "--layers 1 --edges 1",
+    "TetraWinding-v0": "1 to 4 min for a 4-layer product by the load (the default task's reference is shipped)",
+    "TetraWinding-v1": "3 to 14 min for a 4-layer product by the load (its nozzle-aware planner; the default task's "
+                       "reference is shipped), about 1.5 min for --layers 1 --edges 1",
 }
 
 

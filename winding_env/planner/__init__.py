@@ -9,7 +9,9 @@ Public entry points::
 
 Planning runs once per (task, planner configuration, URDF, format version) and is cached on disk
 (:mod:`.cache`: one process plans an entry while the others wait for it, a corrupted entry is
-rebuilt, an unwritable directory falls back to a temporary one); the model, constraints and
+rebuilt, an unwritable directory falls back to a temporary one). The references of the registered
+tasks ship with the package (:data:`.cache.SHIPPED_DIR`, read behind the user's cache and
+validated the same way), so that their first use plans nothing. The model, constraints and
 constants are documented in :mod:`.openloop`, :mod:`.nlp`, :mod:`.thread` (``Psi_thread``) and
 :mod:`.collision` (clearances).
 """
@@ -38,6 +40,7 @@ def plan_with_report(
     config: PlannerConfig = _DEFAULT_CONFIG,
     cache_dir: Path | str | None = None,
     use_cache: bool = True,
+    shipped: bool = True,
 ) -> tuple[Reference, PlannerReport]:
     """Plan the reference of ``task`` (or load it from the cache) and report on it.
 
@@ -47,6 +50,8 @@ def plan_with_report(
         cache_dir: Cache directory; None for :func:`cache.default_cache_dir`. If it cannot be
             written, a temporary directory is used instead (one warning per process).
         use_cache: Read and write the disk cache.
+        shipped: Also read the entries shipped with the package (:data:`cache.SHIPPED_DIR`, behind
+            ``cache_dir``; only with ``use_cache``).
 
     Returns:
         ``(reference, report)``; ``report.from_cache`` tells whether it was loaded.
@@ -61,23 +66,39 @@ def plan_with_report(
     directory = usable_dir(preferred)
     key = cache.cache_key(task, config)
     # One planner per entry: a second process asking for it waits here, then loads the first's result.
+    sources = [directory]
+    if shipped and cache.SHIPPED_DIR.resolve() != directory.resolve() and key in cache.shipped_keys():
+        sources.append(cache.SHIPPED_DIR)
     with exclusive_lock(cache.lock_path(directory, key)):
-        start = time.perf_counter()
-        hit = cache.load(directory, key)
-        if hit is not None:
-            ref, raw = hit
-            try:
-                report = replace(PlannerReport(**cache.report_fields(PlannerReport, raw)), from_cache=True)
-            except TypeError as exc:
-                logger.warning("planner cache entry %s has an invalid report (%s): rebuilding", key[:12], exc)
-            else:
-                if not report.feasible and config.strict:
-                    raise PlanningError("cached planned reference violates: " + "; ".join(report.violations))
-                logger.info("loaded planned reference %s from %s in %.3f s", key[:12], directory,
+        for source in sources:
+            start = time.perf_counter()
+            loaded = _load_entry(source, key, config)
+            if loaded is not None:
+                logger.info("loaded planned reference %s from %s in %.3f s", key[:12],
+                            "the shipped references" if source is cache.SHIPPED_DIR else source,
                             time.perf_counter() - start)
-                return ref, report
+                return loaded
+        logger.info("planning reference %s (not in %s%s)", key[:12], directory,
+                    " nor among the shipped references" if len(sources) > 1 else "")
         ref, report = build_plan(task, config)
         cache.store(directory, key, ref, report.to_dict())
+    return ref, report
+
+
+def _load_entry(directory: Path, key: str, config: PlannerConfig) -> tuple[Reference, PlannerReport] | None:
+    """A valid entry of ``directory`` with its report, or None (a miss or an invalid entry, logged)."""
+    hit = cache.load(directory, key)
+    if hit is None:
+        return None
+    ref, raw = hit
+    try:
+        report = replace(PlannerReport(**cache.report_fields(PlannerReport, raw)), from_cache=True)
+    except TypeError as exc:
+        logger.warning("planner cache entry %s in %s has an invalid report (%s): rebuilding", key[:12], directory,
+                       exc)
+        return None
+    if not report.feasible and config.strict:
+        raise PlanningError("cached planned reference violates: " + "; ".join(report.violations))
     return ref, report
 
 
@@ -86,6 +107,7 @@ def plan_reference(
     config: PlannerConfig = _DEFAULT_CONFIG,
     cache_dir: Path | str | None = None,
     use_cache: bool = True,
+    shipped: bool = True,
 ) -> Reference:
     """The planned reference of ``task`` (see :func:`plan_with_report`)."""
-    return plan_with_report(task, config, cache_dir=cache_dir, use_cache=use_cache)[0]
+    return plan_with_report(task, config, cache_dir=cache_dir, use_cache=use_cache, shipped=shipped)[0]

@@ -6,7 +6,7 @@ the :class:`~winding_env.reference.TaskConfig` (core included) and of the
 change to the geometry, the planner settings, the robot model or the stored format gives a new key.
 The nozzle settings (``nozzle``, ``d_min_nozzle``, and :data:`NOZZLE_FORMAT`) enter it only when
 a nozzle is set: without one the planner is the one from before they existed, and its entries
-keep their keys.
+keep their keys; likewise ``method`` only when it is not ``"ipopt"``.
 
 Entry ``<dir>/plan-<key>.npz`` holds ``t, p, q, u, waypoints, waypoint_samples``;
 ``<dir>/plan-<key>.json`` (the manifest) holds the format version, the key, the SHA-256 of the npz
@@ -33,6 +33,15 @@ Guarantees (:func:`winding_env.planner.plan_with_report` uses this module so):
   and the planned reference is returned uncached.
 * **No pruning.** Entries are a few hundred kB and only a change of the task, the planner
   settings or the URDF makes a new one; delete the directory to reclaim them.
+* **Shipped entries.** The package carries the entries of the registered tasks in
+  :data:`SHIPPED_DIR` (``winding_env/planner/shipped/``, package data), written by
+  ``tetrawinding-planner-bench --ship`` with the planner of their time (the files and the planner
+  that produced each: ``docs/results/planner.md``). It is a read-only second cache directory
+  behind the user's: :func:`winding_env.planner.plan_with_report` looks there when the user's
+  directory has no valid entry of the key, validates a shipped entry exactly like a cached one
+  (:func:`load`: manifest, key, digest, shapes, finite values) and never writes to it. A bad
+  shipped entry is logged as a warning and the task is planned (and cached in the user's
+  directory) as if nothing were shipped.
 """
 
 from __future__ import annotations
@@ -61,8 +70,15 @@ _ARRAYS = ("t", "p", "q", "u", "waypoints", "waypoint_samples")
 #: Planner settings that enter the key only with a nozzle (``PlannerConfig.nozzle`` not None).
 _NOZZLE_FIELDS = ("nozzle", "d_min_nozzle")
 
+#: The step solver of the planner of before ``PlannerConfig.method`` existed (absent from its keys).
+_DEFAULT_METHOD = "ipopt"
+
 #: Bumped whenever the nozzle constraint changes (enters the key of the planners with a nozzle only).
 NOZZLE_FORMAT = 1
+
+
+#: Read-only directory of the entries shipped with the package (see the module docstring).
+SHIPPED_DIR = Path(__file__).with_name("shipped")
 
 
 def default_cache_dir() -> Path:
@@ -73,6 +89,9 @@ def default_cache_dir() -> Path:
 def cache_key(task: TaskConfig, planner: Any) -> str:
     """SHA-256 hex digest identifying a (task, planner config, URDF, format version) combination."""
     settings = asdict(planner)
+    if settings.get("method") == _DEFAULT_METHOD:
+        # The planner of before the method could be chosen: its entries (the shipped ones too) keep their keys.
+        del settings["method"]
     if settings.get("nozzle") is None:
         # No nozzle constraint: the planner of before the nozzle existed, whose entries keep their keys.
         settings = {k: v for k, v in settings.items() if k not in _NOZZLE_FIELDS}
@@ -91,6 +110,25 @@ def cache_key(task: TaskConfig, planner: Any) -> str:
 def entry_paths(cache_dir: Path, key: str) -> tuple[Path, Path]:
     """``(npz, manifest)`` paths of an entry."""
     return cache_dir / f"plan-{key}.npz", cache_dir / f"plan-{key}.json"
+
+
+def shipped_keys(shipped_dir: Path = SHIPPED_DIR) -> frozenset[str]:
+    """Keys of the entries in ``shipped_dir`` (those with a manifest; :func:`load` still validates them)."""
+    if not shipped_dir.is_dir():
+        return frozenset()
+    return frozenset(path.stem.removeprefix("plan-") for path in shipped_dir.glob("plan-*.json"))
+
+
+def entry_dir(cache_dir: Path, key: str, shipped_dir: Path | None = SHIPPED_DIR) -> Path | None:
+    """The directory that holds the files of entry ``key``: ``cache_dir``, else ``shipped_dir``, else None.
+
+    Only the presence of the files is checked (nothing is read or validated): what to tell a user
+    before a build, e.g. whether a reference is about to be planned.
+    """
+    for directory in (cache_dir, shipped_dir):
+        if directory is not None and all(path.is_file() for path in entry_paths(directory, key)):
+            return directory
+    return None
 
 
 def lock_path(cache_dir: Path, key: str) -> Path:
