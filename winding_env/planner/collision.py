@@ -146,19 +146,44 @@ def point_triangle_distance(p: FloatArray, a: FloatArray, b: FloatArray, c: Floa
     return float(np.linalg.norm(p - closest))
 
 
-def point_tetrahedron_distance(p: FloatArray, vertices: FloatArray) -> float:
+def point_tetrahedron_distance(p: FloatArray, vertices: FloatArray,
+                               planes: tuple[FloatArray, FloatArray] | None = None) -> float:
     """Signed distance from ``p`` to the solid tetrahedron ``vertices`` (4, 3): negative inside.
 
     Outside: the minimum of the exact distances to the four faces. Inside: minus the distance to
-    the nearest face plane (exact for a convex solid).
+    the nearest face plane (exact for a convex solid). ``planes``: the face planes of ``vertices``
+    (:func:`~winding_env.geometry.tetrahedron_face_planes`), when the caller has them already.
     """
     p = np.asarray(p, dtype=float)
     v = np.asarray(vertices, dtype=float)
-    normals, offsets = tetrahedron_face_planes(v)
+    normals, offsets = tetrahedron_face_planes(v) if planes is None else planes
     plane_gap = normals @ p - offsets
     if np.max(plane_gap) <= 0.0:
         return float(np.max(plane_gap))
     return min(point_triangle_distance(p, *v[[i for i in range(4) if i != f]]) for f in range(4))
+
+
+def min_point_tetrahedron_distance(points: FloatArray, vertices: FloatArray) -> tuple[float, int]:
+    """``(min, argmin)`` of :func:`point_tetrahedron_distance` over the rows of ``points`` (n, 3).
+
+    The same numbers as evaluating every point (the minimum is one of those evaluations; ties go to
+    the first row), found by evaluating few: the largest face-plane gap of a point is a lower
+    bound of its distance (its exact value inside), so the points are visited by increasing
+    bound and the visit stops once a bound exceeds the minimum so far (with a 1e-9 m margin for
+    the rounding of the batched bounds).
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    v = np.asarray(vertices, dtype=float)
+    normals, offsets = tetrahedron_face_planes(v)
+    bound = np.max(pts @ normals.T - offsets, axis=1)
+    best, best_i = np.inf, -1
+    for i in np.argsort(bound, kind="stable"):
+        if bound[i] > best + 1e-9:
+            break
+        d = point_tetrahedron_distance(pts[i], v, (normals, offsets))
+        if d < best or (d == best and i < best_i):
+            best, best_i = d, int(i)
+    return float(best), best_i
 
 
 def segment_segment_distance(p1: FloatArray, q1: FloatArray, p2: FloatArray, q2: FloatArray) -> float:
@@ -313,18 +338,50 @@ def nozzle_body_clearance(flange: FloatArray, tcp: FloatArray, nozzle: Nozzle, v
     ``spacing / 2`` high there; low (on the safe side) where it is on the end face or its rim.
     """
     flange, tcp = np.atleast_2d(flange), np.atleast_2d(tcp)
-    reach = np.linalg.norm(tcp - flange, axis=1)
-    body = nozzle.body_length((0.0, 0.0, float(reach[0])))
-    frac = np.linspace(0.0, body, math.ceil(body / spacing) + 1) / reach[0]
+    frac = _body_fractions(flange, tcp, nozzle, spacing)
     normals, offsets = tetrahedron_face_planes(np.asarray(vertices, dtype=float))
-    out = np.empty(len(flange))
-    for k in range(len(flange)):
-        pts = flange[k] + frac[:, None] * (tcp[k] - flange[k])
-        lower = np.max(pts @ normals.T - offsets, axis=1)  # <= distance: skip the points that cannot be nearest
-        best = math.inf
-        for i in np.argsort(lower, kind="stable"):
-            if lower[i] >= best:
-                break
-            best = min(best, point_tetrahedron_distance(pts[i], vertices))
-        out[k] = best - nozzle.radius
-    return out
+    return np.array([_sample_body_clearance(flange[k], tcp[k], frac, normals, offsets, nozzle, vertices)
+                     for k in range(len(flange))])
+
+
+def min_nozzle_body_clearance(flange: FloatArray, tcp: FloatArray, nozzle: Nozzle, vertices: FloatArray,
+                              spacing: float = 0.001) -> tuple[float, int]:
+    """``(min, argmin)`` of :func:`nozzle_body_clearance`, the same numbers, from the samples that can hold it.
+
+    Every sample's face-plane gaps bound its clearance from below; the samples are visited by
+    increasing bound and the visit stops once a bound exceeds the minimum so far (with a 1e-9 m
+    margin for the rounding of the batched bounds); ties go to the first sample.
+    """
+    flange, tcp = np.atleast_2d(flange), np.atleast_2d(tcp)
+    frac = _body_fractions(flange, tcp, nozzle, spacing)
+    normals, offsets = tetrahedron_face_planes(np.asarray(vertices, dtype=float))
+    pts = flange[:, None, :] + frac[None, :, None] * (tcp - flange)[:, None, :]
+    bound = np.min(np.max(pts @ normals.T - offsets, axis=2), axis=1) - nozzle.radius
+    best, best_k = np.inf, -1
+    for k in np.argsort(bound, kind="stable"):
+        if bound[k] > best + 1e-9:
+            break
+        d = _sample_body_clearance(flange[k], tcp[k], frac, normals, offsets, nozzle, vertices)
+        if d < best or (d == best and k < best_k):
+            best, best_k = d, int(k)
+    return float(best), best_k
+
+
+def _body_fractions(flange: FloatArray, tcp: FloatArray, nozzle: Nozzle, spacing: float) -> FloatArray:
+    """Axis points of the body as fractions of flange -> TCP (from the first sample's reach; the tool is rigid)."""
+    reach = float(np.linalg.norm(tcp - flange, axis=1)[0])
+    body = nozzle.body_length((0.0, 0.0, reach))
+    return np.linspace(0.0, body, math.ceil(body / spacing) + 1) / reach
+
+
+def _sample_body_clearance(flange: FloatArray, tcp: FloatArray, frac: FloatArray, normals: FloatArray,
+                           offsets: FloatArray, nozzle: Nozzle, vertices: FloatArray) -> float:
+    pts = flange + frac[:, None] * (tcp - flange)
+    lower = np.max(pts @ normals.T - offsets, axis=1)  # <= distance: skip the points that cannot be nearest
+    best = math.inf
+    for i in np.argsort(lower, kind="stable"):
+        if lower[i] >= best:
+            break
+        best = min(best, point_tetrahedron_distance(pts[i], vertices, (normals, offsets)))
+    return best - nozzle.radius
+

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from winding_env import geometry, robot
 from winding_env.geometry import Nozzle
 from winding_env.planner import collision, nlp, thread
+from winding_env.planner.gauss_newton import GaussNewtonStep
 from winding_env.reference import Q_HOME, TOOL_DOWN, Reference, TaskConfig, build_reference, tcp_to_flange
 from winding_env.robot.ik import ik_closest
 
@@ -51,6 +52,9 @@ FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
 _IPOPT_OK = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+
+#: The step solvers of :attr:`PlannerConfig.method` (the first is the default).
+METHODS: tuple[str, ...] = ("ipopt", "gauss-newton")
 
 
 class PlanningError(RuntimeError):
@@ -80,6 +84,12 @@ class PlannerConfig:
         max_iter: IPOPT iteration cap per step.
         tol: IPOPT tolerance (scaled problem).
         strict: Raise :class:`PlanningError` when the final reference violates a constraint.
+        method: How each step NLP is solved. ``"ipopt"``: IPOPT, cold-started
+            (:func:`.nlp.build_step_problem`; the planner of every shipped reference and of the
+            registered tasks); ``"gauss-newton"``: Gauss-Newton SQP iterations to convergence
+            from the shifted plan, IPOPT where they fail (:mod:`.gauss_newton`; the same minimiser,
+            several times faster: ``docs/results/planner.md``). Enters the cache key only when not
+            ``"ipopt"``.
     """
 
     horizon: int = 10
@@ -99,8 +109,11 @@ class PlannerConfig:
     max_iter: int = 100
     tol: float = 1e-8
     strict: bool = True
+    method: str = "ipopt"
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if int(self.horizon) != self.horizon or self.horizon < 1:
             raise ValueError(f"horizon must be a positive integer, got {self.horizon}")
         if len(self.q_bar) != 3 or len(self.r_bar) != 6:
@@ -213,8 +226,13 @@ def _run_receding_horizon(
     n, k_total = config.horizon, ref.n_samples
     lim = robot.joint_limits()
     spheres = None if config.nozzle is None else collision.nozzle_spheres(config.nozzle, task.tcp_offset)
-    prob = nlp.build_step_problem(n, float(task.dt), tuple(task.tcp_offset), config.align_eps,
-                                  config.max_iter, config.tol, spheres)
+    structure = (n, float(task.dt), tuple(task.tcp_offset), config.align_eps, config.max_iter, config.tol, spheres)
+    gauss_newton = None
+    if config.method == "gauss-newton":
+        gauss_newton = GaussNewtonStep(n, float(task.dt), task.tcp_offset, config.align_eps, spheres,
+                                       lambda: nlp.build_step_problem(*structure))
+    else:
+        prob = nlp.build_step_problem(*structure)
     lbg, ubg = nlp.constraint_bounds(n, lim.q_min + config.position_margin, lim.q_max - config.position_margin,
                                      config.d_min, config.d_min_self,
                                      None if config.nozzle is None else config.d_min_nozzle)
@@ -236,9 +254,13 @@ def _run_receding_horizon(
             r_bar=np.array(config.r_bar), w_align=config.w_align, w_vertex=config.w_vertex, w_ori=config.w_ori,
             normals=normals, offsets=offsets, with_nozzle=config.nozzle is not None, **extra,
         )
-        sol = prob.solver(x0=guess, p=par, lbx=-u_bound, ubx=u_bound, lbg=lbg, ubg=ubg)
-        status = prob.solver.stats()["return_status"]
-        plan = np.asarray(sol["x"]).reshape(-1)
+        if gauss_newton is None:
+            sol = prob.solver(x0=guess, p=par, lbx=-u_bound, ubx=u_bound, lbg=lbg, ubg=ubg)
+            status = prob.solver.stats()["return_status"]
+            plan = np.asarray(sol["x"]).reshape(-1)
+        else:
+            plan, solved = gauss_newton.solve(guess, par, -u_bound, u_bound, lbg, ubg, config.nozzle is not None)
+            status = "Solve_Succeeded" if solved else "Gauss-Newton and IPOPT failed"
         if status not in _IPOPT_OK or not np.all(np.isfinite(plan)):
             failures += 1
             logger.warning("planner step %d/%d failed (%s): applying the shifted previous plan", k, k_total, status)
@@ -251,6 +273,10 @@ def _run_receding_horizon(
         guess = np.concatenate([plan[6:], tail])
         if k % 200 == 0:
             logger.debug("planner step %d/%d (%s)", k, k_total, status)
+    if gauss_newton is not None:
+        logger.info("Gauss-Newton planner: %.2f iterations per step (%d of %d unconstrained), %d steps solved by IPOPT",
+                    gauss_newton.iterations / max(k_total - 1, 1), gauss_newton.unconstrained, gauss_newton.iterations,
+                    gauss_newton.fallbacks)
     return q, u, failures
 
 
@@ -266,34 +292,33 @@ def verify_reference(
     lim = robot.joint_limits()
     offset = np.array(task.tcp_offset)
     verts = task.core.vertices
-    clearance = np.array([collision.point_tetrahedron_distance(pk, verts) for pk in p])
-    frac = np.linspace(0.0, 1.0, 21)[:, None]
-    nozzle = min(collision.point_tetrahedron_distance(flange[k] + frac[i] * (p[k] - flange[k]), verts)
-                 for k in range(0, len(p)) for i in range(len(frac)))
+    # The exact distances of the points closest to the core only (min_point_tetrahedron_distance: the same minima).
+    min_clearance, worst = collision.min_point_tetrahedron_distance(p, verts)
+    frac = np.linspace(0.0, 1.0, 21)
+    axis_points = np.array([flange[k] + frac[i] * (p[k] - flange[k]) for k in range(len(p)) for i in range(len(frac))])
+    nozzle, _ = collision.min_point_tetrahedron_distance(axis_points, verts)
     self_d = np.array([np.min(collision.capsule_distances(qk, offset)) for qk in q])
     vel_ratio = float(np.max(np.abs(u) / lim.qd_max))
     numbers = {
-        "min_clearance": float(np.min(clearance)),
+        "min_clearance": min_clearance,
         "min_nozzle_clearance": float(nozzle),
         "min_self_distance": float(np.min(self_d)),
         "max_velocity_ratio": vel_ratio,
     }
-    body = None if config.nozzle is None else collision.nozzle_body_clearance(flange, p, config.nozzle, verts)
+    body = None if config.nozzle is None else collision.min_nozzle_body_clearance(flange, p, config.nozzle, verts)
     if body is not None:
-        numbers["min_nozzle_body_clearance"] = float(np.min(body))
+        numbers["min_nozzle_body_clearance"] = body[0]
     violations = []
     if np.any(q < lim.q_min) or np.any(q > lim.q_max):
         violations.append("joint position limit")
     if vel_ratio > 1.0:
         violations.append(f"joint velocity limit ({vel_ratio:.3f} of qd_max)")
     if numbers["min_clearance"] < config.d_min:
-        violations.append(f"core clearance {1e3 * numbers['min_clearance']:.2f} mm < d_min at sample "
-                          f"{int(np.argmin(clearance))}")
+        violations.append(f"core clearance {1e3 * numbers['min_clearance']:.2f} mm < d_min at sample {worst}")
     if numbers["min_nozzle_clearance"] <= 0.0:
         violations.append("nozzle intersects the core")
-    if body is not None and np.min(body) < config.d_min_nozzle:
-        violations.append(f"nozzle body clearance {1e3 * np.min(body):.2f} mm < d_min_nozzle at sample "
-                          f"{int(np.argmin(body))}")
+    if body is not None and body[0] < config.d_min_nozzle:
+        violations.append(f"nozzle body clearance {1e3 * body[0]:.2f} mm < d_min_nozzle at sample {body[1]}")
     if numbers["min_self_distance"] < config.d_min_self:
         violations.append(f"self clearance {1e3 * numbers['min_self_distance']:.1f} mm < d_min_self at sample "
                           f"{int(np.argmin(self_d))}")
