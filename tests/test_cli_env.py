@@ -113,9 +113,10 @@ def test_a_v1_job_runs_on_v1_with_its_pose_or_the_envs_initial_one():
     assert plan_is_cached(V1, TINY)  # planned by the first job (the session's cache)
 
 
-def test_plan_is_cached_reads_the_disk_cache(tmp_path, monkeypatch):
+def test_plan_is_cached_reads_the_disk_cache_and_the_shipped_references(tmp_path, monkeypatch):
     monkeypatch.setenv("TETRAWINDING_CACHE", str(tmp_path))
-    assert not plan_is_cached(V1, TINY) and not plan_is_cached(V0, {"layers": 4})
+    assert not plan_is_cached(V1, TINY) and not plan_is_cached(V0, {"layers": 2})
+    assert plan_is_cached(V0, {"layers": 4}) and plan_is_cached(V1, {"layers": 1})  # shipped with the package
 
 
 # ---------------------------------------------------------------------------------------------- calibration

@@ -67,7 +67,7 @@ def plan_with_report(
     key = cache.cache_key(task, config)
     # One planner per entry: a second process asking for it waits here, then loads the first's result.
     sources = [directory]
-    if shipped and cache.SHIPPED_DIR.resolve() != directory.resolve() and key in cache.shipped_keys():
+    if shipped and cache.SHIPPED_DIR.resolve() != directory.resolve() and key in cache.shipped_keys(cache.SHIPPED_DIR):
         sources.append(cache.SHIPPED_DIR)
     with exclusive_lock(cache.lock_path(directory, key)):
         for source in sources:

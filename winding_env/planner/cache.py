@@ -112,20 +112,23 @@ def entry_paths(cache_dir: Path, key: str) -> tuple[Path, Path]:
     return cache_dir / f"plan-{key}.npz", cache_dir / f"plan-{key}.json"
 
 
-def shipped_keys(shipped_dir: Path = SHIPPED_DIR) -> frozenset[str]:
-    """Keys of the entries in ``shipped_dir`` (those with a manifest; :func:`load` still validates them)."""
+def shipped_keys(shipped_dir: Path | None = None) -> frozenset[str]:
+    """Keys of the entries in ``shipped_dir`` (default :data:`SHIPPED_DIR`; those with a manifest: :func:`load` still
+    validates them)."""
+    shipped_dir = SHIPPED_DIR if shipped_dir is None else shipped_dir
     if not shipped_dir.is_dir():
         return frozenset()
     return frozenset(path.stem.removeprefix("plan-") for path in shipped_dir.glob("plan-*.json"))
 
 
-def entry_dir(cache_dir: Path, key: str, shipped_dir: Path | None = SHIPPED_DIR) -> Path | None:
-    """The directory that holds the files of entry ``key``: ``cache_dir``, else ``shipped_dir``, else None.
+def entry_dir(cache_dir: Path, key: str, shipped: bool = True) -> Path | None:
+    """The directory that holds the files of entry ``key``: ``cache_dir``, else (with ``shipped``)
+    :data:`SHIPPED_DIR`, else None.
 
     Only the presence of the files is checked (nothing is read or validated): what to tell a user
     before a build, e.g. whether a reference is about to be planned.
     """
-    for directory in (cache_dir, shipped_dir):
+    for directory in (cache_dir, SHIPPED_DIR if shipped else None):
         if directory is not None and all(path.is_file() for path in entry_paths(directory, key)):
             return directory
     return None
