@@ -153,6 +153,9 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     # the two ways of computing clearances timed against each other: the plant's client, and the env by its id
     "agents.readings.clearance_timing": ("winding_env", "winding_env.clearance", "winding_env.geometry",
                                          "winding_env.plant"),
+    # the planner's readings: the shipped configurations as gym.make builds them (ids, presets, config), the planner
+    "agents.readings.planner_bench": ("agents", "winding_env", "winding_env.envs.config", "winding_env.planner",
+                                      "winding_env.products", "winding_env.reference", "winding_env.scenarios"),
     # the command-line front ends sit on top of everything
     "agents.cli": ("agents", "winding_env", "winding_env.*"),
 }
