@@ -186,6 +186,25 @@ def min_point_tetrahedron_distance(points: FloatArray, vertices: FloatArray) -> 
     return float(best), best_i
 
 
+def max_polyline_distance(points: FloatArray, polyline: FloatArray) -> float:
+    """Largest distance of the rows of ``points`` (n, 3) from the polyline ``polyline`` (m, 3).
+
+    The same number as the minimum of :func:`segment_segment_distance` (each point as a degenerate segment) over
+    the polyline's segments, maximised over the points, from the points that can hold the maximum only: a batched
+    point-segment distance ranks the points, and the exact one is evaluated for those within 1e-9 m of the
+    largest (the batched rounding is far below that).
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    w = np.asarray(polyline, dtype=float)
+    a, b = w[:-1], w[1:]
+    ab = b - a
+    t = np.einsum("kmi,mi->km", pts[:, None, :] - a[None], ab) / np.maximum(np.einsum("mi,mi->m", ab, ab), 1e-300)
+    closest = a[None] + np.clip(t, 0.0, 1.0)[:, :, None] * ab[None]
+    approx = np.min(np.linalg.norm(pts[:, None, :] - closest, axis=2), axis=1)
+    candidates = np.flatnonzero(approx >= np.max(approx) - 1e-9)
+    return max(min(segment_segment_distance(pts[k], pts[k], a[i], b[i]) for i in range(len(a))) for k in candidates)
+
+
 def segment_segment_distance(p1: FloatArray, q1: FloatArray, p2: FloatArray, q2: FloatArray) -> float:
     """Distance between segments ``p1q1`` and ``p2q2`` (Ericson, 5.1.9), degenerate segments allowed."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2

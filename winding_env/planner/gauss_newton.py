@@ -30,6 +30,7 @@ iterations (``step_tol``: 1e-7 rad/s), is solved by IPOPT on the step NLP instea
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 import sys
@@ -65,11 +66,9 @@ def _quiet_stdout() -> Iterator[None]:
         os.close(devnull)
 
 
-def _stage_function(tcp_offset: tuple[float, float, float], align_eps: float) -> ca.Function:
-    """``stage(q, s) -> (r (12), dr/dq (12, 6), c (1), dc/dq (1, 6))``; ``s`` = p_ref, v_ref, phi, anchor,
-    tangent, q_bar, w_vertex, w_align, w_ori, normals (12), offsets (4): 35 numbers."""
-    q = ca.SX.sym("q", robot.NQ)
-    s = ca.SX.sym("s", 35)
+def _stage_terms(q: Any, s: Any, tcp_offset: tuple[float, float, float], align_eps: float) -> tuple[Any, Any, Any]:
+    """Stage residuals ``r`` (12), TCP clearance ``c`` and the kinematics' points of configuration ``q``; ``s`` =
+    p_ref, v_ref, phi, anchor, tangent, q_bar, w_vertex, w_align, w_ori, normals (12), offsets (4): 35 numbers."""
     p_ref, v_ref, phi, anchor, tangent = s[0:3], s[3:6], s[6], s[7:10], s[10:13]
     q_bar, w_vertex, w_align, w_ori = s[13:16], s[16], s[17], s[18]
     normals, offsets = ca.reshape(s[19:31], 3, 4).T, s[31:35]
@@ -82,27 +81,39 @@ def _stage_function(tcp_offset: tuple[float, float, float], align_eps: float) ->
         ca.sqrt(w_align * (1.0 - phi)) * align_eps * ca.cross(d, tangent) / ca.sqrt(ca.dot(d, d) + align_eps**2),
         ca.sqrt(w_ori) * (z - ca.DM([0.0, 0.0, -1.0])),
     )
-    c = collision.smooth_core_clearance(p, normals, offsets)
-    return ca.Function("planner_stage", [q, s], [r, ca.jacobian(r, q), c, ca.jacobian(c, q)])
+    return r, collision.smooth_core_clearance(p, normals, offsets), points
 
 
-def _self_function(tcp_offset: tuple[float, float, float]) -> ca.Function:
-    """``self(q) -> (d_self, dd/dq)``."""
-    q = ca.SX.sym("q", robot.NQ)
-    points, _ = nlp.kinematics_function(tcp_offset)(q)
-    d = collision.smooth_self_clearance([points[:, i] for i in range(7)],
-                                        collision.capsule_lengths(np.array(tcp_offset)))
-    return ca.Function("planner_self", [q], [d, ca.jacobian(d, q)])
-
-
-def _nozzle_function(tcp_offset: tuple[float, float, float], nozzle: tuple[tuple[float, ...], float]) -> ca.Function:
-    """``nozzle(q, directions (42), supports (14)) -> (d_nozzle, dd/dq)``."""
-    q = ca.SX.sym("q", robot.NQ)
+@functools.lru_cache(maxsize=4)
+def linearisation_function(horizon: int, tcp_offset: tuple[float, float, float], align_eps: float,
+                           nozzle: tuple[tuple[float, ...], float] | None) -> ca.Function:
+    """``lin(Q (6, N), S (35, N), directions (42), supports (14)) -> out``: every stage's residuals and their
+    Jacobian in its own ``q_j``, its TCP clearance and gradient, the capsule clearance and gradient at
+    :func:`.nlp.self_collision_stages` and the nozzle clearance and gradient at :func:`.nlp.nozzle_stages` (with
+    a nozzle), in one vector (the layout of :meth:`GaussNewtonStep._split`): one call and one conversion per
+    iteration."""
+    qs, ss = ca.SX.sym("Q", robot.NQ, horizon), ca.SX.sym("S", 35, horizon)
     directions, supports = ca.SX.sym("directions", 42), ca.SX.sym("supports", 14)
-    points, _ = nlp.kinematics_function(tcp_offset)(q)
-    d = collision.smooth_nozzle_clearance(points[:, 5], points[:, 6], nozzle[0], nozzle[1],
-                                          ca.reshape(directions, 3, 14).T, supports)
-    return ca.Function("planner_nozzle", [q, directions, supports], [d, ca.jacobian(d, q)])
+    lengths = collision.capsule_lengths(np.array(tcp_offset))
+    res, jres, clear, jclear, extra, jextra = [], [], [], [], [], []
+    for j in range(horizon):
+        q = qs[:, j]
+        r, c, points = _stage_terms(q, ss[:, j], tcp_offset, align_eps)
+        res.append(r)
+        jres.append(ca.vec(ca.jacobian(r, q).T))  # row-major (12, 6)
+        clear.append(c)
+        jclear.append(ca.jacobian(c, q).T)
+        if j in nlp.self_collision_stages(horizon):
+            d = collision.smooth_self_clearance([points[:, i] for i in range(7)], lengths)
+            extra.append(d)
+            jextra.append(ca.jacobian(d, q).T)
+        if nozzle is not None and j in nlp.nozzle_stages(horizon):
+            d = collision.smooth_nozzle_clearance(points[:, 5], points[:, 6], nozzle[0], nozzle[1],
+                                                  ca.reshape(directions, 3, 14).T, supports)
+            extra.append(d)
+            jextra.append(ca.jacobian(d, q).T)
+    out = ca.vertcat(*res, *jres, *clear, *jclear, *extra, *jextra)
+    return ca.Function("planner_linearise", [qs, ss, directions, supports], [out], {"cse": True})
 
 
 class GaussNewtonStep:
@@ -129,23 +140,29 @@ class GaussNewtonStep:
         self.fallbacks = 0
         self.iterations = 0
         self.unconstrained = 0
-        self._stage = _stage_function(tcp_offset, align_eps).map(horizon)
-        self._self = _self_function(tcp_offset)
-        self._nozzle = None if nozzle is None else _nozzle_function(tcp_offset, nozzle)
-        self._self_stages = nlp.self_collision_stages(horizon)
-        self._nozzle_stages = () if nozzle is None else nlp.nozzle_stages(horizon)
-        n_u = robot.NQ * horizon
-        # dq_j/dU: block row j holds Ts I in the blocks i <= j.
-        self._cumulative = dt * np.kron(np.tril(np.ones((horizon, horizon))), np.eye(robot.NQ))
-        # Block (i, l) of J^T J sums the stage blocks from max(i, l) on.
+        self._lin = linearisation_function(horizon, tcp_offset, align_eps, nozzle)
+        self._no_nozzle = (np.zeros(42), np.zeros(14))
+        nq = robot.NQ
+        # The stages of the extra constraints, in the order of nlp.constraint_bounds within a stage.
+        extra_stages = [j for j in range(horizon) for kind in ("self", "nozzle")
+                        if (kind == "self" and j in nlp.self_collision_stages(horizon))
+                        or (kind == "nozzle" and nozzle is not None and j in nlp.nozzle_stages(horizon))]
+        self._extra_stages = np.array(extra_stages, dtype=int)
+        n_u = nq * horizon
+        # Block (i, l) of J^T J sums the stage blocks from max(i, l) on; L[j, i] = 1 for i <= j (dq_j/du_i = Ts I).
         self._max_index = np.maximum.outer(np.arange(horizon), np.arange(horizon))
-        # The constraint rows in the order of nlp.constraint_bounds: which are the (linear) position limits.
-        position: list[bool] = []
+        self._lower = np.tril(np.ones((horizon, horizon)))
+        # The constraint rows in the order of nlp.constraint_bounds: positions (6), TCP clearance, then the extras.
+        kinds: list[str] = []
         for j in range(horizon):
-            position += [True] * robot.NQ + [False]
-            position += [False] * ((j in self._self_stages) + (j in self._nozzle_stages))
-        self._position = np.array(position)
-        n_con = len(position)
+            kinds += ["q"] * nq + ["core"] + ["extra"] * int(np.sum(self._extra_stages == j))
+        kind = np.array(kinds)
+        self._position = kind == "q"
+        self._core_rows = np.flatnonzero(kind == "core")
+        self._extra_rows = np.flatnonzero(kind == "extra")
+        n_con = len(kinds)
+        self._a_template = np.zeros((n_con, n_u))
+        self._a_template[self._position] = dt * np.kron(self._lower, np.eye(nq))
         opts: dict[str, Any] = {"printLevel": "none", "hessian_type": "posdef", "error_on_fail": False}
         with _quiet_stdout():
             # The full QP, and the QP without the position limits (rarely near): tried first, kept when its step
@@ -163,15 +180,17 @@ class GaussNewtonStep:
 
         With ``dq_j/du_i = Ts I`` for ``i <= j``, block ``(i, l)`` of ``J^T J`` is ``Ts^2`` times the sum of the
         stage blocks ``J_j^T J_j`` over ``j >= max(i, l)`` (suffix sums), plus the smoothness term's block
-        tridiagonal; block ``i`` of ``J^T r`` is ``Ts`` times the sum of ``J_j^T r_j`` over ``j >= i``. (Tiny BLAS
-        products are avoided on purpose: a threaded BLAS makes each one cost milliseconds on a loaded machine.)
+        tridiagonal; block ``i`` of ``J^T r`` is ``Ts`` times the sum of ``J_j^T r_j`` over ``j >= i``; the row of
+        a constraint of stage ``j`` repeats ``Ts`` times its gradient in ``q_j`` over the blocks ``i <= j``. (Tiny
+        BLAS products are avoided on purpose: a threaded BLAS makes each cost milliseconds on a loaded machine.)
         """
         n, nq, dt = self.n, robot.NQ, self.dt
         q = q0 + dt * np.cumsum(u.reshape(n, nq), axis=0)
-        out = self._stage(q.T, stage_par)
-        res = np.asarray(out[0]).T  # (n, 12)
-        jr = np.asarray(out[1]).reshape(_N_RES, n, nq).transpose(1, 0, 2)  # (n, 12, 6)
-        c_s, jc = np.asarray(out[2]).reshape(-1), np.asarray(out[3]).reshape(n, nq)
+        out = np.asarray(self._lin(q.T, stage_par, *(nozzle_par or self._no_nozzle))).reshape(-1)
+        m = len(self._extra_stages)
+        sizes = (_N_RES * n, _N_RES * nq * n, n, nq * n, m, nq * m)
+        res, jres, c_s, jc, c_x, jx = np.split(out, np.cumsum(sizes)[:-1])
+        res, jr = res.reshape(n, _N_RES), jres.reshape(n, _N_RES, nq)
         blocks = np.einsum("kri,krl->kil", jr, jr)
         grads = np.einsum("kri,kr->ki", jr, res)
         suffix_b = np.cumsum(blocks[::-1], axis=0)[::-1]
@@ -180,36 +199,22 @@ class GaussNewtonStep:
         grad = dt * suffix_g.reshape(-1)
         # Smoothness: sum_j ||sqrt(Rbar) (u_j - u_{j-1})||^2, u_{-1} = u_prev.
         w = np.tile(r_bar, n)
-        du = u - np.concatenate([u_prev, u[:-nq]])
-        wd = w * du
+        wd = w * (u - np.concatenate([u_prev, u[:-nq]]))
         grad += wd - np.concatenate([wd[nq:], np.zeros(nq)])
-        diag = w + np.concatenate([w[nq:], np.zeros(nq)])
         idx = np.arange(n * nq)
-        hess[idx, idx] += diag
+        hess[idx, idx] += w + np.concatenate([w[nq:], np.zeros(nq)])
         hess[idx[nq:], idx[:-nq]] -= w[nq:]
         hess[idx[:-nq], idx[nq:]] -= w[nq:]
-        rows_c: list[float] = []
-        rows_a: list[FloatArray] = []
-        for j in range(n):
-            rows_c.extend(q[j])
-            rows_a.append(self._cumulative[nq * j:nq * (j + 1)])
-            rows_c.append(float(c_s[j]))
-            rows_a.append(self._gradient_row(jc[j], j))
-            if j in self._self_stages:
-                d, jd = self._self(q[j])
-                rows_c.append(float(d))
-                rows_a.append(self._gradient_row(np.asarray(jd).reshape(-1), j))
-            if j in self._nozzle_stages and self._nozzle is not None and nozzle_par is not None:
-                d, jd = self._nozzle(q[j], *nozzle_par)
-                rows_c.append(float(d))
-                rows_a.append(self._gradient_row(np.asarray(jd).reshape(-1), j))
-        return hess, grad, np.array(rows_c), np.vstack(rows_a)
-
-    def _gradient_row(self, dq: FloatArray, stage: int) -> FloatArray:
-        """The row ``d c / dU`` of a constraint of stage ``stage`` whose gradient in ``q_stage`` is ``dq``."""
-        row = np.zeros((1, self.n * robot.NQ))
-        row[0, : robot.NQ * (stage + 1)] = np.tile(self.dt * dq, stage + 1)
-        return row
+        c = np.empty(len(self._position))
+        c[self._position] = q.reshape(-1)
+        c[self._core_rows] = c_s
+        c[self._extra_rows] = c_x
+        a = self._a_template.copy()
+        a[self._core_rows] = dt * (self._lower[:, :, None] * jc.reshape(n, 1, nq)).reshape(n, n * nq)
+        if m:
+            a[self._extra_rows] = dt * (self._lower[self._extra_stages][:, :, None]
+                                        * jx.reshape(m, 1, nq)).reshape(m, n * nq)
+        return hess, grad, c, a
 
     def _qp_step(self, h: FloatArray, g: FloatArray, a: FloatArray, lba: FloatArray, uba: FloatArray,
                  lbx: FloatArray, ubx: FloatArray) -> FloatArray | None:

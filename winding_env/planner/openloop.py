@@ -344,8 +344,7 @@ def build_plan(task: TaskConfig, config: PlannerConfig) -> tuple[Reference, Plan
     numbers, violations = verify_reference(task, config, q, u, p, flange)
     dev = np.linalg.norm(p - ref.p, axis=1)
     w = ref.waypoints
-    path_dist = np.array([min(collision.segment_segment_distance(pk, pk, w[i], w[i + 1]) for i in range(len(w) - 1))
-                          for pk in p])
+    path_dist = collision.max_polyline_distance(p, w)  # = max_k min_i segment_segment_distance(p_k, p_k, w_i, w_i+1)
     vert_dev = np.linalg.norm(p[ref.waypoint_samples] - ref.waypoints, axis=1)
     align, align_deg = thread.alignment_measure(p, schedule, config.align_eps)
     geo_align, _ = thread.alignment_measure(ref.p, schedule, config.align_eps)
@@ -353,7 +352,7 @@ def build_plan(task: TaskConfig, config: PlannerConfig) -> tuple[Reference, Plan
     wall = time.perf_counter() - start
     report = PlannerReport(
         n_samples=ref.n_samples, max_deviation=float(dev.max()), rms_deviation=float(np.sqrt(np.mean(dev**2))),
-        max_path_distance=float(path_dist.max()),
+        max_path_distance=float(path_dist),
         max_vertex_deviation=float(vert_dev.max()), alignment=align, alignment_rms_deg=align_deg,
         geometric_alignment=geo_align, max_tilt_deg=float(tilt.max()), failed_solves=failures,
         n_solves=ref.n_samples - 1, wall_time=wall, feasible=not violations, violations=tuple(violations),
