@@ -355,7 +355,8 @@ def test_the_shared_jsonable_keeps_every_byte_of_the_planner_cache_key(layers):
 
     config = EnvConfig(layers=layers)
     assert config.planner.nozzle is None  # without a nozzle its settings stay out of the key: the old bytes
-    planner = {k: v for k, v in asdict(config.planner).items() if k not in plan_cache._NOZZLE_FIELDS}
+    assert config.planner.method == "ipopt"  # the default step solver stays out of it too
+    planner = {k: v for k, v in asdict(config.planner).items() if k not in (*plan_cache._NOZZLE_FIELDS, "method")}
     dump = {"sort_keys": True, "separators": (",", ":"), "allow_nan": True}
     for part in (asdict(config.task), planner):
         assert json.dumps(jsonable(part), **dump) == json.dumps(_planner_jsonable_before_the_merge(part), **dump)

@@ -255,6 +255,8 @@ def test_planner_config_validation():
         PlannerConfig(q_bar=(1.0, 1.0))
     with pytest.raises(ValueError):
         PlannerConfig(velocity_fraction=1.5)
+    with pytest.raises(ValueError, match="method must be one of ipopt, gauss-newton"):
+        PlannerConfig(method="sqp")
 
 
 def test_failed_solves_do_not_abort_planning():
@@ -266,3 +268,38 @@ def test_failed_solves_do_not_abort_planning():
 def test_violated_constraint_is_raised():
     with pytest.raises(PlanningError, match="core clearance"):
         plan_with_report(CACHE_TASK, PlannerConfig(d_min=0.012, max_iter=5), use_cache=False)
+
+
+# ----------------------------------------------------------------------------- the Gauss-Newton step solver
+
+
+def test_few_active_qp_hand_values():
+    """min 1/2 |d|^2 + g^T d, g = (-2, -3): the free minimiser (2, 3); with d_0 <= 1 the solution is (1, 3)."""
+    from winding_env.planner.gauss_newton import few_active_qp
+
+    h, g = np.eye(2), np.array([-2.0, -3.0])
+    c, lo, hi = np.eye(2), np.array([-10.0, -10.0]), np.array([1.0, 10.0])
+    np.testing.assert_allclose(few_active_qp(h, g, c, lo, hi), [1.0, 3.0], atol=1e-12)
+    # both bounds active; then a bound that the free minimiser crosses but the solution leaves (d_0 + d_1 >= 5)
+    np.testing.assert_allclose(few_active_qp(h, g, c, lo, np.array([1.0, 2.0])), [1.0, 2.0], atol=1e-12)
+    both = np.vstack([np.eye(2), [[1.0, 1.0]]])
+    np.testing.assert_allclose(few_active_qp(h, g, both, np.array([-10, -10, 6.0]), np.array([10, 10, 10.0])),
+                               [2.5, 3.5], atol=1e-12)
+    assert few_active_qp(h, g, c, lo, hi, max_changes=0) is None  # one change needed, none allowed
+
+
+def test_gauss_newton_plans_the_ipopt_reference(planned):
+    """The same minimiser step by step: the TCP within 1e-6 mm, the joints within 1e-6 rad of IPOPT's, feasible."""
+    ref, report = planned
+    gn_ref, gn_report = plan_with_report(TASK, PlannerConfig(method="gauss-newton"), use_cache=False)
+    assert gn_report.feasible and gn_report.failed_solves == 0
+    assert np.max(np.abs(np.asarray(gn_ref.q) - np.asarray(ref.q))) < 1e-6
+    assert np.max(np.linalg.norm(np.asarray(gn_ref.p) - np.asarray(ref.p), axis=1)) < 1e-9
+    limits = PlannerConfig()
+    assert gn_report.min_clearance >= limits.d_min and gn_report.min_self_distance >= limits.d_min_self
+
+
+def test_the_step_solver_enters_the_key_only_when_not_the_default():
+    default = plan_cache.cache_key(TASK, PlannerConfig())
+    assert plan_cache.cache_key(TASK, PlannerConfig(method="ipopt")) == default
+    assert plan_cache.cache_key(TASK, PlannerConfig(method="gauss-newton")) != default

@@ -116,6 +116,45 @@ def linearisation_function(horizon: int, tcp_offset: tuple[float, float, float],
     return ca.Function("planner_linearise", [qs, ss, directions, supports], [out], {"cse": True})
 
 
+def few_active_qp(h: FloatArray, g: FloatArray, c: FloatArray, lo: FloatArray, hi: FloatArray,
+                  max_changes: int = 12, tol: float = 1e-10) -> FloatArray | None:
+    """The solution of ``min 1/2 d^T h d + g^T d  s.t.  lo <= c d <= hi`` (``h`` positive definite) when a
+    handful of constraints are active, else None.
+
+    A working set of constraints held at one of their bounds is grown by the most violated constraint and
+    shrunk by a multiplier of the wrong sign, each equality-constrained QP solved through the Schur complement
+    of ``h``; the answer is returned only when it satisfies the KKT conditions (every constraint within
+    ``tol``, every multiplier of the right sign), so it is the QP's unique minimiser; None after
+    ``max_changes`` changes of the working set (the caller then asks a general QP solver).
+    """
+    work: list[int] = []
+    side: list[float] = []  # +1: held at hi, -1: held at lo
+    hinv_g = np.linalg.solve(h, g)
+    d = -hinv_g
+    for _ in range(max_changes + 1):
+        if work:
+            cw = c[work]
+            b = np.where(np.array(side) > 0, hi[work], lo[work])
+            hinv_c = np.linalg.solve(h, cw.T)
+            schur = np.einsum("ki,il->kl", cw, hinv_c)
+            mu = -np.linalg.solve(schur, b + np.einsum("ki,i->k", cw, hinv_g))
+            wrong = np.array(side) * mu
+            if np.min(wrong) < -tol:
+                k = int(np.argmin(wrong))
+                del work[k], side[k]
+                continue
+            d = -(hinv_g + np.einsum("ik,k->i", hinv_c, mu))
+        cd = np.einsum("ij,j->i", c, d)
+        violation = np.maximum(lo - cd, cd - hi)
+        violation[work] = 0.0
+        worst = int(np.argmax(violation))
+        if violation[worst] <= tol:
+            return np.asarray(d, dtype=np.float64) if np.all(np.isfinite(d)) else None
+        work.append(worst)
+        side.append(1.0 if cd[worst] > hi[worst] else -1.0)
+    return None
+
+
 class GaussNewtonStep:
     """The Gauss-Newton SQP solver of one planner step (module docstring), built once per structure.
 
@@ -140,6 +179,7 @@ class GaussNewtonStep:
         self.fallbacks = 0
         self.iterations = 0
         self.unconstrained = 0
+        self.few_active = 0
         self._lin = linearisation_function(horizon, tcp_offset, align_eps, nozzle)
         self._no_nozzle = (np.zeros(42), np.zeros(14))
         nq = robot.NQ
@@ -220,15 +260,20 @@ class GaussNewtonStep:
                  lbx: FloatArray, ubx: FloatArray) -> FloatArray | None:
         """The QP's step (None if qpOASES fails).
 
-        The QP is convex, so a minimiser of its model that satisfies every constraint is its solution: the
-        unconstrained minimiser (one Cholesky solve) is tried first, then qpOASES without the position rows,
-        then with them, each kept when the constraints it left out hold at its step.
+        The QP is strictly convex, so a point that satisfies its KKT conditions is its solution: the unconstrained
+        minimiser (one linear solve) is tried first, then :func:`few_active_qp` (a handful of active constraints),
+        then qpOASES without the position rows, then with them, each kept when the constraints it left out hold.
         """
         free = np.asarray(np.linalg.solve(h, -g), dtype=np.float64)
         if (np.all(np.isfinite(free)) and np.all(free >= lbx) and np.all(free <= ubx)
                 and np.all(np.einsum("ij,j->i", a, free) >= lba) and np.all(np.einsum("ij,j->i", a, free) <= uba)):
             self.unconstrained += 1
             return free
+        few = few_active_qp(h, g, np.vstack([a, np.eye(len(g))]), np.concatenate([lba, lbx]),
+                            np.concatenate([uba, ubx]))
+        if few is not None:
+            self.few_active += 1
+            return few
         keep = ~self._position
         sol = self._qp_reduced(h=h, g=g, a=a[keep], lba=lba[keep], uba=uba[keep], lbx=lbx, ubx=ubx)
         if self._qp_reduced.stats()["success"]:

@@ -274,9 +274,10 @@ def _run_receding_horizon(
         if k % 200 == 0:
             logger.debug("planner step %d/%d (%s)", k, k_total, status)
     if gauss_newton is not None:
-        logger.info("Gauss-Newton planner: %.2f iterations per step (%d of %d unconstrained), %d steps solved by IPOPT",
-                    gauss_newton.iterations / max(k_total - 1, 1), gauss_newton.unconstrained, gauss_newton.iterations,
-                    gauss_newton.fallbacks)
+        gn = gauss_newton
+        logger.info("Gauss-Newton planner: %.2f iterations per step (of %d, %d unconstrained, %d with few active "
+                    "constraints), %d steps solved by IPOPT", gn.iterations / max(k_total - 1, 1), gn.iterations,
+                    gn.unconstrained, gn.few_active, gn.fallbacks)
     return q, u, failures
 
 
