@@ -253,6 +253,36 @@ def capsule_distances(q: FloatArray, tcp_offset: FloatArray) -> FloatArray:
     return out
 
 
+def min_capsule_distance(q: FloatArray, tcp_offset: FloatArray) -> tuple[float, int]:
+    """``(min, sample)``: the smallest of :func:`capsule_distances` over the rows of ``q`` (K, 6) and the first
+    sample that has it, the same numbers as evaluating every sample, from the pairs that can hold it only.
+
+    A segment lies within half its length of its midpoint, so the midpoints' distance minus both half
+    lengths and both radii bounds a pair's clearance from below; the (sample, pair) combinations are visited
+    by increasing bound and the visit stops once a bound exceeds the minimum so far (1e-9 m margin).
+    """
+    pts = np.array([skeleton_points(qk, tcp_offset) for qk in np.atleast_2d(q)])  # (K, 7, 3)
+    bounds = np.empty((len(pts), len(CAPSULE_PAIRS)))
+    for i, (ia, ib) in enumerate(CAPSULE_PAIRS):
+        ca_, cb = CAPSULES[ia], CAPSULES[ib]
+        a0, a1, b0, b1 = pts[:, ca_.start], pts[:, ca_.end], pts[:, cb.start], pts[:, cb.end]
+        mid = np.linalg.norm(0.5 * (a0 + a1) - 0.5 * (b0 + b1), axis=1)
+        half = 0.5 * (np.linalg.norm(a1 - a0, axis=1) + np.linalg.norm(b1 - b0, axis=1))
+        bounds[:, i] = mid - half - ca_.radius - cb.radius
+    flat = bounds.reshape(-1)
+    best, best_k = np.inf, -1
+    for index in np.argsort(flat, kind="stable"):
+        if flat[index] > best + 1e-9:
+            break
+        k, i = divmod(int(index), len(CAPSULE_PAIRS))
+        ca_, cb = CAPSULES[CAPSULE_PAIRS[i][0]], CAPSULES[CAPSULE_PAIRS[i][1]]
+        seg = segment_segment_distance(pts[k, ca_.start], pts[k, ca_.end], pts[k, cb.start], pts[k, cb.end])
+        d = seg - ca_.radius - cb.radius
+        if d < best or (d == best and k < best_k):
+            best, best_k = d, k
+    return float(best), best_k
+
+
 # ----------------------------------------------------------------------------- smooth (CasADi)
 
 

@@ -298,12 +298,12 @@ def verify_reference(
     frac = np.linspace(0.0, 1.0, 21)
     axis_points = np.array([flange[k] + frac[i] * (p[k] - flange[k]) for k in range(len(p)) for i in range(len(frac))])
     nozzle, _ = collision.min_point_tetrahedron_distance(axis_points, verts)
-    self_d = np.array([np.min(collision.capsule_distances(qk, offset)) for qk in q])
+    min_self, worst_self = collision.min_capsule_distance(q, offset)  # = min over samples of capsule_distances
     vel_ratio = float(np.max(np.abs(u) / lim.qd_max))
     numbers = {
         "min_clearance": min_clearance,
         "min_nozzle_clearance": float(nozzle),
-        "min_self_distance": float(np.min(self_d)),
+        "min_self_distance": min_self,
         "max_velocity_ratio": vel_ratio,
     }
     body = None if config.nozzle is None else collision.min_nozzle_body_clearance(flange, p, config.nozzle, verts)
@@ -322,7 +322,7 @@ def verify_reference(
         violations.append(f"nozzle body clearance {1e3 * body[0]:.2f} mm < d_min_nozzle at sample {body[1]}")
     if numbers["min_self_distance"] < config.d_min_self:
         violations.append(f"self clearance {1e3 * numbers['min_self_distance']:.1f} mm < d_min_self at sample "
-                          f"{int(np.argmin(self_d))}")
+                          f"{worst_self}")
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(u))):
         violations.append("non-finite joint samples")
     return numbers, violations
