@@ -16,13 +16,15 @@ with the highest in-spec rate over the scenarios' schedules on training seeds:
 :func:`agents.benchmark.offline.fixed_robust`), ``bo-offline``
 and ``bo-offline-tied`` (BO on the nominal plant before the episodes, then fixed: the paper's
 Controller 1, in the 9-D diag and the 2-D tied space), ``bo-online`` and ``bo-online-tied`` (BO
-in the episode, every repetition one evaluation), ``ilc`` (the paper's law with its stop rule:
-hold once met, forever), ``ilc-monitor`` (re-armed whenever a held repetition misses a target),
+in the episode, every repetition one evaluation), ``ilc`` (the paper's law, ``ILCConfig(law="paper")``, with
+its stop rule: hold once met, forever), ``ilc-monitor`` (re-armed whenever a held repetition misses a target),
 ``ilc-monitor-ratio`` (the same law on log10(Q/R) alone: one sensitivity probe instead of two),
 ``ilc-monitor-warm`` (the monitoring law started from the nominal-best weights instead of identity:
 commissioned offline, then kept inside the targets as the plant changes), ``ilc-safe`` (the same start, the
 safe monitoring law of :class:`agents.ilc.ILCConfig` ``safe=True`` in the ratio space: no probes on real parts,
-the sweep's sensitivity, steps inside the known-good weights, a fallback to the best weights), ``rl`` (an SB3 policy
+the sweep's sensitivity, steps inside the known-good weights, a fallback to the best weights), ``ilc-robust``
+(the robust law, ``ILCConfig()``: from identity, its sensitivity from its own nominal sweep of log10(Q/R),
+cached per task; its offline repetitions are in its summary), ``rl`` (an SB3 policy
 trained offline with domain randomisation on training seeds), ``bo-safe``, ``bo-et`` and ``bo-tv``
 (adaptive BO on BoTorch, :mod:`agents.bo.adaptive`: safe, event-triggered reset, forgetting kernel; each
 warm-started from the nominal-best sweep and offline tied BO, both on training seeds), and any third-party
@@ -109,9 +111,15 @@ def _ilc(monitor: bool, param: str = "tied", warm: bool = False) -> Callable[[Of
         if warm:
             assert offline is not None
             start = {"initial_q": tuple(offline["weights"]["Q"]), "initial_r": tuple(offline["weights"]["R"])}
-        return ILCTuner(ILCConfig(monitor=monitor, param=param, **start))
+        return ILCTuner(ILCConfig.paper(monitor=monitor, param=param, **start))
 
     return build
+
+
+def _ilc_robust(offline: Offline) -> Tuner:
+    from agents.ilc import ILCConfig, ILCTuner
+
+    return ILCTuner(ILCConfig())  # its nominal sweep is its own offline work, cached per task and reported
 
 
 def _ilc_safe(offline: Offline) -> Tuner:
@@ -119,7 +127,8 @@ def _ilc_safe(offline: Offline) -> Tuner:
 
     assert offline is not None
     w = offline["weights"]
-    config = ILCConfig(monitor=True, safe=True, param="ratio", initial_q=tuple(w["Q"]), initial_r=tuple(w["R"]))
+    config = ILCConfig.paper(monitor=True, safe=True, param="ratio", initial_q=tuple(w["Q"]),
+                             initial_r=tuple(w["R"]))
     return ILCTuner(config, S=offline["sensitivity"])
 
 
@@ -223,6 +232,7 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("ilc-monitor-ratio", _ilc(monitor=True, param="ratio")),
     TunerEntry("ilc-monitor-warm", _ilc(monitor=True, warm=True), offline="nominal-best"),
     TunerEntry("ilc-safe", _ilc_safe, offline="nominal-best"),
+    TunerEntry("ilc-robust", _ilc_robust),
     TunerEntry("rl", _rl, offline="rl"),
     TunerEntry("bo-safe", _bo_adaptive("bo-safe"), offline="bo-warm", configure=_bo_adaptive_configured("bo-safe")),
     TunerEntry("bo-et", _bo_adaptive("bo-et"), offline="bo-warm", configure=_bo_adaptive_configured("bo-et")),

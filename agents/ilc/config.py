@@ -22,6 +22,7 @@ from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 
+LAWS = ("robust", "paper")
 MODES = ("signed", "hinge")
 REFRESH = ("secant", "perturb", "none")
 DIFFERENCES = ("forward", "central")
@@ -50,11 +51,18 @@ def load_sensitivity(path: str | Path) -> FloatArray:
 # ---------------------------------------------------------------------------------------------- the tuner
 @dataclass(frozen=True)
 class ILCConfig:
-    """Hyper-parameters of :class:`ILCTuner` (defaults chosen on the short task, see agents/README.md).
+    """Hyper-parameters of :class:`ILCTuner`.
+
+    ``ILCConfig()`` is the robust law; ``ILCConfig(law="paper")`` (or :meth:`paper`) the paper's, with the
+    defaults it has always had (the tied space, probes of S, the secant refresh).
 
     Attributes:
+        law: ``"robust"`` (default: the sensitivity from the cached nominal sweep, no probe on a real part, a
+            trust-region step along log10(Q/R) that backs out of a chaotic or aborted loop; the docstring of
+            :mod:`agents.ilc.tuner`) or ``"paper"`` (eq:ilc:closedform with probed S, Algorithm alg:ilc_nmpc).
         param: ``"tied"`` (one scale for Q, one for R), ``"ratio"`` (the Q/R ratio) or ``"diag"``
-            (every weight of the action: 9 on ``TetraWinding-v0``, 11 on v1).
+            (every weight of the action: 9 on ``TetraWinding-v0``, 11 on v1). None (default): ``"ratio"``
+            for the robust law (the only one it takes), ``"tied"`` for the paper's.
         scale: ``"log10"`` (default) or ``"raw"`` (the paper's weights themselves).
         mode: ``"hinge"`` or ``"signed"`` (see the module docstring).
         delta: Perturbation of the sensitivity runs: decades (log10) or relative (raw).
@@ -92,9 +100,12 @@ class ILCConfig:
             (1, 3, 7, ... missed held repetitions: an exponential back-off where no step helps).
         safe_step: The largest step of the safe law, and how far past the weights known to make no scrap it
             may go, in the law's parameters (decades on the log10 scale: 0.25, the nominal-best sweep's spacing).
+        trust_radius: The robust law's largest step, decades of Q/R; halved after a step that made the
+            residual worse than the best weights so far (the law then steps again from those).
     """
 
-    param: str = "tied"
+    law: str = "robust"
+    param: str | None = None
     scale: str = "log10"
     mode: str = "hinge"
     delta: float = 0.5
@@ -116,6 +127,12 @@ class ILCConfig:
     initial_pose: tuple[float, ...] | None = None
     safe: bool = False
     safe_step: float = 0.25
+    trust_radius: float = 3.0
+
+    @classmethod
+    def paper(cls, **fields: Any) -> ILCConfig:
+        """The paper's law (``law="paper"``, the tied space unless ``param`` says otherwise) with ``fields``."""
+        return cls(**{"law": "paper", **fields})
 
     def __post_init__(self) -> None:
         """Validate the fields.
@@ -130,8 +147,15 @@ class ILCConfig:
                 ``stop_on_targets`` a bool, ``initial_q``/``initial_r`` None or 3/6 weights within the
                 bounds of the action space, ``initial_pose`` None or 2 weights within the pose bounds,
                 ``tune_pose`` a bool, ``sensitivity`` None or a path, ``safe`` a bool that needs ``monitor``
-                and a ``refresh`` other than ``"perturb"``, ``safe_step`` in (0, 6].
+                and a ``refresh`` other than ``"perturb"``, ``safe_step`` in (0, 6]; ``law`` in :data:`LAWS`,
+                ``trust_radius`` in (0, 12]; the robust law refuses the fields of the paper's it does not use
+                (another ``param`` than ``"ratio"``, ``scale="raw"``, ``tune_pose``, ``safe``, ``sensitivity``,
+                ``refresh="perturb"``).
         """
+        if not isinstance(self.law, str) or self.law not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+        if self.param is None:
+            object.__setattr__(self, "param", "ratio" if self.law == "robust" else "tied")
         for name, allowed in (("param", STRUCTURES), ("scale", SCALES), ("mode", MODES), ("refresh", REFRESH),
                               ("differences", DIFFERENCES)):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
@@ -172,7 +196,7 @@ class ILCConfig:
             raise ValueError(f"initial_pose must be None or [w_axis, w_posture] within {wmap.AXIS_BOUNDS} and "
                              f"{wmap.POSTURE_BOUNDS}, got {pose!r}")
         # combinations: 'ratio' works on log10 only
-        WeightSpace(structure=self.param, scale=self.scale, pose=True, tune_pose=self.tune_pose)
+        WeightSpace(structure=str(self.param), scale=self.scale, pose=True, tune_pose=self.tune_pose)
         if not isinstance(self.monitor, bool):
             raise ValueError(f"monitor must be True or False, got {self.monitor!r}")
         if self.monitor and not self.stop_on_targets:
@@ -185,6 +209,17 @@ class ILCConfig:
         if self.safe and self.refresh == "perturb":
             raise ValueError("safe=True runs no perturbation probe: refresh must be 'secant' or 'none', "
                              "not 'perturb'")
+        _check_real("trust_radius", self.trust_radius, 0.0, 12.0, lo_open=True)
+        if self.law == "robust":
+            refused = [name for name, bad in (("param", self.param != "ratio"), ("scale", self.scale != "log10"),
+                                               ("tune_pose", self.tune_pose), ("safe", self.safe),
+                                               ("sensitivity", self.sensitivity is not None),
+                                               ("refresh", self.refresh == "perturb")) if bad]
+            if refused:
+                raise ValueError(f"law='robust' steps along log10(Q/R) with the nominal sweep's sensitivity: it takes "
+                                 f"param='ratio', scale='log10', no tune_pose, safe, sensitivity or refresh='perturb' "
+                                 f"(got {', '.join(f'{n}={getattr(self, n)!r}' for n in refused)}); "
+                                 f"law='paper' takes them")
 
     def alpha_for(self, n_e: int) -> FloatArray:
         """The diagonal of alpha for an error vector of ``n_e`` components (4 weights on a longer e: 1 each after).

@@ -2,13 +2,17 @@
 
 * :func:`norm_optimal_update`: eq:ilc:closedform, ``dW = -(S^T alpha S + beta)^{-1} S^T alpha e``;
 * :func:`secant_update`: the rank-one (projected Broyden) refresh of the sensitivity ``S`` from a
-  step and the KPI change it produced.
+  step and the KPI change it produced;
+* :func:`model_step`: the robust law's step: eq:ilc:closedform iterated on an offline model (the nominal
+  sweep) offset by the measured errors, inside a trust interval.
 
 :class:`agents.ilc.ILCTuner` applies them across repetitions; both are re-exported by
 :mod:`agents.ilc`.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -108,4 +112,63 @@ def secant_update(
     return S_ + np.outer(y - S_ @ s, u) / float(u @ s)
 
 
-__all__ = ["norm_optimal_update", "secant_update"]
+def model_step(
+    e: ArrayLike,
+    x: float,
+    model: Callable[[float], FloatArray],
+    residual: Callable[[FloatArray, FloatArray], tuple[FloatArray, FloatArray]],
+    alpha: ArrayLike,
+    beta: float,
+    radius: float,
+    bounds: tuple[float, float],
+    iterations: int = 200,
+    tol: float = 1e-4,
+) -> tuple[float, FloatArray]:
+    """The robust law's step in one parameter: eq:ilc:closedform iterated on an offline model, not on parts.
+
+    The measured errors ``e`` at ``x`` fix the model's offset ``d = e - model(x)`` (what the plant does
+    differently from the model), and the law's own update ``y <- y + dy``, ``dy = -(S^T alpha S + beta)^{-1}
+    S^T alpha r(model(y) + d)`` with ``S`` the model's local slope at ``y``, runs on the model from ``y = x``
+    until it settles, inside the trust interval ``[x - radius, x + radius]`` and ``bounds``. The plant then runs
+    where it settled: each repetition is worth the many small regularised steps the paper's law would take
+    one part each, and ``beta`` damps every inner step without pulling the end point back toward ``x``.
+
+    Args:
+        e: The measured KPI errors at ``x``, ``(n_e,)``.
+        x: The current parameter.
+        model: The offline model's error vector at a parameter, ``(n_e,)``.
+        residual: ``(e, S) -> (r, J)``: the law's residual of ``e`` and its Jacobian (the error mode).
+        alpha: KPI weighting (diagonal ``(n_e,)``).
+        beta: Step regularisation of every inner step (positive).
+        radius: Trust radius (largest ``|dx|``).
+        bounds: ``(lo, hi)`` of ``x + dx``.
+        iterations: Most inner steps.
+        tol: An inner step below this ends the iteration.
+
+    Returns:
+        ``(dx, S)``: the step, and the model's secant over it (``(n_e, 1)``; its local slope at ``x`` for a null
+        step), the sensitivity the step was taken with.
+    """
+    e_ = np.asarray(e, dtype=np.float64).reshape(-1)
+    a = np.asarray(alpha, dtype=np.float64).reshape(-1)
+    offset = e_ - model(x)
+    lo, hi = max(bounds[0], x - radius), min(bounds[1], x + radius)
+    h = 1e-3
+
+    def slope(y: float) -> FloatArray:
+        return ((model(y + h) - model(y - h)) / (2 * h)).reshape(-1, 1)
+
+    y = x
+    for _ in range(iterations):
+        r, J = residual(model(y) + offset, slope(y))
+        y_new = float(np.clip(y + float(norm_optimal_update(r, J, a, np.array([beta]))[0]), lo, hi))
+        done = abs(y_new - y) < tol
+        y = y_new
+        if done:
+            break
+    dx = y - x
+    S = slope(x) if abs(dx) < 1e-9 else ((model(y) - model(x)) / dx).reshape(-1, 1)
+    return dx, S
+
+
+__all__ = ["model_step", "norm_optimal_update", "secant_update"]

@@ -102,31 +102,53 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Evaluation, Tuner
 from agents.ilc.config import DIFFERENCES, MODES, REFRESH, ILCConfig, load_sensitivity, save_sensitivity
-from agents.ilc.law import norm_optimal_update, secant_update
+from agents.ilc.law import model_step, norm_optimal_update, secant_update
 from agents.ilc.safe import SafeLaw
-from agents.space import WeightSpace
+from agents.ilc.sweep import NominalSweep, env_task, nominal_sweep
+from agents.space import WeightSpace, initial_weights_of
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
+#: The robust law's sign of a loop past its stability limit: the control-rate error at or above 1 (the RMS
+#: increment at twice its target or more: the chatter of an unstable loop; a sluggish loop is far below it).
+CHAOS_DU_ERROR = 1.0
+
+#: The robust law stops (``"stalled"``) once its trust radius is below this, in decades.
+MIN_RADIUS = 0.05
+
+
 class ILCTuner(Tuner):
     """Norm-optimal iterative tuning of the NMPC weights (Algorithm alg:ilc_nmpc).
 
     Args:
-        config: Hyper-parameters.
-        S: A sensitivity matrix to reuse (``(n_e, n_w)``, n_e = 4 on v0, 6 on v1, in ``config``'s parameters);
-            overrides ``config.sensitivity``. None: measure it by perturbation.
+        config: Hyper-parameters (default ``ILCConfig()``: the robust law).
+        S: The paper's law: a sensitivity matrix to reuse (``(n_e, n_w)``, n_e = 4 on v0, 6 on v1, in
+            ``config``'s parameters); overrides ``config.sensitivity``. None: measure it by perturbation.
+        sweep: The robust law: the nominal sweep to use (None: :func:`agents.ilc.sweep.nominal_sweep` of the
+            env's task, from the cache or run once).
+
+    Raises:
+        ValueError: ``S`` given to the robust law, or ``sweep`` to the paper's.
     """
 
     name = "ilc"
 
-    def __init__(self, config: ILCConfig | None = None, S: ArrayLike | None = None) -> None:
+    def __init__(self, config: ILCConfig | None = None, S: ArrayLike | None = None,
+                 sweep: NominalSweep | None = None) -> None:
         super().__init__()
         self.config = config or ILCConfig()
+        robust = self.config.law == "robust"
+        if robust and S is not None:
+            raise ValueError("law='robust' takes its sensitivity from the nominal sweep, not a given S: "
+                             "use law='paper' to reuse an S")
+        if not robust and sweep is not None:
+            raise ValueError("a nominal sweep is the robust law's model: law='paper' measures or is given S")
         if S is None and self.config.sensitivity is not None:
             S = load_sensitivity(self.config.sensitivity)
         self._S_given = None if S is None else np.asarray(S, dtype=np.float64)
+        self._sweep_given = sweep
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -151,6 +173,14 @@ class ILCTuner(Tuner):
         self.n_holds = 0
         self.n_rearms = 0
         self._safe = SafeLaw(self.config.safe_step, self._residual_norm) if self.config.safe else None
+        # the robust law
+        self._sweep: NominalSweep | None = self._sweep_given
+        self._radius = self.config.trust_radius
+        self._best: dict[str, Any] | None = None  # the best law entry of this arming (met first, then residual)
+        self._chaotic = False  # the repetition at theta was aborted or chaotic
+        self._start_worst = np.inf  # the start's worst error max(e): no held weights are worse
+        self.n_backtracks = 0
+        self.n_backouts = 0
 
     # ------------------------------------------------------------------ tuner hooks
     def setup(self, env: gym.Env[Any, Any], seed: int | None) -> None:
@@ -166,6 +196,13 @@ class ILCTuner(Tuner):
         if self.config.safe and self._S_given is None:
             raise ValueError("safe=True never probes on real parts: give S (measured offline, e.g. "
                              "agents.benchmark.offline.sweep_sensitivity) or config.sensitivity")
+        if self.config.law == "robust" and self._sweep is None:
+            env_id, kwargs = env_task(env)
+            pose = None
+            if self.action_map.pose:
+                start = self.config.initial_pose
+                pose = list(start) if start is not None else (initial_weights_of(env) or {}).get("pose", [0.1, 1.0])
+            self._sweep = nominal_sweep(env_id, kwargs, pose)
 
     def initial_weights(self) -> dict[str, list[float]] | None:
         """The configured initial weights, if any."""
@@ -203,6 +240,10 @@ class ILCTuner(Tuner):
             return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
         if not self.history:
             return None
+        if self.config.law == "robust":  # the best weights run, never worse than the start's worst error
+            no_worse = [h for h in self.history if max(h["e"]) <= self._start_worst] or self.history[:1]
+            w = min(no_worse, key=self._key)["weights"]
+            return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
         held = self.history[-1]
         met = [h for h in self.history if h["targets_met"]]
         if met and not held["targets_met"]:
@@ -228,6 +269,13 @@ class ILCTuner(Tuner):
             "n_hold_repetitions": self.n_holds,
             "n_rearms": self.n_rearms,
             "n_fallbacks": 0 if self._safe is None else self._safe.n_fallbacks,
+            "law": self.config.law,
+            "n_offline_repetitions": 0 if self._sweep is None else self._sweep.repetitions,
+            "n_offline_run_here": 0 if self._sweep is None else self._sweep.computed,
+            "sweep_key": None if self._sweep is None else self._sweep.key,
+            "n_backtracks": self.n_backtracks,
+            "n_backouts": self.n_backouts,
+            "trust_radius": self._radius,
             "parameter_names": None if self.space is None else self.space.names,
             "S": None if self.S is None else self.S.tolist(),
             "history": self.history,
@@ -286,6 +334,8 @@ class ILCTuner(Tuner):
             reason = "eps"
         elif len(self.history) - self._armed_at >= c.l_max:
             reason = "l_max"
+        elif c.law == "robust" and self._radius < MIN_RADIUS:
+            reason = "stalled"
         if reason is not None:
             self._stop_reason = reason
             if self._safe is not None:  # an arming ends on its best weights (they meet the targets, if this one does)
@@ -308,6 +358,10 @@ class ILCTuner(Tuner):
         if self._queue:
             self.purpose = "sensitivity"
             return self.space.to_action(self._queue[0][0])
+        if self.config.law == "robust":
+            assert self._pending is not None
+            self.purpose = "update"
+            return self.space.to_action(self._pending)
         if self.S is None:
             raise RuntimeError("no sensitivity matrix")
         c = self.config
@@ -367,14 +421,22 @@ class ILCTuner(Tuner):
                 self.e, self._holding = e, False
                 self._armed_at, self._stop_reason = len(self.history), None
                 self.n_rearms += 1
+                if self.config.law == "robust":
+                    self._radius, self._chaotic = self.config.trust_radius, self._is_chaotic(e, info)
+                    self._best = {"theta": self.theta.tolist(), "e": e.tolist(), "targets_met": met,
+                                  "weights": info["weights"]}
+                    self._plan_robust()
             return
         if self.purpose == "initial":
             q, r = np.asarray(info["weights"]["Q"]), np.asarray(info["weights"]["R"])
             pose = info["weights"].get("pose") if self.action_map.pose else None
             self._alpha(e.shape[0])  # refuses an alpha that does not fit e
-            self.space = WeightSpace(
-                structure=self.config.param, scale=self.config.scale, base_q=tuple(q), base_r=tuple(r),
-            )
+            if self.config.law == "robust":  # x = log10(Q/R), Q and R split evenly: the sweep's weights
+                self.space = WeightSpace(structure="ratio", scale="log10")
+            else:
+                self.space = WeightSpace(
+                    structure=str(self.config.param), scale=self.config.scale, base_q=tuple(q), base_r=tuple(r),
+                )
             if pose is not None:
                 self.space = replace(self.space, pose=True, base_pose=tuple(float(x) for x in pose),
                                      tune_pose=self.config.tune_pose)
@@ -386,6 +448,12 @@ class ILCTuner(Tuner):
             self._log(e, met, reward, info, update=0)
             if self._safe is not None:  # the start is where the box of weights known to do no harm begins
                 self._safe.start(self.theta, self.history[-1])
+            if self.config.law == "robust":
+                self._best, self._start_worst = self.history[-1], float(np.max(e))
+                self._chaotic = self._is_chaotic(e, info)
+                self._check_stop(met)
+                self._plan_robust()
+                return
             self._check_stop(met)
             if not self._done and self.S is None:
                 self._queue_perturbations()
@@ -396,6 +464,9 @@ class ILCTuner(Tuner):
             self.n_sensitivity += 1
             if not self._queue:
                 self._finish_sensitivity()
+            return
+        if self.config.law == "robust":
+            self._tell_robust(e, met, reward, info)
             return
         # an update repetition
         assert self._pending is not None and self.theta is not None and self.e is not None and self.S is not None
@@ -421,6 +492,81 @@ class ILCTuner(Tuner):
             if worse and self.config.refresh != "perturb":
                 logger.info("the step made the residual worse: re-measuring S at theta %s", np.round(self.theta, 4))
             self._queue_perturbations()
+
+    # ------------------------------------------------------------------ the robust law
+    def _key(self, entry: dict[str, Any]) -> tuple[bool, float]:
+        """How good a law repetition was: it met every target first, then the smaller residual."""
+        return (not entry["targets_met"], self._residual_norm(np.asarray(entry["e"], dtype=np.float64)))
+
+    @staticmethod
+    def _is_chaotic(e: FloatArray, info: dict[str, Any]) -> bool:
+        """The repetition was aborted, or its loop chattered past the stability limit (:data:`CHAOS_DU_ERROR`)."""
+        return bool(info.get("aborted")) or (e.shape[0] > 1 and float(e[1]) >= CHAOS_DU_ERROR)
+
+    def _sweep_best_x(self) -> float:
+        """The sweep's setting with the smallest residual of the law among those that met every target (if any;
+        else among those not aborted), ties broken by the smaller worst error."""
+        assert self._sweep is not None
+        rows = list(zip(self._sweep.xs, self._sweep.errors, self._sweep.met, self._sweep.aborted, strict=True))
+        pool = [row for row in rows if row[2]] or [row for row in rows if not row[3]] or rows
+        return float(min(pool, key=lambda row: (self._residual_norm(np.asarray(row[1], dtype=np.float64)),
+                                                max(row[1])))[0])
+
+    def _plan_robust(self) -> None:
+        """The robust law's next weights (``_pending``), or its stop when there is no step to take."""
+        if self._done or self._holding:
+            return
+        assert self.space is not None and self.theta is not None and self.e is not None and self._sweep is not None
+        c = self.config
+        lo, hi = (float(b[0]) for b in self.space.bounds())
+        x = float(self.theta[0])
+        x_best = self._sweep_best_x()
+        if self._chaotic and abs(x_best - x) >= c.min_step:
+            # back out: the loop measured here is chaotic or aborted and no local sensitivity means anything;
+            # step to the sweep's best setting, with the sweep's secant from here to there
+            dx, S = x_best - x, self._sweep.secant(x, x_best)
+            self.n_backouts += 1
+            logger.info("robust ILC: chaotic or aborted at x = %.3f: backing out to the sweep's best x = %.3f",
+                        x, x_best)
+        else:
+            dx, S = model_step(self.e, x, self._sweep.model, self._residual, self._alpha(self.e.shape[0]),
+                                      c.beta, self._radius, (lo, hi))
+        self.S = S
+        pending = self.space.project(np.array([x + dx]))
+        if float(np.max(np.abs(pending - self.theta))) < c.min_step:
+            logger.info("robust ILC: null step at x = %.3f: holding the best weights", x)
+            self._stop("stalled")
+            return
+        self._pending = pending
+        logger.info("robust ILC: x %.4f -> %.4f (radius %.3g)", x, float(pending[0]), self._radius)
+
+    def _stop(self, reason: str) -> None:
+        self._stop_reason = reason
+        if self.config.monitor:
+            self._holding, self._queue = True, []
+        else:
+            self._done = True
+
+    def _tell_robust(self, e: FloatArray, met: bool, reward: float, info: dict[str, Any]) -> None:
+        """An update repetition of the robust law: keep it if it is the best so far, else back to the best
+        with half the trust radius; then the stop rule and the next step."""
+        assert self._pending is not None and self._best is not None and self.space is not None
+        self.theta, self.e, self._pending = self._pending, e, None
+        self.n_updates += 1
+        self._log(e, met, reward, info, update=self.n_updates)
+        entry = self.history[-1]
+        if self._key(entry) < self._key(self._best):
+            self._best, self._chaotic = entry, self._is_chaotic(e, info)
+        else:  # worse than the best weights of this arming: step again from them, more cautiously
+            self.n_backtracks += 1
+            self._radius *= 0.5
+            self.theta = np.asarray(self._best["theta"], dtype=np.float64)
+            self.e = np.asarray(self._best["e"], dtype=np.float64)
+            self._chaotic = False  # from the best the law takes the model's step (a back-out from it did not help)
+            logger.info("robust ILC: the step did not improve: back to x = %.4f, radius %.3g",
+                        float(self.theta[0]), self._radius)
+        self._check_stop(met)
+        self._plan_robust()
 
     def _hold(self, entry: dict[str, Any], reason: str) -> None:
         """Safe law: hold the weights of ``entry`` (a law entry) and watch them."""

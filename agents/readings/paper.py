@@ -265,9 +265,9 @@ def prepare_comparison(config: ComparisonConfig, out: Path, resume: bool = False
         check_resumed_env(out / "logs" / "ILC.jsonl", config.env_id, out)
     out.mkdir(parents=True, exist_ok=True)
     base = with_env_id({"script": "compare", "seed": config.seed, "env": config.env_kwargs}, config.env_id)
-    specs = [("ILC", "ilc", asdict(ILCConfig(l_max=config.ilc_reps, stop_on_targets=True)), config.seed, None,
+    specs = [("ILC", "ilc", asdict(ILCConfig.paper(l_max=config.ilc_reps, stop_on_targets=True)), config.seed, None,
               "candidates"),
-             ("ILC refined", "ilc", asdict(ILCConfig(l_max=config.ilc_reps, stop_on_targets=False)), config.seed,
+             ("ILC refined", "ilc", asdict(ILCConfig.paper(l_max=config.ilc_reps, stop_on_targets=False)), config.seed,
               None, "candidates"),
              ("BO", "bo", asdict(BOConfig(param=config.bo_param)), config.seed, config.bo_budget, "best")]
     specs += [(f"BO seed {s}", "bo", asdict(BOConfig(param=config.bo_param)), s, config.bo_budget, "best")
