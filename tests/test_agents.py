@@ -96,7 +96,7 @@ def test_sensitivity_storage_round_trip(tmp_path):
 # ---------------------------------------------------------------------------------------------- a stand-in env
 def test_ilc_on_the_stand_in_counts_every_run_and_holds_the_weights():
     env = gym.wrappers.TimeLimit(FakeWindingEnv(), 10)
-    res = ILCTuner(ILCConfig()).run(env, seed=0)
+    res = ILCTuner(ILCConfig.paper()).run(env, seed=0)
     purposes = [ev.purpose for ev in res.evaluations]
     assert purposes[:3] == ["initial", "sensitivity", "sensitivity"]
     assert set(purposes[3:]) == {"update"}
@@ -112,7 +112,7 @@ def test_ilc_on_the_stand_in_counts_every_run_and_holds_the_weights():
 def test_ilc_refine_keeps_updating_after_the_targets_and_never_holds_worse_weights():
     l_max = 10
     env = gym.wrappers.TimeLimit(FakeWindingEnv(), 20)
-    res = ILCTuner(ILCConfig(stop_on_targets=False, l_max=l_max)).run(env, seed=0)
+    res = ILCTuner(ILCConfig.paper(stop_on_targets=False, l_max=l_max)).run(env, seed=0)
     law = [ev for ev in res.evaluations if ev.purpose != "sensitivity"]
     assert len(law) == l_max and res.summary["stop_reason"] == "l_max"
     first_met = res.converged_at_evaluation
@@ -122,7 +122,7 @@ def test_ilc_refine_keeps_updating_after_the_targets_and_never_holds_worse_weigh
     assert res.final_weights == law[-1].weights
     # the same run with the last repetition degraded: the best target-meeting weights are held
     env = gym.wrappers.TimeLimit(FakeWindingEnv(fail_at=res.evaluations[-1].index), 20)
-    res2 = ILCTuner(ILCConfig(stop_on_targets=False, l_max=l_max)).run(env, seed=0)
+    res2 = ILCTuner(ILCConfig.paper(stop_on_targets=False, l_max=l_max)).run(env, seed=0)
     assert not res2.evaluations[-1].targets_met
     assert res2.final_weights == law[-2].weights
 
@@ -132,30 +132,30 @@ def test_ilc_signed_mode_pulls_better_than_target_kpis_back():
     # the hinge law (margin 0) does not move for it
     S = np.array([[-1.0], [0.0], [0.0], [0.0]])
     e = np.array([-0.5, -0.5, -1.0, -0.2])
-    t = ILCTuner(ILCConfig(mode="signed"))
+    t = ILCTuner(ILCConfig.paper(mode="signed"))
     r, J = t._residual(e, S)
     assert norm_optimal_update(r, J, np.ones(4), 1e-6)[0] < 0  # lower Q/R: a larger error
-    t = ILCTuner(ILCConfig(mode="hinge", margin=0.0))
+    t = ILCTuner(ILCConfig.paper(mode="hinge", margin=0.0))
     r, J = t._residual(e, S)
     np.testing.assert_allclose(norm_optimal_update(r, J, np.ones(4), 1e-6), 0.0)
 
 
 def test_ilc_reuses_a_stored_sensitivity_without_probes(tmp_path):
     env = gym.wrappers.TimeLimit(FakeWindingEnv(), 10)
-    first = ILCTuner(ILCConfig()).run(env, seed=0)
+    first = ILCTuner(ILCConfig.paper()).run(env, seed=0)
     save_sensitivity(tmp_path / "S.json", first.summary["S"])
-    res = ILCTuner(ILCConfig(sensitivity=str(tmp_path / "S.json"))).run(env, seed=0)
+    res = ILCTuner(ILCConfig.paper(sensitivity=str(tmp_path / "S.json"))).run(env, seed=0)
     assert "sensitivity" not in {ev.purpose for ev in res.evaluations}
     assert res.converged_at_evaluation is not None
     with pytest.raises(ValueError, match="shape"):
-        ILCTuner(ILCConfig(param="diag"), S=np.zeros((4, 2))).run(env, seed=0)
+        ILCTuner(ILCConfig.paper(param="diag"), S=np.zeros((4, 2))).run(env, seed=0)
 
 
 def test_callback_false_stops_and_budget_counts_all_purposes():
     env = gym.wrappers.TimeLimit(FakeWindingEnv(), 10)
-    res = ILCTuner(ILCConfig()).run(env, callback=lambda ev, info: ev.index < 2, seed=0)
+    res = ILCTuner(ILCConfig.paper()).run(env, callback=lambda ev, info: ev.index < 2, seed=0)
     assert len(res.evaluations) == 2 and res.stopped_by == "callback"
-    res = ILCTuner(ILCConfig(param="diag")).run(env, budget=5, seed=0)
+    res = ILCTuner(ILCConfig.paper(param="diag")).run(env, budget=5, seed=0)
     assert len(res.evaluations) == 5 and res.stopped_by == "budget"
     assert [ev.purpose for ev in res.evaluations] == ["initial"] + ["sensitivity"] * 4
 
@@ -188,7 +188,7 @@ def test_tuners_survive_a_repetition_with_solver_failures():
     from agents.bo import BOConfig, BOTuner
 
     env = gym.wrappers.TimeLimit(FakeWindingEnv(fail_at=4), 10)
-    res = ILCTuner(ILCConfig()).run(env, seed=0)
+    res = ILCTuner(ILCConfig.paper()).run(env, seed=0)
     assert res.evaluations[3].kpi["solver_failures"] == 37 and res.evaluations[3].purpose == "update"
     assert res.converged_at_evaluation is not None  # the secant step absorbed it and the law went on
     env = gym.wrappers.TimeLimit(FakeWindingEnv(fail_at=2), 10)
@@ -214,12 +214,21 @@ def _check_json(path: Path, agent: str) -> dict[str, Any]:
 
 
 def test_tune_ilc_end_to_end_and_repeatable(tmp_path):
-    argv = ["--agent", "ilc", "--layers", "1", "--edges", "2", "--budget", "4", "--seed", "3"]
+    argv = ["--agent", "ilc", "--law", "paper", "--layers", "1", "--edges", "2", "--budget", "4", "--seed", "3"]
     a = tune_result([*argv, "--out", str(tmp_path / "a")])
     data = _check_json(tmp_path / "a" / "result.json", "ilc")
     assert [ev["purpose"] for ev in data["evaluations"]] == ["initial", "sensitivity", "sensitivity", "update"]
     b = tune_result([*argv, "--out", str(tmp_path / "b")])
     assert _strip(a["evaluations"]) == _strip(b["evaluations"])
+
+
+def test_tune_ilc_runs_the_robust_law_by_default(tmp_path):
+    argv = ["--agent", "ilc", "--layers", "1", "--edges", "2", "--budget", "4", "--seed", "3"]
+    tune_result([*argv, "--out", str(tmp_path / "a")])
+    data = _check_json(tmp_path / "a" / "result.json", "ilc")
+    assert data["config"]["law"] == "robust" and data["config"]["param"] == "ratio"
+    assert "sensitivity" not in [ev["purpose"] for ev in data["evaluations"]]  # no probe on a part
+    assert data["summary"]["n_offline_repetitions"] == 25 and data["converged_at_evaluation"] is not None
 
 
 def test_tune_bo_end_to_end_and_repeatable(tmp_path):
@@ -239,7 +248,7 @@ def test_ilc_meets_the_targets_on_the_default_task_within_4_updates():
     """
     env = gym.make("TetraWinding-v0")
     try:
-        res = ILCTuner(ILCConfig()).run(env, seed=0)
+        res = ILCTuner(ILCConfig.paper()).run(env, seed=0)
     finally:
         env.close()
     s = res.summary

@@ -407,7 +407,8 @@ TUNER_CONFIGS = [pytest.param(cls, name, v, id=f"{cls.__name__}.{name}={_case_id
                  ("initial_r", [(1,) * 5, (2,) * 6]), ("sensitivity", [5]), ("monitor", ["yes", 1]),
                  ("alpha", [(1,) * 5, (NAN,) * 6]), ("tune_pose", ["yes", 1]),
                  ("initial_pose", [(0.1,), (1e3, 1.0), (0.1, NAN), "ab"]), ("safe", ["yes", 1]),
-                 ("safe_step", [0, -1, NAN, INF, 7.0, "x"])]),
+                 ("safe_step", [0, -1, NAN, INF, 7.0, "x"]), ("law", ["x", 5, None]),
+                 ("trust_radius", [0, -1, NAN, INF, 13.0, "x"])]),
     (BOConfig, [("param", ["x"]), ("budget", [0, 1.5, NAN, "x"]), ("n_initial_points", [-1, 1.5, NAN]),
                 ("initial_point_generator", ["x", 5]), ("xi", [NAN, -1, INF]), ("exploration_ratio", [NAN, -1]),
                 ("sigma_floor", [NAN, -1]), ("n_candidates", [0, -1, 1.5]), ("transform", ["x"]),
@@ -461,7 +462,7 @@ def test_every_tuner_config_field_has_a_case():
 
 @pytest.fixture(scope="module")
 def scripts():
-    names = ("tune", "demo", "plot_path", "solver_bench", "compare", "landscape", "soak")
+    names = ("tune", "demo", "plot_path", "solver_bench", "compare", "landscape", "soak", "convergence")
     return {name: importlib.import_module(f"agents.cli.{name}") for name in names}
 
 
@@ -613,9 +614,35 @@ SCRIPT_CASES = [
     ("solver_bench", ["--repeats", "0"], "--repeats"),
     ("solver_bench", ["--compare-env", "TetraWinding-v9"], "--compare-env"),
     ("solver_bench", ["--env", "TetraWinding-v1", "--compare-env", "TetraWinding-v1"], "--compare-env"),
+    ("tune", ["--agent", "ilc", "--law", "x"], "--law"),
+    ("tune", ["--agent", "ilc", "--law", "robust", "--param", "tied"], "param"),  # the robust law's one space
+    ("convergence", ["--layers", "0"], "--layers"),
+    ("convergence", ["--edges", "0"], "--edges"),
+    ("convergence", ["--layers", "1", "--edges", "9"], "--edges"),
+    ("convergence", ["--tuners", "ilc-typo"], "--tuners"),
+    ("convergence", ["--tuners", "ilc,ilc-safe"], "--tuners"),
+    ("convergence", ["--agent", "no_such_module:Tuner"], "--agent"),
+    ("convergence", ["--log-q", "7"], "--log-q"),
+    ("convergence", ["--log-q", "x"], "--log-q"),
+    ("convergence", ["--log-r", "1"], "--log-r"),
+    ("convergence", ["--sobol", "0"], "--sobol"),
+    ("convergence", ["--sobol-seed", "-1"], "--sobol-seed"),
+    ("convergence", ["--q-range", "1"], "--q-range"),
+    ("convergence", ["--q-range", "3,1"], "--q-range"),
+    ("convergence", ["--r-range", "-7,0"], "--r-range"),
+    ("convergence", ["--env", "TetraWinding-v1", "--axis", "1e3", "--posture", "1"], "--axis"),
+    ("convergence", ["--env", "TetraWinding-v1", "--axis", "1"], "--axis"),
+    ("convergence", ["--env", "TetraWinding-v1", "--axis", "1", "--posture", "0"], "--posture"),
+    ("convergence", ["--axis", "1", "--posture", "1"], "--axis"),  # v0 has no pose weights
+    ("convergence", ["--seeds", "-1"], "--seeds"),
+    ("convergence", ["--budget", "0"], "--budget"),
+    ("convergence", ["--out", FILE], "--out"),
+    ("convergence", ["--executor", "threads"], "--executor"),
+    ("convergence", ["--workers", "0"], "--workers"),
+    ("convergence", ["--scheduler", "tcp://h:1"], "--scheduler"),
     *[(name, [*pre, "--env", bad], "--env")
       for name, pre in (("tune", ["--agent", "ilc"]), ("compare", []), ("landscape", []), ("demo", []),
-                        ("plot_path", []), ("soak", []), ("solver_bench", []))
+                        ("plot_path", []), ("soak", []), ("solver_bench", []), ("convergence", []))
       for bad in ("TetraWinding-v9", "tetrawinding-v1", "")],
 ]
 

@@ -28,9 +28,9 @@ def _kpis(result: Any) -> list[tuple[str, dict[str, Any], list[float]]]:
 def test_ilc_probes_in_parallel_give_the_serial_run():
     env = gym.make("TetraWinding-v0", **TINY)
     try:
-        serial = ILCTuner(ILCConfig(l_max=4)).run(env, seed=0)
+        serial = ILCTuner(ILCConfig.paper(l_max=4)).run(env, seed=0)
         with make_executor("process", workers=2) as ex:
-            batched = ILCTuner(ILCConfig(l_max=4)).run(env, seed=0, evaluator=ExecutorEvaluator(ex, TINY))
+            batched = ILCTuner(ILCConfig.paper(l_max=4)).run(env, seed=0, evaluator=ExecutorEvaluator(ex, TINY))
     finally:
         env.close()
     assert _kpis(batched) == _kpis(serial)  # bit-identical KPIs, in order, the probes counted alike

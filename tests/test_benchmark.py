@@ -70,14 +70,14 @@ def test_episode_metrics_by_hand():
 @pytest.mark.parametrize("param", ["tied", "ratio"])
 def test_monitoring_ilc_holds_while_met_and_rearms_after_a_change(param):
     budget = 16
-    calm = ILCTuner(ILCConfig(monitor=True, param=param)).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
+    calm = ILCTuner(ILCConfig.paper(monitor=True, param=param)).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
     purposes = [ev.purpose for ev in calm.evaluations]
     first = calm.converged_at_evaluation
     assert first is not None and set(purposes[first:]) == {"hold"}  # met once: held, watched, never retuned
     assert purposes[1:1 + (2 if param == "tied" else 1)] == ["sensitivity"] * (2 if param == "tied" else 1)
     shift_at = first + 3
     shifting = FakeWindingEnv(shift_at=shift_at, terminate=False)
-    moved = ILCTuner(ILCConfig(monitor=True, param=param)).run(shifting, budget=budget, seed=0)
+    moved = ILCTuner(ILCConfig.paper(monitor=True, param=param)).run(shifting, budget=budget, seed=0)
     ev = moved.evaluations
     assert [e.purpose for e in ev[:shift_at]] == purposes[:shift_at]
     assert ev[shift_at].purpose == "hold" and not ev[shift_at].targets_met  # the change shows on a held part
@@ -87,7 +87,7 @@ def test_monitoring_ilc_holds_while_met_and_rearms_after_a_change(param):
     assert moved.summary["n_rearms"] == 1
     # the paper's rule holds forever: after the change it never recovers
     shifting = FakeWindingEnv(shift_at=shift_at, terminate=False)
-    paper = ILCTuner(ILCConfig(param=param)).run(shifting, budget=budget, seed=0, hold=True)
+    paper = ILCTuner(ILCConfig.paper(param=param)).run(shifting, budget=budget, seed=0, hold=True)
     assert [e.purpose for e in paper.evaluations[first:]] == ["hold"] * (budget - first)
     assert not any(e.targets_met for e in paper.evaluations[shift_at:])
 
@@ -96,7 +96,7 @@ def test_the_warm_monitoring_ilc_starts_from_the_offline_weights_and_rearms_only
     from agents.benchmark.protocol import make_tuner
 
     budget = 12
-    calm = ILCTuner(ILCConfig(monitor=True)).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
+    calm = ILCTuner(ILCConfig.paper(monitor=True)).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
     met = calm.final_weights
     offline = {"weights": {"Q": list(met["Q"]), "R": list(met["R"])}}
     warm = make_tuner("ilc-monitor-warm", offline).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
@@ -136,11 +136,13 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "bo-offline-tied": (FixedWeightsTuner, {"Q": [50.0] * 3}),
         "bo-online": (BOTuner, {"param": "diag"}),
         "bo-online-tied": (BOTuner, {"param": "tied"}),
-        "ilc": (ILCTuner, {"monitor": False, "param": "tied", "initial_q": None}),
-        "ilc-monitor": (ILCTuner, {"monitor": True, "param": "tied"}),
-        "ilc-monitor-ratio": (ILCTuner, {"monitor": True, "param": "ratio"}),
-        "ilc-monitor-warm": (ILCTuner, {"monitor": True, "param": "tied", "initial_q": (50.0,) * 3}),
-        "ilc-safe": (ILCTuner, {"monitor": True, "safe": True, "param": "ratio", "initial_q": (50.0,) * 3}),
+        "ilc": (ILCTuner, {"law": "paper", "monitor": False, "param": "tied", "initial_q": None}),
+        "ilc-monitor": (ILCTuner, {"law": "paper", "monitor": True, "param": "tied"}),
+        "ilc-monitor-ratio": (ILCTuner, {"law": "paper", "monitor": True, "param": "ratio"}),
+        "ilc-monitor-warm": (ILCTuner, {"law": "paper", "monitor": True, "param": "tied", "initial_q": (50.0,) * 3}),
+        "ilc-safe": (ILCTuner, {"law": "paper", "monitor": True, "safe": True, "param": "ratio",
+                                "initial_q": (50.0,) * 3}),
+        "ilc-robust": (ILCTuner, {"law": "robust", "monitor": False, "param": "ratio", "initial_q": None}),
         "bo-safe": (SafeBOTuner, {"structure": "tied"}),
         "bo-et": (ETBOTuner, {"structure": "tied"}),
         "bo-tv": (TVBOTuner, {"structure": "tied"}),

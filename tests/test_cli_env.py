@@ -39,7 +39,8 @@ TINY_FLAGS = ["--layers", "1", "--edges", "1"]
 
 #: Every command of agents.cli that builds envs, with the flags it needs to parse.
 COMMANDS: dict[str, list[str]] = {"tune": ["--agent", "ilc"], "compare": [], "benchmark": [], "landscape": [],
-                                  "solver_bench": [], "demo": [], "plot_path": [], "soak": []}
+                                  "solver_bench": [], "demo": [], "plot_path": [], "soak": [],
+                                  "convergence": []}
 
 
 # ---------------------------------------------------------------------------------------------- parsers

@@ -1,4 +1,4 @@
-"""The safe monitoring ILC (``ILCConfig(safe=True)``, the benchmark's ``ilc-safe``): adaptation that does no harm.
+"""The safe monitoring ILC (``ILCConfig.paper(safe=True)``, the benchmark's ``ilc-safe``): adaptation that does no harm.
 
 A stand-in plant with a window of good weights in x = log10(Q/R) that moves with the repetition: its RMSE error
 falls with x (the soft side), its control-rate error rises with x (the stiff side), both linear with slope
@@ -49,7 +49,7 @@ def warm(x: float = START) -> dict[str, tuple[float, ...]]:
 
 
 def safe_ilc(S: np.ndarray = S_TRUE, **kw: Any) -> ILCTuner:
-    return ILCTuner(ILCConfig(monitor=True, safe=True, param="ratio", **warm(), **kw), S=S)
+    return ILCTuner(ILCConfig.paper(monitor=True, safe=True, param="ratio", **warm(), **kw), S=S)
 
 
 def xs(result: Any) -> list[float]:
@@ -102,7 +102,7 @@ def test_where_no_weights_help_it_does_no_harm_and_backs_off():
     n_steps = sum(e.purpose == "update" for e in res.evaluations)
     assert 1 <= n_steps <= 6 and res.summary["n_fallbacks"] >= 2  # it tried, then backed off
     # the monitoring law it replaces probes half a decade each time it re-arms, and scraps parts doing so
-    old = ILCTuner(ILCConfig(monitor=True, param="ratio", **warm())).run(WindowEnv(hopeless), budget=budget, seed=0,
+    old = ILCTuner(ILCConfig.paper(monitor=True, param="ratio", **warm())).run(WindowEnv(hopeless), budget=budget, seed=0,
                                                                           hold=True)
     assert scrap(old) > scrap(res) and sum(e.purpose == "sensitivity" for e in old.evaluations) > 0
 
@@ -125,16 +125,16 @@ def test_a_step_that_does_not_help_falls_back_to_the_best_weights_and_defers_the
 
 def test_safe_needs_monitoring_a_given_s_and_no_perturbation_refresh():
     with pytest.raises(ValueError, match="needs monitor=True"):
-        ILCConfig(safe=True)
+        ILCConfig.paper(safe=True)
     with pytest.raises(ValueError, match="refresh must be 'secant' or 'none'"):
-        ILCConfig(safe=True, monitor=True, refresh="perturb")
+        ILCConfig.paper(safe=True, monitor=True, refresh="perturb")
     for bad in (0.0, -0.1, 7.0, float("nan")):
         with pytest.raises(ValueError, match="safe_step"):
-            ILCConfig(safe=True, monitor=True, safe_step=bad)
+            ILCConfig.paper(safe=True, monitor=True, safe_step=bad)
     with pytest.raises(ValueError, match="safe must be True or False"):
-        ILCConfig(safe=1, monitor=True)  # type: ignore[arg-type]
+        ILCConfig.paper(safe=1, monitor=True)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="never probes on real parts: give S"):
-        ILCTuner(ILCConfig(monitor=True, safe=True, param="ratio")).run(WindowEnv(lambda n: (1.5, 2.5)), budget=2)
+        ILCTuner(ILCConfig.paper(monitor=True, safe=True, param="ratio")).run(WindowEnv(lambda n: (1.5, 2.5)), budget=2)
 
 
 def test_the_sweep_sensitivity_is_the_central_difference_one_sided_at_the_ends():

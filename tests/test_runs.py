@@ -57,7 +57,7 @@ def test_run_log_survives_a_cut_line_and_refuses_another_configuration(tmp_path)
 @pytest.mark.parametrize("kind", ["ilc", "bo"])
 def test_an_interrupted_tuner_resumes_to_the_uninterrupted_result_without_rerunning(tmp_path, monkeypatch, kind):
     def tuner() -> Any:
-        return ILCTuner(ILCConfig(l_max=4)) if kind == "ilc" else BOTuner(BOConfig(param="tied", n_initial_points=2))
+        return ILCTuner(ILCConfig.paper(l_max=4)) if kind == "ilc" else BOTuner(BOConfig(param="tied", n_initial_points=2))
 
     budget = 6
     env = gym.make("TetraWinding-v0", **TINY)
@@ -91,10 +91,10 @@ def test_a_log_the_tuner_does_not_match_is_refused(tmp_path):
     env = gym.make("TetraWinding-v0", **TINY)
     try:
         log = RunLog(tmp_path / "log.jsonl", {"kind": "x"})
-        ILCTuner(ILCConfig()).run(env, budget=3, seed=0, log=log)
+        ILCTuner(ILCConfig.paper()).run(env, budget=3, seed=0, log=log)
         with pytest.raises(RunLogMismatch, match="evaluation 2"):
             again = RunLog(tmp_path / "log.jsonl", {"kind": "x"})
-            ILCTuner(ILCConfig(delta=0.25)).run(env, budget=3, seed=0, log=again)
+            ILCTuner(ILCConfig.paper(delta=0.25)).run(env, budget=3, seed=0, log=again)
     finally:
         env.close()
 

@@ -101,9 +101,9 @@ def test_bad_pose_inputs_are_refused():
     with pytest.raises(ValueError):
         weights_of(np.zeros(10))
     with pytest.raises(ValueError, match="initial_pose"):
-        ILCConfig(initial_pose=(0.1,))
+        ILCConfig.paper(initial_pose=(0.1,))
     with pytest.raises(ValueError, match="alpha"):
-        ILCConfig(alpha=(1.0,) * 5)
+        ILCConfig.paper(alpha=(1.0,) * 5)
 
 
 def test_v1_options_on_a_v0_env_are_refused():
@@ -111,9 +111,9 @@ def test_v1_options_on_a_v0_env_are_refused():
     with pytest.raises(ValueError, match="TetraWinding-v1"):
         FixedWeightsTuner(pose=(0.1, 1.0)).run(env, budget=2, seed=0)
     with pytest.raises(ValueError, match="TetraWinding-v1"):
-        ILCTuner(ILCConfig(tune_pose=True)).run(env, budget=2, seed=0)
+        ILCTuner(ILCConfig.paper(tune_pose=True)).run(env, budget=2, seed=0)
     with pytest.raises(ValueError, match="alpha has 6"):
-        ILCTuner(ILCConfig(alpha=(1.0,) * 6)).run(env, budget=2, seed=0)
+        ILCTuner(ILCConfig.paper(alpha=(1.0,) * 6)).run(env, budget=2, seed=0)
 
     class Eleven(Tuner):
         def ask(self) -> np.ndarray:
@@ -129,7 +129,7 @@ def test_v1_options_on_a_v0_env_are_refused():
 
 # ---------------------------------------------------------------------------------------------- ILC
 def test_ilc_tied_holds_the_pose_on_v1(env1):
-    res = ILCTuner(ILCConfig()).run(env1, seed=0, budget=4)
+    res = ILCTuner(ILCConfig.paper()).run(env1, seed=0, budget=4)
     assert [ev.purpose for ev in res.evaluations] == ["initial", "sensitivity", "sensitivity", "update"]
     _check_v1(res)
     assert res.summary["parameter_names"] == ["Q", "R"]
@@ -137,10 +137,10 @@ def test_ilc_tied_holds_the_pose_on_v1(env1):
 
 
 def test_ilc_ratio_and_tune_pose_on_v1(env1):
-    res = ILCTuner(ILCConfig(param="ratio")).run(env1, seed=0, budget=3)
+    res = ILCTuner(ILCConfig.paper(param="ratio")).run(env1, seed=0, budget=3)
     assert [ev.purpose for ev in res.evaluations] == ["initial", "sensitivity", "update"]
     _check_v1(res)
-    res = ILCTuner(ILCConfig(param="ratio", tune_pose=True)).run(env1, seed=0, budget=5)
+    res = ILCTuner(ILCConfig.paper(param="ratio", tune_pose=True)).run(env1, seed=0, budget=5)
     assert res.summary["parameter_names"] == ["log10(Q/R)", "w_axis", "w_posture"]
     _check_v1(res, held=False)
     probes = [ev.weights["pose"] for ev in res.evaluations[1:4]]  # forward differences, +0.5 decades each
@@ -148,14 +148,14 @@ def test_ilc_ratio_and_tune_pose_on_v1(env1):
 
 
 def test_ilc_monitor_holds_and_rearms_with_the_pose_on_v1(env1):
-    res = ILCTuner(ILCConfig(monitor=True, l_max=2)).run(env1, seed=0, budget=6, hold=True)
+    res = ILCTuner(ILCConfig.paper(monitor=True, l_max=2)).run(env1, seed=0, budget=6, hold=True)
     purposes = [ev.purpose for ev in res.evaluations]
     assert purposes[:5] == ["initial", "sensitivity", "sensitivity", "update", "hold"], purposes
     _check_v1(res)
 
 
 def test_ilc_warm_start_on_v1(env1):
-    cfg = ILCConfig(initial_q=(100.0,) * 3, initial_r=(0.01,) * 6, initial_pose=(0.3, 2.0))
+    cfg = ILCConfig.paper(initial_q=(100.0,) * 3, initial_r=(0.01,) * 6, initial_pose=(0.3, 2.0))
     res = ILCTuner(cfg).run(env1, seed=0, budget=2, hold=True)  # these weights meet the targets: held
     assert [ev.purpose for ev in res.evaluations] == ["initial", "hold"]
     first = res.evaluations[0].weights
@@ -277,7 +277,7 @@ V0_PINNED = {
 @pytest.mark.parametrize("monitor", [False, True])
 def test_v0_ilc_on_the_stand_in_proposes_what_it_did_before(monitor):
     env = gym.wrappers.TimeLimit(FakeWindingEnv(shift_at=6, terminate=False), 12)
-    res = ILCTuner(ILCConfig(monitor=monitor)).run(env, seed=0, budget=14, hold=True)
+    res = ILCTuner(ILCConfig.paper(monitor=monitor)).run(env, seed=0, budget=14, hold=True)
     q, r = V0_PINNED["standin-monitor" if monitor else "standin-tied"]
     assert set(res.final_weights) == {"Q", "R"}
     np.testing.assert_allclose(res.final_weights["Q"], [q] * 3, rtol=1e-9, atol=0)
@@ -289,7 +289,7 @@ def test_v0_ilc_on_the_stand_in_proposes_what_it_did_before(monitor):
 def test_v0_ilc_on_the_tiny_task_proposes_what_it_did_before():
     env = gym.make("TetraWinding-v0", **TINY)
     try:
-        res = ILCTuner(ILCConfig()).run(env, seed=0, budget=6)
+        res = ILCTuner(ILCConfig.paper()).run(env, seed=0, budget=6)
     finally:
         env.close()
     assert [ev.purpose for ev in res.evaluations] == ["initial", "sensitivity", "sensitivity"] + ["update"] * 3
@@ -305,7 +305,7 @@ def test_batched_ilc_probes_on_v1_give_the_serial_run(env1, tune_pose):
     from agents.runs.batch import ExecutorEvaluator
     from winding_env.parallel import make_executor
 
-    cfg = ILCConfig(param="ratio", tune_pose=tune_pose, l_max=2)
+    cfg = ILCConfig.paper(param="ratio", tune_pose=tune_pose, l_max=2)
     serial = ILCTuner(cfg).run(env1, seed=0, budget=5)
     with make_executor("serial") as ex:
         evaluator = ExecutorEvaluator(ex, TINY, env_id="TetraWinding-v1")

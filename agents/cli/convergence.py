@@ -28,11 +28,12 @@ import argparse
 import itertools
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from tqdm import tqdm
 
-from agents.benchmark.protocol import BUILTIN, load_plugin
+from agents.benchmark.protocol import BUILTIN, TUNERS, load_plugin
 from agents.cli import args as _cli
 from agents.readings.convergence import (
     DEFAULT_LOG_Q,
@@ -47,18 +48,28 @@ from agents.readings.convergence import (
 )
 from agents.runs.lock import hold_run_dir
 from agents.runs.log import RunLogDamaged, RunLogMismatch
+from winding_env import DEFAULT_ENV_ID
+from winding_env.envs.weights import AXIS_BOUNDS, POSTURE_BOUNDS
 from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
 
 #: Tuners mapped when --tuners is not given: the paper's law beside the robust one.
 DEFAULT_TUNERS: tuple[str, ...] = ("ilc", "ilc-robust")
 
 
-def _span(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a range is 'LO,HI', e.g. 0,6; got {text!r}") from None
-    return lo, hi
+def _span(box: tuple[float, float]) -> Callable[[str], tuple[float, float]]:
+    """``"LO,HI"``: a range of log10 weights inside ``box``, LO < HI."""
+
+    def parse(text: str) -> tuple[float, float]:
+        try:
+            lo, hi = (float(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"a range is 'LO,HI', e.g. 0,6; got {text!r}") from None
+        if not (box[0] <= lo < hi <= box[1]):
+            raise argparse.ArgumentTypeError(f"a range needs {box[0]:g} <= LO < HI <= {box[1]:g}, got {text!r}")
+        return lo, hi
+
+    parse.__name__ = "range"
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,14 +90,14 @@ def build_parser() -> argparse.ArgumentParser:
     starts.add_argument("--sobol", type=_cli.int_in(1, 4096), default=None, metavar="N",
                         help="N starts of a scrambled Sobol set instead of the grid")
     starts.add_argument("--sobol-seed", type=_cli.seed, default=0, help="seed of the Sobol set (default 0)")
-    starts.add_argument("--q-range", type=_span, default=Q_RANGE, metavar="LO,HI",
+    starts.add_argument("--q-range", type=_span(Q_RANGE), default=Q_RANGE, metavar="LO,HI",
                         help="Sobol: the range of log10 Q (default 0,6)")
-    starts.add_argument("--r-range", type=_span, default=R_RANGE, metavar="LO,HI",
+    starts.add_argument("--r-range", type=_span(R_RANGE), default=R_RANGE, metavar="LO,HI",
                         help="Sobol: the range of log10 R (default -6,0)")
-    starts.add_argument("--axis", type=_cli.positive, nargs="+", default=None, metavar="W",
-                        help="v1: grid the start's w_axis too (with --posture)")
-    starts.add_argument("--posture", type=_cli.positive, nargs="+", default=None, metavar="W",
-                        help="v1: grid the start's w_posture too (with --axis)")
+    starts.add_argument("--axis", type=_cli.float_in(*AXIS_BOUNDS), nargs="+", default=None, metavar="W",
+                        help=f"v1: grid the start's w_axis too, in {list(AXIS_BOUNDS)} (with --posture)")
+    starts.add_argument("--posture", type=_cli.float_in(*POSTURE_BOUNDS), nargs="+", default=None, metavar="W",
+                        help=f"v1: grid the start's w_posture too, in {list(POSTURE_BOUNDS)} (with --axis)")
     p.add_argument("--seeds", nargs="+", type=_cli.seed_items(), default=[[0]], help="seeds (default 0)")
     p.add_argument("--budget", type=_cli.int_in(1, 1000), default=14, help="most repetitions per start (default 14)")
     p.add_argument("--out", type=_cli.output_dir, default=Path("runs/convergence"))
@@ -110,6 +121,14 @@ def main(argv: list[str] | None = None) -> int:
     if (args.axis is None) != (args.posture is None):
         parser.error("--axis and --posture grid the pose together: give both")
     poses = None if args.axis is None else list(itertools.product(args.axis, args.posture))
+    if poses is not None and args.env_id == DEFAULT_ENV_ID:
+        parser.error(f"argument --axis/--posture: the pose weights are a start of TetraWinding-v1 only, not of "
+                     f"{args.env_id}")
+    tuners = _cli.flatten(args.tuners)
+    offline = [t for t in tuners if TUNERS[t].offline is not None or TUNERS[t].computed]
+    if offline:
+        parser.error(f"argument --tuners: {', '.join(offline)} start(s) from the benchmark's offline work, not from "
+                     "a start of the map: choose tuners that start from the env's weights")
     for spec in args.agent:
         try:
             load_plugin(spec)
@@ -120,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             starts = sobol_starts(args.sobol, args.sobol_seed, args.q_range, args.r_range, poses)
         else:
             starts = grid_starts(list(dict.fromkeys(args.log_q)), list(dict.fromkeys(args.log_r)), poses)
-        plan = plan_convergence(tuners=[*_cli.flatten(args.tuners), *args.agent], starts=starts,
+        plan = plan_convergence(tuners=[*tuners, *args.agent], starts=starts,
                                 seeds=_cli.flatten(args.seeds), env_id=args.env_id, layers=args.layers,
                                 edges=args.edges, budget=args.budget,
                                 sampling="grid" if args.sobol is None else "sobol")

@@ -1,12 +1,13 @@
-"""Demo (``make demo``): tune TetraWinding-v0 (or v1) with the paper's iterative law from identity weights.
+"""Demo (``make demo``): tune TetraWinding-v0 (or v1) with the robust iterative law from identity weights.
 
-Runs :class:`agents.ilc.ILCTuner` with its defaults (tied Q/R scales, log10 parameterisation,
-hinge error mode, forward-difference sensitivity with secant refresh), prints the KPIs of every
-repetition — the sensitivity runs marked as such and counted, beside the update repetitions —
-and the final (held) weights, and writes ``<out>/result.json`` and ``<out>/evaluations.csv``.
-With ``--env TetraWinding-v1`` the tied law scales Q and R and holds the pose weights at the env's
-initial ones; before building, the demo says whether the task's reference must be planned first
-(v1's default task: 3 to 14 min once, by the load, then cached).
+Runs :class:`agents.ilc.ILCTuner` with its defaults (``ILCConfig()``: the robust law along log10(Q/R), its
+sensitivity from a nominal sweep of the task run once and cached, hinge error mode, a trust-region step),
+prints the KPIs of every repetition — every one counted, and the sweep's offline repetitions beside them —
+and the final (held) weights, and writes ``<out>/result.json`` and ``<out>/evaluations.csv``. The paper's
+law is ``python scripts/tune.py --agent ilc --law paper``.
+With ``--env TetraWinding-v1`` the law holds the pose weights at the env's initial ones; before building, the
+demo says whether the task's reference must be planned first (v1's default task: 3 to 14 min once, by the
+load, then cached).
 
 Examples:
     python scripts/demo.py                       # the default task (4 layers)

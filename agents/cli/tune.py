@@ -51,9 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--budget", type=_cli.int_in(1, 100_000), default=None,
                     help="max evaluations (ILC: none beyond l_max; BO: 100; RL: training evaluations, 300)")
     ag.add_argument("--param", choices=["diag", "tied", "ratio"], default=None,
-                    help="weight parameterisation (default: ILC tied, BO diag, RL tied; ratio: ILC only, "
-                         "one parameter log10(Q/R), the pose held on v1)")
+                    help="weight parameterisation (default: ILC ratio with the robust law, tied with --law paper; "
+                         "BO diag, RL tied; ratio: ILC only, one parameter log10(Q/R), the pose held on v1)")
     ilc = p.add_argument_group("ILC")
+    ilc.add_argument("--law", choices=["robust", "paper"], default="robust",
+                     help="robust (default: log10(Q/R), the sensitivity of a cached nominal sweep, no probes) or the "
+                          "paper's (probed S, eq:ilc:closedform; tied unless --param)")
     ilc.add_argument("--mode", choices=["signed", "hinge"], default="hinge", help="error mode (default hinge)")
     ilc.add_argument("--scale", choices=["log10", "raw"], default="log10", help="update parameterisation")
     ilc.add_argument("--delta", type=_cli.float_in(0.0, 6.0, lo_open=True), default=None,
@@ -102,7 +105,7 @@ def _config(args: argparse.Namespace) -> Any:
     if args.agent == "ilc":
         from agents.ilc import ILCConfig
 
-        kw: dict[str, Any] = {"param": args.param or "tied", "mode": args.mode, "scale": args.scale,
+        kw: dict[str, Any] = {"law": args.law, "param": args.param, "mode": args.mode, "scale": args.scale,
                               "differences": args.differences, "refresh": args.refresh, "l_max": args.l_max,
                               "stop_on_targets": not args.refine}
         kw.update({k: getattr(args, k) for k in ("delta", "beta", "margin") if getattr(args, k) is not None})

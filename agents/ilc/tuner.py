@@ -1,6 +1,31 @@
-"""The paper's simplified norm-optimal iterative tuning law (eq:ilc:closedform, Algorithm alg:ilc_nmpc).
+"""The iterative tuning law: the paper's (eq:ilc:closedform, Algorithm alg:ilc_nmpc) and the robust one.
 
-After every repetition ``l`` with weights ``W_l`` and KPI errors ``e_l`` the weights move by
+**The robust law** (``ILCConfig()``, ``law="robust"``; the benchmark's ``ilc-robust``, ``make demo``, ``tune.py
+--agent ilc``) keeps the paper's structure, the KPI errors ``e``, a sensitivity ``S`` and the regularised
+Gauss-Newton step of eq:ilc:closedform on the hinge residual, and removes three ways the paper's law fails on the
+winding task:
+
+* *no redundant direction*: the NMPC's minimiser depends on Q/R only (scaling the whole cost changes no
+  iterate), so the tied space's two probes measure the same thing on v0. The law has one parameter,
+  ``x = log10(Q/R)``, with Q and R split evenly (``Q = 10^(x/2) I3``, ``R = 10^(-x/2) I6``, the ratio space at
+  an identity base): every x in [0, 12] is inside both bounds, so no bound stops a step along x (the paper's
+  tied law stalls at Q = 1 on v1, its probe of Q never repeated);
+* *a sensitivity that costs no part*: ``S`` comes from a sweep of the nominal plant over x
+  (:mod:`agents.ilc.sweep`, 25 settings, run once per task and cached like the plans; its repetitions are
+  offline and reported, ``summary()["n_offline_repetitions"]``). Each step is the closed form iterated on the
+  sweep, offset by the measured errors (:func:`agents.ilc.law.model_step`), inside a trust radius
+  (``trust_radius``); the plant runs where it settled;
+* *a safeguard for chaotic and aborted loops*: a repetition that was aborted or whose control-rate error is
+  :data:`CHAOS_DU_ERROR` or more backs out to the sweep's best setting instead of stepping on a meaningless
+  local slope; a step whose repetition is worse than the best weights so far returns to them with half the
+  radius (below :data:`MIN_RADIUS` the law stops, ``"stalled"``); the weights held are the best run whose
+  worst error ``max_i e_i`` is no worse than the start's.
+
+The stop rule, ``l_max``, ``eps``, ``monitor`` and the error modes are the paper's, as below; the fields of the
+paper's law the robust one does not use are refused (:class:`ILCConfig`).
+
+**The paper's law** (``ILCConfig(law="paper")``, :meth:`ILCConfig.paper`). After every repetition ``l`` with
+weights ``W_l`` and KPI errors ``e_l`` the weights move by
 
     dW = -(S^T alpha S + beta)^{-1} S^T alpha e_l,        W_{l+1} = Proj(W_l + dW),
 

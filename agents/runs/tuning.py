@@ -194,8 +194,12 @@ def tune_report(res: TuningResult, out: Path) -> str:
              f"{res.wall_time_s:.1f} s"]
     s = res.summary
     if res.agent == "ilc":
-        lines.append(f"ILC: {s['n_sensitivity_runs']} sensitivity runs + {s['n_update_repetitions']} update "
-                     f"repetitions; targets met at update {s['converged_at_update']} (stop: {s['stop_reason']})")
+        lines.append(f"ILC ({s.get('law', 'paper')} law): {s['n_sensitivity_runs']} sensitivity runs + "
+                     f"{s['n_update_repetitions']} update repetitions; targets met at update "
+                     f"{s['converged_at_update']} (stop: {s['stop_reason']})")
+        if s.get("n_offline_repetitions"):
+            lines.append(f"offline: the nominal sweep, {s['n_offline_repetitions']} repetitions on the nominal plant "
+                         f"({'run now' if s.get('n_offline_run_here') else 'from the cache'})")
     if res.agent == "rl":
         lines.append(f"RL policy from the initial weights: repetitions to meet the targets per seed "
                      f"{s['policy_evaluation']['repetitions_to_targets']}")
@@ -207,23 +211,18 @@ def tune_report(res: TuningResult, out: Path) -> str:
     return "\n".join(lines)
 
 
-#: The ILC's parameterisation in the demo, per env id (default ``"tied"``, the paper's).
-DEMO_PARAM: dict[str, str] = {"TetraWinding-v1": "ratio"}
-
-
 def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int = 0,
              progress: Progress | None = None, env_id: str = DEFAULT_ENV_ID) -> TuningResult:
-    """The ILC tuner from the env's initial weights (identity Q and R; on v1 its initial pose); writes
-    ``result.json`` and ``evaluations.csv``.
+    """The ILC tuner with its defaults (``ILCConfig()``, the robust law) from the env's initial weights (identity Q
+    and R; on v1 its initial pose); writes ``result.json`` and ``evaluations.csv``.
 
-    On v0 the ILC runs with its defaults (the tied space, the paper's). On v1 it runs in the ratio
-    space (:data:`DEMO_PARAM`): from identity weights the tied law stalls there with Q pinned at its
-    lower bound (docs/results/v1.md).
+    On either env the law steps along log10(Q/R) with the sensitivity of its nominal sweep (run once per task,
+    cached, its repetitions reported as offline; :mod:`agents.ilc.sweep`).
     """
     from agents.ilc import ILCConfig, ILCTuner
 
     env = gym.make(env_id, layers=layers, edges=edges)
-    tuner = ILCTuner(ILCConfig(param=DEMO_PARAM.get(env_id, "tied")))
+    tuner = ILCTuner(ILCConfig())
     callback, close = (progress or _no_progress)(None, "ILC repetitions")
     try:
         res = tuner.run(env, callback=callback, seed=seed)
@@ -245,13 +244,15 @@ def demo_report(res: TuningResult, out: Path, *, layers: int = 4, edges: int | N
     s = res.summary
     met = s["converged_at_update"]
     start = "identity weights" if env_id == DEFAULT_ENV_ID else "identity Q and R at the env's initial pose weights"
-    space = DEMO_PARAM.get(env_id, "tied")
     return "\n".join([
-        f"{env_id} (layers={layers}, edges={edges}): ILC ({space} weights) from {start}",
+        f"{env_id} (layers={layers}, edges={edges}): the robust ILC law (log10(Q/R), the nominal sweep's "
+        f"sensitivity) from {start}",
         "purpose: initial = identity weights, sensitivity = perturbation probe (counted), update = the law's step",
         kpi_table(res.evaluations),
         f"\n{s['n_sensitivity_runs']} sensitivity runs + {s['n_update_repetitions']} update repetitions "
-        f"= {len(res.evaluations)} repetitions in all; "
+        f"= {len(res.evaluations)} repetitions in all (offline, on the nominal plant before them: "
+        f"{s.get('n_offline_repetitions', 0)} repetitions of the nominal sweep, "
+        f"{'run now' if s.get('n_offline_run_here') else 'from the cache'}); "
         + (f"all targets met after update {met} (evaluation {res.converged_at_evaluation})"
            if met is not None else f"targets NOT met (stop: {s['stop_reason']})"),
         "final (held) weights:\n" + weights_text(res.final_weights),
