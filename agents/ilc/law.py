@@ -12,7 +12,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -123,6 +123,7 @@ def model_step(
     bounds: tuple[float, float],
     iterations: int = 200,
     tol: float = 1e-4,
+    starts: Sequence[float] = (),
 ) -> tuple[float, FloatArray]:
     """The robust law's step in one parameter: eq:ilc:closedform iterated on an offline model, not on parts.
 
@@ -132,6 +133,10 @@ def model_step(
     until it settles, inside the trust interval ``[x - radius, x + radius]`` and ``bounds``. The plant then runs
     where it settled: each repetition is worth the many small regularised steps the paper's law would take
     one part each, and ``beta`` damps every inner step without pulling the end point back toward ``x``.
+    A measured model need not be convex (a KPI may have a bump between two settings, where the iteration from
+    ``x`` would settle on a local minimum): the iteration also runs from each of ``starts`` inside the interval
+    (the model's own settings), and the end point with the smallest residual ``||r(model(y) + d)||_alpha`` is
+    taken, the one nearest ``x`` among equals (``x`` itself included: no step when nothing does better).
 
     Args:
         e: The measured KPI errors at ``x``, ``(n_e,)``.
@@ -144,6 +149,7 @@ def model_step(
         bounds: ``(lo, hi)`` of ``x + dx``.
         iterations: Most inner steps.
         tol: An inner step below this ends the iteration.
+        starts: Further points to start the iteration from (those outside the interval are left out).
 
     Returns:
         ``(dx, S)``: the step, and the model's secant over it (``(n_e, 1)``; its local slope at ``x`` for a null
@@ -158,14 +164,22 @@ def model_step(
     def slope(y: float) -> FloatArray:
         return ((model(y + h) - model(y - h)) / (2 * h)).reshape(-1, 1)
 
-    y = x
-    for _ in range(iterations):
-        r, J = residual(model(y) + offset, slope(y))
-        y_new = float(np.clip(y + float(norm_optimal_update(r, J, a, np.array([beta]))[0]), lo, hi))
-        done = abs(y_new - y) < tol
-        y = y_new
-        if done:
-            break
+    def settle(y: float) -> float:
+        for _ in range(iterations):
+            r, J = residual(model(y) + offset, slope(y))
+            y_new = float(np.clip(y + float(norm_optimal_update(r, J, a, np.array([beta]))[0]), lo, hi))
+            done = abs(y_new - y) < tol
+            y = y_new
+            if done:
+                break
+        return y
+
+    def size(y: float) -> float:
+        r, _ = residual(model(y) + offset, np.zeros((e_.size, 1)))
+        return float(np.sqrt(np.sum(a * r**2)))
+
+    ends = [x, settle(x)] + [settle(float(s)) for s in starts if lo <= float(s) <= hi]
+    y = min(ends, key=lambda v: (round(size(v), 12), abs(v - x)))
     dx = y - x
     S = slope(x) if abs(dx) < 1e-9 else ((model(y) - model(x)) / dx).reshape(-1, 1)
     return dx, S

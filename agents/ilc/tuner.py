@@ -555,7 +555,7 @@ class ILCTuner(Tuner):
                         x, x_best)
         else:
             dx, S = model_step(self.e, x, self._sweep.model, self._residual, self._alpha(self.e.shape[0]),
-                                      c.beta, self._radius, (lo, hi))
+                               c.beta, self._radius, (lo, hi), starts=self._sweep.xs)
         self.S = S
         pending = self.space.project(np.array([x + dx]))
         if float(np.max(np.abs(pending - self.theta))) < c.min_step:
