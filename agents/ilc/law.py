@@ -124,6 +124,7 @@ def model_step(
     iterations: int = 200,
     tol: float = 1e-4,
     starts: Sequence[float] = (),
+    use_offset: bool = True,
 ) -> tuple[float, FloatArray]:
     """The robust law's step in one parameter: eq:ilc:closedform iterated on an offline model, not on parts.
 
@@ -150,6 +151,8 @@ def model_step(
         iterations: Most inner steps.
         tol: An inner step below this ends the iteration.
         starts: Further points to start the iteration from (those outside the interval are left out).
+        use_offset: Set the model against ``e`` (False: ``e`` was measured with weights the model does not
+            describe, and the step follows the model alone, ``d = 0``).
 
     Returns:
         ``(dx, S)``: the step, and the model's secant over it (``(n_e, 1)``; its local slope at ``x`` for a null
@@ -157,7 +160,7 @@ def model_step(
     """
     e_ = np.asarray(e, dtype=np.float64).reshape(-1)
     a = np.asarray(alpha, dtype=np.float64).reshape(-1)
-    offset = e_ - model(x)
+    offset = e_ - model(x) if use_offset else np.zeros_like(e_)
     lo, hi = max(bounds[0], x - radius), min(bounds[1], x + radius)
     h = 1e-3
 

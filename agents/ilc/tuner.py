@@ -203,6 +203,8 @@ class ILCTuner(Tuner):
         self._radius = self.config.trust_radius
         self._best: dict[str, Any] | None = None  # the best law entry of this arming (met first, then residual)
         self._chaotic = False  # the repetition at theta was aborted or chaotic
+        self._on_curve = False  # the errors at theta were measured with weights of the sweep (its split and pose)
+        self._backed_out = False  # this arming backed out once already
         self._start_worst = np.inf  # the start's worst error max(e): no held weights are worse
         self.n_backtracks = 0
         self.n_backouts = 0
@@ -448,6 +450,7 @@ class ILCTuner(Tuner):
                 self.n_rearms += 1
                 if self.config.law == "robust":
                     self._radius, self._chaotic = self.config.trust_radius, self._is_chaotic(e, info)
+                    self._on_curve, self._backed_out = self._on_sweep_curve(info["weights"]), False
                     self._best = {"theta": self.theta.tolist(), "e": e.tolist(), "targets_met": met,
                                   "weights": info["weights"]}
                     self._plan_robust()
@@ -476,6 +479,7 @@ class ILCTuner(Tuner):
             if self.config.law == "robust":
                 self._best, self._start_worst = self.history[-1], float(np.max(e))
                 self._chaotic = self._is_chaotic(e, info)
+                self._on_curve = self._on_sweep_curve(info["weights"])
                 self._check_stop(met)
                 self._plan_robust()
                 return
@@ -528,6 +532,26 @@ class ILCTuner(Tuner):
         """The repetition was aborted, or its loop chattered past the stability limit (:data:`CHAOS_DU_ERROR`)."""
         return bool(info.get("aborted")) or (e.shape[0] > 1 and float(e[1]) >= CHAOS_DU_ERROR)
 
+    def _on_sweep_curve(self, weights: dict[str, Any]) -> bool:
+        """The weights are of the sweep's kind (Q and R of identity shape, split evenly, the sweep's pose): the
+        errors measured with them may be set against the sweep's at the same x."""
+        assert self._sweep is not None
+        q, r = np.asarray(weights["Q"], dtype=np.float64), np.asarray(weights["R"], dtype=np.float64)
+        x = float(np.mean(np.log10(q)) - np.mean(np.log10(r)))
+        even = np.allclose(q, 10.0 ** (x / 2), rtol=1e-9) and np.allclose(r, 10.0 ** (-x / 2), rtol=1e-9)
+        pose = weights.get("pose")
+        same_pose = (pose is None) == (self._sweep.pose is None) and (
+            pose is None or np.allclose(pose, self._sweep.pose, rtol=1e-9))  # type: ignore[arg-type]
+        return bool(even and same_pose)
+
+    def _sweep_unstable(self, x: float) -> bool:
+        """The sweep's loop at x is past its stability limit (its control-rate error at :data:`CHAOS_DU_ERROR`
+        or more, or its nearest setting aborted): the sweep says nothing there that a step could follow."""
+        assert self._sweep is not None
+        xs = np.asarray(self._sweep.xs, dtype=np.float64)
+        nearest = int(np.argmin(np.abs(xs - x)))
+        return bool(self._sweep.aborted[nearest]) or float(self._sweep.model(x)[1]) >= CHAOS_DU_ERROR
+
     def _sweep_best_x(self) -> float:
         """The sweep's setting with the smallest residual of the law among those that met every target (if any;
         else among those not aborted), ties broken by the smaller worst error."""
@@ -546,16 +570,20 @@ class ILCTuner(Tuner):
         lo, hi = (float(b[0]) for b in self.space.bounds())
         x = float(self.theta[0])
         x_best = self._sweep_best_x()
-        if self._chaotic and abs(x_best - x) >= c.min_step:
-            # back out: the loop measured here is chaotic or aborted and no local sensitivity means anything;
-            # step to the sweep's best setting, with the sweep's secant from here to there
+        if (self._chaotic or self._sweep_unstable(x)) and not self._backed_out and abs(x_best - x) >= c.min_step:
+            # back out: the loop measured here is chaotic or aborted, or the sweep's is, and no local sensitivity
+            # means anything; step to the sweep's best setting, with the sweep's secant from here to there (once
+            # an arming: if that did no good, the model's steps from the best weights follow)
             dx, S = x_best - x, self._sweep.secant(x, x_best)
             self.n_backouts += 1
+            self._backed_out = True
             logger.info("robust ILC: chaotic or aborted at x = %.3f: backing out to the sweep's best x = %.3f",
                         x, x_best)
         else:
+            # errors measured with weights off the sweep's curve (a start of another split or pose) say nothing
+            # about the sweep's offset at x: the step then follows the sweep alone
             dx, S = model_step(self.e, x, self._sweep.model, self._residual, self._alpha(self.e.shape[0]),
-                               c.beta, self._radius, (lo, hi), starts=self._sweep.xs)
+                               c.beta, self._radius, (lo, hi), starts=self._sweep.xs, use_offset=self._on_curve)
         self.S = S
         pending = self.space.project(np.array([x + dx]))
         if float(np.max(np.abs(pending - self.theta))) < c.min_step:
@@ -582,11 +610,14 @@ class ILCTuner(Tuner):
         entry = self.history[-1]
         if self._key(entry) < self._key(self._best):
             self._best, self._chaotic = entry, self._is_chaotic(e, info)
+            self._on_curve = True  # the law's own weights are the sweep's kind
         else:  # worse than the best weights of this arming: step again from them, more cautiously
             self.n_backtracks += 1
-            self._radius *= 0.5
+            step = float(np.max(np.abs(self.theta - np.asarray(self._best["theta"], dtype=np.float64))))
+            self._radius = 0.5 * min(self._radius, step)  # never the same step again
             self.theta = np.asarray(self._best["theta"], dtype=np.float64)
             self.e = np.asarray(self._best["e"], dtype=np.float64)
+            self._on_curve = self._on_sweep_curve(self._best["weights"])
             self._chaotic = False  # from the best the law takes the model's step (a back-out from it did not help)
             logger.info("robust ILC: the step did not improve: back to x = %.4f, radius %.3g",
                         float(self.theta[0]), self._radius)

@@ -466,7 +466,7 @@ def run_convergence(plan: ConvergencePlan, executor: Any, out: Path, command: st
     Raises:
         ValueError: A run in ``out`` in the way, or a resume of another configuration.
     """
-    from winding_env.parallel import run_jobs
+    from winding_env.parallel import SerialExecutor, run_jobs
 
     _prepare(out, plan.config(), resume, force, echo)
     if prepare is not None:
@@ -475,7 +475,10 @@ def run_convergence(plan: ConvergencePlan, executor: Any, out: Path, command: st
     (out / "jobs").mkdir(parents=True, exist_ok=True)
     with bar(total=len(jobs), desc=f"convergence map: {len(plan.tuners)} tuner(s) x {len(plan.starts)} start(s) x "
                                    f"{len(plan.seeds)} seed(s)", unit="job") as b:
-        rows = run_jobs(executor, run_convergence_job, jobs, progress=lambda: b.update(1))
+        if isinstance(executor, SerialExecutor):  # it runs a job inside submit: one at a time, so the bar moves
+            rows = [run_jobs(executor, run_convergence_job, [job], progress=lambda: b.update(1))[0] for job in jobs]
+        else:
+            rows = run_jobs(executor, run_convergence_job, jobs, progress=lambda: b.update(1))
     summary = summarise(rows, plan.tuners)
     echo(summary_markdown(summary, plan.env_id))
     files = write_files(out, plan, rows, summary, command)
