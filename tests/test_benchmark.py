@@ -149,6 +149,7 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "bo-et": (ETBOTuner, {"structure": "tied"}),
         "bo-tv": (TVBOTuner, {"structure": "tied"}),
         "ff-fixed": (FeedforwardTuner, {"gain": 0.8}),
+        "ff-robust": (FeedforwardTuner, {"gain": 0.8}),
     }
     # rl needs a trained model (test_rl_is_trained_...); the oracle is no tuner (tests/test_oracle.py)
     assert set(expected) == set(BUILTIN) - {"rl", "oracle"}
@@ -165,6 +166,8 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
     ff = make_tuner("ff-fixed", offline)  # the row of fixed-nominal-best, the learner beside it
     assert type(ff.base) is FixedWeightsTuner
     np.testing.assert_allclose(ff.base.initial_weights()["Q"], [50.0] * 3, rtol=1e-12)
+    ff_robust = make_tuner("ff-robust")  # the robust ILC law, the learner beside it
+    assert type(ff_robust.base) is ILCTuner and ff_robust.base.config.law == "robust"
     for name in NEEDS_OFFLINE:
         with pytest.raises(ValueError, match=f"needs the offline result '{NEEDS_OFFLINE[name]}'"):
             make_tuner(name)

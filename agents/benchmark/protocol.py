@@ -191,7 +191,8 @@ def _feedforward(base: str) -> Callable[[Offline], Tuner]:
 def feedforward_entry(name: str, base: str) -> TunerEntry:
     """A row of :data:`TUNERS`: the row ``base`` (built as the table builds it, with the same offline need) and
     the feedforward learner of :mod:`agents.feedforward` beside it. ``TUNERS`` holds ``ff-fixed``
-    (``fixed-nominal-best`` with the learner); any other weight tuner is one more such row."""
+    (``fixed-nominal-best`` with the learner) and ``ff-robust`` (the robust ILC law with it); any other weight
+    tuner is one more such row."""
     return TunerEntry(name, _feedforward(base), offline=TUNERS[base].offline)
 
 
@@ -261,6 +262,7 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
 )}
 TUNERS.update({entry.name: entry for entry in (
     feedforward_entry("ff-fixed", "fixed-nominal-best"),
+    feedforward_entry("ff-robust", "ilc-robust"),
 )})
 
 def configurable() -> tuple[str, ...]:
