@@ -613,6 +613,8 @@ SCRIPT_CASES = [
     ("solver_bench", ["--repeats", "0"], "--repeats"),
     ("solver_bench", ["--compare-env", "TetraWinding-v9"], "--compare-env"),
     ("solver_bench", ["--env", "TetraWinding-v1", "--compare-env", "TetraWinding-v1"], "--compare-env"),
+    ("solver_bench", ["--against", FILE], "--against"),
+    ("solver_bench", ["--against", ".", "--profile"], "--against"),
     *[(name, [*pre, "--env", bad], "--env")
       for name, pre in (("tune", ["--agent", "ilc"]), ("compare", []), ("landscape", []), ("demo", []),
                         ("plot_path", []), ("soak", []), ("solver_bench", []))

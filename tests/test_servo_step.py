@@ -167,3 +167,40 @@ def test_the_direct_unconstrained_steps_give_the_step_functions_bits(loop_parts,
     assert any(taken)
     if weights[0] > 500.0:
         assert not all(taken)  # the QP ran too: the fallback to the step function was exercised
+
+
+# ------------------------------------------------------------------------------------ the side-by-side bench
+def test_a_worker_that_imports_another_checkouts_package_is_refused(tmp_path):
+    from agents.readings.solver_bench import run_against
+
+    # no package there: the worker imports the installed one, which is not the checkout's
+    with pytest.raises(RuntimeError, match="not its own winding_env"):
+        run_against(str(tmp_path), layers=1, repeats=1)
+
+
+def test_the_same_checkout_twice_is_refused():
+    from pathlib import Path
+
+    from agents.readings.solver_bench import run_against
+
+    here = Path(__file__).resolve().parents[1]
+    with pytest.raises(ValueError, match="is this one"):
+        run_against(str(here), here=str(here))
+
+
+@pytest.mark.slow
+def test_side_by_side_against_a_copy_of_this_checkout(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    from agents.readings.solver_bench import against_text, run_against
+
+    here = Path(__file__).resolve().parents[1]
+    shutil.copytree(here / "winding_env", tmp_path / "winding_env",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    result = run_against(str(tmp_path), layers=1, repeats=2)
+    assert result["base"]["imported"].startswith(str(tmp_path.resolve()))
+    assert result["new"]["imported"].startswith(str(here / "winding_env"))
+    assert result["same_kpis"] and len(result["rtf_ratio_per_round"]) == 2
+    assert result["rtf_ratio"] > 0 and result["base"]["physics_floor_s"] > 0
+    assert "ratio new / base" in against_text(result)

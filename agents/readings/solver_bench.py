@@ -410,7 +410,7 @@ MARK, KEYS = @MARK@, @KEYS@
 def say(obj):
     sys.stdout.write(MARK + json.dumps(obj) + "\\n")
     sys.stdout.flush()
-say({"imported": os.path.realpath(winding_env.__file__)})
+say({"imported": os.path.realpath(getattr(winding_env, "__file__", None) or "namespace package")})
 envs = {}
 for line in sys.stdin:
     cmd = json.loads(line)
