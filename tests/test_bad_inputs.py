@@ -653,6 +653,8 @@ SCRIPT_CASES = [
     ("convergence", ["--executor", "threads"], "--executor"),
     ("convergence", ["--workers", "0"], "--workers"),
     ("convergence", ["--scheduler", "tcp://h:1"], "--scheduler"),
+    ("solver_bench", ["--against", FILE], "--against"),
+    ("solver_bench", ["--against", ".", "--profile"], "--against"),
     *[(name, [*pre, "--env", bad], "--env")
       for name, pre in (("tune", ["--agent", "ilc"]), ("compare", []), ("landscape", []), ("demo", []),
                         ("plot_path", []), ("soak", []), ("solver_bench", []), ("convergence", []))
