@@ -22,9 +22,12 @@ Ts (u_0 + ... + u_j)`` only, so one mapped CasADi function returns every stage's
 their 6-column Jacobians in ``q_j``, and ``dq_j / du_i = Ts I`` (``i <= j``) assembles ``J^T J``, ``J^T r`` and
 ``A`` from them with NumPy (suffix sums of the stage blocks, :meth:`GaussNewtonStep._qp_data`). The QP is
 convex: its unconstrained minimiser (one Cholesky solve) is taken when it satisfies every constraint (most
-steps), else qpOASES solves it. A step whose QP fails, or that has not converged after ``max_iter``
-iterations (``step_tol``: 1e-7 rad/s), is solved by IPOPT on the step NLP instead (counted in
-:attr:`GaussNewtonStep.fallbacks`).
+steps), else qpOASES solves it. A step whose QP fails, or that has not converged after ``max_iter`` = 8
+iterations (``step_tol``: 1e-7 rad/s), is solved by IPOPT on the step NLP instead, from the same guess
+(counted in :attr:`GaussNewtonStep.fallbacks`): the slow steps are those where the active constraints
+change, where the full-step iteration can settle on another local solution of the non-convex step NLP
+than IPOPT's (on v1's 1-layer task 13 of 591 steps; with 20 iterations allowed, one of them moved the
+plan by 0.05 rad).
 """
 
 from __future__ import annotations
@@ -172,7 +175,7 @@ class GaussNewtonStep:
 
     def __init__(self, horizon: int, dt: float, tcp_offset: tuple[float, float, float], align_eps: float,
                  nozzle: tuple[tuple[float, ...], float] | None, fallback: Callable[[], nlp.StepProblem],
-                 max_iter: int = 20, step_tol: float = 1e-7) -> None:
+                 max_iter: int = 8, step_tol: float = 1e-7) -> None:
         self.n, self.dt = horizon, dt
         self.max_iter, self.step_tol = max_iter, step_tol
         self.fallback = fallback
