@@ -146,3 +146,21 @@ def test_replanning_a_shipped_entry_gives_the_shipped_reference(tmp_path):
     shipped = _shipped_arrays(config.key)
     for name in ARRAYS:
         np.testing.assert_allclose(np.asarray(getattr(ref, name)), shipped[name], rtol=0.0, atol=1e-9, err_msg=name)
+
+
+@pytest.mark.parametrize("env_id", ["TetraWinding-v0", "TetraWinding-v1"])
+def test_the_exact_check_gives_the_numbers_the_shipped_reports_hold(env_id):
+    """The post-check evaluates the exact distances only where a minimum can lie: the same numbers as the
+    exhaustive check that wrote the shipped reports."""
+    from winding_env.planner.collision import max_polyline_distance
+    from winding_env.planner.openloop import tcp_positions, verify_reference
+
+    config = next(c for c in shipped_configurations() if (c.env_id, c.product, c.layers) == (env_id, "tetra80", 1))
+    ref, report = plan_cache.load(plan_cache.SHIPPED_DIR, config.key)
+    q, u = np.asarray(ref.q), np.asarray(ref.u)
+    p, _, flange = tcp_positions(q, np.array(config.task.tcp_offset))
+    numbers, violations = verify_reference(config.task, config.planner, q, u, p, flange)
+    assert not violations
+    for name, value in numbers.items():
+        assert value == report[name], name
+    assert max_polyline_distance(p, np.asarray(ref.waypoints)) == report["max_path_distance"]
