@@ -16,10 +16,12 @@ winding task:
   sweep, offset by the measured errors (:func:`agents.ilc.law.model_step`), inside a trust radius
   (``trust_radius``); the plant runs where it settled;
 * *a safeguard for chaotic and aborted loops*: a repetition that was aborted or whose control-rate error is
-  :data:`CHAOS_DU_ERROR` or more backs out to the sweep's best setting instead of stepping on a meaningless
-  local slope; a step whose repetition is worse than the best weights so far returns to them with half the
-  radius (below :data:`MIN_RADIUS` the law stops, ``"stalled"``); the weights held are the best run whose
-  worst error ``max_i e_i`` is no worse than the start's.
+  :data:`CHAOS_DU_ERROR` or more, or a setting where the sweep's own loop is so, backs out to the sweep's best
+  setting (once an arming) instead of stepping on a meaningless local slope; a step whose repetition is worse
+  than the best weights so far returns to them with the radius half that step (below :data:`MIN_RADIUS` the
+  law stops, ``"stalled"``); the weights held are the best run whose worst error ``max_i e_i`` is no worse
+  than the start's. Errors measured off the sweep's curve (a start of another split of Q and R, or another
+  pose: on v1 another loop) are not set against the sweep: that step follows the sweep alone.
 
 The stop rule, ``l_max``, ``eps``, ``monitor`` and the error modes are the paper's, as below; the fields of the
 paper's law the robust one does not use are refused (:class:`ILCConfig`).
