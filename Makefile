@@ -4,7 +4,8 @@
 #               the planned references of both default tasks ship with the package (nothing is planned);
 #               another configuration plans once (minutes: the demo says so, and how long it has been), cached.
 #               make demo-v0 / make demo-v1 run one of the two.
-#   make test   creates/updates .venv, installs with the dev extra, runs the whole test suite
+#   make test   creates/updates .venv, installs with the dev extra, runs the fast test suite (the slow tier:
+#               .venv/bin/python -m pytest -m slow)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
