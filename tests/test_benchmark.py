@@ -70,7 +70,8 @@ def test_episode_metrics_by_hand():
 @pytest.mark.parametrize("param", ["tied", "ratio"])
 def test_monitoring_ilc_holds_while_met_and_rearms_after_a_change(param):
     budget = 16
-    calm = ILCTuner(ILCConfig.paper(monitor=True, param=param)).run(FakeWindingEnv(terminate=False), budget=budget, seed=0)
+    calm = ILCTuner(ILCConfig.paper(monitor=True, param=param)).run(FakeWindingEnv(terminate=False), budget=budget,
+                                                                    seed=0)
     purposes = [ev.purpose for ev in calm.evaluations]
     first = calm.converged_at_evaluation
     assert first is not None and set(purposes[first:]) == {"hold"}  # met once: held, watched, never retuned

@@ -102,8 +102,8 @@ def test_where_no_weights_help_it_does_no_harm_and_backs_off():
     n_steps = sum(e.purpose == "update" for e in res.evaluations)
     assert 1 <= n_steps <= 6 and res.summary["n_fallbacks"] >= 2  # it tried, then backed off
     # the monitoring law it replaces probes half a decade each time it re-arms, and scraps parts doing so
-    old = ILCTuner(ILCConfig.paper(monitor=True, param="ratio", **warm())).run(WindowEnv(hopeless), budget=budget, seed=0,
-                                                                          hold=True)
+    old = ILCTuner(ILCConfig.paper(monitor=True, param="ratio", **warm())).run(WindowEnv(hopeless), budget=budget,
+                                                                                seed=0, hold=True)
     assert scrap(old) > scrap(res) and sum(e.purpose == "sensitivity" for e in old.evaluations) > 0
 
 

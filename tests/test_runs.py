@@ -57,7 +57,9 @@ def test_run_log_survives_a_cut_line_and_refuses_another_configuration(tmp_path)
 @pytest.mark.parametrize("kind", ["ilc", "bo"])
 def test_an_interrupted_tuner_resumes_to_the_uninterrupted_result_without_rerunning(tmp_path, monkeypatch, kind):
     def tuner() -> Any:
-        return ILCTuner(ILCConfig.paper(l_max=4)) if kind == "ilc" else BOTuner(BOConfig(param="tied", n_initial_points=2))
+        if kind == "ilc":
+            return ILCTuner(ILCConfig.paper(l_max=4))
+        return BOTuner(BOConfig(param="tied", n_initial_points=2))
 
     budget = 6
     env = gym.make("TetraWinding-v0", **TINY)
