@@ -1,20 +1,19 @@
 """The compiled physics steps and the direct unconstrained Gauss-Newton steps: the same bits as the Python paths."""
 
-import dataclasses
 import logging
 import sysconfig
 
 import numpy as np
 import pytest
+from loop_parts import SHORT, logs_equal, short_loop_parts
 
 from winding_env import servo
 from winding_env.conditions import Conditions
-from winding_env.nmpc import ControllerConfig, TrackingNMPC, codegen
+from winding_env.nmpc import codegen
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
 from winding_env.rollout import run_repetition
 
-SHORT = {"layers": 1, "edges": 1}
 TCP = np.array(TaskConfig(**SHORT).tcp_offset)
 #: Everything the servo law can meet: payload, tension, viscous and Coulomb friction, a slow servo.
 LOADED = Conditions(payload_mass=1.7, thread_tension=12.0, viscous_friction=(2.0, 1.5, 1.0, 0.5, 0.3, 0.2),
@@ -134,16 +133,8 @@ def test_the_extension_is_cached_under_its_key(fresh_build, tmp_path):
 
 @pytest.fixture(scope="module")
 def loop_parts():
-    task = TaskConfig(**SHORT)
-    plant = PybulletPlant(PlantConfig(), np.array(task.tcp_offset))
-    yield build_reference(task), TrackingNMPC(ControllerConfig(tcp_offset=task.tcp_offset)), plant
-    plant.close()
+    yield from short_loop_parts()
 
-
-def _logs_equal(a, b):
-    for f in dataclasses.fields(a):
-        if f.name != "solve_time_s":  # the only wall-clock field
-            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
 
 
 @pytest.mark.parametrize("weights", [(100.0, 0.01), (1e4, 1e-3)], ids=["good", "saturating"])
@@ -163,7 +154,7 @@ def test_the_direct_unconstrained_steps_give_the_step_functions_bits(loop_parts,
     monkeypatch.setattr(backend, "_unconstrained_steps", lambda: False)
     full, abort_full = run_repetition(ref, ctrl, plant, q, r)
     assert abort == abort_full
-    _logs_equal(fast, full)
+    logs_equal(fast, full)
     assert any(taken)
     if weights[0] > 500.0:
         assert not all(taken)  # the QP ran too: the fallback to the step function was exercised

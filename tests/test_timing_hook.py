@@ -1,36 +1,24 @@
 """The rollout's timing hook: it sees every control step, and leaves every result bit-identical."""
 
-import dataclasses
 import json
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
+from loop_parts import SHORT, logs_equal, short_loop_parts
 
 import winding_env  # noqa: F401
 from agents.readings.solver_bench import profile_fractions, profile_text
-from winding_env.nmpc import ControllerConfig, TrackingNMPC
-from winding_env.plant import PlantConfig, PybulletPlant
-from winding_env.reference import TaskConfig, build_reference
 from winding_env.rollout import StepTiming, TimingProfile, run_repetition
 
-SHORT = {"layers": 1, "edges": 1}
 GOOD = {"Q": np.full(3, 100.0), "R": np.full(6, 0.01)}
 
 
 @pytest.fixture(scope="module")
 def parts():
-    task = TaskConfig(**SHORT)
-    plant = PybulletPlant(PlantConfig(), np.array(task.tcp_offset))
-    yield build_reference(task), TrackingNMPC(ControllerConfig(tcp_offset=task.tcp_offset)), plant
-    plant.close()
+    yield from short_loop_parts()
 
-
-def _logs_equal(a, b):
-    for f in dataclasses.fields(a):
-        if f.name != "solve_time_s":  # the only wall-clock field
-            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
 
 
 def test_the_hook_sees_every_control_step_and_changes_nothing(parts):
@@ -39,7 +27,7 @@ def test_the_hook_sees_every_control_step_and_changes_nothing(parts):
     seen: list[StepTiming] = []
     timed, abort_timed = run_repetition(ref, ctrl, plant, GOOD["Q"], GOOD["R"], on_step=seen.append)
     assert abort is None and abort_timed is None
-    _logs_equal(plain, timed)
+    logs_equal(plain, timed)
     assert [t.step for t in seen] == list(range(ref.n_samples - 1))
     for t in seen:
         assert 0.0 < t.solve_s <= t.nmpc_s and t.plant_s > 0.0

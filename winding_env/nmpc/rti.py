@@ -43,14 +43,11 @@ Implementation:
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import logging
 import math
-import os
 import sys
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,24 +60,10 @@ from winding_env.nmpc.codegen import compiled_function, source_fingerprint
 from winding_env.nmpc.config import ControllerConfig
 from winding_env.nmpc.gn import UNCONSTRAINED_STEP, unconstrained_step_function
 from winding_env.nmpc.problem import Formulation, build_formulation
+from winding_env.quiet import quiet_stdout
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
-
-
-@contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
-    """Silence file descriptor 1 (qpOASES prints its licence banner from C++ when instantiated)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,7 +181,7 @@ def _step_function(funcs: _RtiFunctions, config: ControllerConfig) -> ca.Functio
         "CPUtime": float(config.max_solve_time),
         "error_on_fail": False,
     }
-    with _quiet_stdout():
+    with quiet_stdout():
         qp = ca.conic("tracking_nmpc_qp", "qpoases", {"h": h_sp, "a": a_sp}, opts)
     # Two branches with one signature: 0 takes the unconstrained minimiser, 1 solves the QP.
     u0 = ca.MX.sym("u0", n_x)
@@ -286,7 +269,7 @@ class RtiBackend:
         self._in[0][:] = 0.0
         self._in[1][:] = self._dummy_params
         self._in[4][0] = 1.0
-        with _quiet_stdout():
+        with quiet_stdout():
             self._eval()
         for arr in self._in[2:]:
             arr[:] = 0.0

@@ -32,12 +32,9 @@ plan by 0.05 rad).
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import logging
-import os
-import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import casadi as ca
@@ -46,27 +43,13 @@ from numpy.typing import NDArray
 
 from winding_env import robot
 from winding_env.planner import collision, nlp
+from winding_env.quiet import quiet_stdout
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
 #: Residuals per stage: TCP error, vertex error, thread term, nozzle direction (3 each).
 _N_RES = 12
-
-
-@contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
-    """Silence file descriptor 1 (qpOASES prints its banner from C++ when instantiated)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 def _stage_terms(q: Any, s: Any, tcp_offset: tuple[float, float, float], align_eps: float) -> tuple[Any, Any, Any]:
@@ -207,7 +190,7 @@ class GaussNewtonStep:
         self._a_template = np.zeros((n_con, n_u))
         self._a_template[self._position] = dt * np.kron(self._lower, np.eye(nq))
         opts: dict[str, Any] = {"printLevel": "none", "hessian_type": "posdef", "error_on_fail": False}
-        with _quiet_stdout():
+        with quiet_stdout():
             # The full QP, and the QP without the position limits (rarely near): tried first, kept when its step
             # keeps every limit (the limits are linear in U, so that check is exact).
             self._qp = ca.conic("planner_qp", "qpoases",
