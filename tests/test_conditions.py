@@ -107,9 +107,20 @@ def test_scenarios_are_data_users_write_without_code(tmp_path):
                        ({"changes": [{"kind": "step", "at": 1, "set": {"payload_mass": {"low": 3, "high": 1}}}]},
                         "low must be <= high"),
                        ({"changes": [{"kind": "step", "at": 1, "product": "tetra999"}]}, "unknown product"),
-                       ({"episode_length": 0}, "episode_length"), ({"colour": "red"}, "unknown scenario key")):
+                       ({"episode_length": 0}, "episode_length"), ({"colour": "red"}, "unknown scenario key"),
+                       ({"episode_length": 5, "changes": [{"kind": "step", "at": 50, "set": {"payload_mass": 2.0}}]},
+                        "earliest repetition 50 lies past the episode's last one, 5.*can never happen"),
+                       ({"episode_length": 5, "changes": [{"kind": "step", "at": {"low": 6, "high": 9},
+                                                           "product": "tetra80-fast"}]}, "earliest repetition 6"),
+                       ({"changes": [{"kind": "jumps", "field": "thread_tension", "probability": 0.0, "size": 5.0}]},
+                        "probability is 0"),
+                       ({"changes": [{"kind": "jumps", "field": "payload_mass", "probability": 0.5,
+                                      "size": {"low": 0.0, "high": 0.0}}]}, "size is 0")):
         with pytest.raises(ValueError, match=match):
             Scenario.from_dict(bad)
+    last = Scenario.from_dict({"episode_length": 5, "changes": [{"kind": "step", "at": {"low": 3, "high": 5},
+                                                                 "set": {"payload_mass": 2.0}}]})
+    assert any(c.payload_mass == 2.0 for c, _ in last.schedule(np.random.default_rng(0)))  # the last one can happen
     drift = Scenario("d", changes=(Change("drift", {"field": "payload_mass", "rate": 5.0}),))
     assert max(c.payload_mass for c, _ in drift.schedule(np.random.default_rng(0))) == 12.5  # clipped to the limit
     with pytest.raises(ValueError, match="repetition 1: payload_mass must lie in"):  # a step past it is refused

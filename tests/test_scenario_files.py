@@ -43,6 +43,9 @@ BAD: dict[str, tuple[object, str]] = {
     "a-preset": ({"name": "wear"}, "the name 'wear' is a preset's"),
     "past-limits": ({"name": "x", "changes": [{"kind": "step", "at": 1, "add": {"payload_mass": 20.0}}]},
                     "scenario 'x', repetition 1: payload_mass must lie in"),
+    "never-happens": ({"name": "x", "episode_length": 5, "changes": [{"kind": "step", "at": 50,
+                                                                      "set": {"payload_mass": 4.0}}]},
+                      "can never happen"),
 }
 
 

@@ -10,7 +10,10 @@ every change, in the order given, updates the running values at the repetitions 
 
 * ``{"kind": "step", "at": A, "set" | "scale" | "add": {field: V, ...}, "product": name}``: at
   repetition ``A`` set, multiply or add to the fields (and optionally switch product); ``at: 0``
-  acts before the first repetition (that is how ``random`` draws its conditions per reset).
+  acts before the first repetition (that is how ``random`` draws its conditions per reset). A step
+  whose earliest repetition lies past the episode's last one (``A > episode_length``) can never
+  happen, and is refused, as are jumps of probability or size 0; an env made with a shorter
+  ``episode_length`` than its scenario's simply ends before a later change.
 * ``{"kind": "drift", "field": F, "rate": V, "low": L, "high": H}``: add ``rate`` at every
   repetition from 1 on, clipped to ``[low, high]``.
 * ``{"kind": "ramp", "field": F, "end": V}``: a drift whose rate takes the field from its value at
@@ -229,6 +232,28 @@ class Change:
         return json.loads(json.dumps({"kind": self.kind, **self.spec}))
 
 
+def _never_happens(change: Change, episode_length: int) -> str:
+    """Why ``change`` can never take effect in an episode of ``episode_length`` steps (repetitions 0 to
+    ``episode_length``), or ``""`` when it can: a step whose earliest repetition lies past the last one, or
+    jumps of probability or size 0. (Drifts, ramps and walks act from repetition 1 on, which every episode has.)"""
+    spec = change.spec
+    if change.kind == "step":
+        at = spec["at"]
+        earliest = at["low"] if isinstance(at, dict) else at
+        if earliest > episode_length:
+            return (f"its earliest repetition {earliest} lies past the episode's last one, {episode_length} "
+                    f"(episode_length {episode_length})")
+        return ""
+    if change.kind == "jumps":
+        if spec["probability"] == 0.0:
+            return "its probability is 0"
+        size = spec["size"]
+        if all(not np.any(np.asarray(v, dtype=float)) for v in ((size["low"], size["high"]) if isinstance(size, dict)
+                                                                  else (size,))):
+            return "its size is 0"
+    return ""
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A seeded schedule of conditions and products over an episode.
@@ -263,9 +288,13 @@ class Scenario:
         if isinstance(self.changes, str | bytes | Mapping) or not hasattr(self.changes, "__iter__"):
             raise ValueError(f"changes must be a sequence of Change objects, got {self.changes!r}")
         object.__setattr__(self, "changes", tuple(self.changes))
-        for c in self.changes:
+        for i, c in enumerate(self.changes):
             if not isinstance(c, Change):
                 raise ValueError(f"changes must be Change objects, got {c!r}")
+            never = _never_happens(c, self.episode_length)
+            if never:
+                raise ValueError(f"scenario {self.name!r}, change {i} ({c.kind}): {never}; a change that can never "
+                                 "happen is refused")
 
     # ------------------------------------------------------------------ data
     def to_dict(self) -> dict[str, Any]:
