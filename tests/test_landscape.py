@@ -134,6 +134,18 @@ def test_calibration_reads_the_nominal_best_and_where_it_misses():
     text = cal.calibration_markdown(result, xs, "cmd")
     assert "| nominal | 1.50/3.00 0/1 | 0.40/0.80* | 0.30/0.60* |" in text
     assert "| drift | 3 | 2 |" in text
+    # headroom: x=4 meets 1 of 3, some x meets 2 of 3: one repetition (rep 1) is the headroom
+    assert (s["fixed"], s["oracle"], s["headroom"]) == pytest.approx((1 / 3, 2 / 3, 1 / 3))
+    assert "| drift | 3 | 0.33 | 0.67 | 0.33 | no |" in text  # the oracle misses a third: below 85 %
+    assert cal.headroom(20, 4, 1) == pytest.approx({"fixed": 0.8, "oracle": 0.95, "headroom": 0.15})
+    rows_ok = [r if r["scenario"] == "nominal" else {**r, "targets_met": r["targets_met"] or r["x"] == 3.0}
+               for r in rows]  # now x=3 meets everywhere: the oracle 1.00, the headroom 2/3
+    assert "| drift | 3 | 0.33 | 1.00 | 0.67 | yes |" in cal.calibration_markdown(cal.calibration(rows_ok, xs), xs, "c")
+    for bad in ((0, 0, 0), (3, 1, 2), (3, 4, 0), (3, 1, -1)):
+        with pytest.raises(ValueError, match="headroom needs"):
+            cal.headroom(*bad)
+    no_best = [{**r, "targets_met": False} if r["scenario"] == "nominal" else r for r in rows]
+    assert "Headroom: none measured" in cal.calibration_markdown(cal.calibration(no_best, xs), xs, "c")
 
 
 def test_calibrate_end_to_end_writes_conditions(tmp_path):

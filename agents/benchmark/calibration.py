@@ -334,6 +334,8 @@ def calibration(rows: list[dict], xs: Sequence[float]) -> dict[str, Any]:
             "meet_at_some_miss": sorted(set.union(*rescue)) if rescue else [],
             "misses_no_x_meets": sum(1 for s in rescue if not s),
             "meet_everywhere": [x for x in xs if cells[_fmt_x(x)]["met"] == len(pts)],
+            **({"fixed": None, "oracle": None, "headroom": None} if best is None else
+               headroom(len(pts), len(misses), sum(1 for p in pts if not any(p[x]["targets_met"] for x in xs)))),
             "worst_miss": None if worst is None else {
                 "seed": worst[1]["seed"], "repetition": worst[1]["repetition"],
                 "conditions": _describe(worst[1]["conditions"], worst[1]["product"]),
@@ -341,6 +343,51 @@ def calibration(rows: list[dict], xs: Sequence[float]) -> dict[str, Any]:
                 "meeting_x": sorted(x for x in xs if worst[0][x]["targets_met"])},
         }
     return {"nominal_meeting": meeting, "nominal_best": best, "table": table, "summary": summary}
+
+
+def headroom(points: int, misses: int, none_meets: int) -> dict[str, float]:
+    """What adaptation can gain on a scenario, from its calibration counts: of ``points`` repetitions, the
+    nominal-best x misses ``misses`` and no x of the grid meets ``none_meets`` (a subset of the misses).
+
+    ``fixed`` is the share of the points the nominal-best x meets, ``oracle`` the share some x of the grid meets
+    (the bound of every tuner that moves the same weights), and ``headroom`` the share where the nominal-best x
+    misses and some x meets: ``oracle - fixed``.
+
+    Raises:
+        ValueError: On counts that do not fit together.
+    """
+    if points <= 0 or not 0 <= none_meets <= misses <= points:
+        raise ValueError(f"headroom needs 0 <= none_meets <= misses <= points, points >= 1; got points {points}, "
+                         f"misses {misses}, none_meets {none_meets}")
+    return {"fixed": (points - misses) / points, "oracle": (points - none_meets) / points,
+            "headroom": (misses - none_meets) / points}
+
+
+#: A scenario has headroom when at least this share of its points is missed by the nominal-best x and met by some x.
+HEADROOM_AT_LEAST = 0.15
+#: ... and the oracle meets at least this share.
+ORACLE_AT_LEAST = 0.85
+
+
+def headroom_markdown(cal: dict[str, Any]) -> str:
+    """The headroom table of :func:`calibration`: per drifting scenario the nominal-best x's share of met points,
+    the grid's (the oracle's) and their difference, and whether the scenario has headroom (at least
+    :data:`HEADROOM_AT_LEAST`, with the oracle at :data:`ORACLE_AT_LEAST` or more)."""
+    best = cal["nominal_best"]
+    if best is None:
+        return "Headroom: none measured (no x of the grid meets every target at the nominal plant)."
+    lines = [f"Headroom: the share of the points the nominal-best x = {_fmt_x(best)} "
+             "meets (fixed), the share some x of the grid meets (oracle), and the share where the first misses and "
+             f"some x meets (headroom). A scenario has headroom at {HEADROOM_AT_LEAST:.0%} or more, with the oracle "
+             f"at {ORACLE_AT_LEAST:.0%} or more.", "",
+             "| scenario | points | fixed | oracle | headroom | has headroom |", "|---|---|---|---|---|---|"]
+    for name, s in cal["summary"].items():
+        if name == "nominal":
+            continue
+        ok = s["headroom"] >= HEADROOM_AT_LEAST - 1e-12 and s["oracle"] >= ORACLE_AT_LEAST - 1e-12
+        lines.append(f"| {name} | {s['points']} | {s['fixed']:.2f} | {s['oracle']:.2f} | {s['headroom']:.2f} | "
+                     f"{'yes' if ok else 'no'} |")
+    return "\n".join(lines)
 
 
 def _xs_text(values: Sequence[float]) -> str:
@@ -375,7 +422,7 @@ def calibration_markdown(cal: dict[str, Any], xs: Sequence[float], command: str,
     lines += ["", f"Meeting every target at the nominal plant: x = {', '.join(map(_fmt_x, cal['nominal_meeting']))}; "
               f"nominal-best (smallest RMSE among them): x = {_fmt_x(best) if best is not None else 'none'}.", ""]
     if best is None:
-        return "\n".join(lines)
+        return "\n".join([*lines, headroom_markdown(cal)])
     lines += ["| scenario | repetitions | nominal-best misses | worst miss (seed/rep: conditions, RMSE/max mm) | "
               "x meeting there | x meeting at every miss | misses no x meets | x meeting everywhere |",
               "|---|---|---|---|---|---|---|---|"]
@@ -389,4 +436,4 @@ def calibration_markdown(cal: dict[str, Any], xs: Sequence[float], command: str,
         lines.append(f"| {name} | {s['points']} | {s['misses']} | {worst} | "
                      f"{'-' if w is None else _xs_text(w['meeting_x'])} | {every} "
                      f"| {s['misses_no_x_meets']} | {_xs_text(s['meet_everywhere'])} |")
-    return "\n".join(lines)
+    return "\n".join([*lines, "", headroom_markdown(cal)])
