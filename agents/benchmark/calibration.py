@@ -59,9 +59,12 @@ DRIFTING = ("wear", "spool", "tension", "random", "shift", "changeover")
 Setting = tuple[float, float, float | None]
 
 
-def tied_weights(x: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """diag(Q) and diag(R) of the tied setting ``x = log10(Q/R)``: ``Q = 10^(x/2)``, ``R = 10^(-x/2)``."""
-    return (10 ** (x / 2),) * 3, (10 ** (-x / 2),) * 6
+def tied_weights(x: float, level: float = 0.0) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """diag(Q) and diag(R) of the tied setting ``x = log10(Q/R)``: ``Q = 10^(x/2 + level)``,
+    ``R = 10^(-x/2 + level)``. ``level = log10 sqrt(Q R)`` is the overall scale of the tracking cost: the KPIs
+    do not depend on it on v0 (the NMPC's minimiser is scale invariant), but on v1 it weighs the tracking against
+    the pose terms, which are absolute (a level of +1 is the pose weights divided by 10)."""
+    return (10 ** (x / 2 + level),) * 3, (10 ** (-x / 2 + level),) * 6
 
 
 def initial_pose(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[float, float] | None:
@@ -86,9 +89,9 @@ def tied_weights_dict(x: float, pose: Sequence[float] | None = None) -> dict[str
     return weights
 
 
-def tied_setting(x: float) -> Setting:
-    """The tied setting ``x`` as a :data:`Setting`."""
-    return 10 ** (x / 2), 10 ** (-x / 2), x
+def tied_setting(x: float, level: float = 0.0) -> Setting:
+    """The tied setting ``x`` at ``level`` (:func:`tied_weights`) as a :data:`Setting`."""
+    return 10 ** (x / 2 + level), 10 ** (-x / 2 + level), x
 
 
 def nominal_best_x(sweep: Iterable[tuple[float, bool, float]]) -> float | None:

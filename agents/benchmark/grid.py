@@ -36,13 +36,17 @@ def job_key(job: RepetitionJob) -> str:
 
 
 def grid_results(points: Sequence[Point], grid: Sequence[float], base: dict[str, Any], executor: Any, log: RunLog,
-                 env_id: str = DEFAULT_ENV_ID, bar: BarFactory = no_bar, desc: str = "grid repetitions"
-                 ) -> tuple[list[list[GridResult]], int]:
-    """Every point at every x of ``grid``: one repetition each, identical ones run once and logged.
+                 env_id: str = DEFAULT_ENV_ID, bar: BarFactory = no_bar, desc: str = "grid repetitions",
+                 levels: Sequence[float] = (0.0,)) -> tuple[list[list[GridResult]], int]:
+    """Every point at every x of ``grid`` (at every level of ``levels``): one repetition each, identical ones run
+    once and logged.
 
     Args:
         points: The plants.
         grid: The x = log10(Q/R) of the tied settings.
+        levels: The overall scales ``log10 sqrt(Q R)`` of the tied settings
+            (:func:`~agents.benchmark.calibration.tied_weights`): the settings are every x at the first level,
+            then every x at the next, and so on.
         base: ``gym.make`` keywords every repetition shares (layers, edges, ...).
         executor: Where the repetitions run.
         log: Where each distinct repetition is appended as it completes (the ones it holds are not run again).
@@ -51,15 +55,19 @@ def grid_results(points: Sequence[Point], grid: Sequence[float], base: dict[str,
         desc: Its name.
 
     Returns:
-        ``(results, distinct)``: ``results[i][j]`` is point ``i`` at ``grid[j]`` (``{"obs", "reward", "info"}``),
-        ``distinct`` the repetitions it took (the log's ones included).
+        ``(results, distinct)``: ``results[i][k]`` is point ``i`` at setting ``k``, that is at
+        ``grid[k % len(grid)]`` and ``levels[k // len(grid)]`` (``{"obs", "reward", "info"}``), ``distinct`` the
+        repetitions it took (the log's ones included).
 
     Raises:
-        ValueError: If ``grid`` is empty.
+        ValueError: If ``grid`` or ``levels`` is empty.
     """
     if not grid:
         raise ValueError("a grid needs at least one x = log10(Q/R)")
-    jobs, keys = distinct_jobs(points, [tied_setting(x) for x in grid], base, env_id)
+    if not levels:
+        raise ValueError("a grid needs at least one level")
+    settings = [tied_setting(x, level) for level in levels for x in grid]
+    jobs, keys = distinct_jobs(points, settings, base, env_id)
     done = {r["key"]: {k: r[k] for k in ("obs", "reward", "info")} for r in log.evaluations()}
     names = [job_key(job) for job in jobs]
     todo = [i for i, name in enumerate(names) if name not in done]
@@ -73,6 +81,6 @@ def grid_results(points: Sequence[Point], grid: Sequence[float], base: dict[str,
     with bar(total=len(jobs), desc=desc, unit="rep") as progress:
         progress.update(len(jobs) - len(todo))
         run_jobs(executor, run_repetition_job, [jobs[i] for i in todo], progress=progress.update, on_result=keep)
-    n = len(grid)
+    n = len(settings)
     results = [[done[names[keys[p * n + j]]] for j in range(n)] for p in range(len(points))]
     return results, len(jobs)

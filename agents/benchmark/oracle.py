@@ -1,7 +1,12 @@
 """The oracle: the best weights of a grid at every repetition, chosen knowing the repetition's conditions.
 
-The ceiling of every tuner that moves the same weights (tied Q and R, x = log10(Q/R); on ``TetraWinding-v1`` the
-pose weights held at the env's initial ones). For each episode (scenario, held-out seed) the oracle draws the
+The ceiling of every tuner that moves the same weights: tied Q and R, x = log10(Q/R), and on ``TetraWinding-v1``
+the pose weights held at the env's initial ones. There the tied tuners also move the overall scale of Q and R
+against those pose weights (the tied ILC and BO spaces have a Q scale and an R scale), so the oracle may cross its
+grid of x with ``levels`` of that scale, ``log10 sqrt(Q R)`` (:func:`~agents.benchmark.calibration.tied_weights`;
+a level of +1 weighs the pose terms a tenth as much): it then bounds the tuners of that two-dimensional space.
+Rows that leave the tied space (the diagonal BO, a feedforward correction of the reference) are not bounded by it.
+For each episode (scenario, held-out seed) the oracle draws the
 schedule the episode's env draws at ``reset`` (:func:`~agents.benchmark.calibration.scenario_draw`), runs every
 repetition's plant at every x of the grid (:func:`~agents.benchmark.grid.grid_results`), and keeps at each
 repetition the x that :func:`oracle_choice` picks: one that meets every target if some does, else one that is no
@@ -40,8 +45,8 @@ PURPOSE = "oracle"
 
 
 def oracle_choice(candidates: Sequence[tuple[bool, bool, float]]) -> int:
-    """The candidate the oracle picks among ``(targets_met, scrap, worst_error)`` triples (one per grid x, in grid
-    order; ``worst_error`` is ``max_i e_i``).
+    """The candidate the oracle picks among ``(targets_met, scrap, worst_error)`` triples (one per grid setting, in
+    grid order; ``worst_error`` is ``max_i e_i``).
 
     One that meets every target if some does, else one that is no scrap if some is; among those the smallest worst
     error; ties: the first.
@@ -89,7 +94,8 @@ def oracle_evaluations(per_repetition: Sequence[Sequence[GridResult]], abrupt: S
 
 def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode_length: int,
                     env_kwargs: dict[str, Any], grid: Sequence[float], executor: Any, log_path: Path,
-                    env_id: str = DEFAULT_ENV_ID, bar: BarFactory = no_bar) -> tuple[list[dict[str, Any]], int]:
+                    env_id: str = DEFAULT_ENV_ID, bar: BarFactory = no_bar, levels: Sequence[float] = (0.0,)
+                    ) -> tuple[list[dict[str, Any]], int]:
     """The oracle's episode of every (scenario, seed), as the benchmark records a tuner's.
 
     Args:
@@ -98,6 +104,8 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
         episode_length: Steps after each episode's reset.
         env_kwargs: The episodes' ``gym.make`` keywords besides the scenario (layers, edges, targets, ...).
         grid: The x = log10(Q/R) the oracle chooses from.
+        levels: The overall scales ``log10 sqrt(Q R)`` it chooses from, crossed with ``grid`` (default: 0 alone, the
+            tied weights of :func:`~agents.benchmark.calibration.tied_weights`).
         executor: Where the repetitions run.
         log_path: The log of its repetitions (a killed run resumes from it).
         env_id: The registered env.
@@ -105,7 +113,8 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
 
     Returns:
         ``(episodes, hypothetical)``: the episode dicts (``tuner``, ``scenario``, ``seed``, ``metrics``,
-        ``evaluations``, ``summary``: the grid and the x chosen at each repetition) in scenario-major, seed-minor
+        ``evaluations``, ``summary``: the grid, the x chosen at each repetition, and with more than one level the
+        levels and the level chosen) in scenario-major, seed-minor
         order, and the distinct repetitions it took (hypothetical parts: no tuner's cost).
     """
     overrides = {"episode_length": episode_length}
@@ -116,10 +125,15 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
             schedule, abrupt = scenario_draw(scenario, seed, overrides, env_id)
             points += [Point(scenario.name, seed, rep, cond, product) for rep, (cond, product) in enumerate(schedule)]
             episodes.append((scenario.name, seed, abrupt))
-    header = {"kind": "oracle", "env": env_kwargs, "grid": [float(x) for x in grid]}
+    levels = [float(m) for m in levels]
+    if not levels or len(set(levels)) != len(levels):
+        raise ValueError(f"the oracle needs at least one level and no level twice, got {levels}")
+    header: dict[str, Any] = {"kind": "oracle", "env": env_kwargs, "grid": [float(x) for x in grid]}
+    if levels != [0.0]:  # only then: the log of a one-level oracle stays as it was (its resumes too)
+        header["levels"] = levels
     log = RunLog(log_path, header if env_id == DEFAULT_ENV_ID else {**header, "env_id": env_id})
     results, distinct = grid_results(points, grid, env_kwargs, executor, log, env_id, bar=bar,
-                                      desc="oracle: every repetition at every grid x")
+                                      desc="oracle: every repetition at every grid setting", levels=levels)
     rmse_target = float(env_kwargs.get("rmse_target_mm", 1.0))
     max_target = float(env_kwargs.get("max_error_target_mm", 2.0))
     out = []
@@ -128,8 +142,10 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
         evaluations, chosen = oracle_evaluations(results[start:start + len(abrupt)], abrupt)
         start += len(abrupt)
         metrics = episode_metrics(evaluations, rmse_target, max_target)
-        summary = {"grid": [float(x) for x in grid], "x": [float(grid[j]) for j in chosen],
-                   "hypothetical_repetitions_per_repetition": len(grid)}
+        summary: dict[str, Any] = {"grid": [float(x) for x in grid], "x": [float(grid[j % len(grid)]) for j in chosen],
+                                   "hypothetical_repetitions_per_repetition": len(grid) * len(levels)}
+        if len(levels) > 1:
+            summary |= {"levels": levels, "level": [levels[j // len(grid)] for j in chosen]}
         out.append({"tuner": ORACLE, "scenario": name, "seed": seed, "metrics": metrics, "evaluations": evaluations,
                     "summary": summary, "wall_time_s": 0.0, "replayed": 0, "tuner_ms_per_rep": None})
     return out, distinct

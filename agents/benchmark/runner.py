@@ -13,6 +13,7 @@ Every evaluation is logged as it completes, so a killed run resumes. ``python sc
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -45,7 +46,7 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
                      episode_length: int, layers: int | None = None, edges: int | None = None,
                      bo_offline_budget: int = 100, rl_budget: int = 400, model: Path | None = None,
                      env_id: str = DEFAULT_ENV_ID, grid: Sequence[float] | None = None,
-                     robust_seeds: int = 3) -> dict[str, Any]:
+                     robust_seeds: int = 3, oracle_levels: Sequence[float] = (0.0,)) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
@@ -68,11 +69,14 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
             of them runs.
         robust_seeds: Training seeds of ``fixed-robust`` 's sample of the drift (from 1000 on); recorded only when
             it runs.
+        oracle_levels: The overall scales ``log10 sqrt(Q R)`` the ``oracle`` crosses its grid with
+            (:func:`agents.benchmark.oracle.oracle_episodes`); recorded only when the oracle runs with another
+            than the one level 0.
 
     Raises:
         ValueError: If ``env_id`` is not registered, a scenario name is unknown or taken twice (a user-defined
             scenario may not take a preset's name), a scenario's schedule fails on one of the ``seeds``, the grid
-            is empty or repeats an x, or ``robust_seeds < 1``.
+            is empty or repeats an x, the levels are empty or repeat one, or ``robust_seeds < 1``.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
     resolved, definitions = resolve_scenarios(scenarios)
@@ -89,6 +93,11 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
         if not xs or len(set(xs)) != len(xs):
             raise ValueError(f"the grid needs at least one x and no x twice, got {xs}")
         config["grid"] = xs
+    levels = [float(m) for m in oracle_levels]
+    if not levels or len(set(levels)) != len(levels) or not all(math.isfinite(m) for m in levels):
+        raise ValueError(f"the oracle's levels need at least one finite level and none twice, got {levels}")
+    if "oracle" in tuners and levels != [0.0]:  # only then: other runs' run.json stays as it was
+        config["oracle_levels"] = levels
     if "fixed-robust" in tuners:
         if robust_seeds < 1:
             raise ValueError(f"fixed-robust needs at least one training seed, got {robust_seeds}")
@@ -243,8 +252,9 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]])
         bound, hypothetical = oracle_episodes(scenarios, config["seeds"], config["episode_length"], env_kwargs,
                                               config["grid"], executor, out / "offline" / "oracle.jsonl",
-                                              env_id=env_id, bar=bar)
-        off_oracle = {"hypothetical_repetitions": hypothetical, "grid": config["grid"]}
+                                              env_id=env_id, bar=bar, levels=config.get("oracle_levels", (0.0,)))
+        off_oracle = {"hypothetical_repetitions": hypothetical, "grid": config["grid"],
+                      "levels": list(config.get("oracle_levels", [0.0]))}
     # the table's order: scenario by scenario, the tuners as given
     order = {(s, t): k for k, (s, t) in enumerate((s, t) for s in config["scenarios"] for t in tuners)}
     episodes = sorted([*ran, *bound], key=lambda ep: order[(ep["scenario"], ep["tuner"])])
@@ -269,8 +279,10 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     echo("offline work: " + ", ".join(f"{job} {res['repetitions']} repetitions" for job, res in off.items())
          if off else "no offline work")
     if ORACLE in tuners:
+        n_levels = len(off_oracle["levels"])
         echo(f"oracle: {off_oracle['hypothetical_repetitions']} hypothetical repetitions (every repetition at each "
-             f"of {len(config['grid'])} grid x; a bound, no tuner's cost)")
+             f"of {len(config['grid'])} grid x" + (f" at each of {n_levels} levels" if n_levels > 1 else "")
+             + "; a bound, no tuner's cost)")
     echo(f"written: {out / 'benchmark.json'}, {out / 'episodes.csv'}, {out / 'repetitions.csv'}, "
          f"{out / 'table.md'}, " + ", ".join(str(f) for f in figures))
     return data

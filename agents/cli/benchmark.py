@@ -102,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", type=float, nargs="+", default=None, metavar="X",
                    help="x = log10(Q/R) of the tied weights the oracle chooses from and fixed-robust sweeps (default "
                         "the nominal-best sweep's, 1.5 to 4.5 by 0.25)")
+    p.add_argument("--oracle-levels", type=float, nargs="+", default=[0.0], metavar="M",
+                   help="levels log10 sqrt(Q R) of the tied weights the oracle crosses --grid with (default 0 alone; on "
+                        "TetraWinding-v1 the tied tuners also move this scale against the pose weights)")
     p.add_argument("--robust-seeds", type=_positive("--robust-seeds", 1, 1000), default=3,
                    help=f"training seeds of fixed-robust's sample of the drift, from {OFFLINE_SEED} on (default 3)")
     p.add_argument("--out", type=Path, default=Path("runs") / "benchmark",
@@ -146,9 +149,11 @@ def main(argv: list[str] | None = None) -> int:
         config = benchmark_config(tuners=tuners, scenarios=scenarios, seeds=seeds, episode_length=args.episode_length,
                                   layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
                                   rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid,
+                                  oracle_levels=args.oracle_levels,
                                   robust_seeds=args.robust_seeds)
-    except ValueError as exc:  # a preset named twice, a grid with an x twice
-        parser.error(f"argument {'--grid' if 'grid' in str(exc) else '--scenarios'}: {exc}")
+    except ValueError as exc:  # a preset named twice, a grid with an x twice, a level twice
+        flag = "--grid" if "grid" in str(exc) else "--oracle-levels" if "levels" in str(exc) else "--scenarios"
+        parser.error(f"argument {flag}: {exc}")
     try:
         out: Path = args.resume if args.resume is not None else args.out
         # an unreachable scheduler: before any file; then one writer per run directory for the run's whole life
