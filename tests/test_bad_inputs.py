@@ -81,6 +81,7 @@ ENV_KWARGS = _cases([
                   {"base": 5}, {"base": {"payload_mass": -1}},
                   {"changes": [{"kind": "step", "at": 1, "set": {"payload_mass": 100}}]},
                   {"changes": [{"kind": "drift", "field": "payload_mass", "rate": [1] * 6}]}]),
+    ("presets", ["v9", 1, None, ""]),
     ("product", ["nope", 5, None]),
     ("payload_mass", [NAN, -1, 100, "1", True, [1, 2]]),
     ("thread_tension", [NAN, -1, 1e4]),

@@ -18,7 +18,7 @@ from winding_env.planner import plan_with_report
 from winding_env.plant import GRAVITY, PlantConfig, PybulletPlant
 from winding_env.products import PRODUCTS, Product, get_product
 from winding_env.reference import TaskConfig, build_reference
-from winding_env.scenarios import PRESETS, Change, Scenario, get_scenario
+from winding_env.scenarios import PRESET_TABLES, PRESETS, V1_PRESETS, Change, Scenario, get_scenario
 
 CHECK = {"layers": 1, "edges": 3}
 RANDOM_PRESETS = ("wear", "spool", "tension", "random", "shift", "changeover")
@@ -128,6 +128,53 @@ def test_scenarios_are_data_users_write_without_code(tmp_path):
             np.random.default_rng(0))
     with pytest.raises(ValueError, match="unknown scenario"):
         get_scenario("hurricane")
+
+
+def test_v1_reads_its_own_preset_table_and_v0_keeps_the_first():
+    from winding_env import version_kwargs
+    from winding_env.envs.config import config_from_kwargs
+
+    assert list(PRESET_TABLES) == ["v0", "v1"] and PRESET_TABLES["v0"] is PRESETS
+    assert list(V1_PRESETS) == list(PRESETS)  # the same names, so commands and files name them alike
+    assert V1_PRESETS["nominal"] is PRESETS["nominal"] and V1_PRESETS["wear"] is PRESETS["wear"]
+    v1 = version_kwargs("TetraWinding-v1")
+    for name in PRESETS:
+        assert config_from_kwargs(scenario=name).scenario is PRESETS[name]  # v0, as before
+        assert config_from_kwargs(**v1, scenario=name).scenario is V1_PRESETS[name]
+        assert config_from_kwargs(**{**v1, "presets": "v0"}, scenario=name).scenario is PRESETS[name]
+        assert get_scenario(name, "v1") is V1_PRESETS[name]
+    assert gym.spec("TetraWinding-v1").kwargs["presets"] == "v1" and "presets" not in gym.spec("TetraWinding-v0").kwargs
+    for bad in ("v2", None, 1):
+        with pytest.raises(ValueError, match="presets must be one of v0, v1"):
+            get_scenario("spool", bad)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="^presets: presets must be one of"):
+            config_from_kwargs(presets=bad)
+
+
+def test_v1_presets_do_what_their_names_say():
+    rng = np.random.default_rng(3)
+    spool = np.array([c.payload_mass for c, _ in V1_PRESETS["spool"].schedule(rng)])
+    ups = np.flatnonzero(np.diff(spool) > 0)
+    assert spool[0] == 6.6 and ups.size == 1 and spool[ups[0] + 1] == 6.6 and 7 <= ups[0] + 1 <= 14
+    assert np.all(spool >= 3.0 - 1e-9) and np.all(np.diff(spool)[np.diff(spool) <= 0] < 0)
+    tensions = np.array([[c.thread_tension for c, _ in V1_PRESETS["tension"].schedule(np.random.default_rng(s))]
+                         for s in range(20)])
+    assert np.all(tensions[:, 0] == 21.0) and np.all((tensions >= 12.0) & (tensions <= 26.0))
+    assert np.mean(tensions > 22.0) > 0.15  # above where the nominal-best weights hold, a good part of the time
+    for seed in range(5):
+        shift = V1_PRESETS["shift"].schedule(np.random.default_rng(seed))
+        k = next(i for i in range(1, len(shift)) if shift[i][0] != shift[i - 1][0])
+        after = shift[k][0]
+        assert 5 <= k <= 15 and 160.0 <= after.servo_bandwidth[0] <= 170.0 and 1.5 <= after.payload_mass <= 2.5
+        change = V1_PRESETS["changeover"].schedule(np.random.default_rng(seed))
+        products = [p for _, p in change]
+        k = products.index("tetra80-fast")
+        assert 5 <= k <= 15 and set(products[k:]) == {"tetra80-fast"}
+        assert all(c.thread_tension == 15.0 for c, _ in change[:k])
+        assert all(22.0 <= c.thread_tension <= 23.5 for c, _ in change[k:])
+    draws = [V1_PRESETS["random"].schedule(np.random.default_rng(s))[0][0] for s in range(30)]
+    assert all(200.0 <= min(c.servo_bandwidth) and c.servo_bandwidth[0] <= 300.0 for c in draws)
+    assert all(0.5 <= c.payload_mass <= 6.5 and 0.0 <= c.thread_tension <= 25.0 for c in draws)
 
 
 def test_products_are_validated_and_plan_feasibly():

@@ -27,7 +27,8 @@ _ENTRY_POINT = "winding_env.envs.tetra_winding:TetraWindingEnv"
 #: ``TetraWinding-v0`` is the paper's task; ``TetraWinding-v1`` the winding-complete one: the
 #: pose-aware NMPC (nozzle-axis and posture terms, their weights in the action, 11 elements), the
 #: nozzle-aware planner, e = [e_rmse, e_du, e_sat, e_max, e_tilt, e_clear] with a collision
-#: never meeting the spec, and a control-rate target no lower than the planned path's own rate.
+#: never meeting the spec, a control-rate target no lower than the planned path's own rate, and the
+#: scenario presets of its own table (``winding_env.scenarios.PRESET_TABLES["v1"]``).
 #: Any keyword given to ``gym.make`` overrides these.
 ENV_VERSIONS: dict[str, dict[str, Any]] = {
     "TetraWinding-v0": {},
@@ -40,6 +41,7 @@ ENV_VERSIONS: dict[str, dict[str, Any]] = {
         "part_errors": True,
         "plan_rate_target": True,
         "tilt_target_deg": 5.0,
+        "presets": "v1",
     },
 }
 

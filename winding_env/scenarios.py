@@ -509,17 +509,106 @@ PRESETS: dict[str, Scenario] = {
 }
 
 
-def get_scenario(scenario: str | Scenario | Mapping[str, Any]) -> Scenario:
-    """A scenario by preset name, a :class:`Scenario`, or its dict form.
+#: The v1 cell's operating thread tension, N, and its tensioner's band (a heavier tow than v0's cell; within the
+#: 5-50 N per tow of winding practice, winding_env.conditions).
+_V1_TENSION = 21.0
+_V1_TENSION_BAND = (12.0, 26.0)
+
+#: A full spool on v1's nozzle, kg (a 5.6 kg bobbin on the 1 kg nozzle), and what is left at the episode's end.
+_V1_FULL_SPOOL = 6.6
+_V1_SPOOL_END = 3.0
+
+#: The presets of ``TetraWinding-v1`` (its ``presets="v1"``): the stories of :data:`PRESETS`, with magnitudes
+#: calibrated on v1's 1-layer task (the held-out comparison's), where the window of good tied weights is wider
+#: than v0's and :data:`PRESETS`' magnitudes seldom leave it. Each drifting preset but ``wear`` takes the plant where
+#: the nominal-best weights (x = log10(Q/R) = 3.75 there) miss while other tied weights meet the targets, in part
+#: of its repetitions (the headroom table of docs/results/v1_presets.md, on training seeds); ``wear`` is v0's,
+#: whose worn end no weights hold (a test of robustness and of harm, where only a feedforward correction of the
+#: reference gains). ``nominal`` is v0's.
+V1_PRESETS: dict[str, Scenario] = {
+    "nominal": PRESETS["nominal"],
+    "wear": PRESETS["wear"],
+    "spool": Scenario(
+        "spool",
+        base=Conditions(payload_mass=_V1_FULL_SPOOL),
+        changes=(
+            Change("ramp", {"field": "payload_mass", "end": _V1_SPOOL_END}),
+            Change("step", {"at": _r(7, 14), "set": {"payload_mass": _V1_FULL_SPOOL}}),
+        ),
+        description="payload falls as thread is laid, a full spool (6.6 kg) at a random repetition",
+    ),
+    "tension": Scenario(
+        "tension",
+        base=Conditions(thread_tension=_V1_TENSION),
+        changes=(
+            Change("walk", {"field": "thread_tension", "sigma": 1.5, "low": _V1_TENSION_BAND[0],
+                            "high": _V1_TENSION_BAND[1]}),
+            Change("jumps", {"field": "thread_tension", "probability": 0.2, "size": _r(-6.0, 6.0),
+                             "low": _V1_TENSION_BAND[0], "high": _V1_TENSION_BAND[1]}),
+        ),
+        description="thread tension drifts and jumps around 21 N, within 12-26 N",
+    ),
+    "random": Scenario(
+        "random",
+        changes=(
+            Change("step", {"at": 0, "set": {
+                "payload_mass": _r(0.5, 6.5),
+                "thread_tension": _r(0.0, 25.0),
+                "viscous_friction": _r([0.0] * 6, list(_WORN_VISCOUS)),
+                "coulomb_friction": _r([0.0] * 6, list(_WORN_COULOMB)),
+                "servo_bandwidth": _r(200.0, 300.0),
+                "joint_noise_std": _r(0.0, 5e-5),
+            }}),
+        ),
+        description="all conditions drawn once per reset (domain randomisation)",
+    ),
+    "shift": Scenario(
+        "shift",
+        changes=(
+            Change("step", {"at": _r(5, 15), "scale": {"servo_bandwidth": _r(0.64, 0.68)},
+                            "add": {"payload_mass": _r(0.5, 1.5)}}),
+        ),
+        description="a drive replaced and tuned softer (160-170 rad/s), a heavier nozzle, at a random repetition",
+    ),
+    "changeover": Scenario(
+        "changeover",
+        base=Conditions(thread_tension=_TENSION),
+        changes=(Change("step", {"at": _r(5, 15), "product": "tetra80-fast",
+                                 "set": {"thread_tension": _r(22.0, 23.5)}}),),
+        description="the line changes product (0.2 -> 0.3 m/s, a heavier tow at 22-23.5 N) at a random repetition",
+    ),
+}
+
+
+#: The preset tables by name: the presets an env reads a scenario name from (its ``presets`` keyword;
+#: ``TetraWinding-v1`` reads ``"v1"``). Every table holds the same names.
+PRESET_TABLES: dict[str, dict[str, Scenario]] = {"v0": PRESETS, "v1": V1_PRESETS}
+
+
+def preset_table(presets: str) -> dict[str, Scenario]:
+    """The preset table ``presets`` (a name of :data:`PRESET_TABLES`).
 
     Raises:
-        ValueError: On an unknown name or an invalid definition.
+        ValueError: On an unknown table.
     """
+    if not isinstance(presets, str) or presets not in PRESET_TABLES:
+        raise ValueError(f"presets must be one of {', '.join(PRESET_TABLES)}, got {presets!r}")
+    return PRESET_TABLES[presets]
+
+
+def get_scenario(scenario: str | Scenario | Mapping[str, Any], presets: str = "v0") -> Scenario:
+    """A scenario by preset name (from the table ``presets`` of :data:`PRESET_TABLES`), a :class:`Scenario`, or
+    its dict form.
+
+    Raises:
+        ValueError: On an unknown name or table, or an invalid definition.
+    """
+    table = preset_table(presets)
     if isinstance(scenario, Scenario):
         return scenario
     if isinstance(scenario, Mapping):
         return Scenario.from_dict(scenario)
-    if not isinstance(scenario, str) or scenario not in PRESETS:
-        raise ValueError(f"unknown scenario {scenario!r}; presets: {', '.join(PRESETS)} "
+    if not isinstance(scenario, str) or scenario not in table:
+        raise ValueError(f"unknown scenario {scenario!r}; presets: {', '.join(table)} "
                          "(or pass a winding_env.scenarios.Scenario or its dict form)")
-    return PRESETS[scenario]
+    return table[scenario]

@@ -137,10 +137,18 @@ def scenario_draw(scenario: Scenario, seed: int, overrides: dict[str, Any], env_
     return config.scenario.draw(rng, config.episode_steps + 1)
 
 
-def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]]
+def env_presets(env_id: str = DEFAULT_ENV_ID, env_kwargs: Mapping[str, Any] | None = None) -> str:
+    """The preset table (:data:`winding_env.scenarios.PRESET_TABLES`) ``gym.make(env_id, **env_kwargs)`` reads a
+    scenario name from: its ``presets`` keyword, else its version's (``"v1"`` on ``TetraWinding-v1``), else
+    ``"v0"``."""
+    return str({**version_kwargs(env_id), **dict(env_kwargs or {})}.get("presets", "v0"))
+
+
+def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]], env_id: str = DEFAULT_ENV_ID
                       ) -> tuple[list[Scenario], dict[str, dict[str, Any]]]:
-    """Presets by name and user-defined scenarios (a :class:`Scenario` or its dict form), and the definitions of
-    the user-defined ones (:meth:`Scenario.to_dict`), by name.
+    """Presets by name (from ``env_id``'s table, :func:`env_presets`) and user-defined scenarios (a
+    :class:`Scenario` or its dict form), and the definitions of the user-defined ones (:meth:`Scenario.to_dict`),
+    by name.
 
     Raises:
         ValueError: On an unknown preset, a user-defined scenario under a preset's name, or a name given twice.
@@ -148,7 +156,7 @@ def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]]
     resolved: list[Scenario] = []
     definitions: dict[str, dict[str, Any]] = {}
     for given in scenarios:
-        scenario = get_scenario(given)
+        scenario = get_scenario(given, env_presets(env_id))
         if not isinstance(given, str):
             if scenario.name in PRESETS:
                 raise ValueError(f"scenario {scenario.name!r}: a preset's name; give a user-defined scenario another")

@@ -132,7 +132,7 @@ class SelectionConfig:
                 raise ValueError(f"{variant}: a candidate config is given twice ({labels})")
             for overrides in configs:
                 adaptive_config(variant, overrides)
-        resolved, definitions = resolve_scenarios(list(self.scenarios))
+        resolved, definitions = resolve_scenarios(list(self.scenarios), self.env_id)
         if definitions:
             raise ValueError("a selection study runs scenario presets by name only")
         for scenario in resolved:

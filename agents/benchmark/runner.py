@@ -79,7 +79,7 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
             is empty or repeats an x, the levels are empty or repeat one, or ``robust_seeds < 1``.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
-    resolved, definitions = resolve_scenarios(scenarios)
+    resolved, definitions = resolve_scenarios(scenarios, check_env_id(env_id))
     for scenario in resolved:
         check_schedule(scenario, seeds, episode_length)
     config = {"kind": "benchmark", "env_id": check_env_id(env_id), "tuners": list(tuners),
@@ -188,7 +188,7 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
         results["bo-warm"] = offline.warm_start(sweep, sweep_rows, tied, tied_evaluations,
                                                 env_kwargs.get("reward_weights"))
     if "fixed-robust" in jobs:
-        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]])
+        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]], env_id)
         results["fixed-robust"] = offline.fixed_robust(
             env_kwargs, scenarios, config["episode_length"], out / "offline" / "fixed_robust.jsonl", executor,
             grid=config["grid"], n_seeds=config["robust_seeds"], bar=bar, env_id=env_id)
@@ -249,7 +249,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     bound: list[dict[str, Any]] = []
     off_oracle: dict[str, Any] = {}
     if ORACLE in tuners:
-        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]])
+        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]], env_id)
         bound, hypothetical = oracle_episodes(scenarios, config["seeds"], config["episode_length"], env_kwargs,
                                               config["grid"], executor, out / "offline" / "oracle.jsonl",
                                               env_id=env_id, bar=bar, levels=config.get("oracle_levels", (0.0,)))

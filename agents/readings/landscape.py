@@ -26,6 +26,7 @@ from agents.benchmark.calibration import (
     calibration,
     calibration_markdown,
     compact,
+    env_presets,
     evaluate,
     points_of,
     resolve_scenarios,
@@ -33,7 +34,7 @@ from agents.benchmark.calibration import (
 from agents.runs.progress import BarFactory, Echo, log_line, no_bar
 from winding_env.conditions import PER_JOINT_FIELDS
 from winding_env.parallel.jobs import DEFAULT_ENV_ID
-from winding_env.scenarios import PRESETS, Scenario
+from winding_env.scenarios import PRESETS, Scenario, get_scenario
 
 #: The settings (Q, R) evaluated when none is given: from the identity to the stiffest.
 DEFAULT_SETTINGS: tuple[Setting, ...] = tuple((q, r, None) for q, r in (
@@ -103,17 +104,15 @@ def plan_landscape(
     if calibrate:
         if any(x is None for _, _, x in chosen):
             raise ValueError("--calibrate evaluates tied weights only: give --x, not --setting")
-        others, definitions = resolve_scenarios([s for s in scenarios if s not in ("", "nominal")])
-        resolved = [PRESETS["nominal"], *others]
+        others, definitions = resolve_scenarios([s for s in scenarios if s not in ("", "nominal")], env_id)
+        resolved = [get_scenario("nominal", env_presets(env_id)), *others]
         names = [sc.name for sc in resolved]
         points = points_of(resolved[0], [seeds[0]], [0], overrides, product, env_id)
         for sc in resolved[1:]:
             points += points_of(sc, seeds, None, overrides, product, env_id)
     else:
-        if scenario is None:
-            one = PRESETS["nominal"]
-        elif scenario in PRESETS:
-            one = PRESETS[scenario]
+        if scenario is None or scenario in PRESETS:
+            one = get_scenario(scenario or "nominal", env_presets(env_id))
         else:
             one = Scenario.from_json(scenario)
         points = points_of(one, seeds, repetitions, overrides, product, env_id)

@@ -28,7 +28,7 @@ from winding_env.plant import PlantConfig
 from winding_env.products import DEFAULT_PRODUCT, Product, get_product
 from winding_env.reference import TaskConfig
 from winding_env.rollout import ABORT_ERROR
-from winding_env.scenarios import PRESETS, Scenario, get_scenario
+from winding_env.scenarios import PRESETS, Scenario, get_scenario, preset_table
 
 #: Default bound on the TCP error beyond which a repetition is aborted, mm: :data:`winding_env.rollout.ABORT_ERROR`.
 ABORT_ERROR_MM = 1e3 * ABORT_ERROR
@@ -295,6 +295,7 @@ def config_from_kwargs(
     core_center: ArrayLike | None = None,
     tcp_speed: float | None = None,
     scenario: str | Scenario | dict[str, Any] = "nominal",
+    presets: str = "v0",
     episode_length: int | None = None,
     terminate_on_targets: bool | None = None,
     reference: str = "planned",
@@ -345,7 +346,11 @@ def config_from_kwargs(
     if geometry:
         prod = replace(prod, **geometry)  # Product validates them
     try:
-        scen = get_scenario(scenario)
+        preset_table(presets)
+    except ValueError as exc:
+        raise ValueError(f"presets: {exc}") from exc
+    try:
+        scen = get_scenario(scenario, presets)
     except ValueError as exc:
         raise ValueError(f"scenario: {exc}") from exc
     plant_values = {f.name: given[f.name] for f in fields(Conditions) if given[f.name] is not None}

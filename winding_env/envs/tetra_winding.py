@@ -130,9 +130,10 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
       ``tcp_speed`` (modify the product), ``layers`` (None: the product's, 4; 1 gives a short task
       of about 600 control steps), ``edges`` (keep only the first n edges, for quick tests),
       ``reference`` (``"planned"`` or ``"interpolated"``);
-    * conditions: ``scenario`` (``"nominal"``; a preset name of
-      :data:`winding_env.scenarios.PRESETS`, a :class:`~winding_env.scenarios.Scenario` or its
-      dict form), ``episode_length``, ``terminate_on_targets``; ``payload_mass``,
+    * conditions: ``scenario`` (``"nominal"``; a preset name, a
+      :class:`~winding_env.scenarios.Scenario` or its dict form), ``presets`` (the table a preset
+      name is read from, :data:`winding_env.scenarios.PRESET_TABLES`: ``"v0"``, v1's ``"v1"``),
+      ``episode_length``, ``terminate_on_targets``; ``payload_mass``,
       ``thread_tension``, ``viscous_friction``, ``coulomb_friction``, ``servo_bandwidth``,
       ``joint_noise_std`` replace the scenario's base conditions;
     * targets: ``rmse_target_mm`` (1.0), ``rms_du_target`` (0.025), ``sat_target`` (0.01),
@@ -177,7 +178,9 @@ class TetraWindingEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     * v1: the winding-complete task (``winding_env.ENV_VERSIONS``): the pose-aware NMPC with its
       two weights in the action, the nozzle-aware planner (the nozzle body clears the core on the
       planned path), tilt and clearance in e and the targets, a collision never meets the spec.
-      Every keyword of v0 is accepted and overrides v1's defaults.
+      Every keyword of v0 is accepted and overrides v1's defaults. Its preset names read the
+      table ``"v1"``: the same physical stories as v0's, with magnitudes calibrated on v1's
+      1-layer task so that adaptation has something to gain (docs/results/v1_presets.md).
     * v0: initial version (planned reference, tracking NMPC); conditions, scenarios and products
       added with ``nominal`` as the default, which keeps v0's results bit-identical; the physics
       engine's clearances and collisions added to ``info`` (reported only: observation, reward
