@@ -173,7 +173,7 @@ def test_v1_presets_do_what_their_names_say():
         assert all(c.thread_tension == 15.0 for c, _ in change[:k])
         assert all(22.0 <= c.thread_tension <= 23.5 for c, _ in change[k:])
     draws = [V1_PRESETS["random"].schedule(np.random.default_rng(s))[0][0] for s in range(30)]
-    assert all(200.0 <= min(c.servo_bandwidth) and c.servo_bandwidth[0] <= 300.0 for c in draws)
+    assert all(min(c.servo_bandwidth) >= 200.0 and max(c.servo_bandwidth) <= 300.0 for c in draws)
     assert all(0.5 <= c.payload_mass <= 6.5 and 0.0 <= c.thread_tension <= 25.0 for c in draws)
 
 

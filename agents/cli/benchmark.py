@@ -103,8 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="x = log10(Q/R) of the tied weights the oracle chooses from and fixed-robust sweeps (default "
                         "the nominal-best sweep's, 1.5 to 4.5 by 0.25)")
     p.add_argument("--oracle-levels", type=float, nargs="+", default=[0.0], metavar="M",
-                   help="levels log10 sqrt(Q R) of the tied weights the oracle crosses --grid with (default 0 alone; on "
-                        "TetraWinding-v1 the tied tuners also move this scale against the pose weights)")
+                   help="levels log10 sqrt(Q R) of the tied weights the oracle crosses --grid with (default 0 alone; "
+                        "on TetraWinding-v1 the tied tuners also move this scale against the pose weights)")
     p.add_argument("--robust-seeds", type=_positive("--robust-seeds", 1, 1000), default=3,
                    help=f"training seeds of fixed-robust's sample of the drift, from {OFFLINE_SEED} on (default 3)")
     p.add_argument("--out", type=Path, default=Path("runs") / "benchmark",
