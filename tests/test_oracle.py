@@ -173,33 +173,41 @@ def test_the_grid_is_validated(tmp_path, capsys):
 
 
 def test_an_oracle_over_levels_of_the_tied_scale_on_v1(tmp_path):
-    """On v1 the tied tuners also move the scale of Q and R against the pose weights: the oracle crossed with
-    levels of that scale picks, at every repetition, the best of every (x, level), so it is never below the oracle
-    of the level 0 alone, whose repetitions it shares."""
+    """On v1 the tied tuners also move the scale of Q and R against the pose weights. The oracle with levels of that
+    scale runs every repetition at every x of the first level, and the other levels where none of those meets: its
+    yield and scrap are those of the whole cross, and it is never below the one-level oracle."""
+    soft = tmp_path / "soft.json"  # a servo so soft that no tied weights of the first level meet the spec
+    soft.write_text(json.dumps({"name": "soft", "episode_length": 1, "base": {"servo_bandwidth": 60.0}}))
     argv = ["--env", "TetraWinding-v1", "--layers", "1", "--edges", "1", "--episode-length", "1", "--seeds", "0",
-            "--scenarios", "tension", "--grid", "3.75", "--executor", "serial", "--tuners", "oracle"]
+            "--scenarios", "nominal", "--scenario-file", str(soft), "--grid", "3", "3.75", "--executor", "serial",
+            "--tuners", "oracle"]
     one, two = tmp_path / "one", tmp_path / "two"
     assert bench.main([*argv, "--out", str(one)]) == 0
     assert bench.main([*argv, "--oracle-levels", "0", "1", "--out", str(two)]) == 0
     a, b = (json.loads((d / "benchmark.json").read_text()) for d in (one, two))
     assert "oracle_levels" not in a["config"] and b["config"]["oracle_levels"] == [0.0, 1.0]
-    assert b["oracle"]["levels"] == [0.0, 1.0] and b["oracle"]["hypothetical_repetitions"] == \
-        2 * a["oracle"]["hypothetical_repetitions"]
-    (ep_a,), (ep_b,) = a["episodes"], b["episodes"]
-    assert ep_b["summary"]["levels"] == [0.0, 1.0] and "levels" not in ep_a["summary"]
-    for ev_a, ev_b, level in zip(ep_a["evaluations"], ep_b["evaluations"], ep_b["summary"]["level"], strict=True):
-        np.testing.assert_allclose(ev_b["weights"]["Q"], [10 ** (3.75 / 2 + level)] * 3)
-        np.testing.assert_allclose(ev_b["weights"]["R"], [10 ** (-3.75 / 2 + level)] * 6)
-        assert ev_b["weights"]["pose"] == ev_a["weights"]["pose"]  # the pose weights held
-        assert (ev_b["targets_met"], -is_scrap(ev_b)) >= (ev_a["targets_met"], -is_scrap(ev_a))
-        if level == 0.0:
-            np.testing.assert_allclose(ev_b["e"], ev_a["e"], rtol=1e-9, atol=1e-12)
-        else:  # chosen over the level 0: as good a part, and a smaller worst error if the same
-            assert (ev_b["targets_met"], is_scrap(ev_b)) != (ev_a["targets_met"], is_scrap(ev_a)) or \
-                max(ev_b["e"]) <= max(ev_a["e"]) + 1e-12
-    # the levels differ on v1: not the same repetition at another scale
+    assert b["oracle"]["levels"] == [0.0, 1.0]
+    missed = 0
+    for ep_a, ep_b in zip(a["episodes"], b["episodes"], strict=True):
+        assert ep_b["summary"]["levels"] == [0.0, 1.0] and "levels" not in ep_a["summary"]
+        for ev_a, ev_b, level, n in zip(ep_a["evaluations"], ep_b["evaluations"], ep_b["summary"]["level"],
+                                        ep_b["summary"]["settings_per_repetition"], strict=True):
+            x = ep_b["summary"]["x"][ev_b["info"]["repetition"] - 1]
+            np.testing.assert_allclose(ev_b["weights"]["Q"], [10 ** (x / 2 + level)] * 3)
+            np.testing.assert_allclose(ev_b["weights"]["R"], [10 ** (-x / 2 + level)] * 6)
+            assert ev_b["weights"]["pose"] == ev_a["weights"]["pose"]  # the pose weights held
+            assert (ev_b["targets_met"], -is_scrap(ev_b)) >= (ev_a["targets_met"], -is_scrap(ev_a))
+            if ev_a["targets_met"]:  # the first level meets: its choice, nothing else run
+                assert n == 2 and level == 0.0
+                np.testing.assert_allclose(ev_b["e"], ev_a["e"], rtol=1e-9, atol=1e-12)
+            else:  # the other level too, and the least bad of the four
+                missed += 1
+                assert n == 4
+    assert missed == 2 and {ep["scenario"] for ep in b["episodes"]} == {"nominal", "soft"}  # both branches ran
+    distinct_a, distinct_b = a["oracle"]["hypothetical_repetitions"], b["oracle"]["hypothetical_repetitions"]
+    assert distinct_b == distinct_a + 2 * 1  # the soft plant (one distinct condition) at the other level's 2 x
     log = [json.loads(line) for line in (two / "offline" / "oracle.jsonl").read_text().splitlines()[1:]]
-    assert len({tuple(r["obs"]) for r in log}) > len(log) // 2
+    assert len(log) == distinct_b and len({tuple(r["obs"]) for r in log}) == len(log)  # the levels differ on v1
 
 
 @pytest.mark.parametrize("levels", [["0", "0"], ["nan"]])

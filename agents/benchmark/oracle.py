@@ -5,7 +5,9 @@ the pose weights held at the env's initial ones. There the tied tuners also move
 against those pose weights (the tied ILC and BO spaces have a Q scale and an R scale), so the oracle may cross its
 grid of x with ``levels`` of that scale, ``log10 sqrt(Q R)`` (:func:`~agents.benchmark.calibration.tied_weights`;
 a level of +1 weighs the pose terms a tenth as much): it then bounds the tuners of that two-dimensional space.
-Rows that leave the tied space (the diagonal BO, a feedforward correction of the reference) are not bounded by it.
+The other levels are run only where no x of the first level meets the spec (:func:`oracle_episodes`): that
+keeps the bound exact at a fraction of the cross's cost. Rows that leave the tied space (the diagonal BO, a
+feedforward correction of the reference) are not bounded by it.
 For each episode (scenario, held-out seed) the oracle draws the
 schedule the episode's env draws at ``reset`` (:func:`~agents.benchmark.calibration.scenario_draw`), runs every
 repetition's plant at every x of the grid (:func:`~agents.benchmark.grid.grid_results`), and keeps at each
@@ -105,7 +107,11 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
         env_kwargs: The episodes' ``gym.make`` keywords besides the scenario (layers, edges, targets, ...).
         grid: The x = log10(Q/R) the oracle chooses from.
         levels: The overall scales ``log10 sqrt(Q R)`` it chooses from, crossed with ``grid`` (default: 0 alone, the
-            tied weights of :func:`~agents.benchmark.calibration.tied_weights`).
+            tied weights of :func:`~agents.benchmark.calibration.tied_weights`). Every repetition runs at every x
+            of the first level; the others run only at the repetitions where no x of the first level meets the
+            spec. That is the full cross's yield and scrap, repetition by repetition (a repetition that some
+            setting meets is neither missed nor scrap), at a fraction of its cost; where the first level meets, the
+            choice among the settings that meet is made among its own.
         executor: Where the repetitions run.
         log_path: The log of its repetitions (a killed run resumes from it).
         env_id: The registered env.
@@ -133,19 +139,31 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
         header["levels"] = levels
     log = RunLog(log_path, header if env_id == DEFAULT_ENV_ID else {**header, "env_id": env_id})
     results, distinct = grid_results(points, grid, env_kwargs, executor, log, env_id, bar=bar,
-                                      desc="oracle: every repetition at every grid setting", levels=levels)
+                                      desc="oracle: every repetition at every grid x", levels=levels[:1])
+    # which (level, x) each candidate of a point is; the other levels only where no x of the first meets
+    settings = [[(0, j) for j in range(len(grid))] for _ in points]
+    missed = [i for i, res in enumerate(results) if not any(r["info"]["targets_met"] for r in res)]
+    if len(levels) > 1 and missed:
+        more, n_more = grid_results([points[i] for i in missed], grid, env_kwargs, executor, log, env_id, bar=bar,
+                                    desc="oracle: the other levels where no x meets", levels=levels[1:])
+        distinct += n_more
+        for i, res in zip(missed, more, strict=True):
+            results[i] = [*results[i], *res]
+            settings[i] += [(1 + k // len(grid), k % len(grid)) for k in range(len(res))]
     rmse_target = float(env_kwargs.get("rmse_target_mm", 1.0))
     max_target = float(env_kwargs.get("max_error_target_mm", 2.0))
     out = []
     start = 0
     for name, seed, abrupt in episodes:
         evaluations, chosen = oracle_evaluations(results[start:start + len(abrupt)], abrupt)
+        picked = [settings[start + rep][j] for rep, j in enumerate(chosen)]
+        counts = [len(settings[start + rep]) for rep in range(len(abrupt))]
         start += len(abrupt)
         metrics = episode_metrics(evaluations, rmse_target, max_target)
-        summary: dict[str, Any] = {"grid": [float(x) for x in grid], "x": [float(grid[j % len(grid)]) for j in chosen],
-                                   "hypothetical_repetitions_per_repetition": len(grid) * len(levels)}
+        summary: dict[str, Any] = {"grid": [float(x) for x in grid], "x": [float(grid[j]) for _, j in picked],
+                                   "hypothetical_repetitions_per_repetition": len(grid)}
         if len(levels) > 1:
-            summary |= {"levels": levels, "level": [levels[j // len(grid)] for j in chosen]}
+            summary |= {"levels": levels, "level": [levels[k] for k, _ in picked], "settings_per_repetition": counts}
         out.append({"tuner": ORACLE, "scenario": name, "seed": seed, "metrics": metrics, "evaluations": evaluations,
                     "summary": summary, "wall_time_s": 0.0, "replayed": 0, "tuner_ms_per_rep": None})
     return out, distinct
