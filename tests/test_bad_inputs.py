@@ -547,6 +547,7 @@ SCRIPT_CASES = [
     ("compare", ["--rl-algo", "x"], "--rl-algo"),
     ("compare", ["--rl-param", "x"], "--rl-param"),
     ("landscape", ["--layers", "0"], "--layers"),
+    ("landscape", ["--presets", "v9"], "--presets"),
     ("landscape", ["--edges", "0"], "--edges"),
     ("landscape", ["--layers", "1", "--edges", "9"], "--edges"),
     ("landscape", ["--setting", "1e7,1"], "--setting"),

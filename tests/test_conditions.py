@@ -159,8 +159,8 @@ def test_v1_presets_do_what_their_names_say():
     assert np.all(spool >= 3.0 - 1e-9) and np.all(np.diff(spool)[np.diff(spool) <= 0] < 0)
     tensions = np.array([[c.thread_tension for c, _ in V1_PRESETS["tension"].schedule(np.random.default_rng(s))]
                          for s in range(20)])
-    assert np.all(tensions[:, 0] == 21.0) and np.all((tensions >= 12.0) & (tensions <= 26.0))
-    assert np.mean(tensions > 22.0) > 0.15  # above where the nominal-best weights hold, a good part of the time
+    assert np.all(tensions[:, 0] == 22.5) and np.all((tensions >= 15.0) & (tensions <= 26.0))
+    assert 0.15 < np.mean(tensions > 22.5) < 0.85  # above where the nominal-best weights hold, and below
     for seed in range(5):
         shift = V1_PRESETS["shift"].schedule(np.random.default_rng(seed))
         k = next(i for i in range(1, len(shift)) if shift[i][0] != shift[i - 1][0])
@@ -173,8 +173,8 @@ def test_v1_presets_do_what_their_names_say():
         assert all(c.thread_tension == 15.0 for c, _ in change[:k])
         assert all(22.0 <= c.thread_tension <= 23.5 for c, _ in change[k:])
     draws = [V1_PRESETS["random"].schedule(np.random.default_rng(s))[0][0] for s in range(30)]
-    assert all(min(c.servo_bandwidth) >= 200.0 and max(c.servo_bandwidth) <= 300.0 for c in draws)
-    assert all(0.5 <= c.payload_mass <= 6.5 and 0.0 <= c.thread_tension <= 25.0 for c in draws)
+    assert all(min(c.servo_bandwidth) >= 230.0 and max(c.servo_bandwidth) <= 300.0 for c in draws)
+    assert all(0.5 <= c.payload_mass <= 7.0 and 0.0 <= c.thread_tension <= 26.0 for c in draws)
 
 
 def test_products_are_validated_and_plan_feasibly():

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agents.benchmark.calibration import scenario_draw, scenario_schedule
+from agents.benchmark.calibration import resolve_scenarios, scenario_draw, scenario_schedule
 from agents.benchmark.metrics import is_scrap
 from agents.benchmark.offline import robust_choice
 from agents.benchmark.oracle import oracle_choice, oracle_evaluations
@@ -215,3 +215,22 @@ def test_the_oracle_levels_are_validated(tmp_path, capsys, levels):
     with pytest.raises(SystemExit) as err:
         bench.main([*ARGV, "--tuners", "oracle", "--oracle-levels", *levels, "--out", str(tmp_path / "x")])
     assert err.value.code == 2 and "--oracle-levels" in capsys.readouterr().err
+
+
+def test_the_benchmark_reads_the_envs_preset_table_unless_told(tmp_path):
+    """v1 reads its own presets; ``--presets v0`` runs v1 under v0's (how its first results were run); the
+    episodes and the oracle read the same table."""
+    from agents.benchmark.runner import benchmark_config
+    from winding_env.scenarios import V1_PRESETS
+
+    kw = {"tuners": ["oracle"], "scenarios": ["spool"], "seeds": [0], "episode_length": 2, "layers": 1}
+    v1 = benchmark_config(**kw, env_id="TetraWinding-v1")
+    v1_as_v0 = benchmark_config(**kw, env_id="TetraWinding-v1", presets="v0")
+    assert "presets" not in v1["env"] and v1_as_v0["env"]["presets"] == "v0"
+    resolved, _ = resolve_scenarios(["spool"], "TetraWinding-v1", v1["env"])
+    assert resolved == [V1_PRESETS["spool"]]
+    resolved, _ = resolve_scenarios(["spool"], "TetraWinding-v1", v1_as_v0["env"])
+    assert resolved == [PRESETS["spool"]]
+    assert resolve_scenarios(["spool"])[0] == [PRESETS["spool"]]  # v0
+    with pytest.raises(SystemExit):
+        bench.main([*ARGV, "--tuners", "oracle", "--presets", "v9", "--out", str(tmp_path / "x")])

@@ -59,6 +59,15 @@ tied weights that meet them there (where it does not, docs/results/calibration.m
   same core wound 1.5 times faster (``tetra80-fast``, a shorter cycle), under the cell's 15 N
   operating tension. At the nominal plant (no tension) every product's window contains the
   nominal-best weights; a faster cycle under tension does not.
+
+``TetraWinding-v1`` reads its preset names from a table of its own, :data:`V1_PRESETS` (the env's
+``presets`` keyword picks the table: :data:`PRESET_TABLES`). v1's window of good tied weights is
+wider, and on its 1-layer task (the held-out comparison's) the magnitudes above seldom take the
+plant out of it; :data:`V1_PRESETS` keeps the stories and sets the magnitudes so that, in part of the
+repetitions, the nominal-best weights miss and other tied weights meet (docs/results/v1_presets.md):
+a fuller spool, a cell at a higher operating tension, a softer drive after ``shift``, the fast
+product with its heavier tow after ``changeover``, and a narrower ``random``. ``wear`` and ``nominal``
+are v0's: no weights hold ``wear``'s worn end, so it stays a test of robustness and of harm.
 """
 
 from __future__ import annotations
@@ -511,8 +520,8 @@ PRESETS: dict[str, Scenario] = {
 
 #: The v1 cell's operating thread tension, N, and its tensioner's band (a heavier tow than v0's cell; within the
 #: 5-50 N per tow of winding practice, winding_env.conditions).
-_V1_TENSION = 21.0
-_V1_TENSION_BAND = (12.0, 26.0)
+_V1_TENSION = 22.5
+_V1_TENSION_BAND = (15.0, 26.0)
 
 #: A full spool on v1's nozzle, kg (a 5.6 kg bobbin on the 1 kg nozzle), and what is left at the episode's end.
 _V1_FULL_SPOOL = 6.6
@@ -546,17 +555,17 @@ V1_PRESETS: dict[str, Scenario] = {
             Change("jumps", {"field": "thread_tension", "probability": 0.2, "size": _r(-6.0, 6.0),
                              "low": _V1_TENSION_BAND[0], "high": _V1_TENSION_BAND[1]}),
         ),
-        description="thread tension drifts and jumps around 21 N, within 12-26 N",
+        description="thread tension drifts and jumps around 22.5 N, within 15-26 N",
     ),
     "random": Scenario(
         "random",
         changes=(
             Change("step", {"at": 0, "set": {
-                "payload_mass": _r(0.5, 6.5),
-                "thread_tension": _r(0.0, 25.0),
+                "payload_mass": _r(2.0, 6.5),
+                "thread_tension": _r(10.0, 24.0),
                 "viscous_friction": _r([0.0] * 6, list(_WORN_VISCOUS)),
                 "coulomb_friction": _r([0.0] * 6, list(_WORN_COULOMB)),
-                "servo_bandwidth": _r(200.0, 300.0),
+                "servo_bandwidth": _r(230.0, 300.0),
                 "joint_noise_std": _r(0.0, 5e-5),
             }}),
         ),

@@ -144,11 +144,12 @@ def env_presets(env_id: str = DEFAULT_ENV_ID, env_kwargs: Mapping[str, Any] | No
     return str({**version_kwargs(env_id), **dict(env_kwargs or {})}.get("presets", "v0"))
 
 
-def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]], env_id: str = DEFAULT_ENV_ID
+def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]], env_id: str = DEFAULT_ENV_ID,
+                      env_kwargs: Mapping[str, Any] | None = None
                       ) -> tuple[list[Scenario], dict[str, dict[str, Any]]]:
-    """Presets by name (from ``env_id``'s table, :func:`env_presets`) and user-defined scenarios (a
-    :class:`Scenario` or its dict form), and the definitions of the user-defined ones (:meth:`Scenario.to_dict`),
-    by name.
+    """Presets by name (from the table ``gym.make(env_id, **env_kwargs)`` reads, :func:`env_presets`) and
+    user-defined scenarios (a :class:`Scenario` or its dict form), and the definitions of the user-defined ones
+    (:meth:`Scenario.to_dict`), by name.
 
     Raises:
         ValueError: On an unknown preset, a user-defined scenario under a preset's name, or a name given twice.
@@ -156,7 +157,7 @@ def resolve_scenarios(scenarios: Sequence[str | Scenario | Mapping[str, Any]], e
     resolved: list[Scenario] = []
     definitions: dict[str, dict[str, Any]] = {}
     for given in scenarios:
-        scenario = get_scenario(given, env_presets(env_id))
+        scenario = get_scenario(given, env_presets(env_id, env_kwargs))
         if not isinstance(given, str):
             if scenario.name in PRESETS:
                 raise ValueError(f"scenario {scenario.name!r}: a preset's name; give a user-defined scenario another")

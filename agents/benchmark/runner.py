@@ -46,7 +46,8 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
                      episode_length: int, layers: int | None = None, edges: int | None = None,
                      bo_offline_budget: int = 100, rl_budget: int = 400, model: Path | None = None,
                      env_id: str = DEFAULT_ENV_ID, grid: Sequence[float] | None = None,
-                     robust_seeds: int = 3, oracle_levels: Sequence[float] = (0.0,)) -> dict[str, Any]:
+                     robust_seeds: int = 3, oracle_levels: Sequence[float] = (0.0,),
+                     presets: str | None = None) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
@@ -69,6 +70,8 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
             of them runs.
         robust_seeds: Training seeds of ``fixed-robust`` 's sample of the drift (from 1000 on); recorded only when
             it runs.
+        presets: The preset table the scenario names are read from (``winding_env.scenarios.PRESET_TABLES``; an
+            env keyword of every episode); None: the env's own (``"v1"`` on ``TetraWinding-v1``), not recorded.
         oracle_levels: The overall scales ``log10 sqrt(Q R)`` the ``oracle`` crosses its grid with
             (:func:`agents.benchmark.oracle.oracle_episodes`); recorded only when the oracle runs with another
             than the one level 0.
@@ -79,7 +82,9 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
             is empty or repeats an x, the levels are empty or repeat one, or ``robust_seeds < 1``.
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
-    resolved, definitions = resolve_scenarios(scenarios, check_env_id(env_id))
+    if presets is not None:
+        env_kwargs["presets"] = presets
+    resolved, definitions = resolve_scenarios(scenarios, check_env_id(env_id), env_kwargs)
     for scenario in resolved:
         check_schedule(scenario, seeds, episode_length)
     config = {"kind": "benchmark", "env_id": check_env_id(env_id), "tuners": list(tuners),
@@ -188,7 +193,8 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
         results["bo-warm"] = offline.warm_start(sweep, sweep_rows, tied, tied_evaluations,
                                                 env_kwargs.get("reward_weights"))
     if "fixed-robust" in jobs:
-        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]], env_id)
+        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]], env_id,
+                                         config["env"])
         results["fixed-robust"] = offline.fixed_robust(
             env_kwargs, scenarios, config["episode_length"], out / "offline" / "fixed_robust.jsonl", executor,
             grid=config["grid"], n_seeds=config["robust_seeds"], bar=bar, env_id=env_id)
@@ -249,7 +255,8 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     bound: list[dict[str, Any]] = []
     off_oracle: dict[str, Any] = {}
     if ORACLE in tuners:
-        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]], env_id)
+        scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]], env_id,
+                                         config["env"])
         bound, hypothetical = oracle_episodes(scenarios, config["seeds"], config["episode_length"], env_kwargs,
                                               config["grid"], executor, out / "offline" / "oracle.jsonl",
                                               env_id=env_id, bar=bar, levels=config.get("oracle_levels", (0.0,)))

@@ -52,7 +52,7 @@ from agents.cli import args as _cli
 from agents.runs.lock import hold_run_dir
 from agents.runs.log import RunLogDamaged, RunLogMismatch
 from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
-from winding_env.scenarios import PRESETS
+from winding_env.scenarios import PRESET_TABLES, PRESETS
 
 #: Tuners run when --tuners is not given.
 DEFAULT_TUNERS = BUILTIN
@@ -102,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", type=float, nargs="+", default=None, metavar="X",
                    help="x = log10(Q/R) of the tied weights the oracle chooses from and fixed-robust sweeps (default "
                         "the nominal-best sweep's, 1.5 to 4.5 by 0.25)")
+    p.add_argument("--presets", choices=list(PRESET_TABLES), default=None,
+                   help="the preset table the scenario names are read from (default: the env's own; TetraWinding-v1 "
+                        "reads 'v1', the others 'v0')")
     p.add_argument("--oracle-levels", type=float, nargs="+", default=[0.0], metavar="M",
                    help="levels log10 sqrt(Q R) of the tied weights the oracle crosses --grid with (default 0 alone; "
                         "on TetraWinding-v1 the tied tuners also move this scale against the pose weights)")
@@ -149,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         config = benchmark_config(tuners=tuners, scenarios=scenarios, seeds=seeds, episode_length=args.episode_length,
                                   layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
                                   rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid,
-                                  oracle_levels=args.oracle_levels,
+                                  oracle_levels=args.oracle_levels, presets=args.presets,
                                   robust_seeds=args.robust_seeds)
     except ValueError as exc:  # a preset named twice, a grid with an x twice, a level twice
         flag = "--grid" if "grid" in str(exc) else "--oracle-levels" if "levels" in str(exc) else "--scenarios"

@@ -59,7 +59,7 @@ from winding_env.conditions import LIMITS
 from winding_env.nmpc import SOLVERS
 from winding_env.parallel.cli import add_executor_arguments, check_executor_arguments, executor_from_arguments
 from winding_env.products import PRODUCTS
-from winding_env.scenarios import PRESETS
+from winding_env.scenarios import PRESET_TABLES, PRESETS
 
 
 # ---------------------------------------------------------------------------------------------- argument types
@@ -163,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="joint measurement noise, rad (nominal 0)")
     parser.add_argument("--product", choices=sorted(PRODUCTS), default=None,
                         help="product (default: the scenario's, tetra80)")
+    parser.add_argument("--presets", choices=list(PRESET_TABLES), default=None,
+                        help="the preset table scenario names are read from (default: the env's own; "
+                             "TetraWinding-v1 reads 'v1', the others 'v0')")
     parser.add_argument("--calibrate", action="store_true", help="print the calibration table (see above)")
     parser.add_argument("--scenarios", type=_cli.name_items(PRESETS, "scenario preset"), nargs="*",
                         default=[list(DRIFTING)], metavar="NAME",
@@ -196,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             repetitions=None if None in args.repetition else _cli.flatten(args.repetition),
             overrides={f: getattr(args, f) for f in CONDITION_FIELDS if getattr(args, f) is not None},
             product=args.product, calibrate=args.calibrate, scenarios=[*_cli.flatten(args.scenarios), *files],
-            env_id=args.env_id)
+            env_id=args.env_id, presets=args.presets)
     except (ValueError, OSError) as exc:
         parser.error(str(exc))
     command = "python scripts/landscape.py " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -69,6 +69,7 @@ def plan_landscape(
     settings: Sequence[Setting] = (), scenario: str | None = None, seeds: Sequence[int] = (0,),
     repetitions: Sequence[int] | None = (0,), overrides: dict[str, Any] | None = None, product: str | None = None,
     calibrate: bool = False, scenarios: Sequence[str | Scenario] = (), env_id: str = DEFAULT_ENV_ID,
+    presets: str | None = None,
 ) -> LandscapePlan:
     """The plan of a landscape or calibration run.
 
@@ -84,6 +85,8 @@ def plan_landscape(
         product: Base product replacing the scenario's.
         calibrate: Evaluate the nominal plant (first seed, repetition 0) and every repetition of
             ``scenarios`` instead of ``scenario``; needs tied settings only.
+        presets: The preset table the scenario names are read from (None: the env's own, ``"v1"`` on
+            ``TetraWinding-v1``); recorded when given.
         scenarios: With ``calibrate``, the scenarios besides nominal: presets by name, and user-defined ones
             (:class:`Scenario`, named by their name; ``landscape.json`` records their definitions).
         env_id: The registered env.
@@ -97,6 +100,8 @@ def plan_landscape(
     overrides = dict(overrides or {})
     chosen = tuple(settings) or DEFAULT_SETTINGS
     base: dict[str, Any] = {"layers": layers, "edges": edges, "wall_clock_kpis": True}
+    table = {} if presets is None else {"presets": presets}
+    table_name = env_presets(env_id, table)
     if solver:
         base["solver"] = solver
     names: list[str] = []
@@ -104,15 +109,15 @@ def plan_landscape(
     if calibrate:
         if any(x is None for _, _, x in chosen):
             raise ValueError("--calibrate evaluates tied weights only: give --x, not --setting")
-        others, definitions = resolve_scenarios([s for s in scenarios if s not in ("", "nominal")], env_id)
-        resolved = [get_scenario("nominal", env_presets(env_id)), *others]
+        others, definitions = resolve_scenarios([s for s in scenarios if s not in ("", "nominal")], env_id, table)
+        resolved = [get_scenario("nominal", table_name), *others]
         names = [sc.name for sc in resolved]
         points = points_of(resolved[0], [seeds[0]], [0], overrides, product, env_id)
         for sc in resolved[1:]:
             points += points_of(sc, seeds, None, overrides, product, env_id)
     else:
         if scenario is None or scenario in PRESETS:
-            one = get_scenario(scenario or "nominal", env_presets(env_id))
+            one = get_scenario(scenario or "nominal", table_name)
         else:
             one = Scenario.from_json(scenario)
         points = points_of(one, seeds, repetitions, overrides, product, env_id)
@@ -120,6 +125,8 @@ def plan_landscape(
                              "overrides": {k: compact(v) for k, v in overrides.items()}, "product": product}
     if definitions:
         extra["scenario_definitions"] = definitions
+    if presets is not None:
+        extra["presets"] = presets
     return LandscapePlan(tuple(points), chosen, base, calibrate, extra, env_id)
 
 
