@@ -174,7 +174,7 @@ def test_v1_presets_do_what_their_names_say():
         assert all(22.0 <= c.thread_tension <= 23.5 for c, _ in change[k:])
     draws = [V1_PRESETS["random"].schedule(np.random.default_rng(s))[0][0] for s in range(30)]
     assert all(min(c.servo_bandwidth) >= 230.0 and max(c.servo_bandwidth) <= 300.0 for c in draws)
-    assert all(0.5 <= c.payload_mass <= 7.0 and 0.0 <= c.thread_tension <= 26.0 for c in draws)
+    assert all(0.5 <= c.payload_mass <= 4.0 and 15.0 <= c.thread_tension <= 26.0 for c in draws)
 
 
 def test_products_are_validated_and_plan_feasibly():

@@ -561,8 +561,8 @@ V1_PRESETS: dict[str, Scenario] = {
         "random",
         changes=(
             Change("step", {"at": 0, "set": {
-                "payload_mass": _r(2.0, 6.5),
-                "thread_tension": _r(10.0, 24.0),
+                "payload_mass": _r(0.5, 4.0),
+                "thread_tension": _r(15.0, 26.0),
                 "viscous_friction": _r([0.0] * 6, list(_WORN_VISCOUS)),
                 "coulomb_friction": _r([0.0] * 6, list(_WORN_COULOMB)),
                 "servo_bandwidth": _r(230.0, 300.0),
