@@ -15,6 +15,10 @@ cost in repetitions, which the benchmark reports next to the tuners that use it:
 * :func:`warm_start`: what the adaptive BO tuners (``bo-tv``, ``bo-et``, ``bo-safe``) start from: the
   nominal-best weights and every evaluation of the sweep and of offline tied BO (the same logs: run
   beside ``fixed-nominal-best`` and ``bo-offline-tied``, nothing is simulated twice).
+* :func:`ilc_sweep`: the robust ILC law's model, its nominal sweep of x = log10(Q/R)
+  (:func:`agents.ilc.sweep.nominal_sweep`, 25 settings on the nominal plant, seed 1000, cached per task like the
+  plans): what ``ilc-robust`` and ``ff-robust`` step on and start from. Its cost is its 25 repetitions whether
+  this run ran them or found them in the cache: a repetition the cache saves is still one the row needed;
 * :func:`fixed_robust`: the tied weights of a grid with the highest in-spec rate over the drift (every
   repetition of the benchmark's scenarios drawn with training seeds): the "fixed robust" baseline. A grid,
   not BO: in the one-dimensional tied space the rate is a step function of x, and the grid evaluates every
@@ -133,6 +137,25 @@ def sweep_sensitivity(xs: Sequence[float], errors: Sequence[Sequence[float]], x:
     i = grid.index(float(x))
     lo, hi = max(i - 1, 0), min(i + 1, len(grid) - 1)
     return ((e[hi] - e[lo]) / (grid[hi] - grid[lo])).reshape(-1, 1)
+
+
+def ilc_sweep(env_kwargs: dict[str, Any], env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
+    """The robust ILC law's nominal sweep of the task (:func:`agents.ilc.sweep.nominal_sweep`): from the cache, else
+    run here (on an env of this process) and cached.
+
+    The task is what an episode's env rebuilds it from (``env.spec``: the id's registered keywords and
+    ``env_kwargs``), the pose the env's initial one (v1), so that the sweep is the one the tuner would run itself.
+
+    Returns:
+        ``{"sweep": NominalSweep.to_dict(), "repetitions": 25}``: its repetitions, wherever they were run (a
+        resumed or a cached run reports the same).
+    """
+    from agents.ilc.sweep import nominal_sweep
+    from winding_env import version_kwargs
+
+    kwargs = {**version_kwargs(env_id), **env_kwargs}
+    sweep = nominal_sweep(env_id, kwargs, initial_pose(env_id, env_kwargs))
+    return {"sweep": sweep.to_dict(), "repetitions": sweep.repetitions}
 
 
 def bo_offline(

@@ -23,20 +23,23 @@ its stop rule: hold once met, forever), ``ilc-monitor`` (re-armed whenever a hel
 commissioned offline, then kept inside the targets as the plant changes), ``ilc-safe`` (the same start, the
 safe monitoring law of :class:`agents.ilc.ILCConfig` ``safe=True`` in the ratio space: no probes on real parts,
 the sweep's sensitivity, steps inside the known-good weights, a fallback to the best weights), ``ilc-robust``
-(the robust law, ``ILCConfig()``: from identity, its sensitivity from its own nominal sweep of log10(Q/R),
-cached per task; its offline repetitions are in its summary), ``rl`` (an SB3 policy
+(the robust law for a changing plant, ``ILCConfig(monitor=True)``: its nominal sweep of log10(Q/R), cached per
+task, is its offline work, ``"ilc-sweep"``, 25 repetitions counted whether run or found in the cache; it starts at
+the sweep's nominal-best setting, :func:`robust_start_x`, and watches the weights it holds, docs/tuners.md; the
+convergence map runs its law from its own starts, :attr:`TunerEntry.from_start`), ``rl`` (an SB3 policy
 trained offline with domain randomisation on training seeds), ``bo-safe``, ``bo-et`` and ``bo-tv``
 (adaptive BO on BoTorch, :mod:`agents.bo.adaptive`: safe, event-triggered reset, forgetting kernel; each
 warm-started from the nominal-best sweep and offline tied BO, both on training seeds), ``ff-fixed``
 (``fixed-nominal-best`` with the feedforward learner of :mod:`agents.feedforward` beside it: the weights held,
-the reference corrected across repetitions; :func:`feedforward_entry` pairs any other row with it), and any
-third-party
-:class:`agents.base.Tuner` subclass given as ``"package.module:ClassName"``. ``oracle`` is no tuner but a bound
-the benchmark computes (:data:`COMPUTED`, :mod:`agents.benchmark.oracle`): a grid's best tied weights at every
-repetition, chosen knowing its conditions; its evaluations are hypothetical.
+the reference corrected across repetitions; :func:`feedforward_entry` pairs any other row with it), ``ff-robust``
+(``ilc-robust`` with the learner, the same offline work), and any third-party :class:`agents.base.Tuner`
+subclass given as ``"package.module:ClassName"``. ``oracle`` is no tuner but a bound the benchmark computes
+(:data:`COMPUTED`, :mod:`agents.benchmark.oracle`): a grid's best tied weights at every repetition, chosen knowing
+its conditions; its evaluations are hypothetical.
 
-*Offline* work (the nominal-best sweep, offline BO, the fixed-robust grid, RL training) runs once, on seeds
-disjoint from the held-out ones, and its repetitions are reported separately for each tuner that uses it.
+*Offline* work (the nominal-best sweep, offline BO, the fixed-robust grid, the robust ILC law's sweep, RL training)
+runs once, on seeds disjoint from the held-out ones, and its repetitions are reported separately for each tuner
+that uses it.
 """
 
 from __future__ import annotations
@@ -119,10 +122,33 @@ def _ilc(monitor: bool, param: str = "tied", warm: bool = False) -> Callable[[Of
     return build
 
 
+def robust_start_x(sweep: Any) -> float:
+    """The first weights of ``ilc-robust``: the nominal-best rule (:func:`~agents.benchmark.calibration.nominal_best_x`:
+    the smallest RMSE among the settings that met every target) on its own nominal sweep (an
+    :class:`agents.ilc.sweep.NominalSweep`); the lowest RMSE overall if none met. The sweep's plant and seed are the
+    nominal-best sweep's, so on a setting both grids hold it is ``fixed-nominal-best``'s x (3.75 on 1-layer v1)."""
+    from agents.benchmark.calibration import nominal_best_x
+
+    rows = [(float(x), bool(m), float(e[0])) for x, e, m in zip(sweep.xs, sweep.errors, sweep.met, strict=True)]
+    x = nominal_best_x(rows)  # e_rmse orders the settings as the RMSE does
+    return float(x) if x is not None else min(rows, key=lambda r: (r[2], r[0]))[0]
+
+
 def _ilc_robust(offline: Offline) -> Tuner:
     from agents.ilc import ILCConfig, ILCTuner
+    from agents.ilc.sweep import NominalSweep
 
-    return ILCTuner(ILCConfig())  # its nominal sweep is its own offline work, cached per task and reported
+    assert offline is not None
+    sweep = NominalSweep.from_dict(offline["sweep"])
+    x = robust_start_x(sweep)
+    config = ILCConfig(monitor=True, initial_q=(10.0 ** (x / 2),) * 3, initial_r=(10.0 ** (-x / 2),) * 6)
+    return ILCTuner(config, sweep=sweep)
+
+
+def _ilc_robust_from_start() -> Tuner:
+    from agents.ilc import ILCConfig, ILCTuner
+
+    return ILCTuner(ILCConfig())  # the law from the env's weights; its sweep from the cache or run once
 
 
 def _ilc_safe(offline: Offline) -> Tuner:
@@ -224,12 +250,15 @@ class TunerEntry:
             it needs (None when it needs none).
         offline: The offline work it needs (``"nominal-best"``, ``"bo-offline"``,
             ``"bo-offline-tied"``, ``"bo-warm"`` (the sweep and tied BO with their evaluations), ``"fixed-robust"``,
-            ``"rl"``: :mod:`agents.benchmark.offline`), or None.
+            ``"ilc-sweep"`` (the robust ILC law's nominal sweep), ``"rl"``: :mod:`agents.benchmark.offline`), or None.
         computed: Not a tuner that runs episodes but a bound the benchmark computes (the oracle,
             :mod:`agents.benchmark.oracle`); ``build`` refuses.
         configure: ``configure(offline, overrides)`` -> a fresh tuner whose config is its defaults with
             ``overrides`` (a dict of config fields), for the tuners that take one (the adaptive BO ones: the
             selection study of :mod:`agents.benchmark.hyper`); None: the tuner takes no config.
+        from_start: For a tuner with offline work: ``from_start()`` -> its law started from the env's own weights
+            without that work (what the convergence map of :mod:`agents.readings.convergence` starts at each of
+            its starts); None: the tuner has no such law.
     """
 
     name: str
@@ -237,6 +266,7 @@ class TunerEntry:
     offline: str | None = None
     computed: bool = False
     configure: Callable[[Offline, Mapping[str, Any]], Tuner] | None = None
+    from_start: Callable[[], Tuner] | None = None
 
 
 #: The built-in tuners (see the module docstring), in table order: a new tuner is one row.
@@ -253,7 +283,7 @@ TUNERS: dict[str, TunerEntry] = {entry.name: entry for entry in (
     TunerEntry("ilc-monitor-ratio", _ilc(monitor=True, param="ratio")),
     TunerEntry("ilc-monitor-warm", _ilc(monitor=True, warm=True), offline="nominal-best"),
     TunerEntry("ilc-safe", _ilc_safe, offline="nominal-best"),
-    TunerEntry("ilc-robust", _ilc_robust),
+    TunerEntry("ilc-robust", _ilc_robust, offline="ilc-sweep", from_start=_ilc_robust_from_start),
     TunerEntry("rl", _rl, offline="rl"),
     TunerEntry("bo-safe", _bo_adaptive("bo-safe"), offline="bo-warm", configure=_bo_adaptive_configured("bo-safe")),
     TunerEntry("bo-et", _bo_adaptive("bo-et"), offline="bo-warm", configure=_bo_adaptive_configured("bo-et")),

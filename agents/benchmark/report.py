@@ -188,12 +188,16 @@ def repetition_seconds(episodes: Sequence[dict[str, Any]]) -> float | None:
 
 def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = None) -> str:
     """``overhead.md``: each tuner's own compute per repetition (its ask and tell calls), the median and the
-    largest over all its episodes, ms, and as a share of ``repetition_s`` (a repetition's wall time) if given.
-    Wall-clock and machine-dependent: apart from ``table.md``, which is deterministic."""
+    largest over all its episodes, ms, and as a share of ``repetition_s`` (a repetition's wall time) if given, and
+    the repetitions its offline work cost (``offline_repetitions`` of its rows: they are part of what the row costs
+    too). Wall-clock and machine-dependent: apart from ``table.md``, which is deterministic."""
     per: dict[str, list[float]] = {}
+    offline: dict[str, int] = {}
     for row in rows:
         per.setdefault(row["tuner"], []).extend(row.get("overhead", {}).get("values", []))
-    head = ["tuner", "median ms/rep", "max ms/rep", *(["median / repetition"] if repetition_s else [])]
+        offline[row["tuner"]] = max(offline.get(row["tuner"], 0), int(row.get("offline_repetitions", 0)))
+    head = ["tuner", "median ms/rep", "max ms/rep", *(["median / repetition"] if repetition_s else []),
+            "offline reps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for tuner, values in per.items():
         if not values:
@@ -202,6 +206,7 @@ def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = 
         cells = [tuner, f"{med:.3g}", f"{max(values):.3g}"]
         if repetition_s:
             cells.append(f"{100 * med / (1e3 * repetition_s):.2g} %")
+        cells.append(str(offline[tuner]))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -254,17 +259,20 @@ def part_check_text(check: dict[str, Any]) -> str:
 
 
 def write_csvs(out: Path, episodes: Sequence[dict[str, Any]]) -> tuple[Path, Path]:
-    """``episodes.csv`` (one row per episode, its metrics) and ``repetitions.csv`` (one row per repetition)."""
+    """``episodes.csv`` (one row per episode: its metrics, and the offline repetitions of its tuner's row,
+    ``offline_repetitions``) and ``repetitions.csv`` (one row per repetition)."""
     keys = ("yield", "scrap", "first_met", "mean_recovery", "unrecovered", "mean_rmse_mm", "max_rmse_mm",
             "mean_max_error_mm", "worst_max_error_mm", "mean_effort", "aborted", "evaluations")
     ep_path, rep_path = out / "episodes.csv", out / "repetitions.csv"
     with ep_path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["tuner", "scenario", "seed", *keys, "changes", "recoveries", "tuner_ms_per_rep"])
+        w.writerow(["tuner", "scenario", "seed", *keys, "changes", "recoveries", "tuner_ms_per_rep",
+                    "offline_repetitions"])
         for ep in episodes:
             m = ep["metrics"]
             w.writerow([ep["tuner"], ep["scenario"], ep["seed"], *(m.get(k) for k in keys),
-                        " ".join(map(str, m["changes"])), " ".join(map(str, m["recoveries"])), _overhead(ep)])
+                        " ".join(map(str, m["changes"])), " ".join(map(str, m["recoveries"])), _overhead(ep),
+                        ep.get("offline_repetitions", 0)])
     with rep_path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["tuner", "scenario", "seed", "index", "purpose", "targets_met", "rmse_mm", "max_error_mm",

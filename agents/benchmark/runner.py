@@ -26,6 +26,7 @@ from agents.benchmark.protocol import (
     COMPUTED,
     NEEDS_OFFLINE,
     NOMINAL_BEST_GRID,
+    OFFLINE_SEED,
     EpisodeJob,
     episode_log_path,
     run_episode,
@@ -45,7 +46,7 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
                      episode_length: int, layers: int | None = None, edges: int | None = None,
                      bo_offline_budget: int = 100, rl_budget: int = 400, model: Path | None = None,
                      env_id: str = DEFAULT_ENV_ID, grid: Sequence[float] | None = None,
-                     robust_seeds: int = 3) -> dict[str, Any]:
+                     robust_seeds: int = 3, training: bool = False) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
@@ -68,12 +69,19 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
             of them runs.
         robust_seeds: Training seeds of ``fixed-robust`` 's sample of the drift (from 1000 on); recorded only when
             it runs.
+        training: The episodes run on training seeds (each :data:`~agents.benchmark.protocol.OFFLINE_SEED` or more),
+            to develop or set a tuner: recorded as ``"training_seeds": true`` (only then), its table no held-out
+            result.
 
     Raises:
         ValueError: If ``env_id`` is not registered, a scenario name is unknown or taken twice (a user-defined
             scenario may not take a preset's name), a scenario's schedule fails on one of the ``seeds``, the grid
-            is empty or repeats an x, or ``robust_seeds < 1``.
+            is empty or repeats an x, ``robust_seeds < 1``, or ``training`` with a seed below
+            :data:`~agents.benchmark.protocol.OFFLINE_SEED`.
     """
+    if training and any(int(s) < OFFLINE_SEED for s in seeds):
+        raise ValueError(f"training seeds are {OFFLINE_SEED} or more (below are the held-out ones), got "
+                         f"{min(int(s) for s in seeds)}")
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
     resolved, definitions = resolve_scenarios(scenarios)
     for scenario in resolved:
@@ -82,6 +90,8 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
               "scenarios": [sc.name for sc in resolved], "seeds": list(seeds), "episode_length": episode_length,
               "env": env_kwargs, "bo_offline_budget": bo_offline_budget, "rl_budget": rl_budget,
               "model": None if model is None else str(model)}
+    if training:  # only then: the run.json of a held-out run stays as it was
+        config["training_seeds"] = True
     if definitions:  # only then: the run.json of a preset-only run stays as it was (its resumes too)
         config["scenario_definitions"] = definitions
     if {"oracle", "fixed-robust"} & set(tuners):  # likewise: the run.json of runs without them stays as it was
@@ -178,6 +188,10 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
     if warm:
         results["bo-warm"] = offline.warm_start(sweep, sweep_rows, tied, tied_evaluations,
                                                 env_kwargs.get("reward_weights"))
+    if "ilc-sweep" in jobs:
+        with bar(total=1, desc="offline: the robust ILC law's nominal sweep (cached per task)", unit="sweep") as b:
+            results["ilc-sweep"] = offline.ilc_sweep(env_kwargs, env_id)
+            b.update(1)
     if "fixed-robust" in jobs:
         scenarios, _ = resolve_scenarios([_episode_scenario(config, name) for name in config["scenarios"]])
         results["fixed-robust"] = offline.fixed_robust(
@@ -188,6 +202,27 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
             results["rl"] = offline.rl_offline(env_kwargs, out / "offline", config["rl_budget"], callback=_counter(b),
                                                env_id=env_id)
     return results
+
+
+def offline_repetitions(tuners: Sequence[str], off: Mapping[str, Mapping[str, Any]],
+                        summaries: Sequence[tuple[str, Mapping[str, Any]]]) -> dict[str, int]:
+    """The offline repetitions each tuner's row cost: those of the offline job it needs
+    (:data:`~agents.benchmark.protocol.NEEDS_OFFLINE`), or more if its episodes' summaries report more of their own
+    (``summary["n_offline_repetitions"]``: e.g. a plug-in's, or a robust ILC law that ran its sweep itself), counted
+    whether the work ran in this run or was found in a cache.
+
+    Args:
+        tuners: The run's tuners (the names of its rows).
+        off: The offline results, by job (each with ``"repetitions"``).
+        summaries: ``(tuner, summary)`` of every episode.
+    """
+    cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners
+            if t in NEEDS_OFFLINE and NEEDS_OFFLINE[t] in off}
+    for tuner, summary in summaries:
+        own = summary.get("n_offline_repetitions") if isinstance(summary, Mapping) else None
+        if isinstance(own, int | float) and not isinstance(own, bool) and own > cost.get(tuner, 0):
+            cost[tuner] = int(own)
+    return cost
 
 
 def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool = False, force: bool = False,
@@ -230,12 +265,14 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
                 ))
     with bar(total=len(tasks), desc="episodes", unit="episode") as b:
         results = run_jobs(executor, run_episode, tasks, progress=lambda: b.update(1))
+    offline_cost = offline_repetitions(tuners, off, [(task.name, res.summary) for task, res in
+                                                     zip(tasks, results, strict=True)])
     ran = []
     for task, res in zip(tasks, results, strict=True):
         scenario = task.scenario if isinstance(task.scenario, str) else task.scenario["name"]
         ran.append({"tuner": task.name, "scenario": scenario, "seed": task.seed, "metrics": res.metrics,
                     "evaluations": res.evaluations, "summary": res.summary, "wall_time_s": res.wall_time_s,
-                    "replayed": res.replayed,
+                    "replayed": res.replayed, "offline_repetitions": offline_cost.get(task.name, 0),
                     "tuner_ms_per_rep": 1e3 * res.tuner_time_s / max(len(res.evaluations), 1)})
     bound: list[dict[str, Any]] = []
     off_oracle: dict[str, Any] = {}
@@ -248,7 +285,6 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     # the table's order: scenario by scenario, the tuners as given
     order = {(s, t): k for k, (s, t) in enumerate((s, t) for s in config["scenarios"] for t in tuners)}
     episodes = sorted([*ran, *bound], key=lambda ep: order[(ep["scenario"], ep["tuner"])])
-    offline_cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners if t in NEEDS_OFFLINE}
     rows = report.summarise(episodes, offline_cost)
     table = report.report_text(rows)
     (out / "table.md").write_text(table)

@@ -3,7 +3,8 @@
 Every episode is one env episode of TetraWinding-v0 (``--env TetraWinding-v1``: v1, whose targets
 add the nozzle's tilt and the core clearance) under a scenario (``--episode-length`` steps
 after its reset, 20 by default: 21 repetitions, the budget), reset with a held-out seed
-(``--seeds``, default 0-4). Every repetition counts, whatever the tuner ran it for (a
+(``--seeds``, default 0-4; ``--training-seeds`` instead: seeds from 1000 on, to develop or set a tuner without
+touching a held-out seed). Every repetition counts, whatever the tuner ran it for (a
 sensitivity probe winds a part too). Offline work (the nominal-best sweep, offline BO, the
 fixed-robust grid, RL training) runs first, on the nominal plant or on training seeds from 1000 on,
 never on the held-out seeds, and its repetitions are reported beside the tuners that use it. The
@@ -34,6 +35,8 @@ Examples:
     python scripts/benchmark.py --layers 1 --edges 3 --seeds 0 --episode-length 4 --out runs/bench_small
     python scripts/benchmark.py --env TetraWinding-v1 --out runs/benchmark_v1   # the yield matrix on v1
     python scripts/benchmark.py --scenarios --scenario-file my_cell.json --tuners ilc-monitor fixed-nominal-best
+    python scripts/benchmark.py --env TetraWinding-v1 --layers 1 --scenarios wear --training-seeds 1000-1009 \
+        --tuners fixed-nominal-best ilc-robust --workers 1 --out runs/dev_wear   # a tuner's development run
 """
 
 from __future__ import annotations
@@ -86,9 +89,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "to run the --scenario-file ones only")
     _cli.add_scenario_file_argument(p, help="your own scenarios, JSON files in the format of Scenario.from_dict, "
                                             "run beside the presets and named by their \"name\"; repeatable")
-    p.add_argument("--seeds", nargs="+", type=_cli.seed_items(0, OFFLINE_SEED - 1), default=[list(DEFAULT_SEEDS)],
-                   help=f"held-out seeds of the episodes, e.g. 0-4 7 or 0,2,5 (default "
-                        f"{' '.join(map(str, DEFAULT_SEEDS))}; below {OFFLINE_SEED}, where the offline seeds start)")
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seeds", nargs="+", type=_cli.seed_items(0, OFFLINE_SEED - 1), default=None,
+                       help=f"held-out seeds of the episodes, e.g. 0-4 7 or 0,2,5 (default "
+                            f"{' '.join(map(str, DEFAULT_SEEDS))}; below {OFFLINE_SEED}, where the offline seeds "
+                            "start)")
+    seeds.add_argument("--training-seeds", nargs="+", type=_cli.seed_items(OFFLINE_SEED), default=None,
+                       metavar="SEEDS",
+                       help=f"run the episodes on training seeds instead (each {OFFLINE_SEED} or more), to develop or "
+                            "set a tuner: its table is no held-out result, and run.json says so")
     p.add_argument("--episode-length", type=_positive("--episode-length", 1, 1000), default=20,
                    help="steps after each episode's reset (default 20: a budget of 21 repetitions)")
     p.add_argument("--layers", type=_positive("--layers", 1, 20), default=None,
@@ -135,9 +144,12 @@ def main(argv: list[str] | None = None) -> int:
         if not args.model.is_file():
             parser.error(f"--model {args.model}: no such file")
         tuners.append("rl-model")
-    seeds = [s for item in args.seeds for s in item]
+    training = args.training_seeds is not None
+    flag = "--training-seeds" if training else "--seeds"
+    given = args.training_seeds if training else args.seeds
+    seeds = [s for item in (given if given is not None else [list(DEFAULT_SEEDS)]) for s in item]
     if len(set(seeds)) != len(seeds):
-        parser.error("--seeds must not repeat")
+        parser.error(f"{flag} must not repeat")
     files = _cli.file_scenarios(parser, args.scenario_files, seeds, args.episode_length)
     scenarios = [*_cli.flatten(args.scenarios), *(scenario.to_dict() for scenario in files)]
     if not scenarios:
@@ -146,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         config = benchmark_config(tuners=tuners, scenarios=scenarios, seeds=seeds, episode_length=args.episode_length,
                                   layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
                                   rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid,
-                                  robust_seeds=args.robust_seeds)
+                                  robust_seeds=args.robust_seeds, training=training)
     except ValueError as exc:  # a preset named twice, a grid with an x twice
         parser.error(f"argument {'--grid' if 'grid' in str(exc) else '--scenarios'}: {exc}")
     try:

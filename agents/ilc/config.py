@@ -102,6 +102,15 @@ class ILCConfig:
             may go, in the law's parameters (decades on the log10 scale: 0.25, the nominal-best sweep's spacing).
         trust_radius: The robust law's largest step, decades of Q/R; halved after a step that made the
             residual worse than the best weights so far (the law then steps again from those).
+        rearm_radius: The robust law with ``monitor`` (the benchmark's ``ilc-robust``): the step of an arming from
+            held weights, decades of Q/R, and how far below the loop's stability edge (the sweep's, lowered to
+            where a repetition was measured unstable) every such step stays (0.25: the sweep's spacing).
+        rearm_below: Monitoring that does no harm (the robust law with ``monitor``, and ``safe``): once a step of
+            the law has done worse since the targets were last met (the window of good weights may be closing), a
+            held repetition that misses re-arms the law only if its worst error ``max_i e_i``, one repetition of
+            drift ahead (the change between the last two held repetitions of the same weights), is at most this;
+            past it (but no scrap: e <= 1) the weights are held. 0.5: half-way from the targets (e = 0) to the
+            scrap line (e = 1); 1: every miss re-arms.
     """
 
     law: str = "robust"
@@ -128,6 +137,8 @@ class ILCConfig:
     safe: bool = False
     safe_step: float = 0.25
     trust_radius: float = 3.0
+    rearm_radius: float = 0.25
+    rearm_below: float = 0.5
 
     @classmethod
     def paper(cls, **fields: Any) -> ILCConfig:
@@ -148,9 +159,9 @@ class ILCConfig:
                 bounds of the action space, ``initial_pose`` None or 2 weights within the pose bounds,
                 ``tune_pose`` a bool, ``sensitivity`` None or a path, ``safe`` a bool that needs ``monitor``
                 and a ``refresh`` other than ``"perturb"``, ``safe_step`` in (0, 6]; ``law`` in :data:`LAWS`,
-                ``trust_radius`` in (0, 12]; the robust law refuses the fields of the paper's it does not use
-                (another ``param`` than ``"ratio"``, ``scale="raw"``, ``tune_pose``, ``safe``, ``sensitivity``,
-                ``refresh="perturb"``).
+                ``trust_radius`` in (0, 12], ``rearm_radius`` in (0, 3], ``rearm_below`` in (0, 1]; the robust
+                law refuses the fields of the paper's it does not use (another ``param`` than ``"ratio"``,
+                ``scale="raw"``, ``tune_pose``, ``safe``, ``sensitivity``, ``refresh="perturb"``).
         """
         if not isinstance(self.law, str) or self.law not in LAWS:
             raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
@@ -210,6 +221,8 @@ class ILCConfig:
             raise ValueError("safe=True runs no perturbation probe: refresh must be 'secant' or 'none', "
                              "not 'perturb'")
         _check_real("trust_radius", self.trust_radius, 0.0, 12.0, lo_open=True)
+        _check_real("rearm_radius", self.rearm_radius, 0.0, 3.0, lo_open=True)
+        _check_real("rearm_below", self.rearm_below, 0.0, 1.0, lo_open=True)
         if self.law == "robust":
             refused = [name for name, bad in (("param", self.param != "ratio"), ("scale", self.scale != "log10"),
                                                ("tune_pose", self.tune_pose), ("safe", self.safe),

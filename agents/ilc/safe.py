@@ -27,11 +27,17 @@ class SafeLaw:
             (``ILCConfig.safe_step``, in the parameters of the tuner's space).
         residual_norm: The tuner's residual norm of an error vector (met first, then the smallest of it ranks
             two repetitions).
+        rearm_below: Once a step has done worse since the targets were last met, a held repetition that misses with
+            its worst error, one repetition of drift ahead, above this and no scrap re-arms nothing
+            (``ILCConfig.rearm_below``; 1: every miss re-arms).
     """
 
-    def __init__(self, step: float, residual_norm: Callable[[FloatArray], float]) -> None:
+    def __init__(self, step: float, residual_norm: Callable[[FloatArray], float], rearm_below: float = 1.0) -> None:
         self.step = step
         self._residual_norm = residual_norm
+        self.rearm_below = rearm_below
+        self._last_hold: tuple[FloatArray, FloatArray, int] | None = None  # theta, e, evaluation of the last hold
+        self.n_guarded = 0
         self.held: dict[str, Any] | None = None  # the law entry whose weights are held
         self.arm_best: dict[str, Any] | None = None  # the best entry of the current arming
         self.ok_lo: FloatArray | None = None  # the box of theta seen making no scrap
@@ -71,10 +77,20 @@ class SafeLaw:
 
     def after_hold(self, theta: FloatArray, e: FloatArray, met: bool, info: dict[str, Any],
                    evaluation: int) -> bool:
-        """A held repetition: True if the law re-arms from it (it missed a target and the back-off is over)."""
+        """A held repetition: True if the law re-arms from it (it missed a target, the back-off is over, and, once a
+        step has done worse since the targets were last met, it is not too near the scrap line: :meth:`ahead`
+        is at most ``rearm_below``, or it is scrap already)."""
         self.note(theta, e, info)
+        ahead = self.ahead(theta, e, evaluation)
         if met:
             self.failures = self.wait = 0
+            return False
+        scrap = float(np.max(e)) > 1.0 or bool(info.get("aborted")) or bool(info.get("collision"))
+        if self.failures > 0 and not scrap and float(np.max(ahead)) > self.rearm_below:
+            # a step did worse since the targets were last met (the window may be closing), and the held weights are
+            # too near the scrap line, where the plant is heading: a step that does worse again may scrap a part
+            # the held weights do not
+            self.n_guarded += 1
             return False
         if self.wait > 0:  # back-off: the last armings found nothing better
             self.wait -= 1
@@ -82,6 +98,14 @@ class SafeLaw:
         self.arm_best = {"update": None, "evaluation": evaluation, "theta": theta.tolist(), "weights": info["weights"],
                          "e": e.tolist(), "targets_met": met, "cost": None}
         return True
+
+    def ahead(self, theta: FloatArray, e: FloatArray, evaluation: int) -> FloatArray:
+        """The held weights' errors one repetition on: ``e`` plus the drift per repetition of the last two held
+        repetitions, when they ran the same weights one after the other (else ``e``)."""
+        last, self._last_hold = self._last_hold, (theta.copy(), e.copy(), evaluation)
+        if last is None or evaluation - last[2] != 1 or not np.allclose(last[0], theta, rtol=0.0, atol=1e-12):
+            return e
+        return e + (e - last[1])
 
     def after_update(self, entry: dict[str, Any], theta: FloatArray, e: FloatArray, met: bool,
                      info: dict[str, Any]) -> bool:

@@ -129,6 +129,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Evaluation, Tuner
 from agents.ilc.config import DIFFERENCES, MODES, REFRESH, ILCConfig, load_sensitivity, save_sensitivity
+from agents.ilc.drift import STEP, DriftLaw
 from agents.ilc.law import model_step, norm_optimal_update, secant_update
 from agents.ilc.safe import SafeLaw
 from agents.ilc.sweep import NominalSweep, env_task, nominal_sweep
@@ -199,7 +200,9 @@ class ILCTuner(Tuner):
         self.n_sensitivity_rounds = 0
         self.n_holds = 0
         self.n_rearms = 0
-        self._safe = SafeLaw(self.config.safe_step, self._residual_norm) if self.config.safe else None
+        self._safe = (SafeLaw(self.config.safe_step, self._residual_norm, self.config.rearm_below)
+                      if self.config.safe else None)
+        self._drift: DriftLaw | None = None  # the robust law with monitor=True, once it holds weights
         # the robust law
         self._sweep: NominalSweep | None = self._sweep_given
         self._radius = self.config.trust_radius
@@ -267,11 +270,13 @@ class ILCTuner(Tuner):
         if self._safe is not None and self._safe.held is not None:
             w = self._safe.held["weights"]
             return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
+        if self._drift is not None and self._drift.anchor is not None:  # the weights held on a changing plant
+            w = self._drift.anchor["weights"]
+            return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
         if not self.history:
             return None
         if self.config.law == "robust":  # the best weights run, never worse than the start's worst error
-            no_worse = [h for h in self.history if max(h["e"]) <= self._start_worst] or self.history[:1]
-            w = min(no_worse, key=self._key)["weights"]
+            w = self._robust_best()["weights"]
             return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
         held = self.history[-1]
         met = [h for h in self.history if h["targets_met"]]
@@ -279,6 +284,12 @@ class ILCTuner(Tuner):
             held = min(met, key=self._residual_cost)
         w = held["weights"]
         return {k: [float(x) for x in w[k]] for k in wmap.WEIGHT_KEYS if k in w}
+
+    def _robust_best(self) -> dict[str, Any]:
+        """The robust law's best entry: met first, then the smallest residual, among those whose worst error is no
+        worse than the start's."""
+        no_worse = [h for h in self.history if max(h["e"]) <= self._start_worst] or self.history[:1]
+        return min(no_worse, key=self._key)
 
     def _residual_cost(self, entry: dict[str, Any]) -> float:
         e = np.asarray(entry["e"], dtype=np.float64)
@@ -304,6 +315,11 @@ class ILCTuner(Tuner):
             "sweep_key": None if self._sweep is None else self._sweep.key,
             "n_backtracks": self.n_backtracks,
             "n_backouts": self.n_backouts,
+            "n_guarded": (self._safe.n_guarded if self._safe is not None
+                          else 0 if self._drift is None else self._drift.n_guarded),
+            "n_returns": 0 if self._drift is None else self._drift.n_returns,
+            "n_edge_moves": 0 if self._drift is None else self._drift.n_edge_moves,
+            "stability_edge": None if self._drift is None else self._drift.edge,
             "trust_radius": self._radius,
             "parameter_names": None if self.space is None else self.space.names,
             "S": None if self.S is None else self.S.tolist(),
@@ -442,6 +458,9 @@ class ILCTuner(Tuner):
             if self._safe is not None:
                 self._tell_safe_hold(e, met, info)
                 return
+            if self.config.law == "robust":
+                self._tell_drift_hold(e, met, info)
+                return
             if not met:  # the conditions moved: re-arm the law from the held weights, with the current S
                 logger.info("held weights missed a target (e=%s): re-arming the law", np.round(e, 3))
                 assert self.space is not None
@@ -450,12 +469,6 @@ class ILCTuner(Tuner):
                 self.e, self._holding = e, False
                 self._armed_at, self._stop_reason = len(self.history), None
                 self.n_rearms += 1
-                if self.config.law == "robust":
-                    self._radius, self._chaotic = self.config.trust_radius, self._is_chaotic(e, info)
-                    self._on_curve, self._backed_out = self._on_sweep_curve(info["weights"]), False
-                    self._best = {"theta": self.theta.tolist(), "e": e.tolist(), "targets_met": met,
-                                  "weights": info["weights"]}
-                    self._plan_robust()
             return
         if self.purpose == "initial":
             q, r = np.asarray(info["weights"]["Q"]), np.asarray(info["weights"]["R"])
@@ -482,8 +495,12 @@ class ILCTuner(Tuner):
                 self._best, self._start_worst = self.history[-1], float(np.max(e))
                 self._chaotic = self._is_chaotic(e, info)
                 self._on_curve = self._on_sweep_curve(info["weights"])
+                if self._commissioned():  # a start the sweep met at: the law for a changing plant from here
+                    self._start_drift(info, first=(e, met))
+                    return
                 self._check_stop(met)
                 self._plan_robust()
+                self._start_drift(info)
                 return
             self._check_stop(met)
             if not self._done and self.S is None:
@@ -497,7 +514,11 @@ class ILCTuner(Tuner):
                 self._finish_sensitivity()
             return
         if self.config.law == "robust":
-            self._tell_robust(e, met, reward, info)
+            if self._drift is not None:
+                self._tell_drift_step(e, met, reward, info)
+            else:
+                self._tell_robust(e, met, reward, info)
+                self._start_drift(info)
             return
         # an update repetition
         assert self._pending is not None and self.theta is not None and self.e is not None and self.S is not None
@@ -625,6 +646,61 @@ class ILCTuner(Tuner):
                         float(self.theta[0]), self._radius)
         self._check_stop(met)
         self._plan_robust()
+
+    # ------------------------------------------------------------------ the robust law on a changing plant
+    def _commissioned(self) -> bool:
+        """The robust law with ``monitor``: the start's weights are the sweep's kind and met every target there (a
+        cell commissioned on the nominal plant, e.g. at the sweep's nominal-best setting)."""
+        if not (self.config.monitor and self._on_curve) or self._sweep is None or self.theta is None:
+            return False
+        return bool(np.all(self._sweep.model(float(self.theta[0])) <= 0.0))
+
+    def _start_drift(self, info: dict[str, Any], first: tuple[FloatArray, bool] | None = None) -> None:
+        """The robust law with ``monitor``: once its first arming holds weights (or from a commissioned start,
+        ``first`` its errors and whether it met), :class:`DriftLaw` watches them."""
+        if not (self.config.monitor and (self._holding or first is not None) and self._drift is None):
+            return
+        assert self._sweep is not None and self.space is not None and self.e is not None
+        lo, hi = (float(b[0]) for b in self.space.bounds())
+        c = self.config
+        self._drift = DriftLaw(self._sweep, c.rearm_radius, c.rearm_below, self._residual, self._residual_norm,
+                               self._is_chaotic, self._alpha(self.e.shape[0]), c.beta, (lo, hi), c.min_step)
+        entry = self._robust_best()
+        self._drift.start(entry, info if entry is self.history[-1] else None)
+        if first is not None:  # the start, watched as a held repetition: hold it, or step from it
+            e, met = first
+            self._stop_reason = "targets_met" if met else None
+            self._holding = True
+            self._tell_drift_hold(e, met, info)
+
+    def _tell_drift_hold(self, e: FloatArray, met: bool, info: dict[str, Any]) -> None:
+        """A held repetition of the robust law on a changing plant: hold on, step, or return (:class:`DriftLaw`)."""
+        assert self._drift is not None and self._drift.anchor is not None
+        decision = self._drift.after_hold(e, met, info, self._n_told, self._on_sweep_curve(info["weights"]))
+        if decision == STEP:
+            self._arm_drift_step()
+            self.n_rearms += 1
+
+    def _tell_drift_step(self, e: FloatArray, met: bool, reward: float, info: dict[str, Any]) -> None:
+        """A step's repetition of the robust law on a changing plant: it did better (hold it, or step on from it)
+        or it did worse (hold the weights it left)."""
+        assert self._drift is not None and self._pending is not None
+        self.theta, self.e, self._pending = self._pending, e, None
+        self.n_updates += 1
+        self._log(e, met, reward, info, update=self.n_updates)
+        decision = self._drift.after_step(self.history[-1], e, info, self._n_told)
+        assert self._drift.anchor is not None
+        if self._drift.anchor["at"] != self._n_told:  # it did worse: back to the weights it left
+            self.n_backtracks += 1
+        if decision == STEP:
+            self._arm_drift_step()
+        else:
+            self._holding = True
+
+    def _arm_drift_step(self) -> None:
+        assert self._drift is not None and self._drift.pending is not None and self.space is not None
+        self._pending = self.space.project(np.asarray(self._drift.pending["theta"], dtype=np.float64))
+        self._holding = False
 
     def _hold(self, entry: dict[str, Any], reason: str) -> None:
         """Safe law: hold the weights of ``entry`` (a law entry) and watch them."""

@@ -189,6 +189,17 @@ def job_row(job: ConvergenceJob, res: TuningResult) -> dict[str, Any]:
     })
 
 
+def map_tuner(name: str) -> Any:
+    """The tuner the map starts at a start: the row's law from the env's weights (:attr:`TunerEntry.from_start`:
+    ``ilc-robust``'s law without the benchmark's warm start and monitoring), else the row itself."""
+    entry = TUNERS.get(name)
+    if entry is not None and entry.from_start is not None:
+        tuner = entry.from_start()
+        tuner.name = name
+        return tuner
+    return make_tuner(name)
+
+
 def run_convergence_job(job: ConvergenceJob) -> dict[str, Any]:
     """Run (or resume, or read back) one job on this process's warm env for its start; its row."""
     from winding_env.parallel import with_warm_env
@@ -203,7 +214,7 @@ def run_convergence_job(job: ConvergenceJob) -> dict[str, Any]:
             pass  # unreadable: run (replay) the job again
     with hold_log(job.log_path, "convergence job"):
         log = RunLog(job.log_path, job.header)
-        tuner = make_tuner(job.tuner)
+        tuner = map_tuner(job.tuner)
         kwargs = {**job.env_kwargs, **job.start.env_kwargs()}
         res = with_warm_env(kwargs, lambda env: tuner.run(env, budget=job.budget, seed=job.seed, log=log),
                             env_id=job.env_id)
@@ -255,9 +266,10 @@ def plan_convergence(*, tuners: Sequence[str], starts: Sequence[Start], seeds: S
     """The plan of a convergence map, refusing what cannot run before anything runs.
 
     Raises:
-        ValueError: No tuner or start or seed, a tuner that needs offline work from the benchmark (the map starts
-            every tuner from its start weights) or is computed, a plug-in that does not load, a pose on an env
-            without pose weights, an unknown env id or a budget below 1.
+        ValueError: No tuner or start or seed, a tuner that needs offline work from the benchmark and has no law
+            from the start (the map starts every tuner from its start weights; ``ilc-robust`` has one) or is
+            computed, a plug-in that does not load, a pose on an env without pose weights, an unknown env id or a
+            budget below 1.
     """
     from agents.benchmark.protocol import load_plugin
 
@@ -272,7 +284,7 @@ def plan_convergence(*, tuners: Sequence[str], starts: Sequence[Start], seeds: S
             if ":" not in name:
                 raise ValueError(f"unknown tuner {name!r}; built-in: {', '.join(TUNERS)} (or 'package.module:Class')")
             load_plugin(name)
-        elif entry.offline is not None or entry.computed:
+        elif (entry.offline is not None and entry.from_start is None) or entry.computed:
             raise ValueError(f"tuner {name!r} starts from the benchmark's offline work ({entry.offline or 'a grid'}), "
                              "not from a start of the map: choose tuners that start from the env's weights")
     if any(st.pose is not None for st in starts) and env_id == DEFAULT_ENV_ID:
