@@ -1,7 +1,10 @@
-"""An analytic stand-in for TetraWinding-v0 with its API, for tests of the tuners' logic (fast, exact)."""
+"""Analytic stand-ins for TetraWinding-v0 with its API, for tests of the tuners' logic (fast, exact):
+:class:`FakeWindingEnv` (the KPIs of x = log10(Q/R)) and :class:`WindowEnv` (a window of good x that moves with
+the repetition)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -56,3 +59,29 @@ class FakeWindingEnv(gym.Env):
         q, r = wmap.action_to_weights(np.clip(np.asarray(action, np.float64), -1, 1))
         e, info = self._run(q, r)
         return e, float(sum(info["reward_terms"].values())), self.terminate and info["targets_met"], False, info
+
+
+#: Decades of x per unit of error of :class:`WindowEnv`: a part is scrap (an error past 1) half a decade outside
+#: the window.
+SLOPE = 0.5
+
+
+class WindowEnv(FakeWindingEnv):
+    """The window ``[lo, hi]`` of x at repetition ``n`` (from 1) is ``window(n)``; v0's action and error layout
+    (the stand-in's reset and step, another plant)."""
+
+    def __init__(self, window: Callable[[int], tuple[float, float]]) -> None:
+        super().__init__(terminate=False)
+        self.observation_space = gym.spaces.Box(-10.0, 1e4, (4,), np.float32)
+        self.window = window
+
+    def _run(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        self.n += 1
+        x = float(np.mean(np.log10(q)) - np.mean(np.log10(r)))
+        lo, hi = self.window(self.n)
+        e = np.array([(lo - x) / SLOPE, (x - hi) / SLOPE, -1.0, -1.0])
+        met = bool(np.all(e <= 0))
+        info = {"kpi": {"rmse_mm": 1.0 + e[0], "max_error_mm": 2.0, "rms_du": 0.025 * (1 + e[1]), "sat_ratio": 0.0},
+                "weights": {"Q": q.tolist(), "R": r.tolist()}, "targets_met": met, "x": x,
+                "reward_terms": {f"e{i}": -float(v**2) for i, v in enumerate(e)}, "trajectory": {}}
+        return e.astype(np.float64), info

@@ -417,7 +417,8 @@ TUNER_CONFIGS = [pytest.param(cls, name, v, id=f"{cls.__name__}.{name}={_case_id
                  ("alpha", [(1,) * 5, (NAN,) * 6]), ("tune_pose", ["yes", 1]),
                  ("initial_pose", [(0.1,), (1e3, 1.0), (0.1, NAN), "ab"]), ("safe", ["yes", 1]),
                  ("safe_step", [0, -1, NAN, INF, 7.0, "x"]), ("law", ["x", 5, None]),
-                 ("trust_radius", [0, -1, NAN, INF, 13.0, "x"])]),
+                 ("trust_radius", [0, -1, NAN, INF, 13.0, "x"]), ("rearm_radius", [0, -1, NAN, INF, 3.5, "x"]),
+                 ("rearm_below", [0, -0.5, NAN, INF, 1.5, "x"])]),
     (BOConfig, [("param", ["x"]), ("budget", [0, 1.5, NAN, "x"]), ("n_initial_points", [-1, 1.5, NAN]),
                 ("initial_point_generator", ["x", 5]), ("xi", [NAN, -1, INF]), ("exploration_ratio", [NAN, -1]),
                 ("sigma_floor", [NAN, -1]), ("n_candidates", [0, -1, 1.5]), ("transform", ["x"]),
@@ -709,3 +710,23 @@ def test_every_script_flag_has_a_case(scripts):
                  if opt.startswith("--") and action.nargs != 0 and not isinstance(action, argparse._HelpAction)}
         covered = {f for s, _, f in SCRIPT_CASES if s == name}
         assert not flags - covered, f"{name}: flags without a bad-input case: {sorted(flags - covered)}"
+
+
+@pytest.mark.parametrize("argv", [["--training-seeds", "999"], ["--training-seeds", "1000", "1000"],
+                                  ["--training-seeds", "1000-999"], ["--training-seeds", "x"],
+                                  ["--training-seeds", "1000", "--seeds", "0"]],
+                         ids=lambda a: " ".join(a))
+def test_benchmark_training_seeds_are_an_argparse_error_before_anything_runs(argv, monkeypatch, capsys, tmp_path):
+    from agents.cli import benchmark
+
+    def forbidden(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("benchmark: a bad --training-seeds got past argparse")
+
+    monkeypatch.setattr(gym, "make", forbidden)
+    with pytest.raises(SystemExit) as exit_info:
+        benchmark.main([*argv, "--scenarios", "nominal", "--tuners", "fixed-identity", "--out", str(tmp_path / "x")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--training-seeds" in err and "error:" in err, err
+    assert not (tmp_path / "x").exists()
+

@@ -129,8 +129,13 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
                              "bo-offline": "bo-offline", "bo-offline-tied": "bo-offline-tied",
                              "ilc-monitor-warm": "nominal-best", "ilc-safe": "nominal-best", "rl": "rl",
                              "bo-safe": "bo-warm", "bo-et": "bo-warm", "bo-tv": "bo-warm",
-                             "ff-fixed": "nominal-best"}
-    offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}, "sensitivity": [[-1.0], [1.0], [0.0], [0.0]]}
+                             "ff-fixed": "nominal-best", "ilc-robust": "ilc-sweep", "ff-robust": "ilc-sweep"}
+    from agents.ilc.sweep import NominalSweep
+
+    sweep = NominalSweep((3.0, 3.5, 4.0), ((-0.2, -0.5), (-0.4, -0.4), (-0.3, 0.2)), (True, True, False),
+                         (False,) * 3)  # the robust row starts at 3.5, the smallest e_rmse of those that met
+    offline = {"weights": {"Q": [50.0] * 3, "R": [0.02] * 6}, "sensitivity": [[-1.0], [1.0], [0.0], [0.0]],
+               "sweep": sweep.to_dict(), "repetitions": 3}
     expected = {  # name -> (class, what its configuration or weights say)
         "fixed-identity": (FixedWeightsTuner, {"Q": [1.0] * 3}),
         "fixed-nominal-best": (FixedWeightsTuner, {"Q": [50.0] * 3}),
@@ -145,7 +150,8 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
         "ilc-monitor-warm": (ILCTuner, {"law": "paper", "monitor": True, "param": "tied", "initial_q": (50.0,) * 3}),
         "ilc-safe": (ILCTuner, {"law": "paper", "monitor": True, "safe": True, "param": "ratio",
                                 "initial_q": (50.0,) * 3}),
-        "ilc-robust": (ILCTuner, {"law": "robust", "monitor": False, "param": "ratio", "initial_q": None}),
+        "ilc-robust": (ILCTuner, {"law": "robust", "monitor": True, "param": "ratio",
+                                  "initial_q": (10.0 ** 1.75,) * 3, "initial_r": (10.0 ** -1.75,) * 6}),
         "bo-safe": (SafeBOTuner, {"structure": "tied"}),
         "bo-et": (ETBOTuner, {"structure": "tied"}),
         "bo-tv": (TVBOTuner, {"structure": "tied"}),
@@ -167,13 +173,35 @@ def test_each_builtin_tuner_is_one_row_of_the_table():
     ff = make_tuner("ff-fixed", offline)  # the row of fixed-nominal-best, the learner beside it
     assert type(ff.base) is FixedWeightsTuner
     np.testing.assert_allclose(ff.base.initial_weights()["Q"], [50.0] * 3, rtol=1e-12)
-    ff_robust = make_tuner("ff-robust")  # the robust ILC law, the learner beside it
-    assert type(ff_robust.base) is ILCTuner and ff_robust.base.config.law == "robust"
+    ff_robust = make_tuner("ff-robust", offline)  # the robust ILC law of ilc-robust, the learner beside it
+    assert type(ff_robust.base) is ILCTuner and ff_robust.base.config == make_tuner("ilc-robust", offline).config
     for name in NEEDS_OFFLINE:
         with pytest.raises(ValueError, match=f"needs the offline result '{NEEDS_OFFLINE[name]}'"):
             make_tuner(name)
     with pytest.raises(ValueError, match="unknown tuner 'ilc-typo'"):
         make_tuner("ilc-typo")
+
+
+def test_the_robust_laws_sweep_is_its_offline_work_counted_whether_run_or_cached(tmp_path, monkeypatch):
+    from agents.benchmark import offline
+    from agents.ilc import sweep as sweep_mod
+
+    monkeypatch.setattr(sweep_mod, "sweep_dir", lambda: tmp_path)
+    task = {"layers": 1, "edges": 1}
+    ran = offline.ilc_sweep(task, grid=(0.0, 3.0))
+    cached = offline.ilc_sweep(task, grid=(0.0, 3.0))  # found in the cache: no repetition runs, the same cost
+    assert ran == cached and ran["repetitions"] == cached["repetitions"] == 2
+    assert len(list(tmp_path.glob("sweep-*.json"))) == 1
+
+
+def test_training_seeds_are_recorded_and_a_held_out_one_refused_among_them():
+    from agents.benchmark.runner import benchmark_config
+
+    kw: dict[str, Any] = {"tuners": ["fixed-identity"], "scenarios": ["nominal"], "episode_length": 2}
+    assert benchmark_config(seeds=[1000, 1001], training=True, **kw)["training_seeds"] is True
+    assert "training_seeds" not in benchmark_config(seeds=[0], **kw)  # a held-out run's run.json is as it was
+    with pytest.raises(ValueError, match="training seeds are 1000 or more"):
+        benchmark_config(seeds=[1000, 5], training=True, **kw)
 
 
 def test_the_removed_job_names_are_gone():

@@ -166,6 +166,35 @@ def test_the_overhead_is_kept_beside_the_metrics_and_tabled_apart_by_hand():
     assert rows[0]["overhead"] == {"tuner_ms_per_rep": 3.0, "values": [2.0, 4.0]}
     assert report.repetition_seconds(eps) == pytest.approx(0.5)  # (wall - tuner) / 2 repetitions, every episode
     text = report.overhead_table(rows, 0.5).splitlines()
-    assert text[2] == "| ilc | 4 | 30 | 0.8 % |"  # median of 2, 4, 30 ms; 4 ms of a 0.5 s repetition
-    assert text[3] == "| bo | 100 | 100 | 20 % |"
+    assert text[2] == "| ilc | 4 | 30 | 0.8 % | 0 |"  # median of 2, 4, 30 ms; 4 ms of a 0.5 s repetition
+    assert text[3] == "| bo | 100 | 100 | 20 % | 0 |"
     assert "ms/rep" not in report.markdown_table(rows)  # table.md stays deterministic
+
+
+def test_the_offline_repetitions_of_a_row_are_in_the_table_the_overhead_and_the_episodes(tmp_path):
+    from agents.benchmark.runner import offline_repetitions
+
+    eps = [_episode("ilc-robust", 0, [True, True], [False, False]),
+           _episode("ff-robust", 0, [True, True], [False, False]),
+           _episode("mine:Tuner", 0, [True, False], [False, False]), _episode("fixed-identity", 0, [True], [False])]
+    summaries = [("ilc-robust", {"n_offline_repetitions": 25, "n_offline_run_here": 0}),
+                 ("ff-robust", {"n_offline_repetitions": 25}), ("mine:Tuner", {"n_offline_repetitions": 7}),
+                 ("fixed-identity", {})]
+    # the job's repetitions (the sweep found in a cache costs them too), or what a tuner reports of its own
+    cost = offline_repetitions(["ilc-robust", "ff-robust", "mine:Tuner", "fixed-identity"],
+                               {"ilc-sweep": {"repetitions": 25}}, summaries)
+    assert cost == {"ilc-robust": 25, "ff-robust": 25, "mine:Tuner": 7}
+    for ep in eps:
+        ep.update(tuner_ms_per_rep=1.0, wall_time_s=1.0, replayed=0, offline_repetitions=cost.get(ep["tuner"], 0))
+        for i, ev in enumerate(ep["evaluations"]):
+            ev.update(index=i + 1, weights={"Q": [1.0] * 3, "R": [1.0] * 6})  # what repetitions.csv reads
+    rows = report.summarise(eps, cost)
+    table = report.markdown_table(rows).splitlines()
+    assert [line.rsplit("|", 2)[1].strip() for line in table[2:]] == ["25", "25", "7", "0"]
+    overhead = report.overhead_table(rows).splitlines()
+    assert overhead[0].endswith("| offline reps |") and overhead[2].endswith("| 25 |") and overhead[4].endswith("| 7 |")
+    episodes_csv, _ = report.write_csvs(tmp_path, eps)
+    lines = episodes_csv.read_text().splitlines()
+    assert lines[0].endswith(",offline_repetitions") and [line.rsplit(",", 1)[1] for line in lines[1:]] == \
+        ["25", "25", "7", "0"]
+

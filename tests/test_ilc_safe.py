@@ -10,38 +10,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pytest
-from standin import FakeWindingEnv
+from standin import SLOPE, WindowEnv
 
 from agents.benchmark.metrics import is_scrap
 from agents.ilc import ILCConfig, ILCTuner
 
-SLOPE = 0.5  # decades per unit of error
 S_TRUE = np.array([[-1.0 / SLOPE], [1.0 / SLOPE], [0.0], [0.0]])  # de/dx (ratio space)
 START = 2.0  # x of the warm start: the middle of the first window
-
-
-class WindowEnv(FakeWindingEnv):
-    """The window ``[lo, hi]`` of x at repetition ``n`` (from 1) is ``window(n)``; v0's action and error layout
-    (the stand-in's reset and step, another plant)."""
-
-    def __init__(self, window: Callable[[int], tuple[float, float]]) -> None:
-        super().__init__(terminate=False)
-        self.observation_space = gym.spaces.Box(-10.0, 1e4, (4,), np.float32)
-        self.window = window
-
-    def _run(self, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        self.n += 1
-        x = float(np.mean(np.log10(q)) - np.mean(np.log10(r)))
-        lo, hi = self.window(self.n)
-        e = np.array([(lo - x) / SLOPE, (x - hi) / SLOPE, -1.0, -1.0])
-        met = bool(np.all(e <= 0))
-        info = {"kpi": {"rmse_mm": 1.0 + e[0], "max_error_mm": 2.0, "rms_du": 0.025 * (1 + e[1]), "sat_ratio": 0.0},
-                "weights": {"Q": q.tolist(), "R": r.tolist()}, "targets_met": met, "x": x,
-                "reward_terms": {f"e{i}": -float(v**2) for i, v in enumerate(e)}, "trajectory": {}}
-        return e.astype(np.float64), info
 
 
 def warm(x: float = START) -> dict[str, tuple[float, ...]]:
@@ -100,7 +77,16 @@ def test_where_no_weights_help_it_does_no_harm_and_backs_off():
     assert scrap(res) == 0
     assert max(float(np.max(e.e)) for e in res.evaluations) <= held_miss + 1e-9  # never worse than holding
     n_steps = sum(e.purpose == "update" for e in res.evaluations)
-    assert 1 <= n_steps <= 6 and res.summary["n_fallbacks"] >= 2  # it tried, then backed off
+    # it tried (to 0.6), and then held to the end: a step did worse, and its best, 0.6, is past half-way to the scrap
+    # line (rearm_below): every later miss is guarded, none re-arms
+    purposes = [e.purpose for e in res.evaluations]
+    last_step = max(i for i, p in enumerate(purposes) if p == "update")
+    assert 1 <= n_steps <= 3 and res.summary["n_fallbacks"] == 1 and res.summary["n_rearms"] == 1
+    assert res.summary["n_guarded"] == len(purposes) - 1 - last_step and last_step < 8
+    # without that guard it tries again after 1, 3, 7 misses (the exponential back-off), never worse than holding
+    tries = safe_ilc(rearm_below=1.0).run(WindowEnv(hopeless), budget=budget, seed=0, hold=True)
+    assert 2 <= sum(e.purpose == "update" for e in tries.evaluations) <= 6 and tries.summary["n_fallbacks"] >= 2
+    assert scrap(tries) == 0 and max(float(np.max(e.e)) for e in tries.evaluations) <= held_miss + 1e-9
     # the monitoring law it replaces probes half a decade each time it re-arms, and scraps parts doing so
     old = ILCTuner(ILCConfig.paper(monitor=True, param="ratio", **warm())).run(WindowEnv(hopeless), budget=budget,
                                                                                 seed=0, hold=True)

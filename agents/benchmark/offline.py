@@ -139,22 +139,24 @@ def sweep_sensitivity(xs: Sequence[float], errors: Sequence[Sequence[float]], x:
     return ((e[hi] - e[lo]) / (grid[hi] - grid[lo])).reshape(-1, 1)
 
 
-def ilc_sweep(env_kwargs: dict[str, Any], env_id: str = DEFAULT_ENV_ID) -> dict[str, Any]:
+def ilc_sweep(env_kwargs: dict[str, Any], env_id: str = DEFAULT_ENV_ID,
+              grid: Sequence[float] | None = None) -> dict[str, Any]:
     """The robust ILC law's nominal sweep of the task (:func:`agents.ilc.sweep.nominal_sweep`): from the cache, else
     run here (on an env of this process) and cached.
 
     The task is what an episode's env rebuilds it from (``env.spec``: the id's registered keywords and
-    ``env_kwargs``), the pose the env's initial one (v1), so that the sweep is the one the tuner would run itself.
+    ``env_kwargs``), the pose the env's initial one (v1), so that the sweep is the one the tuner would run itself;
+    ``grid`` its settings (None: :data:`agents.ilc.sweep.SWEEP_GRID`, the law's).
 
     Returns:
-        ``{"sweep": NominalSweep.to_dict(), "repetitions": 25}``: its repetitions, wherever they were run (a
-        resumed or a cached run reports the same).
+        ``{"sweep": NominalSweep.to_dict(), "repetitions": n}``: its repetitions (25 on the law's grid), wherever
+        they were run (a resumed or a cached run reports the same).
     """
-    from agents.ilc.sweep import nominal_sweep
+    from agents.ilc.sweep import SWEEP_GRID, nominal_sweep
     from winding_env import version_kwargs
 
     kwargs = {**version_kwargs(env_id), **env_kwargs}
-    sweep = nominal_sweep(env_id, kwargs, initial_pose(env_id, env_kwargs))
+    sweep = nominal_sweep(env_id, kwargs, initial_pose(env_id, env_kwargs), SWEEP_GRID if grid is None else grid)
     return {"sweep": sweep.to_dict(), "repetitions": sweep.repetitions}
 
 

@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"argument --axis/--posture: the pose weights are a start of TetraWinding-v1 only, not of "
                      f"{args.env_id}")
     tuners = _cli.flatten(args.tuners)
-    offline = [t for t in tuners if TUNERS[t].offline is not None or TUNERS[t].computed]
+    offline = [t for t in tuners
+               if (TUNERS[t].offline is not None and TUNERS[t].from_start is None) or TUNERS[t].computed]
     if offline:
         parser.error(f"argument --tuners: {', '.join(offline)} start(s) from the benchmark's offline work, not from "
                      "a start of the map: choose tuners that start from the env's weights")

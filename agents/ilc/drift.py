@@ -69,7 +69,8 @@ class DriftLaw:
         self.anchor: dict[str, Any] | None = None  # the held weights: theta, weights, e, at, met, scrap
         self.stack: list[dict[str, Any]] = []  # the anchors before it (the weights that did best before)
         self.pending: dict[str, Any] | None = None  # the step being run: theta, dx
-        self.rate: FloatArray | None = None  # the plant's drift of e per repetition, as last measured
+        self.rate: FloatArray | None = None  # the plant's drift of e per repetition, when trusted
+        self._changes: list[FloatArray] = []  # the last changes per repetition of the weights held
         self.refuted: set[float] = set()  # the directions of x that did worse than the anchor, since
         self.failures = 0  # steps in a row that did worse
         self.wait = 0  # missed held repetitions still to sit out before the next step
@@ -99,11 +100,24 @@ class DriftLaw:
         return e + self.rate * max(at - int(self.anchor["at"]), 0)
 
     def _measure(self, e: FloatArray, met: bool, at: int, info: dict[str, Any]) -> None:
-        """A held repetition of the anchor: its errors now, and the drift since its last one."""
+        """A held repetition of the anchor: its errors now, and the drift since its last one.
+
+        The drift is trusted (:attr:`rate`) only when the last two changes of the weights held, each over at most
+        :data:`DRIFT_SPAN` repetitions and neither with a scrapped part, agree (they differ by at most half the
+        larger): a steady drift, not the jump of an abrupt change, which no later repetition repeats.
+        """
         assert self.anchor is not None
         span = at - int(self.anchor["at"])
-        if 0 < span <= DRIFT_SPAN and not self.anchor["scrap"] and not is_scrap(e, info):
-            self.rate = (e - np.asarray(self.anchor["e"], dtype=np.float64)) / span
+        if 0 < span <= DRIFT_SPAN and not (self.anchor["scrap"] or is_scrap(e, info)):
+            change = (e - np.asarray(self.anchor["e"], dtype=np.float64)) / span
+            self._changes = [*self._changes[-1:], change]
+        else:
+            self._changes = []
+        self.rate = None
+        if len(self._changes) == 2:
+            a, b = self._changes
+            if float(np.max(np.abs(b - a))) <= 0.5 * max(float(np.max(np.abs(a))), float(np.max(np.abs(b)))):
+                self.rate = b
         self.anchor.update(e=e, at=at, met=met, scrap=is_scrap(e, info))
 
     def _key(self, e: FloatArray) -> tuple[bool, float]:
@@ -121,6 +135,7 @@ class DriftLaw:
         if self._chaotic(e, info):  # the loop at the held weights turned unstable: the edge moved down to them
             self._lower_edge(x)
             below = [a for a in self.stack if float(a["theta"][0]) <= self.edge - self.radius + 1e-9]
+            self.refuted = {1.0}  # stiffer is the way into the unstable loop
             if below:  # the weights that last did best below the edge
                 while self.stack and self.stack[-1] is not below[-1]:
                     self.stack.pop()
@@ -128,7 +143,6 @@ class DriftLaw:
                 self.n_returns += 1
                 logger.info("robust ILC (drift): the loop at x = %.3f is unstable: back to x = %.3f", x, self.x)
                 return RETURN
-            self.refuted = {1.0}
             return self._plan(e, at, on_curve)
         if is_scrap(e, info):  # holding scraps parts already: a step can only help
             return self._plan(e, at, on_curve)
