@@ -9,7 +9,9 @@ checked here too; the short real task for the sweep's cache.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -170,3 +172,17 @@ def test_the_benchmark_row_starts_at_its_sweeps_nominal_best_and_counts_the_swee
     assert res.summary["n_offline_run_here"] == 0  # given, not run: still its cost
     with pytest.raises(ValueError, match="needs the offline result 'ilc-sweep'"):
         make_tuner("ilc-robust")
+
+
+def test_the_closing_scenario_is_wear_past_its_range():
+    from winding_env.scenarios import PRESETS, Scenario
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "results" / "feedforward" / "wear_past.json"
+    past = Scenario.from_dict(json.loads(path.read_text()))
+    assert past.name == "wear-past" and past.name not in PRESETS
+    for seed in range(5):
+        end, wear_end = (sc.schedule(np.random.default_rng(seed), 21)[-1][0] for sc in (past, PRESETS["wear"]))
+        assert 90.0 <= min(end.servo_bandwidth) <= max(end.servo_bandwidth) <= 120.0 < 130.0 <= min(
+            wear_end.servo_bandwidth)  # the servo past what the preset draws
+        assert max(end.viscous_friction) <= 6.0 and max(end.coulomb_friction) <= 8.0  # the preset's worn levels
+

@@ -3,6 +3,8 @@
 * :mod:`.config`: :class:`ILCConfig`, the hyper-parameters, and the storage of a sensitivity matrix;
 * :mod:`.law`: the update law as pure functions (the norm-optimal step, the secant refresh of ``S``);
 * :mod:`.safe`: :class:`SafeLaw`, the do-no-harm monitoring law (``ILCConfig(safe=True)``) the tuner holds;
+* :mod:`.sweep` and :mod:`.drift`: the robust law's nominal sweep, and :class:`DriftLaw`, its monitoring on a
+  changing plant (``ILCConfig(monitor=True)``, the benchmark's ``ilc-robust``);
 * :mod:`.tuner`: :class:`ILCTuner`, which applies the law across repetitions; its docstring says what each
   choice of the config does and why.
 """

@@ -23,8 +23,18 @@ winding task:
   than the start's. Errors measured off the sweep's curve (a start of another split of Q and R, or another
   pose: on v1 another loop) are not set against the sweep: that step follows the sweep alone.
 
-The stop rule, ``l_max``, ``eps``, ``monitor`` and the error modes are the paper's, as below; the fields of the
-paper's law the robust one does not use are refused (:class:`ILCConfig`).
+The stop rule, ``l_max``, ``eps`` and the error modes are the paper's, as below; the fields of the paper's law the
+robust one does not use are refused (:class:`ILCConfig`).
+
+*On a changing plant* (``monitor=True``; the benchmark's ``ilc-robust``, started at its sweep's nominal-best
+setting) the held weights are watched by :class:`agents.ilc.drift.DriftLaw` (from the first repetition when the
+start is one the sweep met at, else once the law above holds weights): a held miss re-arms one step of
+``rearm_radius`` in the direction the sweep, offset by the measured errors, gives (not a direction measured worse);
+a step that does worse than the weights it left (scrap where they were not, the unstable sign, or a larger
+residual than theirs a repetition of drift ahead) is undone, with the safe law's back-off; every step stays
+``rearm_radius`` below the loop's stability edge, the sweep's, lowered wherever a repetition was measured unstable
+(a held one then returns to the weights held before, below the edge); and once a step has done worse, a held miss
+past ``rearm_below`` re-arms nothing. docs/tuners.md says why each rule is there.
 
 **The paper's law** (``ILCConfig(law="paper")``, :meth:`ILCConfig.paper`). After every repetition ``l`` with
 weights ``W_l`` and KPI errors ``e_l`` the weights move by
@@ -105,7 +115,10 @@ Choices made here (all are :class:`ILCConfig` fields):
     or a better step since; met first, then the smallest residual) falls back to that best, and
     the next arming waits for 1, 3, 7, ... (``2^k - 1``) missed held repetitions after the k-th
     fallback in a row (an exponential back-off where nothing helps); a repetition that meets every
-    target resets it. ``l_max`` or ``eps`` end an arming on its best, not its last, weights.
+    target resets it. ``l_max`` or ``eps`` end an arming on its best, not its last, weights;
+  - once a step has fallen back since the targets were last met (the window may be closing), a held miss whose
+    worst error a repetition of drift ahead is past ``rearm_below`` (and no scrap) re-arms nothing: a step from
+    weights near the scrap line that does worse scraps a part the held weights would not.
 
   ``stop_on_targets=True`` (the default, the paper's rule, used by ``make demo``) holds the first
   weights that meet the targets; they meet them with whatever margin that repetition happened to
