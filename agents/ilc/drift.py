@@ -71,7 +71,7 @@ class DriftLaw:
         self.pending: dict[str, Any] | None = None  # the step being run: theta, dx
         self.rate: FloatArray | None = None  # the plant's drift of e per repetition, when trusted
         self._changes: list[FloatArray] = []  # the last changes per repetition of the weights held
-        self.refuted: set[float] = set()  # the directions of x that did worse than the anchor, since
+        self.refuted: set[float] = set()  # the directions of x measured worse than the anchor (since a step did better)
         self.failures = 0  # steps in a row that did worse
         self.wait = 0  # missed held repetitions still to sit out before the next step
         self.n_returns = 0
