@@ -426,7 +426,10 @@ TUNER_CONFIGS = [pytest.param(cls, name, v, id=f"{cls.__name__}.{name}={_case_id
                 ("learning_starts", [-1, 1.5]), ("batch_size", [0, 1.5]), ("gamma", [NAN, -0.1, 1.5]),
                 ("n_steps", [0, 1]), ("net_arch", [(0,), (-1,), "ab", (1.5,), 64]), ("gradient_steps", [0, 1.5]),
                 ("device", [5, "gpu"]), ("buffer_size", [0, 1.5, True]), ("torch_threads", [-1, 2.5]),
-                ("stop_on_targets", ["no", 0])]),
+                ("stop_on_targets", ["no", 0]), ("reward", ["x", 5, None]),
+                ("initial_weights", ["abc", {"Q": [1.0] * 3}, {"Q": [1.0] * 3, "R": [0.0] * 6},
+                                     {"Q": [1.0] * 3, "R": [1.0] * 6, "pose": [1.0]}, {"Q": [NAN] * 3, "R": [1.0] * 6},
+                                     {"Q": [1.0] * 3, "R": [1.0] * 6, "S": [1.0]}, {"Q": "abc", "R": [1.0] * 6}])]),
     (FeedforwardConfig, [("gain", [0, -0.5, 2.0, NAN, "x", True]), ("lead", [-1, 51, 1.5, "2"]),
                          ("q_filter", ["x", 5]), ("window", [0, 4, 203, 1.5]), ("cutoff_hz", [0, 62.5, NAN]),
                          ("joints", ["yes", 1]), ("growth_tolerance", [-0.1, 11, NAN]),
@@ -681,6 +684,36 @@ def test_script_flag_is_an_argparse_error_before_anything_runs(script, argv, fla
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert f"error: argument {flag}" in err or (flag in err and "error:" in err), err
+
+
+#: Bad values of the benchmark's RL flags (``FILE``: an existing file that is no saved policy).
+BENCHMARK_RL_CASES = [
+    (["--rl-scenario", "storm"], "--rl-scenario"),
+    (["--rl-scenario", "wear,random"], "--rl-scenario"),
+    (["--seeds", "1000"], "--seeds"),  # a training seed, without --on-training-seeds
+    (["--seeds", "5000", "0-2000", "--on-training-seeds"], "--seeds"),  # the offline work trains on 1000 on
+    (["--seeds", "1200", "--on-training-seeds", "--tuners", "rl", "--rl-budget", "400"], "--seeds"),  # RL's ones
+    (["--tuners", "rl", "--model", FILE], "--model"),
+    (["--model", "/nonexistent/model.zip"], "--model"),
+]
+
+
+@pytest.mark.parametrize(("argv", "flag"), [pytest.param(a, f, id=" ".join(a)) for a, f in BENCHMARK_RL_CASES])
+def test_benchmark_rl_flag_is_an_argparse_error_before_anything_runs(argv, flag, a_file, tmp_path, monkeypatch,
+                                                                      capsys):
+    from agents.cli import benchmark
+
+    def forbidden(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("benchmark: a bad flag got past argparse")
+
+    monkeypatch.setattr(gym, "make", forbidden)
+    argv = [a.replace(FILE, str(a_file)) for a in argv]
+    with pytest.raises(SystemExit) as exit_info:
+        benchmark.main(["--layers", "1", "--scenarios", "random", *argv, "--out", str(tmp_path / "run")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"error: argument {flag}" in err or (flag in err and "error:" in err), err
+    assert not (tmp_path / "run").exists()
 
 
 def test_every_script_flag_has_a_case(scripts):

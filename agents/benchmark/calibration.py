@@ -77,6 +77,26 @@ def initial_pose(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tu
     return None if pose is None else (float(pose[0]), float(pose[1]))
 
 
+def env_record(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """What ``gym.make(env_id, **env_kwargs)`` is, as a trained RL policy records it (:mod:`agents.rl.record`):
+    ``{"env_id", "task": {"edge_length", "core_center", "tcp_speed", "layers", "edges"}, "n_errors", "n_actions",
+    "initial_pose"}`` (the task of the base product). Builds no env.
+
+    Raises:
+        ValueError: On an unknown id or keywords the env refuses.
+    """
+    config = config_from_kwargs(**{**version_kwargs(env_id), **dict(env_kwargs or {})})
+    task = config.task
+    pose = config.initial_weights().get("pose")
+    return {"env_id": env_id,
+            "task": {"edge_length": float(config.product.edge_length),
+                     "core_center": [float(c) for c in config.product.core_center],
+                     "tcp_speed": float(config.product.tcp_speed), "layers": int(task.layers),
+                     "edges": None if task.edges is None else int(task.edges)},
+            "n_errors": int(config.n_errors), "n_actions": 11 if config.pose_action else 9,
+            "initial_pose": None if pose is None else [float(w) for w in pose]}
+
+
 def tied_weights_dict(x: float, pose: Sequence[float] | None = None) -> dict[str, list[float]]:
     """The weights dict of the tied setting ``x``: ``{"Q", "R"}``, and ``"pose"`` when ``pose`` is given (v1)."""
     q, r = tied_weights(x)

@@ -272,26 +272,124 @@ def fixed_robust(
             "at_grid_edge": at_edge}
 
 
+#: The scenario the benchmark's RL policy trains on by default: ``random``, domain randomisation.
+RL_SCENARIO = "random"
+
+
+def rl_config(env_id: str = DEFAULT_ENV_ID, start: dict[str, Any] | None = None) -> Any:
+    """The benchmark's RL configuration on ``env_id`` (an :class:`agents.rl.RLConfig`).
+
+    The policy acts at every repetition of an episode (``stop_on_targets=False``). On ``TetraWinding-v0`` the
+    rest are :class:`~agents.rl.RLConfig`'s defaults (the reward ``cost``, sessions from the identity weights), as
+    in the v0 pages. On other ids the policy is trained on the reward ``worst`` (positive exactly when every
+    target is met, higher with more margin: what the table counts, unlike the cost, whose optimum sits on the
+    edge of the spec), and every session starts from ``start`` (the nominal-best sweep's weights, as the other
+    adaptive rows on v1 do), when given.
+    """
+    from agents.rl import RLConfig
+
+    if env_id == DEFAULT_ENV_ID:
+        return RLConfig(stop_on_targets=False)
+    return RLConfig(stop_on_targets=False, reward="worst", initial_weights=start)
+
+
+def rl_expected(env_id: str, env_kwargs: dict[str, Any], param: str) -> dict[str, Any]:
+    """The record (:mod:`agents.rl.record`) a ``param`` policy must have to run on ``gym.make(env_id,
+    **env_kwargs)``: the env id, the task, the policy's observation and action lengths, the held pose weights.
+    (The held pose is the env's initial one: a policy whose sessions start from other pose weights holds those.)"""
+    from agents.benchmark.calibration import env_record
+
+    rec = env_record(env_id, {k: v for k, v in env_kwargs.items() if k not in ("scenario", "episode_length")})
+    n_a = rec["n_actions"] if param == "diag" else 2
+    return {"env_id": env_id, "task": rec["task"], "observation": rec["n_errors"] + n_a, "action": n_a,
+            "held_pose": None if param == "diag" else rec["initial_pose"]}
+
+
+def rl_model(path: str | Path, env_id: str, env_kwargs: dict[str, Any], row: bool = False) -> dict[str, Any]:
+    """A saved policy checked against the run: what the benchmark's offline results hold for it.
+
+    Args:
+        path: The model's ``.zip``.
+        env_id: The run's env.
+        env_kwargs: The run's env keywords (``layers``, ``edges``).
+        row: The policy stands for the benchmark's ``rl`` row (``--tuners rl --model``): its action space, reward
+            and start must be :func:`rl_config`'s too (otherwise: any policy that fits the env, ``rl-model``).
+
+    Returns:
+        ``{"model", "repetitions" (its offline work: training and the sweep it started from), "config",
+        "train_seeds", "training_time_s", "scenario", "reused": True}``.
+
+    Raises:
+        ValueError: If the file is no saved policy, or it was trained for another env id, task or action space
+            (:func:`agents.rl.record.check_fits`), or (``row``) with another configuration than the benchmark's.
+    """
+    import zipfile
+
+    from agents.rl import RLConfig, read_model_metadata
+    from agents.rl.record import check_fits
+
+    try:
+        meta = read_model_metadata(path)
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path} is not a policy saved by the RL tuner ({exc})") from exc
+    if meta is None:
+        raise ValueError(f"{path} has no record of its training (not saved by the RL tuner): train it again")
+    saved = RLConfig.from_dict(meta["config"])
+    expected = rl_expected(env_id, env_kwargs, saved.param)
+    start = saved.initial_weights
+    if start is not None and "pose" in start and expected["held_pose"] is not None:
+        expected["held_pose"] = [float(w) for w in start["pose"]]  # its sessions start from, and hold, these
+    check_fits(meta.get("env"), expected, f"at {path}")
+    if row:
+        want, warm = rl_config(env_id), env_id != DEFAULT_ENV_ID
+
+        def text(param: str, reward: str, warm_start: bool) -> str:
+            return f"{param} actions, reward {reward}, sessions from the {'nominal-best' if warm_start else 'identity'}"
+
+        if (saved.param, saved.reward, start is not None) != (want.param, want.reward, warm):
+            raise ValueError(f"the policy at {path} has {text(saved.param, saved.reward, start is not None)} "
+                             f"weights; the benchmark's rl row on {env_id} has {text(want.param, want.reward, warm)} "
+                             "weights (leave rl out of --tuners to run it as the row rl-model)")
+    record = meta.get("env") or {}
+    return {"model": str(path), "repetitions": int(meta.get("offline_repetitions", meta["n_training_evaluations"])),
+            "config": meta["config"], "train_seeds": list(meta["train_seeds"]),
+            "training_time_s": meta.get("training_time_s"), "scenario": record.get("scenario"), "reused": True}
+
+
 def rl_offline(
     env_kwargs: dict[str, Any],
     out_dir: Path,
     budget: int,
     callback: Callback | None = None,
     env_id: str = DEFAULT_ENV_ID,
+    scenario: str = RL_SCENARIO,
+    start: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Train the RL policy with domain randomisation (scenario ``random``) on training seeds (from 1000 on).
+    """Train the RL policy on ``scenario`` (default ``random``: domain randomisation) on training seeds (from 1000
+    on), checkpointed into ``out_dir/rl`` (a killed benchmark resumes the training).
+
+    Args:
+        env_kwargs: The env's keyword arguments (the scenario is set to ``scenario``).
+        out_dir: The run's offline directory.
+        budget: Training repetitions.
+        callback: Called after every training repetition.
+        env_id: The registered env.
+        scenario: A preset of :data:`winding_env.scenarios.PRESETS` to train on.
+        start: The nominal-best sweep's result (:func:`nominal_best`): on ids other than v0 every session starts
+            from its weights (:func:`rl_config`), and its repetitions count in the policy's offline work.
 
     Returns:
-        ``{"model": path, "repetitions": n, "config": {...}, "train_seeds": [...]}``.
+        ``{"model": path, "repetitions": n (training and, with ``start``, the sweep), "training_repetitions",
+        "training_time_s", "config": {...}, "train_seeds": [...], "scenario"}``.
     """
-    from dataclasses import asdict
+    from agents.rl import RLTuner
 
-    from agents.rl import RLConfig, RLTuner
-
-    cfg = RLConfig(stop_on_targets=False)
-    env = gym.make(env_id, **{**env_kwargs, "scenario": "random"})
+    warm = start is not None and env_id != DEFAULT_ENV_ID
+    cfg = rl_config(env_id, start["weights"] if warm and start is not None else None)
+    env = gym.make(env_id, **{**env_kwargs, "scenario": scenario})
     try:
         tuner = RLTuner(cfg)
+        tuner.extra_offline_repetitions = int(start["repetitions"]) if warm and start is not None else 0
         seeds = list(range(OFFLINE_SEED, OFFLINE_SEED + budget))
         # checkpointed: a killed benchmark resumes the training (resume=True starts afresh when there is none)
         res = tuner.learn(env, budget=budget, seed=OFFLINE_SEED, train_seeds=seeds, callback=callback,
@@ -299,4 +397,6 @@ def rl_offline(
         path = tuner.save(out_dir / "rl" / "model.zip")
     finally:
         env.close()
-    return {"model": str(path), "repetitions": len(res.evaluations), "config": asdict(cfg), "train_seeds": seeds}
+    return {"model": str(path), "repetitions": len(res.evaluations) + tuner.extra_offline_repetitions,
+            "training_repetitions": len(res.evaluations), "training_time_s": res.wall_time_s,
+            "config": tuner.config_dict(), "train_seeds": seeds, "scenario": scenario}

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -186,10 +186,13 @@ def repetition_seconds(episodes: Sequence[dict[str, Any]]) -> float | None:
     return float(np.median(per)) if per else None
 
 
-def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = None) -> str:
+def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = None,
+                   offline_time_s: Mapping[str, float | None] | None = None) -> str:
     """``overhead.md``: each tuner's own compute per repetition (its ask and tell calls), the median and the
-    largest over all its episodes, ms, and as a share of ``repetition_s`` (a repetition's wall time) if given.
-    Wall-clock and machine-dependent: apart from ``table.md``, which is deterministic."""
+    largest over all its episodes, ms, and as a share of ``repetition_s`` (a repetition's wall time) if given;
+    then the offline work of each tuner that has some: its repetitions (as in ``table.md``) and, where
+    ``offline_time_s`` knows it (the RL training), its wall time. Wall-clock and machine-dependent: apart from
+    ``table.md``, which is deterministic."""
     per: dict[str, list[float]] = {}
     for row in rows:
         per.setdefault(row["tuner"], []).extend(row.get("overhead", {}).get("values", []))
@@ -203,6 +206,14 @@ def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = 
         if repetition_s:
             cells.append(f"{100 * med / (1e3 * repetition_s):.2g} %")
         lines.append("| " + " | ".join(cells) + " |")
+    offline = {row["tuner"]: int(row["offline_repetitions"]) for row in rows if row.get("offline_repetitions")}
+    if offline:
+        times = dict(offline_time_s or {})
+        lines += ["", "offline work before the episodes (repetitions; wall time where recorded: the RL training):", "",
+                  "| tuner | offline reps | offline wall time |", "|---|---|---|"]
+        for tuner, n in offline.items():
+            t = times.get(tuner)
+            lines.append(f"| {tuner} | {n} | {'-' if t is None else f'{t / 60:.1f} min'} |")
     return "\n".join(lines) + "\n"
 
 

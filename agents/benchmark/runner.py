@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ from agents.benchmark.protocol import (
     COMPUTED,
     NEEDS_OFFLINE,
     NOMINAL_BEST_GRID,
+    OFFLINE_SEED,
     EpisodeJob,
     episode_log_path,
     run_episode,
@@ -35,6 +37,7 @@ from agents.runs.progress import Bar, BarFactory, Echo, log_line, no_bar
 from agents.runs.tuning import building_message
 from winding_env.parallel import run_jobs
 from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
+from winding_env.scenarios import PRESETS
 
 
 class RunDirError(ValueError):
@@ -45,7 +48,8 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
                      episode_length: int, layers: int | None = None, edges: int | None = None,
                      bo_offline_budget: int = 100, rl_budget: int = 400, model: Path | None = None,
                      env_id: str = DEFAULT_ENV_ID, grid: Sequence[float] | None = None,
-                     robust_seeds: int = 3) -> dict[str, Any]:
+                     robust_seeds: int = 3, rl_scenario: str = offline.RL_SCENARIO,
+                     on_training_seeds: bool = False) -> dict[str, Any]:
     """A run's configuration.
 
     Args:
@@ -61,18 +65,26 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
         edges: Keep only the first ``edges`` edges (None: all).
         bo_offline_budget: Evaluations of offline BO.
         rl_budget: Training repetitions of the RL policy.
-        model: A saved SB3 policy (the tuner ``"rl-model"``), or None.
+        model: A saved SB3 policy, or None: with ``"rl"`` among the tuners, the ``rl`` row applies it instead of
+            training one (:func:`.offline.rl_model`: it must have been trained for this env id, task and the
+            row's action space); else it is the row ``"rl-model"``.
         env_id: The registered env of every episode and of the offline work.
         grid: The tied x = log10(Q/R) the ``oracle`` chooses from and ``fixed-robust`` sweeps (None: the
             nominal-best sweep's, :data:`~agents.benchmark.protocol.NOMINAL_BEST_GRID`); recorded only when one
             of them runs.
         robust_seeds: Training seeds of ``fixed-robust`` 's sample of the drift (from 1000 on); recorded only when
             it runs.
+        rl_scenario: The preset the ``rl`` row's policy trains on (default ``random``, domain randomisation);
+            recorded only when it is another.
+        on_training_seeds: The ``seeds`` are a check on training seeds (from 1000 on, e.g. of what the RL policy
+            learned), not held-out ones; recorded only when set. Either way a seed that the run's offline work
+            trains on is refused.
 
     Raises:
         ValueError: If ``env_id`` is not registered, a scenario name is unknown or taken twice (a user-defined
             scenario may not take a preset's name), a scenario's schedule fails on one of the ``seeds``, the grid
-            is empty or repeats an x, or ``robust_seeds < 1``.
+            is empty or repeats an x, ``robust_seeds < 1``, ``rl_scenario`` is no preset, or a seed is one the
+            offline work trains on (:func:`offline_seeds`).
     """
     env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
     resolved, definitions = resolve_scenarios(scenarios)
@@ -93,7 +105,40 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
         if robust_seeds < 1:
             raise ValueError(f"fixed-robust needs at least one training seed, got {robust_seeds}")
         config["robust_seeds"] = int(robust_seeds)
+    if rl_scenario not in PRESETS:
+        raise ValueError(f"the RL training scenario must be a preset ({', '.join(PRESETS)}), got {rl_scenario!r}")
+    if rl_scenario != offline.RL_SCENARIO:
+        config["rl_scenario"] = rl_scenario
+    if on_training_seeds:
+        config["on_training_seeds"] = True
+    used = sorted(set(seeds) & offline_seeds(config))
+    if used:
+        raise ValueError(f"seed(s) {used} are training seeds of this run's offline work: check on others "
+                         "(the offline work trains on seeds from 1000 on: offline_seeds)")
     return config
+
+
+def offline_seeds(config: Mapping[str, Any]) -> set[int]:
+    """The env seeds the offline work of ``config`` runs on: the nominal sweeps' and offline BO's
+    (:data:`~agents.benchmark.protocol.OFFLINE_SEED`), ``fixed-robust`` 's sample, and the RL policy's training
+    seeds (those of the saved ``model`` when one is given)."""
+    from agents.ilc.sweep import SWEEP_SEED
+
+    seeds = {OFFLINE_SEED, SWEEP_SEED}
+    tuners = config["tuners"]
+    if "fixed-robust" in tuners:
+        seeds |= set(range(OFFLINE_SEED, OFFLINE_SEED + int(config["robust_seeds"])))
+    if "rl" in tuners and config.get("model") is None:
+        seeds |= set(range(OFFLINE_SEED, OFFLINE_SEED + int(config["rl_budget"])))
+    if config.get("model") is not None:
+        from agents.rl import read_model_metadata
+
+        try:
+            meta = read_model_metadata(config["model"])
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+            meta = None  # not a policy: refused with its reason when the offline work reads it
+        seeds |= {int(s) for s in (meta or {}).get("train_seeds", [])}
+    return seeds
 
 
 def _episode_scenario(config: dict[str, Any], name: str) -> str | dict[str, Any]:
@@ -157,9 +202,11 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
     jobs = {NEEDS_OFFLINE[t] for t in tuners if t in NEEDS_OFFLINE}
     results: dict[str, dict[str, Any]] = {}
     warm = "bo-warm" in jobs  # the adaptive BO tuners: the sweep's and tied BO's evaluations
+    reuse = "rl" in jobs and config.get("model") is not None  # --tuners rl --model: the saved policy, no training
+    rl_start = "rl" in jobs and not reuse and env_id != DEFAULT_ENV_ID  # its sessions start at the nominal best
     sweep_rows: list[dict[str, Any]] = []
     tied_evaluations: list[dict[str, Any]] = []
-    if "nominal-best" in jobs or warm:
+    if "nominal-best" in jobs or warm or rl_start:
         with bar(total=len(NOMINAL_BEST_GRID), desc="offline: nominal-best sweep", unit="rep") as b:
             sweep = offline.nominal_best(env_kwargs, out / "offline" / "nominal_best.jsonl", executor,
                                          progress=_counter(b), env_id=env_id, rows_out=sweep_rows)
@@ -183,11 +230,25 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
         results["fixed-robust"] = offline.fixed_robust(
             env_kwargs, scenarios, config["episode_length"], out / "offline" / "fixed_robust.jsonl", executor,
             grid=config["grid"], n_seeds=config["robust_seeds"], bar=bar, env_id=env_id)
-    if "rl" in jobs:
-        with bar(total=config["rl_budget"], desc="offline: RL training (domain-randomised)", unit="rep") as b:
+    if reuse:
+        results["rl"] = offline.rl_model(config["model"], env_id, env_kwargs, row=True)
+    elif "rl" in jobs:
+        scenario = config.get("rl_scenario", offline.RL_SCENARIO)
+        with bar(total=config["rl_budget"], desc=f"offline: RL training (on {scenario})", unit="rep") as b:
             results["rl"] = offline.rl_offline(env_kwargs, out / "offline", config["rl_budget"], callback=_counter(b),
-                                               env_id=env_id)
+                                               env_id=env_id, scenario=scenario, start=sweep if rl_start else None)
     return results
+
+
+def _training_text(res: Mapping[str, Any]) -> str:
+    """`` (a saved policy ...)`` or `` (... training repetitions on ..., ... min)`` for an RL offline result."""
+    if "train_seeds" not in res:
+        return ""
+    minutes = "" if res.get("training_time_s") is None else f", {res['training_time_s'] / 60:.1f} min"
+    if res.get("reused"):
+        return f" (the saved policy {res['model']}, trained on {res.get('scenario')}{minutes}; not trained again)"
+    n, scenario = res.get("training_repetitions"), res.get("scenario")
+    return f" ({n} training repetitions on {scenario}{minutes}: {res['model']})"
 
 
 def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool = False, force: bool = False,
@@ -215,8 +276,8 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     out = prepare_dir(out, config, resume=resume, force=force, echo=echo)
     echo(building_message(env_id) + " (every product a scenario uses is planned once)")
     off = run_offline(config, [t for t in tuners if t != "rl-model"], out, executor, bar=bar)
-    if config["model"] is not None:
-        off["rl-model"] = {"model": config["model"], "repetitions": 0}
+    if "rl-model" in tuners:
+        off["rl-model"] = offline.rl_model(config["model"], env_id, env_kwargs)
     tasks = []
     for scenario in config["scenarios"]:
         for tuner in (t for t in tuners if t not in COMPUTED):
@@ -248,11 +309,13 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     # the table's order: scenario by scenario, the tuners as given
     order = {(s, t): k for k, (s, t) in enumerate((s, t) for s in config["scenarios"] for t in tuners)}
     episodes = sorted([*ran, *bound], key=lambda ep: order[(ep["scenario"], ep["tuner"])])
-    offline_cost = {t: int(off[NEEDS_OFFLINE[t]]["repetitions"]) for t in tuners if t in NEEDS_OFFLINE}
+    offline_cost = {t: int(off[NEEDS_OFFLINE.get(t, t)]["repetitions"]) for t in tuners
+                    if t in NEEDS_OFFLINE or t == "rl-model"}
     rows = report.summarise(episodes, offline_cost)
     table = report.report_text(rows)
     (out / "table.md").write_text(table)
-    overhead = report.overhead_table(rows, report.repetition_seconds(episodes))
+    offline_time = {t: off[NEEDS_OFFLINE.get(t, t)].get("training_time_s") for t in offline_cost}
+    overhead = report.overhead_table(rows, report.repetition_seconds(episodes), offline_time)
     (out / "overhead.md").write_text(overhead)
     report.write_csvs(out, episodes)
     figures = report.write_figures(out, episodes, rows, config["scenarios"])
@@ -266,8 +329,8 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     echo(table)
     echo("the tuners' own compute per repetition (wall-clock, overhead.md):\n\n" + overhead)
     echo(f"{env_id}: " + report.part_check_text(part_check))
-    echo("offline work: " + ", ".join(f"{job} {res['repetitions']} repetitions" for job, res in off.items())
-         if off else "no offline work")
+    echo("offline work: " + ", ".join(f"{job} {res['repetitions']} repetitions" + _training_text(res)
+                                      for job, res in off.items()) if off else "no offline work")
     if ORACLE in tuners:
         echo(f"oracle: {off_oracle['hypothetical_repetitions']} hypothetical repetitions (every repetition at each "
              f"of {len(config['grid'])} grid x; a bound, no tuner's cost)")

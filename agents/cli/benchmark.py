@@ -30,7 +30,10 @@ Examples:
     python scripts/benchmark.py                                           # every tuner and preset, 5 seeds
     python scripts/benchmark.py --tuners ilc ilc-monitor fixed-nominal-best --scenarios wear spool
     python scripts/benchmark.py --agent mypkg.tuners:MyTuner --scenarios shift --seeds 0 1 2
-    python scripts/benchmark.py --model runs/tune_rl/model.zip            # also a saved SB3 policy
+    python scripts/benchmark.py --model runs/tune_rl/model.zip            # also a saved SB3 policy (rl-model)
+    python scripts/benchmark.py --env TetraWinding-v1 --layers 1 --tuners fixed-nominal-best rl --rl-budget 2000
+    python scripts/benchmark.py --env TetraWinding-v1 --layers 1 --tuners fixed-nominal-best rl \
+        --model runs/benchmark/offline/rl/model.zip                       # the rl row with that policy, untrained
     python scripts/benchmark.py --layers 1 --edges 3 --seeds 0 --episode-length 4 --out runs/bench_small
     python scripts/benchmark.py --env TetraWinding-v1 --out runs/benchmark_v1   # the yield matrix on v1
     python scripts/benchmark.py --scenarios --scenario-file my_cell.json --tuners ilc-monitor fixed-nominal-best
@@ -79,16 +82,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"built-in tuners (default all: {' '.join(BUILTIN)})")
     p.add_argument("--agent", action="append", default=[], metavar="PACKAGE.MODULE:CLASS",
                    help="a third-party tuner (a subclass of agents.base.Tuner built with no arguments); repeatable")
-    p.add_argument("--model", type=Path, default=None, help="a saved SB3 policy (scripts/tune.py --agent rl) to add")
+    p.add_argument("--model", type=Path, default=None,
+                   help="a saved SB3 policy: with rl in --tuners, the rl row applies it instead of training one (it "
+                        "must be one the benchmark trained for this --env, --layers, --edges: offline/rl/model.zip "
+                        "of a run); else it is one more row, rl-model (any policy of scripts/tune.py --agent rl "
+                        "trained for this env and task)")
     p.add_argument("--scenarios", nargs="*", type=_cli.name_items(PRESETS, "scenario preset"), default=[list(PRESETS)],
                    metavar="NAME",
                    help=f"scenario presets (default all: {' '.join(PRESETS)}); '--scenarios' with no name: none, "
                         "to run the --scenario-file ones only")
     _cli.add_scenario_file_argument(p, help="your own scenarios, JSON files in the format of Scenario.from_dict, "
                                             "run beside the presets and named by their \"name\"; repeatable")
-    p.add_argument("--seeds", nargs="+", type=_cli.seed_items(0, OFFLINE_SEED - 1), default=[list(DEFAULT_SEEDS)],
+    p.add_argument("--seeds", nargs="+", type=_cli.seed_items(0), default=[list(DEFAULT_SEEDS)],
                    help=f"held-out seeds of the episodes, e.g. 0-4 7 or 0,2,5 (default "
-                        f"{' '.join(map(str, DEFAULT_SEEDS))}; below {OFFLINE_SEED}, where the offline seeds start)")
+                        f"{' '.join(map(str, DEFAULT_SEEDS))}; below {OFFLINE_SEED}, where the offline seeds start, "
+                        "unless --on-training-seeds)")
     p.add_argument("--episode-length", type=_positive("--episode-length", 1, 1000), default=20,
                    help="steps after each episode's reset (default 20: a budget of 21 repetitions)")
     p.add_argument("--layers", type=_positive("--layers", 1, 20), default=None,
@@ -99,6 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluations of offline BO on the nominal plant (default 100, the paper's)")
     p.add_argument("--rl-budget", type=_positive("--rl-budget", 2, 1_000_000), default=400,
                    help="training repetitions of the RL policy, domain-randomised (default 400)")
+    p.add_argument("--rl-scenario", choices=list(PRESETS), default="random", metavar="NAME",
+                   help="the preset the RL policy trains on (default random: domain randomisation); one of "
+                        f"{' '.join(PRESETS)}")
+    p.add_argument("--on-training-seeds", action="store_true",
+                   help=f"let --seeds be training seeds, from {OFFLINE_SEED} on: a check of what a tuner learned "
+                        "(e.g. the RL policy), not a held-out result; a seed the run's offline work trains on is "
+                        "still refused")
     p.add_argument("--grid", type=float, nargs="+", default=None, metavar="X",
                    help="x = log10(Q/R) of the tied weights the oracle chooses from and fixed-robust sweeps (default "
                         "the nominal-best sweep's, 1.5 to 4.5 by 0.25)")
@@ -134,10 +149,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.model is not None:
         if not args.model.is_file():
             parser.error(f"--model {args.model}: no such file")
-        tuners.append("rl-model")
+        if "rl" not in tuners:
+            tuners.append("rl-model")
     seeds = [s for item in args.seeds for s in item]
     if len(set(seeds)) != len(seeds):
         parser.error("--seeds must not repeat")
+    if not args.on_training_seeds and any(s >= OFFLINE_SEED for s in seeds):
+        parser.error(f"argument --seeds: held-out seeds lie below {OFFLINE_SEED}, where the offline seeds start, got "
+                     f"{[s for s in seeds if s >= OFFLINE_SEED][:5]} (a check on training seeds: --on-training-seeds)")
     files = _cli.file_scenarios(parser, args.scenario_files, seeds, args.episode_length)
     scenarios = [*_cli.flatten(args.scenarios), *(scenario.to_dict() for scenario in files)]
     if not scenarios:
@@ -146,9 +165,18 @@ def main(argv: list[str] | None = None) -> int:
         config = benchmark_config(tuners=tuners, scenarios=scenarios, seeds=seeds, episode_length=args.episode_length,
                                   layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
                                   rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid,
-                                  robust_seeds=args.robust_seeds)
-    except ValueError as exc:  # a preset named twice, a grid with an x twice
-        parser.error(f"argument {'--grid' if 'grid' in str(exc) else '--scenarios'}: {exc}")
+                                  robust_seeds=args.robust_seeds, rl_scenario=args.rl_scenario,
+                                  on_training_seeds=args.on_training_seeds)
+    except ValueError as exc:  # a preset named twice, a grid with an x twice, a seed the offline work trains on
+        flag = "--grid" if "grid" in str(exc) else "--seeds" if "training seeds" in str(exc) else "--scenarios"
+        parser.error(f"argument {flag}: {exc}")
+    if args.model is not None:  # before any offline work: a policy for another env, task or action space
+        from agents.benchmark.offline import rl_model
+
+        try:
+            rl_model(args.model, args.env_id, config["env"], row="rl" in tuners)
+        except ValueError as exc:
+            parser.error(f"--model {args.model}: {exc}")
     try:
         out: Path = args.resume if args.resume is not None else args.out
         # an unreachable scheduler: before any file; then one writer per run directory for the run's whole life

@@ -5,11 +5,16 @@ from __future__ import annotations
 import math
 import numbers
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
 #: The stable-baselines3 algorithms the RL tuner offers.
 ALGORITHMS = ("sac", "td3", "ppo")
+#: The rewards the policy can be trained on (:func:`agents.rl.session.session_reward`).
+REWARDS = ("cost", "worst")
+#: Keys of a weights dict and their lengths (``"pose"``: ``TetraWinding-v1`` only).
+_WEIGHT_SIZES = {"Q": 3, "R": 6, "pose": 2}
 
 
 def _is_real(value: object) -> bool:
@@ -47,6 +52,14 @@ class RLConfig:
             repetition that meets the targets (the paper's rule; right for ``nominal``, where the
             env also terminates there). False: the policy acts at every repetition of the session
             (changing scenarios, where meeting the targets once does not end the job).
+        reward: What the policy is trained to maximise: ``"cost"`` (default), ``-log1p(cost)`` of the
+            env's cost ``sum_i w_i e_i^2`` (which also penalises errors below their target, so its
+            optimum sits on the edge of the spec); ``"worst"``, ``-g(max_i e_i)`` with
+            ``g(v) = sign(v) log1p(|v|)``: positive exactly when every target is met, higher with
+            more margin on the worst one (the adaptive BO's objective, :mod:`agents.bo.adaptive`).
+        initial_weights: The weights of every session's first repetition (the ``reset``), a weights
+            dict ``{"Q": 3, "R": 6[, "pose": 2]}`` (e.g. the nominal-best weights); None: the env's
+            initial weights (identity Q and R).
     """
 
     algo: str = "sac"
@@ -62,6 +75,8 @@ class RLConfig:
     buffer_size: int = 10_000
     torch_threads: int = 1
     stop_on_targets: bool = True
+    reward: str = "cost"
+    initial_weights: Mapping[str, tuple[float, ...]] | None = None
 
     def __post_init__(self) -> None:
         """Validate the fields.
@@ -73,9 +88,10 @@ class RLConfig:
                 in [2, 10^6] (PPO needs more than one sample per rollout), ``gradient_steps`` -1 (as
                 many as env steps) or in [1, 1000], ``buffer_size`` in [1, 10^8], ``torch_threads``
                 in [0, 1024], ``net_arch`` a sequence of layer widths in [1, 4096], ``device``
-                ``"auto"``, ``"cpu"``, ``"mps"``, ``"cuda"`` or ``"cuda:N"``, ``stop_on_targets`` a bool.
+                ``"auto"``, ``"cpu"``, ``"mps"``, ``"cuda"`` or ``"cuda:N"``, ``stop_on_targets`` a bool,
+                ``reward`` in :data:`REWARDS`, ``initial_weights`` None or a weights dict of positive numbers.
         """
-        for name, allowed in (("algo", ALGORITHMS), ("param", ("tied", "diag"))):
+        for name, allowed in (("algo", ALGORITHMS), ("param", ("tied", "diag")), ("reward", REWARDS)):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name, lo, hi, lo_open in (("learning_rate", 0.0, 1.0, True), ("gamma", 0.0, 1.0, False)):
@@ -96,6 +112,8 @@ class RLConfig:
             raise ValueError(f"device must be 'auto', 'cpu', 'mps', 'cuda' or 'cuda:N', got {self.device!r}")
         if not isinstance(self.stop_on_targets, bool):
             raise ValueError(f"stop_on_targets must be True or False, got {self.stop_on_targets!r}")
+        if self.initial_weights is not None:
+            object.__setattr__(self, "initial_weights", _checked_weights(self.initial_weights))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RLConfig:
@@ -105,3 +123,22 @@ class RLConfig:
         if "net_arch" in kw:
             kw["net_arch"] = tuple(int(x) for x in kw["net_arch"])
         return cls(**kw)
+
+
+def _checked_weights(weights: Any) -> dict[str, tuple[float, ...]]:
+    """``initial_weights`` as a dict of float tuples; the env checks the bounds when it runs them."""
+    ok = isinstance(weights, Mapping) and {"Q", "R"} <= set(weights) <= set(_WEIGHT_SIZES)
+    out: dict[str, tuple[float, ...]] = {}
+    for key in _WEIGHT_SIZES if ok else ():
+        if key not in weights:
+            continue
+        v = weights[key]
+        if isinstance(v, str | bytes) or not hasattr(v, "__len__") or len(v) != _WEIGHT_SIZES[key] or not all(
+                _is_real(x) and x > 0 for x in v):
+            ok = False
+            break
+        out[key] = tuple(float(x) for x in v)
+    if not ok:
+        raise ValueError("initial_weights must be None or a weights dict {'Q': 3, 'R': 6[, 'pose': 2]} of positive "
+                         f"numbers, got {weights!r}")
+    return out

@@ -10,8 +10,13 @@
 * **Action**: the next weights as a normalised action. ``param="tied"`` (default): 2 numbers,
   one shared by all of ``diag Q``, one by all of ``diag R`` (on v1 the pose weights are held at
   the env's initial pose); ``param="diag"``: every element of the env's action (9 on v0, 11 on v1).
-* **Reward**: ``-log1p(cost)`` with ``cost = -reward`` of the env (a monotone squashing of the
-  same objective; the raw cost spans four decades).
+* **Reward** (:func:`session_reward`): ``"cost"``, ``-log1p(cost)`` with ``cost = -reward`` of the
+  env (a monotone squashing of the same objective; the raw cost spans four decades), or ``"worst"``,
+  ``-g(max_i e_i)`` with ``g(v) = sign(v) log1p(|v|)``: positive exactly when the repetition meets
+  every target, higher with more margin on the worst one (a repetition that misses the spec with
+  every ``e_i <= 0``, a collision on v1, counts as ``max_i e_i = 1``).
+* **First repetition**: every ``reset`` runs the env's initial weights, or ``reset_options``
+  (e.g. the nominal-best weights: :attr:`RLConfig.initial_weights`).
 * **Seeds**: with a :class:`TrainingSeeds`, every ``reset`` (whatever seed its caller passes)
   seeds the env with the next training seed, so that every training episode is reproducible and
   no evaluation seed is ever seen in training.
@@ -47,6 +52,18 @@ def squash_errors(e: Any) -> NDArray[np.float32]:
     return (np.sign(e) * np.log1p(np.abs(e))).astype(np.float32)
 
 
+def session_reward(e: Any, env_reward: float, met: bool, kind: str = "cost") -> float:
+    """The policy's reward of a repetition (module docstring): ``kind`` ``"cost"`` or ``"worst"``."""
+    if kind == "cost":
+        return -float(np.log1p(max(-float(env_reward), 0.0)))
+    if kind != "worst":
+        raise ValueError(f"reward must be 'cost' or 'worst', got {kind!r}")
+    worst = float(np.max(np.asarray(e, dtype=np.float64)))
+    if not met and worst <= 0.0:  # out of spec with no error past its target: a collision
+        worst = 1.0
+    return -float(np.sign(worst) * np.log1p(abs(worst)))
+
+
 def expand_action(a: Any, param: str, pose: Any = None) -> FloatArray:
     """The env's action of a policy action (``tied``: 2 elements broadcast to 9, followed by ``pose``,
     the held pose weights' 2 action elements, if given: v1's 11)."""
@@ -71,13 +88,15 @@ def policy_observation(e: Any, weights: dict[str, Any], param: str) -> NDArray[n
     return np.concatenate([squash_errors(e), reduce_action(a, param).astype(np.float32)])
 
 
-def held_pose_action(env: gym.Env[Any, Any]) -> FloatArray | None:
-    """The 2 action elements of the env's initial pose weights (v1), None for an env without them (v0)."""
+def held_pose_action(env: gym.Env[Any, Any], pose: Any = None) -> FloatArray | None:
+    """The 2 action elements of ``pose`` (None: the env's initial pose weights) on v1, None on an env without
+    pose weights (v0)."""
     amap = action_map_of(env)
     initial = initial_weights_of(env)
     if not amap.pose or initial is None or "pose" not in initial:
         return None
-    return amap.to_action(initial)[wmap.N_WEIGHTS:]
+    weights = dict(initial) if pose is None else {**initial, "pose": list(pose)}
+    return amap.to_action(weights)[wmap.N_WEIGHTS:]
 
 
 def check_seed(seed: Any, name: str) -> int:
@@ -139,18 +158,25 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
         recorder: Where every repetition is recorded (None: a new one, :attr:`recorder`).
         seeds: If given, the seed of every reset (episode ``recorder.episode + 1``), overriding
             the seed the caller passes; None: the caller's seed is used.
+        reward: ``"cost"`` or ``"worst"`` (:func:`session_reward`).
+        reset_options: The weights of every reset's repetition (merged under the caller's options);
+            None: the env's initial weights.
     """
 
     def __init__(self, env: gym.Env[Any, Any], param: str = "tied", recorder: EvaluationRecorder | None = None,
-                 seeds: TrainingSeeds | None = None) -> None:
+                 seeds: TrainingSeeds | None = None, reward: str = "cost",
+                 reset_options: dict[str, Any] | None = None) -> None:
         super().__init__(env)
         if param not in ("tied", "diag"):
             raise ValueError(f"param must be 'tied' or 'diag', got {param!r}")
+        session_reward(np.zeros(1), 0.0, True, reward)  # validates
         self.param = param
+        self.reward_kind = reward
         n_a = action_map_of(env).n if param == "diag" else 2
         shape = getattr(env.observation_space, "shape", None)
         n_e = int(shape[0]) if shape else 4
-        self.pose_action = None if param == "diag" else held_pose_action(env)
+        self.reset_options = {k: list(v) for k, v in (reset_options or {}).items()}
+        self.pose_action = None if param == "diag" else held_pose_action(env, self.reset_options.get("pose"))
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n_a,), np.float32)
         high = np.full(n_e + n_a, np.inf, dtype=np.float32)
         self.observation_space = gym.spaces.Box(-high, high, (n_e + n_a,), np.float32)
@@ -162,6 +188,8 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
         """Run the initial repetition (recorded, purpose ``"initial"``)."""
         if self.seeds is not None:
             seed = self.seeds(self.recorder.episode + 1)
+        if self.reset_options and not (options and "snapshot" in options):
+            options = {**self.reset_options, **(options or {})}
         e, info = self.env.reset(seed=seed, options=options)
         self.recorder.episode += 1
         self.recorder.record("initial", e, None, info, env_timing(self.env))
@@ -174,5 +202,5 @@ class TuningSessionWrapper(gym.Wrapper[NDArray[np.float32], NDArray[np.float32],
         reward = float(r_step)
         self.recorder.record("rl", e, reward, info, env_timing(self.env))
         self.last_info = info
-        return (policy_observation(e, info["weights"], self.param), -float(np.log1p(max(-reward, 0.0))),
-                terminated, truncated, info)
+        return (policy_observation(e, info["weights"], self.param),
+                session_reward(e, reward, bool(info["targets_met"]), self.reward_kind), terminated, truncated, info)

@@ -7,6 +7,7 @@ import logging
 import time
 import zipfile
 from collections.abc import Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,14 +19,26 @@ from agents.base import Callback, EvaluationRecorder, Tuner, TuningResult, jsona
 from agents.optional import require
 from agents.rl.checkpoint import CheckpointStore, capture_rng, restore_model
 from agents.rl.config import RLConfig, is_int_in
-from agents.rl.session import TrainingSeeds, TuningSessionWrapper, check_seed, expand_action, policy_observation
+from agents.rl.record import check_fits, env_record
+from agents.rl.session import (
+    TrainingSeeds,
+    TuningSessionWrapper,
+    check_seed,
+    expand_action,
+    held_pose_action,
+    policy_observation,
+)
 
 FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
 #: Attribute of the SB3 model (saved in the ``data`` entry of its zip) with the tuner's record:
-#: its configuration, the training seed and the training seeds.
+#: its configuration, the training seed and the training seeds, the number of training repetitions,
+#: the training's wall time and (format 2 on) the record of its training env
+#: (:func:`agents.rl.record.env_record`: the env id, the task, the policy's spaces, the scenario).
 METADATA_KEY = "tetrawinding"
+#: Version of that record (1: without ``env``, ``training_time_s`` and ``offline_repetitions``).
+METADATA_FORMAT = 2
 
 
 def _require_sb3() -> Any:
@@ -105,6 +118,14 @@ class RLTuner(Tuner):
         self.train_seed: int | None = None
         #: After a resumed :meth:`learn`: where it resumed and how the evaluations run again compared.
         self.resumed: dict[str, Any] | None = None
+        #: The record saved with the model (:meth:`load`; after :meth:`learn`, what :meth:`save` writes), or None.
+        self.metadata: dict[str, Any] | None = None
+        #: Repetitions of offline work besides the training that the policy needs (e.g. the sweep its
+        #: :attr:`RLConfig.initial_weights` came from): saved with the model, counted in ``offline_repetitions``.
+        self.extra_offline_repetitions = 0
+        self._trained_on: dict[str, Any] | None = None
+        self._training_time_s: float | None = None
+        self._pose_action: FloatArray | None = None
         self._obs: NDArray[np.float32] | None = None
         self._done = False
         self._n_steps = 0
@@ -161,8 +182,10 @@ class RLTuner(Tuner):
         })
 
     def _metadata(self, n_evaluations: int) -> dict[str, Any]:
-        return jsonable({"format": 1, "config": self.config_dict(), "seed": self.train_seed,
-                         "train_seeds": list(self.train_seeds), "n_training_evaluations": n_evaluations})
+        return jsonable({"format": METADATA_FORMAT, "config": self.config_dict(), "seed": self.train_seed,
+                         "train_seeds": list(self.train_seeds), "n_training_evaluations": n_evaluations,
+                         "offline_repetitions": n_evaluations + self.extra_offline_repetitions,
+                         "training_time_s": self._training_time_s, "env": self._trained_on})
 
     def _checkpoint_state(self, wrapper: TuningSessionWrapper, elapsed_s: float) -> dict[str, Any]:
         import stable_baselines3
@@ -187,8 +210,11 @@ class RLTuner(Tuner):
         (recorded) repetition, so the record can hold ``budget + 1`` evaluations.
 
         Args:
-            env: A ``TetraWinding-v0`` env, under any scenario (``scenario="random"``: domain
-                randomisation). The policy sees e and the weights only (:class:`TuningSessionWrapper`).
+            env: A ``TetraWinding-v0`` or ``-v1`` env, under any scenario (``scenario="random"``: domain
+                randomisation). The policy sees e and the weights only (:class:`TuningSessionWrapper`); every
+                session starts from :attr:`RLConfig.initial_weights` (None: the env's initial weights), and the
+                policy is rewarded by :attr:`RLConfig.reward`. The saved model records the env
+                (:func:`agents.rl.record.env_record`).
             budget: Training evaluations.
             seed: Seed of SB3 (python, numpy, torch, the action space) and of the order of the
                 training seeds; None draws one (recorded in :attr:`train_seed`).
@@ -236,7 +262,10 @@ class RLTuner(Tuner):
         self.train_seed = seed
         self.train_seeds = seeds.seeds if seeds is not None else (seed,)
         self.resumed = None
-        wrapper = TuningSessionWrapper(env, param=c.param, seeds=seeds)
+        initial = dict(c.initial_weights) if c.initial_weights is not None else None
+        wrapper = TuningSessionWrapper(env, param=c.param, seeds=seeds, reward=c.reward, reset_options=initial)
+        self._trained_on = env_record(env, c.param, initial)
+        self._training_time_s = None
         vec = DummyVecEnv([lambda: wrapper])
         cls = self._algo_class()
         store, ckpt, elapsed = None, None, 0.0
@@ -248,7 +277,10 @@ class RLTuner(Tuner):
         if ckpt is not None and ckpt.finished:
             self.model = cls.load(str(ckpt.path / "model.zip"), device=c.device)
             self.resumed = {"finished": True, "checkpoint": str(ckpt.path)}
-            return TuningResult.from_dict(ckpt.state["result"])
+            done = TuningResult.from_dict(ckpt.state["result"])
+            self._training_time_s = done.wall_time_s
+            setattr(self.model, METADATA_KEY, self._metadata(len(done.evaluations)))
+            return done
         if ckpt is not None:
             assert store is not None
             self.model = restore_model(ckpt, cls, vec, c.device)
@@ -275,10 +307,12 @@ class RLTuner(Tuner):
             self.model.learn(total_timesteps=chunk, reset_num_timesteps=fresh, callback=cb)
             fresh = False
             if store is not None and not cb.stop:
+                self._training_time_s = elapsed + time.perf_counter() - t0
                 setattr(self.model, METADATA_KEY, self._metadata(len(wrapper.recorder.evaluations)))
                 store.write(self.model, wrapper.recorder.evaluations,
                             self._checkpoint_state(wrapper, elapsed + time.perf_counter() - t0))
         evs = tuple(wrapper.recorder.evaluations)
+        self._training_time_s = elapsed + time.perf_counter() - t0
         setattr(self.model, METADATA_KEY, self._metadata(len(evs)))
         conv = next((ev.index for ev in evs if ev.targets_met), None)
         best = self.best(evs)
@@ -290,7 +324,7 @@ class RLTuner(Tuner):
             agent=self.name, seed=seed, evaluations=evs, converged_at_evaluation=conv, best=best,
             final_weights=best.weights if best else evs[-1].weights,
             stopped_by="callback" if cb.stopped_by_user else "budget",
-            wall_time_s=elapsed + time.perf_counter() - t0, config=self.config_dict(), summary=jsonable(summary),
+            wall_time_s=self._training_time_s, config=self.config_dict(), summary=jsonable(summary),
         )
         if store is not None:
             store.write(self.model, list(evs), {"timesteps": int(self.model.num_timesteps),
@@ -299,11 +333,16 @@ class RLTuner(Tuner):
         return result
 
     def save(self, path: str | Path) -> Path:
-        """Save the SB3 model (``.zip``) with the tuner's record (config, training seeds)."""
+        """Save the SB3 model (``.zip``) with the tuner's record (config, training seeds, training env)."""
         if self.model is None:
             raise RuntimeError("no model to save: call learn() first")
-        if not isinstance(getattr(self.model, METADATA_KEY, None), dict):
+        meta = getattr(self.model, METADATA_KEY, None)
+        if not isinstance(meta, dict):
             setattr(self.model, METADATA_KEY, self._metadata(0))
+        elif meta.get("format") == METADATA_FORMAT:  # this tuner's training: its extra offline work as set now
+            n = int(meta["n_training_evaluations"])
+            setattr(self.model, METADATA_KEY, {**meta, "offline_repetitions": n + self.extra_offline_repetitions})
+        self.metadata = dict(getattr(self.model, METADATA_KEY))
         p = Path(path)
         self.model.save(p)
         return p if p.suffix == ".zip" else p.with_suffix(".zip")
@@ -315,7 +354,8 @@ class RLTuner(Tuner):
         Args:
             path: The model's ``.zip``.
             config: None: the configuration saved with the model (SAC defaults for a model saved
-                without one). Its ``algo`` and ``param`` must be the model's.
+                without one). Its ``algo`` and ``param`` must be the model's; without
+                ``initial_weights`` it takes the model's (the sessions start where training started them).
         """
         meta = read_model_metadata(path)
         saved = RLConfig.from_dict(meta["config"]) if meta is not None else None
@@ -324,8 +364,11 @@ class RLTuner(Tuner):
         elif saved is not None and (saved.algo, saved.param) != (config.algo, config.param):
             raise ValueError(f"the model at {path} is {saved.algo}/{saved.param}, the config asks for "
                              f"{config.algo}/{config.param}")
+        elif saved is not None and config.initial_weights is None and saved.initial_weights is not None:
+            config = replace(config, initial_weights=saved.initial_weights)  # its sessions start where it learned
         tuner = cls(config, train_seeds=meta["train_seeds"] if meta is not None else ())
         tuner.train_seed = None if meta is None else meta.get("seed")
+        tuner.metadata = meta
         if meta is None:
             logger.warning("%s has no record of its training seeds: evaluation seeds cannot be checked", path)
         tuner.model = tuner._algo_class().load(str(path), device=tuner.config.device)
@@ -340,11 +383,18 @@ class RLTuner(Tuner):
                              f"{_seeds_text(self.train_seeds)}): evaluate the policy on held-out seeds")
 
     def setup(self, env: gym.Env[Any, Any], seed: int | None) -> None:
-        """Start a session; needs a trained model and a seed it was not trained on."""
+        """Start a session; needs a trained model, a seed it was not trained on, and an env it fits: the env id,
+        task and spaces of its record (:mod:`agents.rl.record`; a model saved without one: its spaces only)."""
         if self.model is None:
             raise RuntimeError("RLTuner.run needs a trained model: call learn() or load() first")
         self.check_held_out([seed])
         self._check_spaces(env)
+        initial = self.config.initial_weights
+        record = (self.metadata or {}).get("env")
+        if record is not None:
+            check_fits(record, env_record(env, self.config.param, initial), "of this tuner")
+        pose = None if initial is None else initial.get("pose")
+        self._pose_action = None if self.config.param == "diag" else held_pose_action(env, pose)
         self._obs, self._done, self._n_steps = None, False, 0
         spec = getattr(env, "spec", None)
         length = getattr(env.unwrapped, "episode_length", None)
@@ -364,17 +414,22 @@ class RLTuner(Tuner):
                 raise ValueError(f"the model's {what} has shape {tuple(got)}, this env's {self.config.param} session "
                                  f"needs ({n},): was the model trained on another env version (--env)?")
 
+    def initial_weights(self) -> dict[str, list[float]] | None:
+        """:attr:`RLConfig.initial_weights` (None: the env's initial weights)."""
+        w = self.config.initial_weights
+        return None if w is None else {k: list(v) for k, v in w.items()}
+
     @property
     def done(self) -> bool:
         """``l_max`` policy repetitions in the session, or (``stop_on_targets``) the targets met."""
         return self._done
 
     def ask(self) -> FloatArray:
-        """The policy's (deterministic) next weights (``tied`` on v1: the loop holds the pose, Tuner.full_action)."""
+        """The policy's (deterministic) next weights (``tied`` on v1: the pose held, as in training)."""
         assert self._obs is not None
         self.purpose = "rl"
         a, _ = self.model.predict(self._obs, deterministic=True)
-        return expand_action(a, self.config.param)
+        return expand_action(a, self.config.param, self._pose_action)
 
     def tell(self, action: FloatArray, obs: FloatArray, reward: float, info: dict[str, Any]) -> None:
         """Build the policy's next observation (e and the weights used); check the stopping rule."""
