@@ -20,6 +20,7 @@ import winding_env  # noqa: F401  (registers the ids)
 
 pytest.importorskip("stable_baselines3")
 
+from agents.benchmark.calibration import preset_definition  # noqa: E402
 from agents.benchmark.offline import rl_expected, rl_model  # noqa: E402
 from agents.cli import benchmark as bench  # noqa: E402
 from agents.rl import (  # noqa: E402
@@ -93,7 +94,8 @@ def test_a_saved_v1_policy_records_its_env_and_acts_the_same_after_loading(env1,
     tuner, res, path = trained
     meta = read_model_metadata(path)
     assert meta["env"] == {"env_id": "TetraWinding-v1", "observation": 8, "action": 2, "held_pose": [0.1, 1.0],
-                           "scenario": "random", "task": {**meta["env"]["task"], "layers": 1, "edges": 1}}
+                           "scenario": "random", "task": {**meta["env"]["task"], "layers": 1, "edges": 1},
+                           "scenario_definition": preset_definition("random")}
     assert meta["n_training_evaluations"] == len(res.evaluations)
     assert meta["offline_repetitions"] == len(res.evaluations) + 13
     assert meta["training_time_s"] == pytest.approx(res.wall_time_s) and res.wall_time_s > 0
@@ -105,7 +107,8 @@ def test_a_saved_v1_policy_records_its_env_and_acts_the_same_after_loading(env1,
     assert a.evaluations[0].weights == {k: list(v) for k, v in START.items()}  # the start, then the policy's
     assert [ev.purpose for ev in b.evaluations] == ["initial", "rl", "rl", "rl"]
     assert all(ev.weights["pose"] == [0.1, 1.0] for ev in b.evaluations)
-    assert rl_model(path, "TetraWinding-v1", TINY, row=True)["repetitions"] == len(res.evaluations) + 13
+    reused = rl_model(path, "TetraWinding-v1", TINY, row=True)
+    assert reused["repetitions"] == len(res.evaluations) + 13 and not reused["scenario_changed"]
 
 
 def _rewritten(path: Path, out: Path, change: Any) -> Path:
@@ -145,6 +148,8 @@ def test_a_policy_for_another_env_task_or_action_space_is_refused(trained, tmp_p
     with pytest.raises(ValueError, match="reward cost.*the benchmark's rl row on TetraWinding-v1 has tied actions, "
                                          "reward worst"):
         rl_model(cost, "TetraWinding-v1", TINY, row=True)
+    stale = _rewritten(path, tmp_path / "stale.zip", lambda m: m["env"]["scenario_definition"].update(name="x"))
+    assert rl_model(stale, "TetraWinding-v1", TINY, row=True)["scenario_changed"]  # the preset moved on: said
     old = _rewritten(path, tmp_path / "old.zip", lambda m: m.pop("env"))
     with pytest.raises(ValueError, match="no record of the env it was trained on"):
         rl_model(old, "TetraWinding-v1", TINY)
@@ -196,3 +201,17 @@ def test_the_rl_config_of_the_benchmark_on_each_version():
     assert rl_config("TetraWinding-v0", START) == RLConfig(stop_on_targets=False)  # v0: as in the v0 pages
     assert rl_config("TetraWinding-v1", START) == replace(RLConfig(stop_on_targets=False), reward="worst",
                                                           initial_weights=START)
+
+
+def test_the_training_scenario_and_a_check_on_training_seeds_are_recorded_only_when_asked():
+    from agents.benchmark.runner import benchmark_config
+
+    kw = {"tuners": ["rl"], "scenarios": ["wear"], "episode_length": 2, "layers": 1, "env_id": "TetraWinding-v1"}
+    plain = benchmark_config(seeds=[0], **kw)
+    assert "rl_scenario" not in plain and "on_training_seeds" not in plain  # a run.json as before
+    asked = benchmark_config(seeds=[5000], rl_scenario="wear", on_training_seeds=True, rl_budget=400, **kw)
+    assert asked["rl_scenario"] == "wear" and asked["on_training_seeds"] is True
+    with pytest.raises(ValueError, match=r"seed\(s\) \[1399\] are training seeds"):  # RL trains on 1000-1399
+        benchmark_config(seeds=[1399, 1400], rl_budget=400, on_training_seeds=True, **kw)
+    with pytest.raises(ValueError, match="no scenario preset 'storm'"):
+        benchmark_config(seeds=[0], rl_scenario="storm", **kw)

@@ -77,6 +77,17 @@ def initial_pose(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tu
     return None if pose is None else (float(pose[0]), float(pose[1]))
 
 
+def preset_definition(name: str) -> dict[str, Any]:
+    """The definition of the scenario preset ``name`` as it is now (``Scenario.to_dict``).
+
+    Raises:
+        ValueError: If ``name`` is no preset.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"no scenario preset {name!r}; the presets: {', '.join(PRESETS)}")
+    return PRESETS[name].to_dict()
+
+
 def env_record(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """What ``gym.make(env_id, **env_kwargs)`` is, as a trained RL policy records it (:mod:`agents.rl.record`):
     ``{"env_id", "task": {"edge_length", "core_center", "tcp_speed", "layers", "edges"}, "n_errors", "n_actions",

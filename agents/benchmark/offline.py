@@ -38,7 +38,14 @@ import gymnasium as gym
 import numpy as np
 
 from agents.base import Callback
-from agents.benchmark.calibration import Scenario, initial_pose, nominal_best_x, points_of, tied_weights_dict
+from agents.benchmark.calibration import (
+    Scenario,
+    initial_pose,
+    nominal_best_x,
+    points_of,
+    preset_definition,
+    tied_weights_dict,
+)
 from agents.benchmark.protocol import NOMINAL_BEST_GRID, OFFLINE_SEED
 from agents.runs.log import RunLog
 from agents.runs.progress import BarFactory, no_bar
@@ -317,7 +324,8 @@ def rl_model(path: str | Path, env_id: str, env_kwargs: dict[str, Any], row: boo
 
     Returns:
         ``{"model", "repetitions" (its offline work: training and the sweep it started from), "config",
-        "train_seeds", "training_time_s", "scenario", "reused": True}``.
+        "train_seeds", "training_time_s", "scenario", "scenario_changed" (the preset it trained on is defined
+        otherwise now: logged as a warning), "reused": True}``.
 
     Raises:
         ValueError: If the file is no saved policy, or it was trained for another env id, task or action space
@@ -351,9 +359,18 @@ def rl_model(path: str | Path, env_id: str, env_kwargs: dict[str, Any], row: boo
                              f"weights; the benchmark's rl row on {env_id} has {text(want.param, want.reward, warm)} "
                              "weights (leave rl out of --tuners to run it as the row rl-model)")
     record = meta.get("env") or {}
+    name, definition = record.get("scenario"), record.get("scenario_definition")
+    try:
+        changed = definition is not None and preset_definition(str(name)) != definition
+    except ValueError:  # trained on a scenario that is no preset
+        changed = False
+    if changed:
+        logger.warning("the policy at %s was trained on the preset %s as it was defined then; its definition has "
+                       "changed since (train it again to train on the preset as it is now)", path, name)
     return {"model": str(path), "repetitions": int(meta.get("offline_repetitions", meta["n_training_evaluations"])),
             "config": meta["config"], "train_seeds": list(meta["train_seeds"]),
-            "training_time_s": meta.get("training_time_s"), "scenario": record.get("scenario"), "reused": True}
+            "training_time_s": meta.get("training_time_s"), "scenario": name, "scenario_changed": changed,
+            "reused": True}
 
 
 def rl_offline(

@@ -21,7 +21,7 @@ from typing import Any
 
 from agents.base import jsonable
 from agents.benchmark import offline, report
-from agents.benchmark.calibration import check_schedule, resolve_scenarios
+from agents.benchmark.calibration import check_schedule, preset_definition, resolve_scenarios
 from agents.benchmark.oracle import ORACLE, oracle_episodes
 from agents.benchmark.protocol import (
     COMPUTED,
@@ -37,7 +37,6 @@ from agents.runs.progress import Bar, BarFactory, Echo, log_line, no_bar
 from agents.runs.tuning import building_message
 from winding_env.parallel import run_jobs
 from winding_env.parallel.jobs import DEFAULT_ENV_ID, check_env_id
-from winding_env.scenarios import PRESETS
 
 
 class RunDirError(ValueError):
@@ -105,8 +104,10 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
         if robust_seeds < 1:
             raise ValueError(f"fixed-robust needs at least one training seed, got {robust_seeds}")
         config["robust_seeds"] = int(robust_seeds)
-    if rl_scenario not in PRESETS:
-        raise ValueError(f"the RL training scenario must be a preset ({', '.join(PRESETS)}), got {rl_scenario!r}")
+    try:
+        preset_definition(rl_scenario)
+    except ValueError as exc:
+        raise ValueError(f"the RL training scenario: {exc}") from exc
     if rl_scenario != offline.RL_SCENARIO:
         config["rl_scenario"] = rl_scenario
     if on_training_seeds:
@@ -246,7 +247,9 @@ def _training_text(res: Mapping[str, Any]) -> str:
         return ""
     minutes = "" if res.get("training_time_s") is None else f", {res['training_time_s'] / 60:.1f} min"
     if res.get("reused"):
-        return f" (the saved policy {res['model']}, trained on {res.get('scenario')}{minutes}; not trained again)"
+        changed = " as the preset was defined then, not as now" if res.get("scenario_changed") else ""
+        return (f" (the saved policy {res['model']}, trained on {res.get('scenario')}{changed}{minutes}; not trained "
+                "again)")
     n, scenario = res.get("training_repetitions"), res.get("scenario")
     return f" ({n} training repetitions on {scenario}{minutes}: {res['model']})"
 

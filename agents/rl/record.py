@@ -10,8 +10,9 @@ the record of its training env (:func:`env_record`):
 * ``held_pose``: with ``param="tied"`` on v1, the pose weights the policy's actions hold (what a
   tied action means depends on them: those of :attr:`RLConfig.initial_weights`, else the env's
   initial pose); None otherwise;
-* ``scenario``: the scenario it was trained on (reported, not checked: a policy may be applied
-  under any scenario).
+* ``scenario`` and ``scenario_definition``: the scenario it was trained on, by name and as it was
+  defined then (``Scenario.to_dict``; reported, not checked: a policy may be applied under any
+  scenario, and the benchmark says when a preset's definition has changed since the training).
 
 :func:`fit_problems` compares a record with the record an env (or a run's configuration) expects;
 :meth:`~agents.rl.RLTuner.setup` and the benchmark refuse a model that differs in any checked key.
@@ -64,12 +65,14 @@ def session_spaces(env: gym.Env[Any, Any], param: str, initial: Mapping[str, Any
 
 
 def env_record(env: gym.Env[Any, Any], param: str, initial: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The record of ``env`` (module docstring; the ``scenario`` is its configured one, None if unknown)."""
+    """The record of ``env`` (module docstring; the scenario is its configured one, None if unknown)."""
     spec = getattr(env, "spec", None)
     config = getattr(env.unwrapped, "config", None)
-    scenario = getattr(getattr(config, "scenario", None), "name", None)
+    scenario = getattr(config, "scenario", None)
+    to_dict = getattr(scenario, "to_dict", None)
+    definition = to_dict() if callable(to_dict) else None
     return {"env_id": getattr(spec, "id", None), "task": task_record(env), **session_spaces(env, param, initial),
-            "scenario": scenario}
+            "scenario": getattr(scenario, "name", None), "scenario_definition": definition}
 
 
 def _text(key: str, value: Any) -> str:
