@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -186,11 +186,13 @@ def repetition_seconds(episodes: Sequence[dict[str, Any]]) -> float | None:
     return float(np.median(per)) if per else None
 
 
-def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = None) -> str:
+def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = None,
+                   offline_time_s: Mapping[str, float | None] | None = None) -> str:
     """``overhead.md``: each tuner's own compute per repetition (its ask and tell calls), the median and the
-    largest over all its episodes, ms, and as a share of ``repetition_s`` (a repetition's wall time) if given, and
-    the repetitions its offline work cost (``offline_repetitions`` of its rows: they are part of what the row costs
-    too). Wall-clock and machine-dependent: apart from ``table.md``, which is deterministic."""
+    largest over all its episodes, ms, and as a share of ``repetition_s`` (a repetition's wall time) if given;
+    and the repetitions of its offline work (``offline_repetitions`` of its rows, as in ``table.md``: they are part
+    of what the row costs too); then, where ``offline_time_s`` knows it (the RL training), that work's wall time.
+    Wall-clock and machine-dependent: apart from ``table.md``, which is deterministic."""
     per: dict[str, list[float]] = {}
     offline: dict[str, int] = {}
     for row in rows:
@@ -208,6 +210,11 @@ def overhead_table(rows: Sequence[dict[str, Any]], repetition_s: float | None = 
             cells.append(f"{100 * med / (1e3 * repetition_s):.2g} %")
         cells.append(str(offline[tuner]))
         lines.append("| " + " | ".join(cells) + " |")
+    times = {t: v for t, v in (offline_time_s or {}).items() if v is not None and offline.get(t)}
+    if times:
+        lines += ["", "the wall time of the offline work, where recorded (the RL training):", "",
+                  "| tuner | offline reps | offline wall time |", "|---|---|---|"]
+        lines += [f"| {tuner} | {offline[tuner]} | {t / 60:.1f} min |" for tuner, t in times.items()]
     return "\n".join(lines) + "\n"
 
 

@@ -31,7 +31,10 @@ Examples:
     python scripts/benchmark.py                                           # every tuner and preset, 5 seeds
     python scripts/benchmark.py --tuners ilc ilc-monitor fixed-nominal-best --scenarios wear spool
     python scripts/benchmark.py --agent mypkg.tuners:MyTuner --scenarios shift --seeds 0 1 2
-    python scripts/benchmark.py --model runs/tune_rl/model.zip            # also a saved SB3 policy
+    python scripts/benchmark.py --model runs/tune_rl/model.zip            # also a saved SB3 policy (rl-model)
+    python scripts/benchmark.py --env TetraWinding-v1 --layers 1 --tuners fixed-nominal-best rl --rl-budget 2000
+    python scripts/benchmark.py --env TetraWinding-v1 --layers 1 --tuners fixed-nominal-best rl \
+        --model runs/benchmark/offline/rl/model.zip                       # the rl row with that policy, untrained
     python scripts/benchmark.py --layers 1 --edges 3 --seeds 0 --episode-length 4 --out runs/bench_small
     python scripts/benchmark.py --env TetraWinding-v1 --out runs/benchmark_v1   # the yield matrix on v1
     python scripts/benchmark.py --scenarios --scenario-file my_cell.json --tuners ilc-monitor fixed-nominal-best
@@ -82,7 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"built-in tuners (default all: {' '.join(BUILTIN)})")
     p.add_argument("--agent", action="append", default=[], metavar="PACKAGE.MODULE:CLASS",
                    help="a third-party tuner (a subclass of agents.base.Tuner built with no arguments); repeatable")
-    p.add_argument("--model", type=Path, default=None, help="a saved SB3 policy (scripts/tune.py --agent rl) to add")
+    p.add_argument("--model", type=Path, default=None,
+                   help="a saved SB3 policy: with rl in --tuners, the rl row applies it instead of training one (it "
+                        "must be one the benchmark trained for this --env, --layers, --edges: offline/rl/model.zip "
+                        "of a run); else it is one more row, rl-model (any policy of scripts/tune.py --agent rl "
+                        "trained for this env and task)")
     p.add_argument("--scenarios", nargs="*", type=_cli.name_items(PRESETS, "scenario preset"), default=[list(PRESETS)],
                    metavar="NAME",
                    help=f"scenario presets (default all: {' '.join(PRESETS)}); '--scenarios' with no name: none, "
@@ -97,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     seeds.add_argument("--training-seeds", nargs="+", type=_cli.seed_items(OFFLINE_SEED), default=None,
                        metavar="SEEDS",
                        help=f"run the episodes on training seeds instead (each {OFFLINE_SEED} or more), to develop or "
-                            "set a tuner: its table is no held-out result, and run.json says so")
+                            "set a tuner (e.g. what the RL policy learned): its table is no held-out result, and "
+                            "run.json says so; a seed the run's offline work draws its plants from is refused")
     p.add_argument("--episode-length", type=_positive("--episode-length", 1, 1000), default=20,
                    help="steps after each episode's reset (default 20: a budget of 21 repetitions)")
     p.add_argument("--layers", type=_positive("--layers", 1, 20), default=None,
@@ -108,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluations of offline BO on the nominal plant (default 100, the paper's)")
     p.add_argument("--rl-budget", type=_positive("--rl-budget", 2, 1_000_000), default=400,
                    help="training repetitions of the RL policy, domain-randomised (default 400)")
+    p.add_argument("--rl-scenario", choices=list(PRESETS), default="random", metavar="NAME",
+                   help="the preset the RL policy trains on (default random: domain randomisation); one of "
+                        f"{' '.join(PRESETS)}")
     p.add_argument("--grid", type=float, nargs="+", default=None, metavar="X",
                    help="x = log10(Q/R) of the tied weights the oracle chooses from and fixed-robust sweeps (default "
                         "the nominal-best sweep's, 1.5 to 4.5 by 0.25)")
@@ -149,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.model is not None:
         if not args.model.is_file():
             parser.error(f"--model {args.model}: no such file")
-        tuners.append("rl-model")
+        if "rl" not in tuners:
+            tuners.append("rl-model")
     training = args.training_seeds is not None
     flag = "--training-seeds" if training else "--seeds"
     given = args.training_seeds if training else args.seeds
@@ -165,10 +177,18 @@ def main(argv: list[str] | None = None) -> int:
                                   layers=args.layers, edges=args.edges, bo_offline_budget=args.bo_offline_budget,
                                   rl_budget=args.rl_budget, model=args.model, env_id=args.env_id, grid=args.grid,
                                   oracle_levels=args.oracle_levels, presets=args.presets,
-                                  robust_seeds=args.robust_seeds, training=training)
-    except ValueError as exc:  # a preset named twice, a grid with an x twice, a level twice
-        flag = "--grid" if "grid" in str(exc) else "--oracle-levels" if "levels" in str(exc) else "--scenarios"
+                                  robust_seeds=args.robust_seeds, training=training, rl_scenario=args.rl_scenario)
+    except ValueError as exc:  # a preset named twice, a grid with an x twice, a level twice, a seed trained on
+        flag = ("--grid" if "grid" in str(exc) else "--oracle-levels" if "levels" in str(exc)
+                else flag if "training seeds" in str(exc) else "--scenarios")
         parser.error(f"argument {flag}: {exc}")
+    if args.model is not None:  # before any offline work: a policy for another env, task or action space
+        from agents.benchmark.offline import rl_model
+
+        try:
+            rl_model(args.model, args.env_id, config["env"], row="rl" in tuners)
+        except ValueError as exc:
+            parser.error(f"--model {args.model}: {exc}")
     try:
         out: Path = args.resume if args.resume is not None else args.out
         # an unreachable scheduler: before any file; then one writer per run directory for the run's whole life
