@@ -95,7 +95,7 @@ def test_a_saved_v1_policy_records_its_env_and_acts_the_same_after_loading(env1,
     meta = read_model_metadata(path)
     assert meta["env"] == {"env_id": "TetraWinding-v1", "observation": 8, "action": 2, "held_pose": [0.1, 1.0],
                            "scenario": "random", "task": {**meta["env"]["task"], "layers": 1, "edges": 1},
-                           "scenario_definition": preset_definition("random")}
+                           "scenario_definition": preset_definition("random", "TetraWinding-v1")}
     assert meta["n_training_evaluations"] == len(res.evaluations)
     assert meta["offline_repetitions"] == len(res.evaluations) + 13
     assert meta["training_time_s"] == pytest.approx(res.wall_time_s) and res.wall_time_s > 0

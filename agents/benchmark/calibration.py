@@ -80,15 +80,17 @@ def initial_pose(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tu
     return None if pose is None else (float(pose[0]), float(pose[1]))
 
 
-def preset_definition(name: str) -> dict[str, Any]:
-    """The definition of the scenario preset ``name`` as it is now (``Scenario.to_dict``).
+def preset_definition(name: str, env_id: str = DEFAULT_ENV_ID, env_kwargs: Mapping[str, Any] | None = None
+                      ) -> dict[str, Any]:
+    """The definition of the scenario preset ``name`` as it is now (``Scenario.to_dict``), in the table
+    ``gym.make(env_id, **env_kwargs)`` reads (:func:`env_presets`).
 
     Raises:
         ValueError: If ``name`` is no preset.
     """
     if name not in PRESETS:
         raise ValueError(f"no scenario preset {name!r}; the presets: {', '.join(PRESETS)}")
-    return PRESETS[name].to_dict()
+    return get_scenario(name, env_presets(env_id, env_kwargs)).to_dict()
 
 
 def env_record(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:

@@ -386,7 +386,7 @@ def rl_model(path: str | Path, env_id: str, env_kwargs: dict[str, Any], row: boo
     record = meta.get("env") or {}
     name, definition = record.get("scenario"), record.get("scenario_definition")
     try:
-        changed = definition is not None and preset_definition(str(name)) != definition
+        changed = definition is not None and preset_definition(str(name), env_id, env_kwargs) != definition
     except ValueError:  # trained on a scenario that is no preset
         changed = False
     if changed:
