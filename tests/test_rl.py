@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -228,6 +229,18 @@ def test_a_killed_training_run_resumes_to_the_uninterrupted_result(tmp_path, cap
     with pytest.raises(SystemExit):
         tune.main([*ARGV, "--out", str(out)])
     assert "holds the checkpoints of a finished training run" in capsys.readouterr().err
+
+
+def test_training_leaves_no_sb3_log_folder_in_the_temporary_directory(tmp_path, random_env, monkeypatch):
+    # SB3's default logger makes tempdir/SB3-<date and time> on every learn(), even at verbose=0
+    system_tmp = tmp_path / "tmp"
+    system_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(system_tmp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    res = RLTuner(QUICK).learn(random_env, budget=12, seed=1, train_seeds=[2], checkpoint_dir=tmp_path / "run",
+                               checkpoint_every=5)  # three learn() calls, past learning_starts (SAC's updates log)
+    assert len(res.evaluations) >= 12
+    assert sorted(system_tmp.glob("SB3-*")) == []
 
 
 def test_checkpoints_change_nothing_and_refuse_another_configuration(tmp_path, random_env):

@@ -33,6 +33,18 @@ def _require_sb3() -> Any:
                                         "(torch==2.13.0 CPU build, then stable-baselines3)")
 
 
+def _silent_logger() -> Any:
+    """An SB3 logger that writes nothing anywhere.
+
+    Without a logger of its own, every ``model.learn`` configures SB3's default one, which creates a folder
+    ``SB3-<date and time>`` under the system's temporary directory even at ``verbose=0`` (and leaves it there).
+    The tuner reports training through its own record, so SB3's logger gets no output format and no folder.
+    """
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
+
+
 def read_model_metadata(path: str | Path) -> dict[str, Any] | None:
     """The tuner's record saved with an SB3 model (:data:`METADATA_KEY`), None for a model saved without one."""
     p = Path(path)
@@ -271,6 +283,7 @@ class RLTuner(Tuner):
                 cb.stopped_by_user = cb.stop = True
                 break
         fresh = ckpt is None
+        self.model.set_logger(_silent_logger())  # (not saved with the model: set on a restored one too)
         while not cb.stop:
             self.model.learn(total_timesteps=chunk, reset_num_timesteps=fresh, callback=cb)
             fresh = False
