@@ -604,6 +604,7 @@ SCRIPT_CASES = [
     ("demo", ["--layers", "1", "--edges", "9"], "--edges"),
     ("demo", ["--seed", "-1"], "--seed"),
     ("demo", ["--out", FILE], "--out"),
+    ("demo", ["--ship-sweep", FILE], "--ship-sweep"),
     ("plot_path", ["--layers", "0"], "--layers"),
     ("plot_path", ["--edges", "0"], "--edges"),
     ("plot_path", ["--layers", "1", "--edges", "9"], "--edges"),

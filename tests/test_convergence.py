@@ -168,6 +168,95 @@ def test_the_sweep_is_cached_per_task_and_a_bad_entry_is_run_again(tmp_path, mon
     assert rerun.computed == 2 and rerun.errors == first.errors and "unusable" in caplog.text
 
 
+def _demo_sweep_task(env_id: str) -> tuple[str, dict[str, Any], list[float] | None]:
+    """The task of the robust law's sweep in ``make demo`` on ``env_id`` (``run_demo``'s env)."""
+    env = gym.make(env_id, layers=4, edges=None)
+    try:
+        return ILCTuner(ILCConfig()).sweep_task(env)
+    finally:
+        env.close()
+
+
+#: Two settings of the grid each shipped sweep is checked at in the fast tier: identity (missing every target) and
+#: one that meets them on both default tasks.
+SHIPPED_CHECKED = (0.0, 3.0)
+
+
+@pytest.mark.parametrize("env_id", ["TetraWinding-v0", "TetraWinding-v1"])
+def test_the_demo_tasks_load_their_shipped_sweep_and_it_is_what_the_plant_does(env_id, tmp_path, monkeypatch, caplog):
+    monkeypatch.setattr(sweep_mod, "sweep_dir", lambda: tmp_path)  # an empty user's cache
+    task = _demo_sweep_task(env_id)
+    assert sweep_key(*task) in sweep_mod.shipped_keys(), \
+        f"not shipped (scripts/demo.py --env {env_id} --ship-sweep agents/ilc/shipped)"
+    with caplog.at_level(logging.INFO, logger="agents.ilc.sweep"):
+        shipped = nominal_sweep(*task)
+    assert (shipped.source, shipped.computed, shipped.repetitions, shipped.xs) == ("shipped", 0, 25, SWEEP_GRID)
+    assert "loaded from the shipped sweeps" in caplog.text
+    assert list(tmp_path.glob("sweep-*.json")) == []  # read, never copied into the user's cache
+    assert shipped.met[SWEEP_GRID.index(3.0)] and not shipped.met[0]
+    rerun = nominal_sweep(*task, grid=SHIPPED_CHECKED, cache=False)  # the plant now, at two of its settings
+    assert rerun.source == "run" and rerun.computed == 2
+    for x, errors, met, aborted in zip(rerun.xs, rerun.errors, rerun.met, rerun.aborted, strict=True):
+        i = SWEEP_GRID.index(x)
+        assert (errors, met, aborted) == (shipped.errors[i], shipped.met[i], shipped.aborted[i]), x
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ["TetraWinding-v0", "TetraWinding-v1"])
+def test_running_a_shipped_sweep_again_gives_the_shipped_sweep(env_id):
+    task = _demo_sweep_task(env_id)
+    shipped, rerun = nominal_sweep(*task), nominal_sweep(*task, cache=False)
+    assert shipped.source == "shipped" and rerun.source == "run"
+    assert (rerun.xs, rerun.errors, rerun.met, rerun.aborted, rerun.pose, rerun.key) == \
+        (shipped.xs, shipped.errors, shipped.met, shipped.aborted, shipped.pose, shipped.key)
+
+
+def test_a_shipped_sweep_is_read_behind_the_cache_and_a_bad_one_is_run_again(tmp_path, monkeypatch, caplog):
+    from agents.runs.tuning import demo_report
+
+    cache, shipped_dir = tmp_path / "cache", tmp_path / "shipped"
+    cache.mkdir()
+    monkeypatch.setattr(sweep_mod, "sweep_dir", lambda: cache)
+    monkeypatch.setattr(sweep_mod, "SHIPPED_DIR", shipped_dir)
+    task = {"layers": 1, "edges": 1}
+    written = sweep_mod.ship(shipped_dir, "TetraWinding-v0", task, None)  # run afresh, the whole grid
+    assert (written.source, written.computed) == ("run", 25) and sweep_mod.shipped_keys(shipped_dir) == {written.key}
+    assert list(cache.glob("sweep-*.json")) == []  # shipping reads and writes no cache
+
+    # the tuner loads it (nothing run, nothing copied into the user's cache) and says so; so does the demo's report
+    env = gym.make("TetraWinding-v0", **task)
+    try:
+        res = ILCTuner(ILCConfig()).run(env, seed=0, budget=3)
+    finally:
+        env.close()
+    s = res.summary
+    assert (s["sweep_source"], s["n_offline_run_here"], s["n_offline_repetitions"]) == ("shipped", 0, 25)
+    assert s["sweep_key"] == written.key and list(cache.glob("sweep-*.json")) == []
+    assert "25 repetitions of the nominal sweep, loaded from the sweeps shipped with the package, not run again" \
+        in demo_report(res, tmp_path, layers=1, edges=1)
+
+    # the user's cache is read first; without the shipped ones the sweep runs
+    grid = (0.0, 3.0)
+    key = sweep_key("TetraWinding-v0", task, None, grid)
+    body = {**written.to_dict(), "key": key, "xs": list(grid), "errors": [written.errors[0], written.errors[12]],
+            "met": [written.met[0], written.met[12]], "aborted": [written.aborted[0], written.aborted[12]]}
+    (shipped_dir / sweep_mod.entry_name(key)).write_text(json.dumps(body))
+    assert nominal_sweep("TetraWinding-v0", task, None, grid).source == "shipped"
+    ran = nominal_sweep("TetraWinding-v0", task, None, grid, shipped=False)
+    assert (ran.source, ran.computed) == ("run", 2) and ran.errors == tuple(map(tuple, body["errors"]))
+    assert nominal_sweep("TetraWinding-v0", task, None, grid).source == "cache"
+
+    # a bad shipped entry is logged and the sweep run (and cached in the user's directory); the entry is left alone
+    (cache / sweep_mod.entry_name(key)).unlink()
+    bad = {**body, "errors": [[1.0], [2.0, 3.0]]}
+    (shipped_dir / sweep_mod.entry_name(key)).write_text(json.dumps(bad))
+    with caplog.at_level(logging.WARNING, logger="agents.ilc.sweep"):
+        rerun = nominal_sweep("TetraWinding-v0", task, None, grid)
+    assert (rerun.source, rerun.computed) == ("run", 2) and "shipped nominal sweep" in caplog.text
+    assert rerun.errors == ran.errors and (cache / sweep_mod.entry_name(key)).is_file()
+    assert json.loads((shipped_dir / sweep_mod.entry_name(key)).read_text()) == bad
+
+
 # ---------------------------------------------------------------------------------------------- the map
 def test_the_starts_are_a_grid_or_a_seeded_sobol_set_inside_the_bounds():
     starts = grid_starts()

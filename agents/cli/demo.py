@@ -13,6 +13,10 @@ Examples:
     python scripts/demo.py                       # the default task (4 layers)
     python scripts/demo.py --layers 1 --edges 2  # a quick look
     python scripts/demo.py --env TetraWinding-v1 --out runs/demo_v1
+    python scripts/demo.py --ship-sweep agents/ilc/shipped   # write the shipped nominal sweep of the v0 task
+
+The nominal sweeps of the two default tasks ship with the package (``agents/ilc/shipped/``, validated on load):
+the demo loads them and says so; another task runs its sweep once (25 repetitions), then cached.
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_cli.seed, default=0, help="seed of the env (default 0)")
     p.add_argument("--out", type=_cli.output_dir, default=Path("runs") / "demo",
                    help="output directory (default runs/demo)")
+    p.add_argument("--ship-sweep", type=_cli.output_dir, default=None, metavar="DIR",
+                   help="instead of tuning, run the robust law's nominal sweep of this task afresh and write it into "
+                        "DIR (the package's: agents/ilc/shipped)")
     return p
 
 
@@ -95,6 +102,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _cli.check_env(parser, {"--layers": ("layers", args.layers), "--edges": ("edges", args.edges)}, args.env_id)
     env_kwargs = {"layers": args.layers, "edges": args.edges}
+    if args.ship_sweep is not None:
+        from agents.runs.tuning import ship_demo_sweep
+
+        sweep = ship_demo_sweep(args.ship_sweep, layers=args.layers, edges=args.edges, env_id=args.env_id)
+        print(f"{args.env_id}: the nominal sweep of this task ({sweep.repetitions} repetitions, run now) written to "
+              f"{args.ship_sweep / ('sweep-' + sweep.key + '.json')}")
+        return 0
     heartbeat = None
     if plan_is_cached(args.env_id, env_kwargs):
         print(f"{args.env_id}: the planned reference of this task is shipped or in the disk cache; building the env",

@@ -9,7 +9,18 @@ cache root of :mod:`winding_env.cache_paths` (``ilc_sweep/``), keyed by the task
 arguments with the scenario set to ``nominal``, the pose, the grid and the seed), written atomically under a
 lock (two processes that need the same sweep run it once) and validated on load (an entry that does not parse,
 names another key or holds non-finite errors is run again, with a warning). Its repetitions are offline: the
-tuner reports them (``summary()["n_offline_repetitions"]``), whether this process ran them or found them cached.
+tuner reports them (``summary()["n_offline_repetitions"]``), whether this process ran them, found them cached or
+loaded them from the package (``summary()["sweep_source"]``).
+
+**Shipped sweeps.** The package carries the sweeps of the demo's two tasks (``make demo``: ``TetraWinding-v0``
+and ``-v1`` with ``layers=4, edges=None``, v1's pose held at its initial one) in :data:`SHIPPED_DIR`
+(``agents/ilc/shipped/``, package data), written by ``scripts/demo.py [--env ...] --ship-sweep
+agents/ilc/shipped`` (:func:`ship`: the sweep run afresh, no cache read). It is a read-only second cache
+directory behind the user's: :func:`nominal_sweep` looks there when the user's directory has no valid entry of
+the key, validates a shipped entry exactly like a cached one (it parses, names this key and version, holds
+finite errors) and never writes to it; a bad shipped entry is logged as a warning and the sweep is run (and
+cached in the user's directory) as if nothing were shipped. ``tests/test_ilc_sweep.py`` runs settings of each
+shipped sweep again and compares them with it (the slow tier: every setting).
 """
 
 from __future__ import annotations
@@ -18,7 +29,7 @@ import hashlib
 import json
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +52,12 @@ SWEEP_SEED = 1000
 #: Bumped when what a sweep measures changes (old cache entries are then ignored).
 SWEEP_VERSION = 1
 
+#: Read-only directory of the sweeps shipped with the package (see the module docstring).
+SHIPPED_DIR = Path(__file__).with_name("shipped")
+
+#: Where a sweep came from (:attr:`NominalSweep.source`).
+SOURCES = ("given", "run", "cache", "shipped")
+
 #: The keyword arguments that do not change the nominal plant's repetition at given weights.
 _NOT_THE_TASK = ("scenario", "episode_length", "terminate_on_targets", "wall_clock_kpis", "initial_q", "initial_r",
                  "reward_weights")
@@ -58,6 +75,8 @@ class NominalSweep:
         pose: The pose weights ``[w_axis, w_posture]`` held (v1), or None (v0).
         key: The cache key of the task (empty for a sweep made by hand).
         computed: The repetitions this process ran for it (0: loaded from the cache, or given).
+        source: Where it came from: ``"run"`` (here), ``"cache"`` (the user's), ``"shipped"`` (the package's,
+            :data:`SHIPPED_DIR`) or ``"given"`` (made by hand).
     """
 
     xs: tuple[float, ...]
@@ -67,6 +86,7 @@ class NominalSweep:
     pose: tuple[float, ...] | None = None
     key: str = ""
     computed: int = 0
+    source: str = "given"
 
     def __post_init__(self) -> None:
         """Validate the sweep.
@@ -83,6 +103,8 @@ class NominalSweep:
             raise ValueError("a sweep needs one finite error vector of the same length per setting")
         if len(self.met) != xs.size or len(self.aborted) != xs.size:
             raise ValueError("a sweep needs one met and one aborted flag per setting")
+        if self.source not in SOURCES:
+            raise ValueError(f"a sweep's source is one of {SOURCES}, got {self.source!r}")
 
     @property
     def repetitions(self) -> int:
@@ -140,7 +162,12 @@ def sweep_dir() -> Path:
     return usable_dir(cache_root() / "ilc_sweep")
 
 
-def _load(path: Path, key: str) -> NominalSweep | None:
+def entry_name(key: str) -> str:
+    """The file name of the entry of ``key`` (in the user's cache and in :data:`SHIPPED_DIR`)."""
+    return f"sweep-{key}.json"
+
+
+def _load(path: Path, key: str, source: str = "cache") -> NominalSweep | None:
     if not path.is_file():
         return None
     try:
@@ -148,10 +175,20 @@ def _load(path: Path, key: str) -> NominalSweep | None:
         sweep = NominalSweep.from_dict(data)
         if data.get("version") != SWEEP_VERSION or sweep.key != key:
             raise ValueError("another key or version")
-        return sweep
+        return replace(sweep, source=source)
     except (OSError, ValueError) as exc:
-        logger.warning("nominal sweep cache entry %s is unusable (%s): running the sweep again", path, exc)
+        what = "shipped nominal sweep" if source == "shipped" else "nominal sweep cache entry"
+        logger.warning("%s %s is unusable (%s): running the sweep again", what, path, exc)
         return None
+
+
+def shipped_keys(shipped_dir: Path | None = None) -> frozenset[str]:
+    """Keys of the sweeps in ``shipped_dir`` (default :data:`SHIPPED_DIR`; :func:`nominal_sweep` still validates
+    them)."""
+    directory = SHIPPED_DIR if shipped_dir is None else shipped_dir
+    if not directory.is_dir():
+        return frozenset()
+    return frozenset(path.stem.removeprefix("sweep-") for path in directory.glob("sweep-*.json"))
 
 
 def env_task(env: Any) -> tuple[str, dict[str, Any]]:
@@ -170,8 +207,10 @@ def env_task(env: Any) -> tuple[str, dict[str, Any]]:
 
 
 def nominal_sweep(env_id: str, env_kwargs: Mapping[str, Any], pose: Sequence[float] | None,
-                  grid: Sequence[float] = SWEEP_GRID, seed: int = SWEEP_SEED, cache: bool = True) -> NominalSweep:
-    """The sweep of the nominal plant of the task ``(env_id, env_kwargs)``: from the cache, else run and cached.
+                  grid: Sequence[float] = SWEEP_GRID, seed: int = SWEEP_SEED, cache: bool = True,
+                  shipped: bool = True) -> NominalSweep:
+    """The sweep of the nominal plant of the task ``(env_id, env_kwargs)``: from the cache, else the package's
+    shipped one, else run and cached.
 
     Args:
         env_id: The registered env.
@@ -179,14 +218,15 @@ def nominal_sweep(env_id: str, env_kwargs: Mapping[str, Any], pose: Sequence[flo
         pose: The pose weights to hold (v1), or None (v0).
         grid: The settings x.
         seed: The seed of every repetition.
-        cache: Read and write the cache (False: always run).
+        cache: Read and write the cache (False: always run; nothing shipped is read either).
+        shipped: Also read the sweeps shipped with the package (:data:`SHIPPED_DIR`, behind the cache).
 
     Returns:
-        The sweep; ``computed`` the repetitions run here (0 when cached).
+        The sweep; ``computed`` the repetitions run here (0 when loaded), ``source`` where it came from.
     """
     key = sweep_key(env_id, env_kwargs, pose, grid, seed)
     kwargs: dict[str, Any] = {k: v for k, v in env_kwargs.items() if k not in _NOT_THE_TASK} | {"scenario": "nominal"}
-    path = sweep_dir() / f"sweep-{key}.json"
+    path = sweep_dir() / entry_name(key)
 
     def run(env: Any) -> NominalSweep:
         errors, met, aborted = [], [], []
@@ -200,7 +240,8 @@ def nominal_sweep(env_id: str, env_kwargs: Mapping[str, Any], pose: Sequence[flo
             aborted.append(bool(info.get("aborted")))
             logger.info("nominal sweep x = %g: e = %s", x, np.round(errors[-1], 3))
         return NominalSweep(tuple(float(x) for x in grid), tuple(errors), tuple(met), tuple(aborted),
-                            None if pose is None else tuple(float(p) for p in pose), key, computed=len(grid))
+                            None if pose is None else tuple(float(p) for p in pose), key, computed=len(grid),
+                            source="run")
 
     def on_own_env() -> NominalSweep:
         # an env of its own, closed after: never a worker's warm env, which a caller may be holding
@@ -218,9 +259,27 @@ def nominal_sweep(env_id: str, env_kwargs: Mapping[str, Any], pose: Sequence[flo
         return on_own_env()
     with exclusive_lock(path.with_suffix(".lock")):
         found = _load(path, key)
+        if found is None and shipped and SHIPPED_DIR.resolve() != path.parent.resolve():
+            found = _load(SHIPPED_DIR / entry_name(key), key, source="shipped")
+            if found is not None:
+                logger.info("nominal sweep of %s loaded from the shipped sweeps (%s)", env_id, key[:12])
         if found is not None:
             return found
         logger.info("running the nominal sweep of %s (%d repetitions, offline) into %s", env_id, len(grid), path)
         sweep = on_own_env()
         atomic_write(path, json.dumps(sweep.to_dict(), indent=1).encode())
         return sweep
+
+
+def ship(directory: Path, env_id: str, env_kwargs: Mapping[str, Any], pose: Sequence[float] | None) -> NominalSweep:
+    """Run the sweep of a task afresh (no cache, nothing shipped read) and write it into ``directory`` as an entry
+    :func:`nominal_sweep` reads (the package's are in :data:`SHIPPED_DIR`).
+
+    Returns:
+        The sweep written.
+    """
+    sweep = nominal_sweep(env_id, env_kwargs, pose, cache=False)
+    directory.mkdir(parents=True, exist_ok=True)
+    atomic_write(directory / entry_name(sweep.key), json.dumps(sweep.to_dict(), indent=1).encode())
+    logger.info("shipped the nominal sweep of %s (%s) into %s", env_id, sweep.key[:12], directory)
+    return sweep

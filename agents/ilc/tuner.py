@@ -132,7 +132,7 @@ from agents.ilc.config import DIFFERENCES, MODES, REFRESH, ILCConfig, load_sensi
 from agents.ilc.law import model_step, norm_optimal_update, secant_update
 from agents.ilc.safe import SafeLaw
 from agents.ilc.sweep import NominalSweep, env_task, nominal_sweep
-from agents.space import WeightSpace, initial_weights_of
+from agents.space import WeightSpace, action_map_of, initial_weights_of
 from winding_env.envs import weights as wmap
 
 FloatArray = NDArray[np.float64]
@@ -226,12 +226,21 @@ class ILCTuner(Tuner):
             raise ValueError("safe=True never probes on real parts: give S (measured offline, e.g. "
                              "agents.benchmark.offline.sweep_sensitivity) or config.sensitivity")
         if self.config.law == "robust" and self._sweep is None:
-            env_id, kwargs = env_task(env)
-            pose = None
-            if self.action_map.pose:
-                start = self.config.initial_pose
-                pose = list(start) if start is not None else (initial_weights_of(env) or {}).get("pose", [0.1, 1.0])
-            self._sweep = nominal_sweep(env_id, kwargs, pose)
+            self._sweep = nominal_sweep(*self.sweep_task(env))
+
+    def sweep_task(self, env: gym.Env[Any, Any]) -> tuple[str, dict[str, Any], list[float] | None]:
+        """The task of the nominal sweep the robust law models ``env`` with: ``(env id, its gym.make keywords,
+        the pose held)``; the pose is the configured initial one, else the env's (None on v0).
+
+        Raises:
+            ValueError: If the env was not made by ``gym.make`` (:func:`agents.ilc.sweep.env_task`).
+        """
+        env_id, kwargs = env_task(env)
+        pose = None
+        if action_map_of(env).pose:
+            start = self.config.initial_pose
+            pose = list(start) if start is not None else (initial_weights_of(env) or {}).get("pose", [0.1, 1.0])
+        return env_id, kwargs, pose
 
     def initial_weights(self) -> dict[str, list[float]] | None:
         """The configured initial weights, if any."""
@@ -302,6 +311,7 @@ class ILCTuner(Tuner):
             "n_offline_repetitions": 0 if self._sweep is None else self._sweep.repetitions,
             "n_offline_run_here": 0 if self._sweep is None else self._sweep.computed,
             "sweep_key": None if self._sweep is None else self._sweep.key,
+            "sweep_source": None if self._sweep is None else self._sweep.source,
             "n_backtracks": self.n_backtracks,
             "n_backouts": self.n_backouts,
             "trust_radius": self._radius,

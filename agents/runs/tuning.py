@@ -186,6 +186,16 @@ def _tuner(config: Any) -> Any:
     return BOTuner(config) if isinstance(config, BOConfig) else ILCTuner(config)
 
 
+def sweep_origin(summary: Mapping[str, Any]) -> str:
+    """Where the robust law's nominal sweep of an ILC run came from, in words (its ``summary()``)."""
+    source = summary.get("sweep_source")
+    if source == "shipped":
+        return "loaded from the sweeps shipped with the package, not run again"
+    if source == "given":
+        return "given to the tuner"
+    return "run now" if summary.get("n_offline_run_here") else "from the cache"
+
+
 def tune_report(res: TuningResult, out: Path) -> str:
     """What ``tune`` prints after a run: the KPIs per repetition, the stop, the best and final weights."""
     lines = [kpi_table(res.evaluations),
@@ -199,7 +209,7 @@ def tune_report(res: TuningResult, out: Path) -> str:
                      f"{s['converged_at_update']} (stop: {s['stop_reason']})")
         if s.get("n_offline_repetitions"):
             lines.append(f"offline: the nominal sweep, {s['n_offline_repetitions']} repetitions on the nominal plant "
-                         f"({'run now' if s.get('n_offline_run_here') else 'from the cache'})")
+                         f"({sweep_origin(s)})")
     if res.agent == "rl":
         lines.append(f"RL policy from the initial weights: repetitions to meet the targets per seed "
                      f"{s['policy_evaluation']['repetitions_to_targets']}")
@@ -238,6 +248,21 @@ def run_demo(out: Path, *, layers: int = 4, edges: int | None = None, seed: int 
     return res
 
 
+def ship_demo_sweep(directory: Path, *, layers: int = 4, edges: int | None = None,
+                    env_id: str = DEFAULT_ENV_ID) -> Any:
+    """Run the nominal sweep of the demo's task afresh and write it into ``directory`` (the package's shipped sweeps
+    are ``agents/ilc/shipped/``: :mod:`agents.ilc.sweep`); returns the :class:`~agents.ilc.sweep.NominalSweep`."""
+    from agents.ilc import ILCConfig, ILCTuner
+    from agents.ilc.sweep import ship
+
+    env = gym.make(env_id, layers=layers, edges=edges)  # the env run_demo tunes: the same task, the same key
+    try:
+        task = ILCTuner(ILCConfig()).sweep_task(env)
+    finally:
+        env.close()
+    return ship(directory, *task)
+
+
 def demo_report(res: TuningResult, out: Path, *, layers: int = 4, edges: int | None = None,
                 env_id: str = DEFAULT_ENV_ID) -> str:
     """What ``demo`` prints after its run."""
@@ -252,7 +277,7 @@ def demo_report(res: TuningResult, out: Path, *, layers: int = 4, edges: int | N
         f"\n{s['n_sensitivity_runs']} sensitivity runs + {s['n_update_repetitions']} update repetitions "
         f"= {len(res.evaluations)} repetitions in all (offline, on the nominal plant before them: "
         f"{s.get('n_offline_repetitions', 0)} repetitions of the nominal sweep, "
-        f"{'run now' if s.get('n_offline_run_here') else 'from the cache'}); "
+        f"{sweep_origin(s)}); "
         + (f"all targets met after update {met} (evaluation {res.converged_at_evaluation})"
            if met is not None else f"targets NOT met (stop: {s['stop_reason']})"),
         "final (held) weights:\n" + weights_text(res.final_weights),
