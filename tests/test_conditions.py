@@ -21,6 +21,9 @@ from winding_env.reference import TaskConfig, build_reference
 from winding_env.scenarios import PRESETS, Change, Scenario, get_scenario
 
 CHECK = {"layers": 1, "edges": 3}
+#: The checkers of the presets and the products run on one edge: what a preset or a product changes (the plant's
+#: conditions, the reference, the episode) reaches the env the same on any length of path.
+PRESET_CHECK = {"layers": 1, "edges": 1}
 RANDOM_PRESETS = ("wear", "spool", "tension", "random", "shift", "changeover")
 
 
@@ -119,7 +122,9 @@ def test_scenarios_are_data_users_write_without_code(tmp_path):
         get_scenario("hurricane")
 
 
-def test_products_are_validated_and_plan_feasibly():
+#: The fast tier plans the products on the one edge their checkers run (the same plans); the slow tier on three.
+@pytest.mark.parametrize("edges", [1, pytest.param(3, marks=pytest.mark.slow)])
+def test_products_are_validated_and_plan_feasibly(edges):
     assert get_product("tetra80") == Product() and PRODUCTS["tetra80-fast"].speed_factor == pytest.approx(1.5)
     for bad in ({"edge_length": 0.001}, {"tcp_speed": 5.0}, {"layers": 0}, {"core_center": (0.0, float("inf"), 0)}):
         with pytest.raises(ValueError, match=next(iter(bad))):
@@ -127,7 +132,7 @@ def test_products_are_validated_and_plan_feasibly():
     with pytest.raises(ValueError, match="unknown product"):
         get_product("cube")
     for name in ("tetra60", "tetra120", "tetra80-side"):
-        ref, report = plan_with_report(PRODUCTS[name].task(edges=3, layers=1))
+        ref, report = plan_with_report(PRODUCTS[name].task(edges=edges, layers=1))
         assert report.feasible, (name, report.violations)
         assert ref.n_samples > 10
 
@@ -235,7 +240,7 @@ def test_a_scenario_reaches_the_plant_and_info_reports_it():
 
 @pytest.mark.parametrize("name", ["nominal", *RANDOM_PRESETS])
 def test_presets_pass_the_checkers_and_are_seeded(name):
-    env = gym.make("TetraWinding-v0", scenario=name, episode_length=3, **CHECK)
+    env = gym.make("TetraWinding-v0", scenario=name, episode_length=3, **PRESET_CHECK)
     try:
         _pass_the_checkers(env)
     finally:
@@ -286,6 +291,7 @@ def test_episode_length_and_termination_follow_the_scenario():
         nominal.close()
 
 
+@pytest.mark.slow
 def test_the_checkers_pass_on_the_default_env_with_no_option_set():
     env = gym.make("TetraWinding-v0")  # the default task, exactly as a user makes it
     try:
@@ -294,9 +300,38 @@ def test_the_checkers_pass_on_the_default_env_with_no_option_set():
         env.close()
 
 
+def test_the_default_env_with_no_option_set_is_the_checked_env_on_its_default_task():
+    """The fast tier's default env: gymnasium's passive checker (``gym.make`` wraps every env in it) checks its
+    spaces, its first reset and its first step with warnings as errors, and its spaces are those of the short task
+    both checkers pass on (test_presets_pass_the_checkers_and_are_seeded[nominal]; the full checkers on the default
+    task: the slow tier)."""
+    from gymnasium.wrappers.common import PassiveEnvChecker
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make("TetraWinding-v0")  # the default task, exactly as a user makes it
+        short = gym.make("TetraWinding-v0", scenario="nominal", episode_length=3, **PRESET_CHECK)
+        try:
+            wrapper, checked = env, False
+            while isinstance(wrapper, gym.Wrapper):
+                checked = checked or isinstance(wrapper, PassiveEnvChecker)
+                wrapper = wrapper.env
+            assert checked
+            assert (env.observation_space, env.action_space) == (short.observation_space, short.action_space)
+            assert env.unwrapped.reference.n_samples > 2 * short.unwrapped.reference.n_samples  # another task
+            obs, info = env.reset(seed=0)
+            assert env.observation_space.contains(obs) and info["product"] == "tetra80"
+            obs, reward, term, trunc, info = env.step(env.action_space.sample())
+            assert env.observation_space.contains(obs) and np.isfinite(reward)
+            assert isinstance(term, bool) and isinstance(trunc, bool)
+        finally:
+            env.close()
+            short.close()
+
+
 @pytest.mark.parametrize("product", sorted(PRODUCTS))
 def test_every_product_passes_the_checkers(product):
-    env = gym.make("TetraWinding-v0", product=product, **CHECK)
+    env = gym.make("TetraWinding-v0", product=product, **PRESET_CHECK)
     try:
         _pass_the_checkers(env)
         _, info = env.reset(seed=0)

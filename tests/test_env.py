@@ -13,8 +13,8 @@ from gymnasium.utils.env_checker import check_env
 import winding_env.envs  # registers the id
 
 SHORT = {"layers": 1}
-# The checkers run a dozen repetitions with random weights: three edges of one layer keep them quick.
-CHECK = {"layers": 1, "edges": 3}
+# The checkers run some thirty repetitions with random weights: one edge of one layer keeps them quick.
+CHECK = {"layers": 1, "edges": 1}
 GOOD = ([100.0] * 3, [0.01] * 6)  # Q/R = 1e4
 AGGRESSIVE = ([1e3] * 3, [1e-2] * 6)  # Q/R = 1e5: past the stability limit of the servo loop
 from winding_env.kpi import WALL_CLOCK_KPIS as TIMING_KPIS  # noqa: E402  (machine-dependent)
