@@ -11,6 +11,7 @@ import pytest
 
 import winding_env  # noqa: F401
 from winding_env.cache_paths import CACHE_ENV_VAR
+from winding_env.envs.config import config_from_kwargs
 from winding_env.kpi import compute_kpis
 from winding_env.nmpc import BACKENDS, SOLVERS, ControllerConfig, TrackingNMPC
 from winding_env.nmpc import codegen as nmpc_codegen
@@ -20,7 +21,7 @@ from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
 from winding_env.rollout import horizon_reference, run_repetition
 
-SHORT = {"layers": 1, "edges": 3}
+SHORT = {"layers": 1, "edges": 2}  # two edges: the settings compared still span the landscape (the checks below)
 SETTINGS = {
     "identity": (np.ones(3), np.ones(6)),
     "good": (np.full(3, 100.0), np.full(6, 0.01)),
@@ -105,7 +106,7 @@ def test_rti_repetition_depends_only_on_its_weights():
 
 @pytest.fixture(scope="module")
 def short_task():
-    task = TaskConfig(layers=1, edges=3)
+    task = TaskConfig(layers=1, edges=3)  # three edges: the QP iteration cap fails some solves there
     ref = build_reference(task)
     plant = PybulletPlant(PlantConfig(), np.array(task.tcp_offset))
     yield task, ref, plant
@@ -200,14 +201,25 @@ def test_compiled_artefact_cache_reuses_and_detects_corruption(tmp_path, monkeyp
     nmpc_codegen.clear_memo()
 
 
+def _ipopt_env(compiled: bool, pose: dict, horizon: int) -> gym.Env:
+    """The short task under IPOPT (compiled or not) with an NMPC horizon of ``horizon`` samples."""
+    config = config_from_kwargs(solver="ipopt", ipopt_compiled=compiled, wall_clock_kpis=False, **SHORT, **pose)
+    config = dataclasses.replace(config, controller=dataclasses.replace(config.controller, horizon=horizon))
+    return gym.make("TetraWinding-v0", config=config)
+
+
+@pytest.mark.parametrize("horizon", [3, pytest.param(10, marks=pytest.mark.slow)], ids=["N3", "N10"])
 @pytest.mark.parametrize("pose", [{}, POSE], ids=["paper", "pose_aware"])
-def test_compiled_ipopt_gives_bit_identical_closed_loops(pose):
-    """The compiled NLP functions perform the virtual machine's operations: same iterates, same repetition."""
+def test_compiled_ipopt_gives_bit_identical_closed_loops(pose, horizon):
+    """The compiled NLP functions perform the virtual machine's operations: same iterates, same repetition.
+
+    The fast tier compiles the NLP of a 3-sample horizon (the same generated functions, a fraction of the compile
+    time); the slow tier that of the env's 10."""
     runs = {}
     for compiled in (False, True):
-        env = gym.make("TetraWinding-v0", solver="ipopt", ipopt_compiled=compiled, wall_clock_kpis=False, **SHORT,
-                       **pose)
+        env = _ipopt_env(compiled, pose, horizon)
         try:
+            assert env.unwrapped.config.controller.horizon == horizon
             nlp_hessian = env.unwrapped._controller.solver_function.get_function("nlp_hess_l")
             assert nlp_hessian.class_name() == ("External" if compiled else "SXFunction")
             runs[compiled] = [env.reset(options={"Q": SETTINGS[n][0], "R": SETTINGS[n][1]})[1]
