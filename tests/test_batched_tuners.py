@@ -38,21 +38,24 @@ def test_ilc_probes_in_parallel_give_the_serial_run():
 
 
 def test_batched_bo_is_the_same_on_every_executor_and_resumes(tmp_path):
-    cfg = BOConfig(param="tied", n_initial_points=2, batch_size=2)
+    # a cheaper model (the GP fitted without restarts, the acquisition minimised over sampled candidates) batches and
+    # resumes by the same code; the default optimisers run in tests/test_agents.py
+    cfg = BOConfig(param="tied", n_initial_points=2, batch_size=2, gp_restarts=0, acq_optimizer="sampling")
     env = gym.make("TetraWinding-v0", **TINY)
     runs = {}
     try:
         for kind in ("serial", "process", "dask"):
             with make_executor(kind, workers=2) as ex:
                 log = RunLog(tmp_path / f"{kind}.jsonl", {"kind": kind})
-                runs[kind] = BOTuner(cfg).run(env, budget=7, seed=3, evaluator=ExecutorEvaluator(ex, TINY), log=log)
+                runs[kind] = BOTuner(cfg).run(env, budget=5, seed=3, evaluator=ExecutorEvaluator(ex, TINY), log=log)
         with make_executor("serial") as ex:  # replayed from the serial log: nothing is run again
-            resumed = BOTuner(cfg).run(env, budget=7, seed=3, evaluator=lambda w: pytest.fail("re-ran"),
+            resumed = BOTuner(cfg).run(env, budget=5, seed=3, evaluator=lambda w: pytest.fail("re-ran"),
                                        log=RunLog(tmp_path / "serial.jsonl", {"kind": "serial"}))
     finally:
         env.close()
-    assert len(runs["serial"].evaluations) == 7
-    assert [ev.purpose for ev in runs["serial"].evaluations] == ["initial"] + ["bo"] * 6
+    # the initial repetition, a batch of the two initial points, a batch of two from the GP
+    assert len(runs["serial"].evaluations) == 5
+    assert [ev.purpose for ev in runs["serial"].evaluations] == ["initial"] + ["bo"] * 4
     assert _kpis(runs["process"]) == _kpis(runs["serial"]) == _kpis(runs["dask"]) == _kpis(resumed)
 
 

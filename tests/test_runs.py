@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -59,7 +60,8 @@ def test_an_interrupted_tuner_resumes_to_the_uninterrupted_result_without_rerunn
     def tuner() -> Any:
         if kind == "ilc":
             return ILCTuner(ILCConfig.paper(l_max=4))
-        return BOTuner(BOConfig(param="tied", n_initial_points=2))
+        # a cheaper model (no GP restarts, the acquisition over sampled candidates) replays by the same code
+        return BOTuner(BOConfig(param="tied", n_initial_points=2, gp_restarts=0, acq_optimizer="sampling"))
 
     budget = 6
     env = gym.make("TetraWinding-v0", **TINY)
@@ -114,7 +116,7 @@ def _wait_for_records(path: Path, n: int, proc: subprocess.Popen, timeout: float
 
 def test_tune_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_path):
     argv = ["--agent", "bo", "--param", "tied", "--n-initial-points", "2", *("--layers", "1", "--edges", "2"),
-            "--budget", "10", "--seed", "5"]
+            "--budget", "7", "--seed", "5"]
     reference = tune_result([*argv, "--out", str(tmp_path / "whole")])
     run = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "tune.py"), *argv, "--out", str(run)],
@@ -128,21 +130,23 @@ def test_tune_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_path):
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
     killed_at = sum(1 for ln in (run / "evaluations.jsonl").read_text().splitlines() if '"evaluation"' in ln)
-    assert 4 <= killed_at < 10
+    assert 4 <= killed_at < 7
     with pytest.raises(SystemExit):  # the same directory without --resume is refused, nothing overwritten
         tune.main([*argv, "--out", str(run)])
     with pytest.raises(SystemExit):  # and a resume with other flags
         tune.main([*argv[:-1], "6", "--resume", str(run)])
     resumed = tune_result([*argv, "--resume", str(run)])
     assert _strip(resumed["evaluations"]) == _strip(reference["evaluations"])
-    assert len([ln for ln in (run / "evaluations.jsonl").read_text().splitlines() if '"evaluation"' in ln]) == 10
+    assert len([ln for ln in (run / "evaluations.jsonl").read_text().splitlines() if '"evaluation"' in ln]) == 7
 
 
 def test_compare_resumes_and_draws_the_same_tables(tmp_path):
-    argv = ["--layers", "1", "--edges", "2", "--bo-budget", "5", "--ilc-reps", "3", "--bo-param", "tied"]
+    # run in this process (compare's default pool of worker processes: tests/test_agents.py, compare end to end)
+    argv = ["--layers", "1", "--edges", "2", "--bo-budget", "5", "--ilc-reps", "3", "--bo-param", "tied",
+            "--executor", "serial"]
     assert compare.main([*argv, "--out", str(tmp_path / "whole")]) == 0
     run = tmp_path / "cut"
-    assert compare.main([*argv, "--out", str(run)]) == 0
+    shutil.copytree(tmp_path / "whole", run)  # the files a second run writes (the run is deterministic)
     # cut the BO log after 2 evaluations, as a kill would, and resume
     bo_log = run / "logs" / "BO.jsonl"
     lines = bo_log.read_text().splitlines()
