@@ -7,6 +7,7 @@ so a lazy import that would close a cycle or cross a layer counts as much as a t
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -43,7 +44,15 @@ def _defining_module(target: str) -> str:
 
 
 def import_graph() -> dict[str, set[str]]:
-    """Module -> the project modules it imports (a package's ``__init__`` importing its own children excluded)."""
+    """Module -> the project modules it imports (a package's ``__init__`` importing its own children excluded).
+
+    The sources are parsed once per process (every layer's test reads the same graph); each call gets its own copy.
+    """
+    return {module: set(deps) for module, deps in _parsed_import_graph().items()}
+
+
+@functools.cache
+def _parsed_import_graph() -> dict[str, frozenset[str]]:
     known = _modules()
     graph: dict[str, set[str]] = {m: set() for m in known}
     for module, path in known.items():
@@ -68,7 +77,7 @@ def import_graph() -> dict[str, set[str]]:
                 if dep.startswith(module + ".") and path.name == "__init__.py":
                     continue  # a package re-exporting its children
                 graph[module].add(dep)
-    return graph
+    return {module: frozenset(deps) for module, deps in graph.items()}
 
 
 def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:

@@ -10,6 +10,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import shutil
 import tempfile
 import threading
 import time
@@ -121,10 +122,21 @@ def test_two_processes_asking_for_the_same_artefact_compile_it_once(tmp_path, fr
 # ----------------------------------------------------------------------------- 2. truncated files
 
 
-@pytest.fixture()
-def planned_entry(tmp_path):
-    ref, report = plan_with_report(TASK, cache_dir=tmp_path)
+@pytest.fixture(scope="module")
+def planned_once(tmp_path_factory):
+    """TASK planned once into a directory of its own: its reference and its entry's files."""
+    directory = tmp_path_factory.mktemp("planned_once")
+    ref, report = plan_with_report(TASK, cache_dir=directory)
     assert not report.from_cache
+    return ref, plan_cache.entry_paths(directory, plan_cache.cache_key(TASK, PlannerConfig()))
+
+
+@pytest.fixture()
+def planned_entry(tmp_path, planned_once):
+    """A cache directory holding a valid entry of TASK (a copy of the files its planning wrote)."""
+    ref, paths = planned_once
+    for path in paths:
+        shutil.copyfile(path, tmp_path / path.name)
     npz, manifest = plan_cache.entry_paths(tmp_path, plan_cache.cache_key(TASK, PlannerConfig()))
     return tmp_path, ref, npz, manifest
 

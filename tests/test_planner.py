@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import time
 from dataclasses import replace
 
@@ -197,11 +198,24 @@ def test_second_call_loads_from_cache(planned, cache_dir):
     assert not ref2.q.flags.writeable
 
 
+@pytest.fixture(scope="module")
+def planned_entry(tmp_path_factory):
+    """CACHE_TASK planned once into a directory of its own: its reference and its entry's files."""
+    directory = tmp_path_factory.mktemp("planned_entry")
+    ref = plan_reference(CACHE_TASK, cache_dir=directory)
+    paths = plan_cache.entry_paths(directory, plan_cache.cache_key(CACHE_TASK, PlannerConfig()))
+    assert all(path.exists() for path in paths)
+    return ref, paths
+
+
 @pytest.fixture()
-def cached_entry(tmp_path):
-    ref = plan_reference(CACHE_TASK, cache_dir=tmp_path)
+def cached_entry(tmp_path, planned_entry):
+    """A cache directory holding a valid entry of CACHE_TASK (a copy of the files its planning wrote)."""
+    ref, paths = planned_entry
+    for path in paths:
+        shutil.copyfile(path, tmp_path / path.name)
     npz, manifest = plan_cache.entry_paths(tmp_path, plan_cache.cache_key(CACHE_TASK, PlannerConfig()))
-    assert npz.exists() and manifest.exists()
+    assert plan_with_report(CACHE_TASK, cache_dir=tmp_path)[1].from_cache  # valid as it stands
     return tmp_path, ref, npz, manifest
 
 
