@@ -663,6 +663,15 @@ SCRIPT_CASES = [
 ]
 
 
+def test_the_benchmarks_no_figures_flag_takes_no_value(capsys):
+    from agents.cli import benchmark
+
+    with pytest.raises(SystemExit) as err:
+        benchmark.main(["--no-figures=yes", "--out", "never-written"])
+    assert err.value.code == 2
+    assert "argument --no-figures: ignored explicit argument 'yes'" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(("script", "argv", "flag"),
                          [pytest.param(s, a, f, id=f"{s}:{' '.join(a)}") for s, a, f in SCRIPT_CASES])
 def test_script_flag_is_an_argparse_error_before_anything_runs(script, argv, flag, scripts, a_file, monkeypatch,

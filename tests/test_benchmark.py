@@ -233,11 +233,17 @@ def test_benchmark_flags_are_validated(bad, tmp_path, capsys):
     assert bad[0] in capsys.readouterr().err or "scheduler" in bad[0]
 
 
-def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path, caplog):
+#: The runs that compare results, not figures (the end-to-end run above draws them).
+NO_FIGURES = [*ARGV, "--no-figures"]
+
+
+def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path, caplog, capsys):
     whole = tmp_path / "whole"
-    assert bench.main([*ARGV, "--out", str(whole)]) == 0
+    assert bench.main([*NO_FIGURES, "--out", str(whole)]) == 0
+    assert "no figures (agents.benchmark.report.figures_from" in capsys.readouterr().out
+    assert list(whole.glob("*.png")) == [] and (whole / "table.md").is_file()
     run = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "benchmark.py"), *ARGV, "--out", str(run)],
+    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "benchmark.py"), *NO_FIGURES, "--out", str(run)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy())
     try:
         start = time.monotonic()
@@ -253,7 +259,7 @@ def test_benchmark_killed_with_sigkill_resumes_to_the_same_results(tmp_path, cap
             proc.kill()
     assert not (run / "benchmark.json").exists()  # it did not finish
     assert json.loads((run / "run.lock").read_text())["pid"] == proc.pid  # the killed run's lock is left
-    assert bench.main([*ARGV, "--resume", str(run)]) == 0
+    assert bench.main([*NO_FIGURES, "--resume", str(run)]) == 0
     assert f"taking over the lock of PID {proc.pid}" in caplog.text and "is gone" in caplog.text  # stale: taken over
     assert not (run / "run.lock").exists()
     a, b = (json.loads((d / "benchmark.json").read_text()) for d in (whole, run))
@@ -269,7 +275,7 @@ def test_rl_is_trained_on_training_seeds_and_never_evaluated_on_one(tmp_path):
 
     out = tmp_path / "rl"
     argv = ["--layers", "1", "--edges", "2", "--episode-length", "2", "--seeds", "0", "3", "--scenarios", "random",
-            "--tuners", "rl", "--rl-budget", "8", "--executor", "serial", "--out", str(out)]
+            "--tuners", "rl", "--rl-budget", "8", "--executor", "serial", "--no-figures", "--out", str(out)]
     assert bench.main(argv) == 0
     data = json.loads((out / "benchmark.json").read_text())
     train = set(data["offline"]["rl"]["train_seeds"])

@@ -202,7 +202,7 @@ def test_the_benchmark_protocol_on_v1_one_tuner_one_seed(tmp_path, capsys):
 
     out = tmp_path / "bench"
     argv = ["--tuners", "fixed-nominal-best", "--scenarios", "nominal", "--seeds", "0", "--episode-length", "1",
-            *TINY_FLAGS, "--executor", "serial"]
+            *TINY_FLAGS, "--executor", "serial", "--no-figures"]
     assert benchmark.main(["--env", V1, *argv, "--out", str(out)]) == 0
     data = json.loads((out / "benchmark.json").read_text())
     assert data["config"]["env_id"] == V1

@@ -89,7 +89,7 @@ def test_scenario_draw_is_the_schedule_and_its_change_points():
 
 # ---------------------------------------------------------------------------------------------- end to end
 ARGV = ["--layers", "1", "--edges", "1", "--episode-length", "2", "--seeds", "0", "1", "--scenarios", "tension",
-        "--grid", "2.5", "4.0", "--executor", "serial"]
+        "--grid", "2.5", "4.0", "--executor", "serial", "--no-figures"]
 
 
 def test_the_oracle_end_to_end_on_a_short_task(tmp_path):

@@ -223,7 +223,7 @@ SHORT = ["--layers", "1", "--edges", "2"]
 ARGV = {
     "tune": ["--agent", "bo", "--param", "tied", "--n-initial-points", "2", *SHORT, "--budget", "6", "--seed", "3"],
     "benchmark": [*SHORT, "--episode-length", "3", "--seeds", "0", "--scenarios", "nominal", "--tuners",
-                  "fixed-identity", "ilc-monitor", "--executor", "serial"],
+                  "fixed-identity", "ilc-monitor", "--no-figures", "--executor", "serial"],
 }
 
 

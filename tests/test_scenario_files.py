@@ -111,8 +111,8 @@ def test_a_benchmark_on_a_scenario_file_end_to_end(env_id, tmp_path):
     assert (out / "scrap_intervals.png").stat().st_size > 10_000
     assert (out / "episodes" / "fixed-identity__payload-step__s0.jsonl").is_file()
     assert "fixed-identity,payload-step,0," in (out / "repetitions.csv").read_text()
-    # the same file resumes the finished run (replayed, nothing simulated again)
-    assert bench.main([*argv[:-2], "--resume", str(out)]) == 0
+    # the same file resumes the finished run (replayed, nothing simulated again; its figures drawn above)
+    assert bench.main([*argv[:-2], "--no-figures", "--resume", str(out)]) == 0
 
 
 def test_a_resume_whose_scenario_file_changed_is_refused(tmp_path, capsys):

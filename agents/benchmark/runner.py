@@ -191,7 +191,7 @@ def run_offline(config: dict[str, Any], tuners: Sequence[str], out: Path, execut
 
 
 def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool = False, force: bool = False,
-                  echo: Echo = log_line, bar: BarFactory = no_bar) -> dict[str, Any]:
+                  echo: Echo = log_line, bar: BarFactory = no_bar, figures: bool = True) -> dict[str, Any]:
     """Run the benchmark of ``config`` (:func:`benchmark_config`) on ``executor`` into ``out``; write the report.
 
     Args:
@@ -202,6 +202,8 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         force: Start over in a directory holding a run (moved aside).
         echo: Where the table, the offline cost and the written paths go.
         bar: The progress bars (offline jobs, episodes).
+        figures: Draw the figures (False: the tables and the files only; :func:`.report.figures_from` draws them
+            from ``benchmark.json`` later). Not part of the configuration: a resume may choose either.
 
     Returns:
         What ``benchmark.json`` holds: ``{"env_id", "config", "offline", "summary", "part_check", "episodes"}``
@@ -255,7 +257,7 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
     overhead = report.overhead_table(rows, report.repetition_seconds(episodes))
     (out / "overhead.md").write_text(overhead)
     report.write_csvs(out, episodes)
-    figures = report.write_figures(out, episodes, rows, config["scenarios"])
+    drawn = report.write_figures(out, episodes, rows, config["scenarios"]) if figures else []
     part_check = report.met_but_not_a_part([ep for ep in episodes if ep["tuner"] not in COMPUTED])  # real parts
     data = {"env_id": env_id, "config": config, "offline": off, "summary": rows, "part_check": part_check,
             "episodes": episodes}
@@ -272,5 +274,6 @@ def run_benchmark(config: dict[str, Any], executor: Any, out: Path, resume: bool
         echo(f"oracle: {off_oracle['hypothetical_repetitions']} hypothetical repetitions (every repetition at each "
              f"of {len(config['grid'])} grid x; a bound, no tuner's cost)")
     echo(f"written: {out / 'benchmark.json'}, {out / 'episodes.csv'}, {out / 'repetitions.csv'}, "
-         f"{out / 'table.md'}, " + ", ".join(str(f) for f in figures))
+         f"{out / 'table.md'}, " + (", ".join(str(f) for f in drawn) if figures else
+                                    "no figures (agents.benchmark.report.figures_from draws them from benchmark.json)"))
     return data

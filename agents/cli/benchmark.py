@@ -13,7 +13,8 @@ the best kept (its repetitions are hypothetical and reported apart; docs/benchma
 Writes to ``--out`` (default ``runs/benchmark``): ``benchmark.json`` (every episode, every
 evaluation, the aggregates), ``episodes.csv``, ``repetitions.csv``, ``table.md`` (printed
 too; it ends with the yield matrix, tuner x scenario) and ``benchmark_<scenario>.png`` (KPIs per
-repetition for each tuner, the changing conditions on a second axis, the targets as lines).
+repetition for each tuner, the changing conditions on a second axis, the targets as lines; ``--no-figures``: none,
+``agents.benchmark.report.figures_from`` draws them from ``benchmark.json`` later).
 Every evaluation is appended to a JSON-lines log as it completes (``offline/``, ``episodes/``):
 ``--resume DIR`` continues a killed run without rerunning what finished (a run of another ``--env`` is
 refused). ``benchmark.json`` and ``run.json`` record the env id.
@@ -109,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the killed run in DIR")
     p.add_argument("--force", action="store_true",
                    help="start over in a directory that holds a run (it is moved aside)")
+    p.add_argument("--no-figures", action="store_true",
+                   help="write the tables and files but draw no figure (agents.benchmark.report.figures_from draws "
+                        "them from benchmark.json later)")
     add_executor_arguments(p)
     return p
 
@@ -154,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         # an unreachable scheduler: before any file; then one writer per run directory for the run's whole life
         with executor_from_arguments(args, parser) as executor, hold_run_dir(out, "benchmark", on_busy=parser.error):
             run_benchmark(config, executor, out, resume=args.resume is not None, force=args.force,
-                          echo=partial(print, flush=True), bar=partial(tqdm, dynamic_ncols=True))
+                          echo=partial(print, flush=True), bar=partial(tqdm, dynamic_ncols=True),
+                          figures=not args.no_figures)
     except (RunLogMismatch, RunLogDamaged, RunDirError) as exc:
         parser.error(str(exc))
     return 0
