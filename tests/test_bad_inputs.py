@@ -610,6 +610,7 @@ SCRIPT_CASES = [
     ("demo", ["--layers", "1", "--edges", "9"], "--edges"),
     ("demo", ["--seed", "-1"], "--seed"),
     ("demo", ["--out", FILE], "--out"),
+    ("demo", ["--ship-sweep", FILE], "--ship-sweep"),
     ("plot_path", ["--layers", "0"], "--layers"),
     ("plot_path", ["--edges", "0"], "--edges"),
     ("plot_path", ["--layers", "1", "--edges", "9"], "--edges"),
@@ -666,6 +667,15 @@ SCRIPT_CASES = [
                         ("plot_path", []), ("soak", []), ("solver_bench", []), ("convergence", []))
       for bad in ("TetraWinding-v9", "tetrawinding-v1", "")],
 ]
+
+
+def test_the_benchmarks_no_figures_flag_takes_no_value(capsys):
+    from agents.cli import benchmark
+
+    with pytest.raises(SystemExit) as err:
+        benchmark.main(["--no-figures=yes", "--out", "never-written"])
+    assert err.value.code == 2
+    assert "argument --no-figures: ignored explicit argument 'yes'" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(("script", "argv", "flag"),
