@@ -59,8 +59,8 @@ SHIPPED_DIR = Path(__file__).with_name("shipped")
 SOURCES = ("given", "run", "cache", "shipped")
 
 #: The keyword arguments that do not change the nominal plant's repetition at given weights.
-_NOT_THE_TASK = ("scenario", "episode_length", "terminate_on_targets", "wall_clock_kpis", "initial_q", "initial_r",
-                 "reward_weights")
+_NOT_THE_TASK = ("scenario", "presets", "episode_length", "terminate_on_targets", "wall_clock_kpis", "initial_q",
+                 "initial_r", "reward_weights")
 
 
 @dataclass(frozen=True)
