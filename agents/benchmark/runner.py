@@ -97,7 +97,7 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
     if training and any(int(s) < OFFLINE_SEED for s in seeds):
         raise ValueError(f"training seeds are {OFFLINE_SEED} or more (below are the held-out ones), got "
                          f"{min(int(s) for s in seeds)}")
-    env_kwargs = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
+    env_kwargs: dict[str, Any] = {k: v for k, v in (("layers", layers), ("edges", edges)) if v is not None}
     if presets is not None:
         env_kwargs["presets"] = presets
     resolved, definitions = resolve_scenarios(scenarios, check_env_id(env_id), env_kwargs)
