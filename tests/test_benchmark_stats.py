@@ -13,7 +13,7 @@ from standin import FakeWindingEnv
 from agents.base import Tuner
 from agents.benchmark import episode_metrics, report
 from agents.benchmark.metrics import is_scrap
-from agents.benchmark.stats import bootstrap_interval, paired_comparison, sign_flip_p_value
+from agents.benchmark.stats import bootstrap_interval, paired_comparison, ratio_of_means, sign_flip_p_value
 from winding_env.envs import weights as wmap
 
 
@@ -94,6 +94,24 @@ def test_paired_comparison_by_hand():
     assert p["p_value"] == pytest.approx(sign_flip_p_value([0.0, 0.3, -0.1, 0.3]))
 
 
+def test_ratio_of_means_by_hand():
+    r = ratio_of_means([0.1, 0.3, 0.2], [0.2, 0.4, 0.0])
+    assert r["ratio"] == pytest.approx(0.6 / 0.6) and r["n"] == 3
+    lo, hi = r["interval"]
+    assert lo <= r["ratio"] <= hi and lo > 0
+    # a resample drawing the last seed alone has no ratio: (1/3)^3 of them, about 370 of 10^4
+    assert 0 < r["undefined"] < 1000
+    assert ratio_of_means([0.1, 0.3, 0.2], [0.2, 0.4, 0.0]) == r
+    none = ratio_of_means([0.1, 0.2], [0.0, 0.0])
+    assert none["ratio"] is None and none["interval"] is None
+    with pytest.raises(ValueError, match="one per seed"):
+        ratio_of_means([0.1, 0.2], [0.1])
+    with pytest.raises(ValueError, match="level"):
+        ratio_of_means([0.1, 0.2], [0.1, 0.3], level=0.0)
+    with pytest.raises(ValueError):
+        ratio_of_means([np.nan], [1.0])
+
+
 # ---------------------------------------------------------------------------------------------- summary
 def _episode(tuner: str, seed: int, met: list[bool], scrap: list[bool], scenario: str = "wear") -> dict[str, Any]:
     evs = [_ev([-0.5, 0, 0, 1.5 if s else -0.5], met=m) for m, s in zip(met, scrap, strict=True)]
@@ -118,8 +136,16 @@ def test_summary_rows_carry_intervals_paired_tests_and_regret_by_hand():
     # regret: the oracle's yields 1, 0.5 against ilc's 0, 1
     assert ilc["regret"]["mean"] == pytest.approx((1.0 + -0.5) / 2)
     assert "paired" not in rows["fixed-nominal-best"] and "regret" not in rows["oracle"]
+    # the headroom: the oracle's 1, 0.5 against the baseline's 0.5, 0; ilc's gains -0.5, +1 of it
+    assert ilc["headroom"]["headroom"] == pytest.approx(0.5)
+    assert ilc["headroom"]["share"] == pytest.approx(0.25 / 0.5)
+    assert ilc["headroom"]["seeds"] == [0, 1]
+    assert "headroom" not in rows["fixed-nominal-best"] and "headroom" not in rows["oracle"]
     text = report.report_text(list(rows.values()))
     assert "| wear | ilc | +0.25 [" in text and "p = 1, 1/0/1 |" in text
+    assert "| wear | 0.50 [0.50, 0.50] | **ilc** | 0.50 [" in text
+    # ilc scraps 1 against 0.5 on seed 0 and ties on seed 1
+    assert "- wear: ilc scraps +0.250 [" in text and "worse/equal/better on 1/1/0 seeds" in text
     assert "scrap (fraction" in text and "| ilc | 0.50 | 0.50 | 0 |" in text
 
 
@@ -198,3 +224,14 @@ def test_the_offline_repetitions_of_a_row_are_in_the_table_the_overhead_and_the_
     assert lines[0].endswith(",offline_repetitions") and [line.rsplit(",", 1)[1] for line in lines[1:]] == \
         ["25", "25", "7", "0"]
 
+
+
+def test_no_headroom_no_share_and_no_harm_is_said():
+    eps = [_episode("fixed-nominal-best", 0, [True, True], [False, False]),
+           _episode("oracle", 0, [True, True], [False, False]), _episode("ilc", 0, [True, False], [False, False])]
+    rows = {r["tuner"]: r for r in report.summarise(eps, {})}
+    assert rows["ilc"]["headroom"]["headroom"] == 0.0 and rows["ilc"]["headroom"]["share"] is None
+    assert report.headroom_table(list(rows.values())) == ""
+    text = report.report_text(list(rows.values()))
+    assert "share of it each tuner captures" not in text
+    assert "no tuner scraps more than the baseline on any scenario." in text

@@ -14,7 +14,7 @@ import numpy as np
 
 from agents.benchmark import figures
 from agents.benchmark.metrics import aggregate, is_scrap
-from agents.benchmark.stats import bootstrap_interval, paired_comparison
+from agents.benchmark.stats import bootstrap_interval, paired_comparison, ratio_of_means
 from winding_env.kpi import KpiTargets
 
 #: The reference of the paired comparisons: the fixed weights a commissioning engineer would set.
@@ -75,6 +75,21 @@ def _paired(eps: Sequence[dict[str, Any]], ref: Sequence[dict[str, Any]], metric
     return {**paired_comparison([a[k] for k in seeds], [b[k] for k in seeds]), "seeds": seeds}
 
 
+def _headroom_share(eps: Sequence[dict[str, Any]], ref: Sequence[dict[str, Any]],
+                    top: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The share of the headroom ``eps`` captures on the seeds all three share: (yield - ref's) / (top's - ref's),
+    the ratio of the paired means with its bootstrap interval (:func:`.stats.ratio_of_means`), beside the
+    headroom itself, top's yield minus ref's, with its interval (None if no seed is shared)."""
+    a, b, c = (_by_seed(x, "yield") for x in (eps, ref, top))
+    seeds = sorted(set(a) & set(b) & set(c))
+    if not seeds:
+        return None
+    room = [c[k] - b[k] for k in seeds]
+    share = ratio_of_means([a[k] - b[k] for k in seeds], room)
+    return {"headroom": float(np.mean(room)), "headroom_interval": list(bootstrap_interval(room)),
+            "share": share["ratio"], "interval": share["interval"], "seeds": seeds}
+
+
 def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int], baseline: str = BASELINE,
               oracle: str = ORACLE) -> list[dict[str, Any]]:
     """One row per (scenario, tuner), in the order they first appear: the statistics over its seeds.
@@ -83,7 +98,10 @@ def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int], 
     interval over the seeds of each of :data:`INTERVAL_METRICS`), and, when the scenario has the
     ``baseline`` tuner, ``paired``: yield and scrap against it, paired by seed (:func:`.stats.paired_comparison`:
     the mean difference, its interval, the sign-flip test). When the scenario has the ``oracle`` tuner,
-    ``regret`` is the oracle's yield minus the row's, paired by seed, with its interval. ``overhead`` (when
+    ``regret`` is the oracle's yield minus the row's, paired by seed, with its interval. When the scenario has
+    both, ``headroom`` is the oracle's yield minus the baseline's and the share of it the row captures,
+    (yield - baseline's) / (oracle's - baseline's), each with its interval (the share is None where the
+    oracle does no better than the baseline). ``overhead`` (when
     the episodes kept it) is the tuner's own compute per repetition, ms: the median over the seeds and every
     episode's value; wall-clock, it is kept out of ``stats``.
     """
@@ -111,6 +129,10 @@ def summarise(episodes: Sequence[dict[str, Any]], offline_cost: dict[str, int], 
             if gap is not None:
                 row["regret"] = {"against": oracle, "mean": gap["mean_difference"], "interval": gap["interval"],
                                  "seeds": gap["seeds"]}
+            if ref is not None and tuner != baseline:
+                share = _headroom_share(eps, ref, top)
+                if share is not None:
+                    row["headroom"] = share
         rows.append(row)
     return rows
 
@@ -152,6 +174,43 @@ def paired_table(rows: Sequence[dict[str, Any]]) -> str:
         lines.append("| " + " | ".join([r["scenario"], r["tuner"], diff(paired.get("yield")),
                                         diff(paired.get("scrap")), gap]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def headroom_table(rows: Sequence[dict[str, Any]]) -> str:
+    """Per scenario where the oracle beats the baseline: the headroom (oracle's yield - baseline's, mean over the
+    seeds [95 % CI]) and the share of it each row captures, (yield - baseline's) / headroom [95 % CI], best
+    first; the best row's name in bold (empty if no scenario has headroom)."""
+    by_scenario: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        if r.get("headroom", {}).get("share") is not None:
+            by_scenario.setdefault(r["scenario"], []).append(r)
+    if not by_scenario:
+        return ""
+    lines = ["| scenario | headroom | tuner | share captured |", "|---|---|---|---|"]
+    for scenario, group in by_scenario.items():
+        group = sorted(group, key=lambda r: -r["headroom"]["share"])
+        for i, r in enumerate(group):
+            h = r["headroom"]
+            lo, hi = h["interval"]
+            room = f"{h['headroom']:.2f} [{h['headroom_interval'][0]:.2f}, {h['headroom_interval'][1]:.2f}]"
+            name = f"**{r['tuner']}**" if i == 0 else r["tuner"]
+            lines.append(f"| {scenario if i == 0 else ''} | {room if i == 0 else ''} | {name} | "
+                         f"{h['share']:.2f} [{lo:.2f}, {hi:.2f}] |")
+    return "\n".join(lines) + "\n"
+
+
+def more_scrap(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per row that scraps more than the baseline on a scenario (mean over the paired seeds): the
+    difference, its interval, the sign-flip p and the seeds it is worse, equal or better on."""
+    out = []
+    for r in rows:
+        p = r.get("paired", {}).get("scrap")
+        if p is not None and p["mean_difference"] > 0:
+            lo, hi = p["interval"]
+            out.append(f"{r['scenario']}: {r['tuner']} scraps {p['mean_difference']:+.3f} [{lo:+.3f}, {hi:+.3f}] "
+                       f"more than {r['paired']['against']}, p = {p['p_value']:.3g}, worse/equal/better on "
+                       f"{p['wins']}/{p['ties']}/{p['losses']} seeds")
+    return out
 
 
 def matrix(rows: Sequence[dict[str, Any]], metric: str = "yield") -> str:
@@ -225,6 +284,13 @@ def report_text(rows: Sequence[dict[str, Any]]) -> str:
     if paired:
         text += ("\npaired by seed (mean difference [95 % bootstrap CI], sign-flip test p, wins/ties/losses over "
                  "the seeds):\n\n" + paired)
+    headroom = headroom_table(rows)
+    if headroom:
+        text += ("\nthe headroom (oracle's yield - the baseline's) and the share of it each tuner captures, "
+                 "(yield - baseline's) / headroom, paired by seed [95 % bootstrap CI]:\n\n" + headroom)
+    harm = more_scrap(rows)
+    text += ("\nscrapping more than the baseline:\n\n" + "".join(f"- {line}\n" for line in harm) if harm else
+             "\nno tuner scraps more than the baseline on any scenario.\n")
     text += "\nyield (fraction of the repetitions meeting every target):\n\n" + matrix(rows, "yield")
     text += ("\nscrap (fraction of the repetitions past twice a target, aborted or colliding, whatever they "
              "were for):\n\n" + matrix(rows, "scrap"))

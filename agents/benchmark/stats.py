@@ -11,6 +11,8 @@ conditions, so they are not independent. Every function here takes one value per
   assignment) up to :data:`EXACT_MAX_N` seeds and a seeded Monte Carlo estimate beyond.
 * :func:`paired_comparison`: a tuner against a reference on the same seeds: mean difference, its
   bootstrap interval, the test, and the wins, ties and losses.
+* :func:`ratio_of_means`: the ratio of two paired means (the share of a gap a tuner closes), with the
+  percentile bootstrap interval of the ratio (resampling seeds, both means from the same resample).
 """
 
 from __future__ import annotations
@@ -109,4 +111,38 @@ def paired_comparison(values: Sequence[float], reference: Sequence[float], level
             "losses": int((d < 0).sum())}
 
 
-__all__ = ["EXACT_MAX_N", "LEVEL", "N_RESAMPLES", "bootstrap_interval", "paired_comparison", "sign_flip_p_value"]
+def ratio_of_means(numerator: Sequence[float], denominator: Sequence[float], level: float = LEVEL,
+                   n_resamples: int = N_RESAMPLES, seed: int = 0) -> dict[str, Any]:
+    """``mean(numerator) / mean(denominator)``, both one value per seed in the same seed order, with the
+    percentile bootstrap interval of the ratio: each resample draws seeds with replacement and divides the
+    two means of the same draw. A resample whose denominator's mean is zero has no ratio; it is counted in
+    ``undefined`` and left out of the interval.
+
+    Returns:
+        ``{"n", "ratio", "interval", "undefined"}``; ``ratio`` and ``interval`` are None when the mean of
+        ``denominator`` is zero.
+
+    Raises:
+        ValueError: If the two have different lengths, or either is empty or not finite, or ``level`` is not
+            in (0, 1).
+    """
+    a, b = _values(numerator, "ratio_of_means"), _values(denominator, "ratio_of_means")
+    if a.shape != b.shape:
+        raise ValueError(f"paired values need one per seed on both sides, got {a.size} and {b.size}")
+    _check_level(level)
+    if b.mean() == 0.0:
+        return {"n": int(a.size), "ratio": None, "interval": None, "undefined": n_resamples}
+    ratio = float(a.mean() / b.mean())
+    rng = np.random.default_rng(seed)
+    draw = rng.integers(0, a.size, size=(n_resamples, a.size))
+    num, den = a[draw].mean(axis=1), b[draw].mean(axis=1)
+    defined = den != 0.0
+    ratios = num[defined] / den[defined]
+    tail = (1.0 - level) / 2.0
+    lo, hi = np.quantile(ratios, [tail, 1.0 - tail])
+    return {"n": int(a.size), "ratio": ratio, "interval": [float(lo), float(hi)],
+            "undefined": int((~defined).sum())}
+
+
+__all__ = ["EXACT_MAX_N", "LEVEL", "N_RESAMPLES", "bootstrap_interval", "paired_comparison", "ratio_of_means",
+           "sign_flip_p_value"]
