@@ -235,3 +235,6 @@ def test_no_headroom_no_share_and_no_harm_is_said():
     text = report.report_text(list(rows.values()))
     assert "share of it each tuner captures" not in text
     assert "no tuner scraps more than the baseline on any scenario." in text
+    # without the baseline there is nothing to scrap more than
+    alone = report.report_text(report.summarise([eps[2]], {}))
+    assert "scraps more" not in alone and "scrapping more" not in alone

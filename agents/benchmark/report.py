@@ -288,9 +288,10 @@ def report_text(rows: Sequence[dict[str, Any]]) -> str:
     if headroom:
         text += ("\nthe headroom (oracle's yield - the baseline's) and the share of it each tuner captures, "
                  "(yield - baseline's) / headroom, paired by seed [95 % bootstrap CI]:\n\n" + headroom)
-    harm = more_scrap(rows)
-    text += ("\nscrapping more than the baseline:\n\n" + "".join(f"- {line}\n" for line in harm) if harm else
-             "\nno tuner scraps more than the baseline on any scenario.\n")
+    if any("paired" in r for r in rows):  # the run has the baseline
+        harm = more_scrap(rows)
+        text += ("\nscrapping more than the baseline:\n\n" + "".join(f"- {line}\n" for line in harm) if harm else
+                 "\nno tuner scraps more than the baseline on any scenario.\n")
     text += "\nyield (fraction of the repetitions meeting every target):\n\n" + matrix(rows, "yield")
     text += ("\nscrap (fraction of the repetitions past twice a target, aborted or colliding, whatever they "
              "were for):\n\n" + matrix(rows, "scrap"))
