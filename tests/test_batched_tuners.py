@@ -26,13 +26,16 @@ def _kpis(result: Any) -> list[tuple[str, dict[str, Any], list[float]]]:
 
 
 def test_ilc_probes_in_parallel_give_the_serial_run():
-    env = gym.make("TetraWinding-v0", **TINY)
+    task = {"layers": 1, "edges": 1}  # identity weights miss here too: the law probes, in one batch, and updates
+    env = gym.make("TetraWinding-v0", **task)
     try:
-        serial = ILCTuner(ILCConfig.paper(l_max=4)).run(env, seed=0)
+        serial = ILCTuner(ILCConfig.paper(l_max=2)).run(env, seed=0)
         with make_executor("process", workers=2) as ex:
-            batched = ILCTuner(ILCConfig.paper(l_max=4)).run(env, seed=0, evaluator=ExecutorEvaluator(ex, TINY))
+            batched = ILCTuner(ILCConfig.paper(l_max=2)).run(env, seed=0, evaluator=ExecutorEvaluator(ex, task))
     finally:
         env.close()
+    purposes = [ev.purpose for ev in serial.evaluations]
+    assert purposes.count("sensitivity") >= 2 and "update" in purposes
     assert _kpis(batched) == _kpis(serial)  # bit-identical KPIs, in order, the probes counted alike
     assert batched.final_weights == serial.final_weights
 

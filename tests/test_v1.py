@@ -30,6 +30,9 @@ GOOD = {"Q": [10**1.75] * 3, "R": [10**-1.75] * 6, "pose": [0.1, 1.0]}
 @pytest.fixture(scope="module")
 def env():
     e = gym.make(V1, **TINY)
+    # Reset once before any test: Gymnasium 1.4's passive checker keeps the first reset's data to compare
+    # with the first step, and fails on a later step when that first reset raised (a bad-option test).
+    e.reset(seed=0)
     yield e
     e.close()
 
