@@ -11,7 +11,7 @@ import pytest
 from agents.benchmark.calibration import resolve_scenarios, scenario_draw, scenario_schedule
 from agents.benchmark.metrics import is_scrap
 from agents.benchmark.offline import robust_choice
-from agents.benchmark.oracle import oracle_choice, oracle_evaluations
+from agents.benchmark.oracle import in_bounds, oracle_choice, oracle_evaluations, oracle_settings
 from agents.cli import benchmark as bench
 from winding_env.scenarios import PRESETS
 
@@ -208,6 +208,36 @@ def test_an_oracle_over_levels_of_the_tied_scale_on_v1(tmp_path):
     assert distinct_b == distinct_a + 2 * 1  # the soft plant (one distinct condition) at the other level's 2 x
     log = [json.loads(line) for line in (two / "offline" / "oracle.jsonl").read_text().splitlines()[1:]]
     assert len(log) == distinct_b and len({tuple(r["obs"]) for r in log}) == len(log)  # the levels differ on v1
+
+
+def test_the_oracle_leaves_out_the_settings_outside_the_weight_bounds(tmp_path):
+    # Q = 10^(x/2 + level) >= 1 and R = 10^(-x/2 + level) <= 1: x = 2 at level -1 sits on Q's bound, at -2 below it
+    assert in_bounds(2.0, -1.0) and not in_bounds(2.0, -2.0) and in_bounds(4.0, -2.0) and not in_bounds(2.0, 2.5)
+    assert oracle_settings([2.0, 3.75, 4.5], [0.0, -2.0, 1.0, -3.0]) == [[0, 1, 2], [2], [0, 1, 2], []]
+    with pytest.raises(ValueError, match="weight bounds"):
+        oracle_settings([2.0, 3.0], [-2.0, 0.0])
+    # end to end, on the plant no first-level x holds: level -2 runs at x = 4.5 alone, and says what it left out
+    soft = tmp_path / "soft.json"
+    soft.write_text(json.dumps({"name": "soft", "episode_length": 1, "base": {"servo_bandwidth": 60.0}}))
+    out = tmp_path / "run"
+    assert bench.main(["--env", "TetraWinding-v1", "--layers", "1", "--edges", "1", "--episode-length", "1", "--seeds",
+                       "0", "--scenarios", "--scenario-file", str(soft), "--grid", "3", "4.5", "--executor", "serial",
+                       "--tuners", "oracle", "--oracle-levels", "0", "-2", "--out", str(out)]) == 0
+    data = json.loads((out / "benchmark.json").read_text())
+    (ep,) = data["episodes"]
+    assert ep["summary"]["out_of_bounds"] == [[-2.0, 3.0]]
+    assert ep["summary"]["settings_per_repetition"] == [3, 3]  # two x at level 0, one at level -2
+    assert data["oracle"]["hypothetical_repetitions"] == 2 + 1  # one distinct plant
+    for ev, level, x in zip(ep["evaluations"], ep["summary"]["level"], ep["summary"]["x"], strict=True):
+        assert (level, x) != (-2.0, 3.0)
+        assert min(ev["weights"]["Q"]) >= 1.0
+
+
+def test_a_first_level_with_no_setting_within_the_bounds_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        bench.main([*ARGV, "--tuners", "oracle", "--grid", "2", "3", "--oracle-levels", "-2", "0",
+                    "--out", str(tmp_path / "x")])
+    assert err.value.code == 2 and "weight bounds" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("levels", [["0", "0"], ["nan"]])

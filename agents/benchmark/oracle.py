@@ -6,8 +6,10 @@ against those pose weights (the tied ILC and BO spaces have a Q scale and an R s
 grid of x with ``levels`` of that scale, ``log10 sqrt(Q R)`` (:func:`~agents.benchmark.calibration.tied_weights`;
 a level of +1 weighs the pose terms a tenth as much): it then bounds the tuners of that two-dimensional space.
 The other levels are run only where no x of the first level meets the spec (:func:`oracle_episodes`): that
-keeps the bound exact at a fraction of the cross's cost. Rows that leave the tied space (the diagonal BO, a
-feedforward correction of the reference) are not bounded by it.
+keeps the bound exact at a fraction of the cross's cost. A setting whose Q or R lies outside the action's weight
+bounds (``Q_BOUNDS``, ``R_BOUNDS`` of :mod:`winding_env.envs.weights`; e.g. x = 2 at level -2, Q = 0.1) is left
+out (:func:`oracle_settings`): no tuner can hold it, and the env refuses it. Rows that leave the tied space (the
+diagonal BO, a feedforward correction of the reference) are not bounded by it.
 For each episode (scenario, held-out seed) the oracle draws the
 schedule the episode's env draws at ``reset`` (:func:`~agents.benchmark.calibration.scenario_draw`), runs every
 repetition's plant at every x of the grid (:func:`~agents.benchmark.grid.grid_results`), and keeps at each
@@ -31,12 +33,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agents.benchmark.calibration import Point, Scenario, scenario_draw  # the scenarios through the calibration
+from agents.benchmark.calibration import (  # the scenarios through the calibration
+    Point,
+    Scenario,
+    scenario_draw,
+    tied_setting,
+)
 from agents.benchmark.grid import GridResult, grid_results
 from agents.benchmark.metrics import episode_metrics, is_scrap
 from agents.records import EvaluationRecorder
 from agents.runs.log import RunLog
 from agents.runs.progress import BarFactory, no_bar
+from winding_env.envs import weights as wmap
 from winding_env.parallel import DEFAULT_ENV_ID
 
 #: The oracle's name in results (the one :mod:`.report` measures the regret against).
@@ -44,6 +52,27 @@ ORACLE = "oracle"
 
 #: The purpose of its evaluations.
 PURPOSE = "oracle"
+
+
+def in_bounds(x: float, level: float) -> bool:
+    """Whether the tied setting ``x`` at ``level`` (:func:`~agents.benchmark.calibration.tied_setting`) has its Q
+    and R within the action's weight bounds (with the env's own relative tolerance of 1e-12)."""
+    q, r, _ = tied_setting(x, level)
+    return all(lo * (1 - 1e-12) <= v <= hi * (1 + 1e-12)
+               for v, (lo, hi) in ((q, wmap.Q_BOUNDS), (r, wmap.R_BOUNDS)))
+
+
+def oracle_settings(grid: Sequence[float], levels: Sequence[float]) -> list[list[int]]:
+    """For each level, the indexes of the x of ``grid`` whose setting is within the weight bounds (:func:`in_bounds`).
+
+    Raises:
+        ValueError: If no x of the first level is within them (the oracle would have nothing to choose from).
+    """
+    kept = [[j for j, x in enumerate(grid) if in_bounds(float(x), float(m))] for m in levels]
+    if levels and not kept[0]:
+        raise ValueError(f"no x of the grid {list(grid)} is within the weight bounds Q in {list(wmap.Q_BOUNDS)}, "
+                         f"R in {list(wmap.R_BOUNDS)} at the oracle's first level {levels[0]:g}")
+    return kept
 
 
 def oracle_choice(candidates: Sequence[tuple[bool, bool, float]]) -> int:
@@ -138,18 +167,22 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
     if levels != [0.0]:  # only then: the log of a one-level oracle stays as it was (its resumes too)
         header["levels"] = levels
     log = RunLog(log_path, header if env_id == DEFAULT_ENV_ID else {**header, "env_id": env_id})
-    results, distinct = grid_results(points, grid, env_kwargs, executor, log, env_id, bar=bar,
+    kept = oracle_settings(grid, levels)
+    results, distinct = grid_results(points, [grid[j] for j in kept[0]], env_kwargs, executor, log, env_id, bar=bar,
                                       desc="oracle: every repetition at every grid x", levels=levels[:1])
     # which (level, x) each candidate of a point is; the other levels only where no x of the first meets
-    settings = [[(0, j) for j in range(len(grid))] for _ in points]
+    settings = [[(0, j) for j in kept[0]] for _ in points]
     missed = [i for i, res in enumerate(results) if not any(r["info"]["targets_met"] for r in res)]
-    if len(levels) > 1 and missed:
-        more, n_more = grid_results([points[i] for i in missed], grid, env_kwargs, executor, log, env_id, bar=bar,
-                                    desc="oracle: the other levels where no x meets", levels=levels[1:])
+    for k in range(1, len(levels)):
+        if not missed or not kept[k]:
+            continue
+        more, n_more = grid_results([points[i] for i in missed], [grid[j] for j in kept[k]], env_kwargs, executor,
+                                    log, env_id, bar=bar, desc=f"oracle: level {levels[k]:g} where no x meets",
+                                    levels=levels[k:k + 1])
         distinct += n_more
         for i, res in zip(missed, more, strict=True):
             results[i] = [*results[i], *res]
-            settings[i] += [(1 + k // len(grid), k % len(grid)) for k in range(len(res))]
+            settings[i] += [(k, j) for j in kept[k]]
     rmse_target = float(env_kwargs.get("rmse_target_mm", 1.0))
     max_target = float(env_kwargs.get("max_error_target_mm", 2.0))
     out = []
@@ -161,9 +194,12 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
         start += len(abrupt)
         metrics = episode_metrics(evaluations, rmse_target, max_target)
         summary: dict[str, Any] = {"grid": [float(x) for x in grid], "x": [float(grid[j]) for _, j in picked],
-                                   "hypothetical_repetitions_per_repetition": len(grid)}
+                                   "hypothetical_repetitions_per_repetition": len(kept[0])}
         if len(levels) > 1:
             summary |= {"levels": levels, "level": [levels[k] for k, _ in picked], "settings_per_repetition": counts}
+        left_out = [[levels[k], float(x)] for k in range(len(levels)) for j, x in enumerate(grid) if j not in kept[k]]
+        if left_out:  # only then: the summaries of runs within the bounds stay as they were
+            summary["out_of_bounds"] = left_out
         out.append({"tuner": ORACLE, "scenario": name, "seed": seed, "metrics": metrics, "evaluations": evaluations,
                     "summary": summary, "wall_time_s": 0.0, "replayed": 0, "tuner_ms_per_rep": None})
     return out, distinct

@@ -23,7 +23,7 @@ from typing import Any
 from agents.base import jsonable
 from agents.benchmark import offline, report
 from agents.benchmark.calibration import check_schedule, preset_definition, resolve_scenarios
-from agents.benchmark.oracle import ORACLE, oracle_episodes
+from agents.benchmark.oracle import ORACLE, oracle_episodes, oracle_settings
 from agents.benchmark.protocol import (
     COMPUTED,
     NEEDS_OFFLINE,
@@ -121,6 +121,8 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
         raise ValueError(f"the oracle's levels need at least one finite level and none twice, got {levels}")
     if "oracle" in tuners and levels != [0.0]:  # only then: other runs' run.json stays as it was
         config["oracle_levels"] = levels
+    if "oracle" in tuners:
+        oracle_settings(config["grid"], levels)  # refuses a first level with no setting within the weight bounds
     if "fixed-robust" in tuners:
         if robust_seeds < 1:
             raise ValueError(f"fixed-robust needs at least one training seed, got {robust_seeds}")
