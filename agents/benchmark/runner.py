@@ -122,7 +122,7 @@ def benchmark_config(*, tuners: Sequence[str], scenarios: Sequence[str | Mapping
     if "oracle" in tuners and levels != [0.0]:  # only then: other runs' run.json stays as it was
         config["oracle_levels"] = levels
     if "oracle" in tuners:
-        oracle_settings(config["grid"], levels)  # refuses a first level with no setting within the weight bounds
+        oracle_settings(xs, levels)  # refuses a first level with no setting within the weight bounds
     if "fixed-robust" in tuners:
         if robust_seeds < 1:
             raise ValueError(f"fixed-robust needs at least one training seed, got {robust_seeds}")
