@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import time
 from typing import Any
 
@@ -238,3 +239,27 @@ def test_no_headroom_no_share_and_no_harm_is_said():
     # without the baseline there is nothing to scrap more than
     alone = report.report_text(report.summarise([eps[2]], {}))
     assert "scraps more" not in alone and "scrapping more" not in alone
+
+
+def test_the_best_adaptive_row_is_marked_and_runs_split_by_scenario_read_as_one_table(tmp_path):
+    a = [_episode("fixed-nominal-best", 0, [False, False], [False, False]),
+         _episode("oracle", 0, [True, True], [False, False]),
+         _episode("fixed-robust", 0, [True, True], [False, False]),  # all of the headroom, but a fixed reference
+         _episode("ilc", 0, [True, False], [False, False])]
+    b = [{**ep, "scenario": "spool"} for ep in a]
+    for ep in a + b:
+        ep["offline_repetitions"] = {"fixed-robust": 9, "ilc": 0}.get(ep["tuner"], 13)
+    text = report.headroom_table(report.summarise(a, {}))
+    assert "| wear | 1.00 [1.00, 1.00] | fixed-robust | 1.00 [" in text and "| **ilc** | 0.50 [" in text
+    paths = []
+    for name, eps in (("a", a), ("b", b)):
+        paths.append(tmp_path / f"{name}.json")
+        paths[-1].write_text(json.dumps({"episodes": eps}))
+    offline = {"fixed-nominal-best": 13, "oracle": 13, "fixed-robust": 9, "ilc": 0}
+    assert report.table_from(*paths) == report.report_text(report.summarise(a + b, offline))
+    assert "| spool | ilc |" in report.table_from(*paths) and "| wear | ilc |" in report.table_from(*paths)
+    with pytest.raises(ValueError, match="at least one"):
+        report.table_from()
+    (tmp_path / "empty.json").write_text("{}")
+    with pytest.raises(ValueError, match="no episodes"):
+        report.table_from(tmp_path / "empty.json")

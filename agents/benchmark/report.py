@@ -176,10 +176,17 @@ def paired_table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def is_fixed_reference(tuner: str) -> bool:
+    """Whether ``tuner`` is one of the fixed references (``fixed-*``: weights set before the episode and held), not an
+    adaptive tuner."""
+    return tuner.startswith("fixed-")
+
+
 def headroom_table(rows: Sequence[dict[str, Any]]) -> str:
     """Per scenario where the oracle beats the baseline: the headroom (oracle's yield - baseline's, mean over the
     seeds [95 % CI]) and the share of it each row captures, (yield - baseline's) / headroom [95 % CI], best
-    first; the best row's name in bold (empty if no scenario has headroom)."""
+    first; the name of the best adaptive row (not a fixed reference: :func:`is_fixed_reference`) in bold (empty if
+    no scenario has headroom)."""
     by_scenario: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         if r.get("headroom", {}).get("share") is not None:
@@ -189,11 +196,12 @@ def headroom_table(rows: Sequence[dict[str, Any]]) -> str:
     lines = ["| scenario | headroom | tuner | share captured |", "|---|---|---|---|"]
     for scenario, group in by_scenario.items():
         group = sorted(group, key=lambda r: -r["headroom"]["share"])
+        best = next((r["tuner"] for r in group if not is_fixed_reference(r["tuner"])), None)
         for i, r in enumerate(group):
             h = r["headroom"]
             lo, hi = h["interval"]
             room = f"{h['headroom']:.2f} [{h['headroom_interval'][0]:.2f}, {h['headroom_interval'][1]:.2f}]"
-            name = f"**{r['tuner']}**" if i == 0 else r["tuner"]
+            name = f"**{r['tuner']}**" if r["tuner"] == best else r["tuner"]
             lines.append(f"| {scenario if i == 0 else ''} | {room if i == 0 else ''} | {name} | "
                          f"{h['share']:.2f} [{lo:.2f}, {hi:.2f}] |")
     return "\n".join(lines) + "\n"
@@ -405,6 +413,27 @@ def write_figures(out: Path, episodes: Sequence[dict[str, Any]], rows: Sequence[
         if any(metric in r.get("intervals", {}) for r in rows):
             paths.append(figures.save(figures.interval_chart(rows, metric, baseline=BASELINE), out / name))
     return paths
+
+
+def table_from(*json_paths: Path) -> str:
+    """``table.md`` again (:func:`report_text`), from the episodes of one or more runs' ``benchmark.json``: runs split
+    across scenarios read as one table (a scenario and tuner in two runs pool their seeds). The offline repetitions
+    are those the episodes recorded.
+
+    Raises:
+        ValueError: If no path is given, or a file holds no episodes (not a benchmark.json).
+    """
+    if not json_paths:
+        raise ValueError("table_from needs at least one benchmark.json")
+    episodes: list[dict[str, Any]] = []
+    for path in json_paths:
+        data = json.loads(Path(path).read_text())
+        eps = data.get("episodes") if isinstance(data, dict) else None
+        if not eps:
+            raise ValueError(f"{path}: no episodes (not a benchmark run's benchmark.json)")
+        episodes += eps
+    offline = {ep["tuner"]: int(ep.get("offline_repetitions", 0)) for ep in episodes}
+    return report_text(summarise(episodes, offline))
 
 
 def figures_from(json_path: Path, out_dir: Path, lines: Sequence[str] | None = None,
