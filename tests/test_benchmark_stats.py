@@ -258,6 +258,8 @@ def test_the_best_adaptive_row_is_marked_and_runs_split_by_scenario_read_as_one_
     offline = {"fixed-nominal-best": 13, "oracle": 13, "fixed-robust": 9, "ilc": 0}
     assert report.table_from(*paths) == report.report_text(report.summarise(a + b, offline))
     assert "| spool | ilc |" in report.table_from(*paths) and "| wear | ilc |" in report.table_from(*paths)
+    against_ilc = report.table_from(*paths, baseline="ilc")
+    assert "| yield - ilc | scrap - ilc |" in against_ilc and "| wear | fixed-robust | +0.50 [" in against_ilc
     with pytest.raises(ValueError, match="at least one"):
         report.table_from()
     (tmp_path / "empty.json").write_text("{}")

@@ -415,10 +415,11 @@ def write_figures(out: Path, episodes: Sequence[dict[str, Any]], rows: Sequence[
     return paths
 
 
-def table_from(*json_paths: Path) -> str:
+def table_from(*json_paths: Path, baseline: str = BASELINE) -> str:
     """``table.md`` again (:func:`report_text`), from the episodes of one or more runs' ``benchmark.json``: runs split
     across scenarios read as one table (a scenario and tuner in two runs pool their seeds). The offline repetitions
-    are those the episodes recorded.
+    are those the episodes recorded. ``baseline``: the row the others are paired with (e.g. a tuner's own weights
+    against the same weights with the feedforward learner).
 
     Raises:
         ValueError: If no path is given, or a file holds no episodes (not a benchmark.json).
@@ -433,7 +434,7 @@ def table_from(*json_paths: Path) -> str:
             raise ValueError(f"{path}: no episodes (not a benchmark run's benchmark.json)")
         episodes += eps
     offline = {ep["tuner"]: int(ep.get("offline_repetitions", 0)) for ep in episodes}
-    return report_text(summarise(episodes, offline))
+    return report_text(summarise(episodes, offline, baseline=baseline))
 
 
 def figures_from(json_path: Path, out_dir: Path, lines: Sequence[str] | None = None,
