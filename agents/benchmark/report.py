@@ -189,7 +189,7 @@ def headroom_table(rows: Sequence[dict[str, Any]]) -> str:
     no scenario has headroom)."""
     by_scenario: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
-        if r.get("headroom", {}).get("share") is not None:
+        if r.get("headroom", {}).get("share") is not None and r["headroom"]["headroom"] > 0:
             by_scenario.setdefault(r["scenario"], []).append(r)
     if not by_scenario:
         return ""
