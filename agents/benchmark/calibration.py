@@ -34,7 +34,7 @@ from gymnasium.utils import seeding
 from agents.runs.progress import BarFactory, Echo, log_line, no_bar
 from winding_env import version_kwargs
 from winding_env.conditions import Conditions
-from winding_env.envs.config import config_from_kwargs
+from winding_env.envs.config import checked_weights, config_from_kwargs
 from winding_env.kpi import CLEARANCE_KPIS, WINDING_KPIS
 from winding_env.parallel import (
     DEFAULT_ENV_ID,
@@ -65,6 +65,16 @@ def tied_weights(x: float, level: float = 0.0) -> tuple[tuple[float, ...], tuple
     do not depend on it on v0 (the NMPC's minimiser is scale invariant), but on v1 it weighs the tracking against
     the pose terms, which are absolute (a level of +1 is the pose weights divided by 10)."""
     return (10 ** (x / 2 + level),) * 3, (10 ** (-x / 2 + level),) * 6
+
+
+def in_bounds(x: float, level: float = 0.0) -> bool:
+    """Whether the env accepts the tied setting ``x`` at ``level`` (:func:`tied_weights`): its Q and R pass the env's
+    own check of the action's weight bounds (:func:`winding_env.envs.config.checked_weights`)."""
+    try:
+        checked_weights(*tied_weights(x, level))
+    except ValueError:
+        return False
+    return True
 
 
 def initial_pose(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[float, float] | None:

@@ -36,8 +36,8 @@ from typing import Any
 from agents.benchmark.calibration import (  # the scenarios through the calibration
     Point,
     Scenario,
+    in_bounds,
     scenario_draw,
-    tied_setting,
 )
 from agents.benchmark.grid import GridResult, grid_results
 from agents.benchmark.metrics import episode_metrics, is_scrap
@@ -54,16 +54,9 @@ ORACLE = "oracle"
 PURPOSE = "oracle"
 
 
-def in_bounds(x: float, level: float) -> bool:
-    """Whether the tied setting ``x`` at ``level`` (:func:`~agents.benchmark.calibration.tied_setting`) has its Q
-    and R within the action's weight bounds (with the env's own relative tolerance of 1e-12)."""
-    q, r, _ = tied_setting(x, level)
-    return all(lo * (1 - 1e-12) <= v <= hi * (1 + 1e-12)
-               for v, (lo, hi) in ((q, wmap.Q_BOUNDS), (r, wmap.R_BOUNDS)))
-
-
 def oracle_settings(grid: Sequence[float], levels: Sequence[float]) -> list[list[int]]:
-    """For each level, the indexes of the x of ``grid`` whose setting is within the weight bounds (:func:`in_bounds`).
+    """For each level, the indexes of the x of ``grid`` whose setting is within the weight bounds
+    (:func:`~agents.benchmark.calibration.in_bounds`).
 
     Raises:
         ValueError: If no x of the first level is within them (the oracle would have nothing to choose from).
@@ -183,6 +176,7 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
         for i, res in zip(missed, more, strict=True):
             results[i] = [*results[i], *res]
             settings[i] += [(k, j) for j in kept[k]]
+    left_out = [[levels[k], float(x)] for k in range(len(levels)) for j, x in enumerate(grid) if j not in kept[k]]
     rmse_target = float(env_kwargs.get("rmse_target_mm", 1.0))
     max_target = float(env_kwargs.get("max_error_target_mm", 2.0))
     out = []
@@ -197,7 +191,6 @@ def oracle_episodes(scenarios: Sequence[Scenario], seeds: Sequence[int], episode
                                    "hypothetical_repetitions_per_repetition": len(kept[0])}
         if len(levels) > 1:
             summary |= {"levels": levels, "level": [levels[k] for k, _ in picked], "settings_per_repetition": counts}
-        left_out = [[levels[k], float(x)] for k in range(len(levels)) for j, x in enumerate(grid) if j not in kept[k]]
         if left_out:  # only then: the summaries of runs within the bounds stay as they were
             summary["out_of_bounds"] = left_out
         out.append({"tuner": ORACLE, "scenario": name, "seed": seed, "metrics": metrics, "evaluations": evaluations,
