@@ -311,7 +311,8 @@ class PybulletPlant:
                     self.config.substeps, self.config.physics_dt, self._neg_tau_max, self._tau_max, self._qd_max,
                     self._qd_sat, pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data,
                     pb.setJointMotorControlArray, (body, joints, pb.TORQUE_CONTROL), {"physicsClientId": cid},
-                    pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (body, joints, cid))
+                    pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (body, joints, cid),
+                    servo.attach(self._substeps, cid, body, joints))
             out = np.empty((4, 6))  # q, qd, tau, integral after the control period
             force_args = None if load_point is None else (body, flange, force, load_point, pb.WORLD_FRAME, cid)
             saturated = self._substeps(self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), self._kp,

@@ -39,6 +39,9 @@ so the artefacts are cached:
 shared object that is loaded some other way than ``ca.external`` (the IPOPT backend hands the
 library of its NLP functions to ``ca.nlpsol``).
 
+:func:`compiled_extension` builds a CPython extension from a C file of the package (the plant's physics steps,
+the NMPC's unconstrained control step) under the same rules, against the running interpreter's headers.
+
 If no C compiler is found the uncompiled function is returned (same results, slower) and a
 warning is logged.
 """
@@ -46,16 +49,21 @@ warning is logged.
 from __future__ import annotations
 
 import hashlib
+import importlib.machinery
+import importlib.util
 import logging
 import os
 import platform
 import re
 import shutil
 import subprocess
+import sys
+import sysconfig
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import TypeVar
 
 import casadi as ca
@@ -198,6 +206,56 @@ def compiled_library(
     if built:
         prune_stale(directory, name, keep=lib)
     return loaded
+
+
+#: Compiler flags of :func:`compiled_extension` that keep the arithmetic IEEE-identical to Python's floats (after
+#: :data:`CFLAGS`' ``-O2``): no fused multiply-add, no fast math.
+EXACT_FLAGS: tuple[str, ...] = ("-ffp-contract=off", "-fno-fast-math")
+
+
+def _load_extension(module: str, path: str) -> ModuleType:
+    loader = importlib.machinery.ExtensionFileLoader(module, path)
+    spec = importlib.util.spec_from_file_location(module, path, loader=loader)
+    if spec is None:
+        raise RuntimeError(f"cannot load the extension {path}")
+    try:
+        loaded = importlib.util.module_from_spec(spec)
+        loader.exec_module(loaded)
+    except ImportError as exc:
+        raise RuntimeError(str(exc)) from exc
+    return loaded
+
+
+def compiled_extension(source: Path, module: str, what: str) -> ModuleType | None:
+    """The CPython extension ``module`` (its ``PyInit_<module>``) built from the C file ``source``, or None.
+
+    Built with :data:`EXACT_FLAGS` against the running interpreter's headers and cached like
+    :func:`compiled_library` (keyed by the source, the interpreter and the compiler command). Without a compiler
+    or the interpreter's headers, or if the build fails, None is returned with a warning naming ``what`` (e.g.
+    "the plant's physics steps"): the caller runs its Python path (same results, slower). Callers memoise it.
+    """
+    include = sysconfig.get_paths().get("include")
+    if not include or not (Path(include) / "Python.h").is_file():
+        logger.warning("the Python headers (Python.h) are not installed: %s run in Python (same results, slower)",
+                       what)
+        return None
+    fingerprint = source_fingerprint(source.read_bytes(), sys.version, str(sysconfig.get_config_var("EXT_SUFFIX")),
+                                     include)
+
+    def generate(work: Path) -> Path:
+        target = work / source.name
+        shutil.copyfile(source, target)
+        return target
+
+    try:
+        loaded = compiled_library(generate, lambda path: _load_extension(module, path), module, fingerprint,
+                                  flags=(*EXACT_FLAGS, f"-I{include}"))
+    except (OSError, subprocess.CalledProcessError, RuntimeError) as exc:
+        detail = getattr(exc, "stderr", None) or exc
+        logger.warning("could not build %s compiled (%s): they run in Python (same results, slower)", what,
+                       str(detail).strip()[:500])
+        return None
+    return loaded  # None without a compiler: compiled_library warned
 
 
 def compiled_function(

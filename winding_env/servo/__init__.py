@@ -11,6 +11,14 @@ and evaluates the servo law with the same double operations in the same order. B
 the Python loop's: the KPIs keep their bits (``tests/test_servo_step.py`` checks both loops against each
 other, ``tests/test_digest.py`` the KPIs).
 
+PyBullet's four calls a physics step go through PyBullet's C API where it can be attached (:func:`attach`): the b3
+functions its shared object exports, on the client handle of the plant's own connection, found through the
+object's symbol table (:mod:`winding_env.servo.elf`). They submit the commands PyBullet's Python functions build,
+with the same values, without those functions' argument parsing and result tuples: about 5 us less a physics
+step here (``python scripts/solver_bench.py --profile`` prints the calls' time). Where the handle cannot be found
+(a stripped or different shared object) or the states it reads differ from ``getJointStates``', one warning is
+logged and the calls go through PyBullet's Python objects (same results, slower).
+
 The extension is built on first use with the C compiler against the running interpreter's headers and cached
 like the NMPC's compiled functions (:func:`winding_env.nmpc.codegen.compiled_library`: keyed by the source,
 the interpreter and the compiler command; locked; written atomically; pruned). Without a compiler or the
@@ -21,18 +29,14 @@ process and the plant runs its Python loop (same results, slower).
 from __future__ import annotations
 
 import functools
-import importlib.machinery
-import importlib.util
 import logging
-import shutil
-import subprocess
-import sys
-import sysconfig
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
-from winding_env.nmpc.codegen import compiled_library, source_fingerprint
+import pybullet as pb
+
+from winding_env.nmpc.codegen import compiled_extension
+from winding_env.servo.elf import ElfError, symbol_values
 
 logger = logging.getLogger(__name__)
 
@@ -40,8 +44,8 @@ logger = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("servo_step.c")
 #: The extension's module name (its ``PyInit_`` symbol) and the stem of its cached artefact.
 MODULE = "servo_step"
-#: Compiler flags that keep the arithmetic IEEE-identical to Python's floats (after the cache's ``-O2``).
-EXACT_FLAGS: tuple[str, ...] = ("-ffp-contract=off", "-fno-fast-math")
+
+__all__ = ["MODULE", "SOURCE", "Substeps", "attach", "compiled_substeps"]
 
 #: The compiled loop: ``substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> saturated``,
 #: with ``plant`` what stays fixed while the plant's physics server lives and ``out`` (4 x 6) receiving q, qd,
@@ -49,43 +53,63 @@ EXACT_FLAGS: tuple[str, ...] = ("-ffp-contract=off", "-fno-fast-math")
 Substeps = Callable[..., bool]
 
 
-def _load(path: str) -> Substeps:
-    loader = importlib.machinery.ExtensionFileLoader(MODULE, path)
-    spec = importlib.util.spec_from_file_location(MODULE, path, loader=loader)
-    if spec is None:
-        raise RuntimeError(f"cannot load the extension {path}")
-    try:
-        module = importlib.util.module_from_spec(spec)
-        loader.exec_module(module)
-    except ImportError as exc:
-        raise RuntimeError(str(exc)) from exc
-    fn: Substeps = module.substeps
-    return fn
-
-
-def _generate(work: Path) -> Path:
-    target = work / SOURCE.name
-    shutil.copyfile(SOURCE, target)
-    return target
-
-
 @functools.lru_cache(maxsize=1)
 def compiled_substeps() -> Substeps | None:
     """The compiled loop, built or loaded once per process; None (one warning) where it cannot be built."""
-    include = sysconfig.get_paths().get("include")
-    if not include or not (Path(include) / "Python.h").is_file():
-        logger.warning("the Python headers (Python.h) are not installed: the plant's physics steps run in Python "
-                       "(same results, slower)")
-        return None
-    fingerprint = source_fingerprint(SOURCE.read_bytes(), sys.version, str(sysconfig.get_config_var("EXT_SUFFIX")),
-                                     include)
+    module = compiled_extension(SOURCE, MODULE, "the plant's physics steps")
+    return None if module is None else module.substeps  # type: ignore[no-any-return]
+
+
+#: The symbols of PyBullet's shared object that locate its client handles: an exported function, and the
+#: table of handles by client id in ``pybullet.c`` (not exported).
+_ANCHOR, _CLIENTS = "b3ConnectPhysicsDirect", "sPhysicsClients1"
+
+
+@functools.lru_cache(maxsize=1)
+def _bound(substeps: Substeps) -> bool:
+    """Bind the extension of ``substeps`` to PyBullet's C API once per process; False (one warning) if it cannot."""
+    library = pb.__file__
     try:
-        fn: Any = compiled_library(_generate, _load, MODULE, fingerprint, flags=(*EXACT_FLAGS, f"-I{include}"))
-    except (OSError, subprocess.CalledProcessError, RuntimeError) as exc:
-        detail = getattr(exc, "stderr", None) or exc
-        logger.warning("could not build the compiled physics steps (%s): they run in Python (same results, slower)",
-                       str(detail).strip()[:500])
+        found = symbol_values(library, (_ANCHOR, _CLIENTS)) if library else {}
+    except (OSError, ElfError) as exc:
+        found, reason = {}, str(exc)
+    else:
+        reason = f"{library} has no symbol table with {_ANCHOR} and {_CLIENTS}"
+    if _ANCHOR in found and _CLIENTS in found:
+        try:
+            substeps.__self__.bind(library, found[_ANCHOR][0], *found[_CLIENTS])  # type: ignore[attr-defined]
+            return True
+        except RuntimeError as exc:
+            reason = str(exc)
+    logger.warning("PyBullet's C API cannot be attached (%s): the physics steps call PyBullet's Python functions "
+                   "(same results, slower)", reason)
+    return False
+
+
+def attach(substeps: Substeps, client: int, body: int, joints: Sequence[int]) -> object | None:
+    """The C API's handle of a plant's PyBullet client, body and joints for ``substeps``; None to call Python.
+
+    ``substeps`` is :func:`compiled_substeps`' function (its extension module holds the C API). The handle is
+    used only if the joint states it reads equal ``getJointStates``' to the bit; otherwise, as where the C API
+    cannot be bound, the physics steps call PyBullet's Python functions (one warning each way).
+    """
+    if not _bound(substeps):
         return None
-    if fn is None:  # no compiler: compiled_library warned
+    dofs = [pb.getJointInfo(body, j, physicsClientId=client)[4] for j in joints]  # uIndex: the velocity index
+    try:
+        api, q, qd = substeps.__self__.attach(client, body, list(joints), dofs, pb.TORQUE_CONTROL)  # type: ignore[attr-defined]
+    except RuntimeError as exc:
+        logger.warning("PyBullet's C API cannot be attached to client %d (%s): the physics steps call PyBullet's "
+                       "Python functions (same results, slower)", client, exc)
         return None
-    return fn  # type: ignore[no-any-return]
+    states = pb.getJointStates(body, list(joints), physicsClientId=client)
+    if [s[0] for s in states] != q or [s[1] for s in states] != qd:
+        _warn_mismatch()
+        return None
+    return api  # type: ignore[no-any-return]
+
+
+@functools.lru_cache(maxsize=1)
+def _warn_mismatch() -> None:
+    logger.warning("PyBullet's C API reads other joint states than getJointStates: the physics steps call PyBullet's "
+                   "Python functions (same results, slower)")

@@ -1,17 +1,33 @@
 /* The substeps of one control period of winding_env.plant.PybulletPlant.step, compiled.
  *
- * The same calls as the Python loop of the plant, in the same order and with the same arguments
- * (pinocchio's computeGeneralizedGravity, PyBullet's setJointMotorControlArray, applyExternalForce,
- * stepSimulation and getJointStates, all called through their Python objects), and the servo law
- * evaluated with the same double operations in the same order: built without floating-point
- * contraction (-ffp-contract=off) and without -ffast-math, the results are IEEE-identical to the
- * Python floats of winding_env/plant.py.
+ * The same simulator commands as the Python loop of the plant, in the same order and with the same
+ * values (pinocchio's computeGeneralizedGravity; PyBullet's setJointMotorControlArray, applyExternalForce,
+ * stepSimulation and getJointStates), and the servo law evaluated with the same double operations in the
+ * same order: built without floating-point contraction (-ffp-contract=off) and without -ffast-math, the
+ * results are IEEE-identical to the Python floats of winding_env/plant.py.
+ *
+ * PyBullet's four calls go one of two ways:
+ * - through PyBullet's C API (the b3 functions its shared object exports), on the client handle of the
+ *   plant's own connection: the commands PyBullet's Python functions build and submit, without their
+ *   argument parsing and the tuples of their results (see attach below);
+ * - or through their Python objects, where the C API could not be attached.
+ *
+ * bind(library, connect_value, clients_value, clients_size) -> None
+ *   Resolves the C API in PyBullet's loaded shared object `library`. connect_value and clients_value are the
+ *   symbol-table values of b3ConnectPhysicsDirect (exported) and of pybullet.c's table of client handles
+ *   (sPhysicsClients1, not exported), clients_size that table's size in bytes: the table's address is
+ *   that of b3ConnectPhysicsDirect moved by the difference of the two values.
+ * attach(client, body, joints, dofs, torque_mode) -> (api, q, qd)
+ *   The handle of PyBullet client `client` for the plant's body, its joint indices and their velocity
+ *   indices (getJointInfo's uIndex, what setJointMotorControlArray addresses), and the joint states it
+ *   reads through the C API (to compare with getJointStates before it is used).
  *
  * substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> saturated
  *
  * plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, model, data, set_torques, set_args, set_kwargs,
- *         apply_force, step_sim, step_args, joint_states, state_args): what stays fixed while the plant's
- *         physics server lives (set_kwargs: a dict that receives "forces" for each call);
+ *         apply_force, step_sim, step_args, joint_states, state_args, api): what stays fixed while the plant's
+ *         physics server lives (set_kwargs: a dict that receives "forces" for each call; api: attach's
+ *         handle, or None for the Python objects);
  * u: the command; kp, ki: the servo gains; viscous: the viscous friction coefficients or None; force_args: the arguments of
  * applyExternalForce, or None when no load is applied; q, qd, integral: the state before the control
  * period (6 floats each; every vector of 6 may be a float64 array or a sequence of numbers); out: a
@@ -23,6 +39,7 @@
 #include <Python.h>
 #include <math.h>
 #include <string.h>
+#include <dlfcn.h>
 
 #define NJ 6
 
@@ -58,6 +75,23 @@ static int read_doubles(PyObject *obj, double *out, const char *what)
     }
     Py_DECREF(seq);
     return 0;
+}
+
+/* 3 doubles out of a sequence of numbers (as PyBullet reads a force or a position). */
+static int read_vector3(PyObject *obj, double *out, const char *what)
+{
+    PyObject *seq = PySequence_Fast(obj, what);
+    if (seq == NULL)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != 3) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "%s: expected 3 values", what);
+        return -1;
+    }
+    for (int i = 0; i < 3; i++)
+        out[i] = PyFloat_AsDouble(PySequence_Fast_ITEMS(seq)[i]);
+    Py_DECREF(seq);
+    return PyErr_Occurred() ? -1 : 0;
 }
 
 static PyObject *list_of(const double *v)
@@ -102,6 +136,162 @@ static int read_states(PyObject *states, double *q, double *qd)
     return PyErr_Occurred() ? -1 : 0;
 }
 
+
+/* PyBullet's C API: the few declarations used here (examples/SharedMemory/PhysicsClientC_API.h). */
+typedef struct b3Client_ *b3Client;
+typedef struct b3Command_ *b3Command;
+typedef struct b3Status_ *b3Status;
+struct b3JointSensorState {
+    double m_jointPosition;
+    double m_jointVelocity;
+    double m_jointForceTorque[6];
+    double m_jointMotorTorque;
+};
+static struct {
+    b3Client *clients;  /* pybullet.c's handle of each client id */
+    int n_clients;
+    int (*can_submit)(b3Client);
+    b3Status (*submit)(b3Client, b3Command);
+    int (*status_type)(b3Status);
+    b3Command (*step_init)(b3Client);
+    b3Command (*control_init)(b3Client, int, int);
+    int (*set_torque)(b3Command, int, double);
+    b3Command (*force_init)(b3Client);
+    void (*force)(b3Command, int, int, const double *, const double *, int);
+    b3Command (*state_init)(b3Client, int);
+    int (*joint_state)(b3Client, b3Status, int, struct b3JointSensorState *);
+} b3;
+
+/* attach's handle: one plant's client, body and joints. */
+typedef struct {
+    int client, body, torque_mode, state_done;
+    int joints[NJ], dofs[NJ];
+    b3Client handle;
+} Api;
+
+static const char *API_CAPSULE = "winding_env.servo.Api";
+
+static PyObject *bind(PyObject *self, PyObject *args)
+{
+    (void)self;
+    const char *library;
+    unsigned long long connect_value, clients_value, clients_size;
+    if (!PyArg_ParseTuple(args, "sKKK", &library, &connect_value, &clients_value, &clients_size))
+        return NULL;
+    void *lib = dlopen(library, RTLD_NOW | RTLD_NOLOAD);  /* the module Python loaded, not a second copy */
+    if (lib == NULL) {
+        PyErr_Format(PyExc_RuntimeError, "PyBullet's shared object is not loaded: %s", dlerror());
+        return NULL;
+    }
+    char *connect = (char *)dlsym(lib, "b3ConnectPhysicsDirect");
+    struct { void **slot; const char *name; } fns[] = {
+        {(void **)&b3.can_submit, "b3CanSubmitCommand"},
+        {(void **)&b3.submit, "b3SubmitClientCommandAndWaitStatus"},
+        {(void **)&b3.status_type, "b3GetStatusType"},
+        {(void **)&b3.step_init, "b3InitStepSimulationCommand"},
+        {(void **)&b3.control_init, "b3JointControlCommandInit2"},
+        {(void **)&b3.set_torque, "b3JointControlSetDesiredForceTorque"},
+        {(void **)&b3.force_init, "b3ApplyExternalForceCommandInit"},
+        {(void **)&b3.force, "b3ApplyExternalForce"},
+        {(void **)&b3.state_init, "b3RequestActualStateCommandInit"},
+        {(void **)&b3.joint_state, "b3GetJointState"},
+    };
+    int missing = connect == NULL;
+    for (size_t i = 0; i < sizeof fns / sizeof fns[0]; i++) {
+        *fns[i].slot = dlsym(lib, fns[i].name);
+        missing |= *fns[i].slot == NULL;
+    }
+    dlclose(lib);  /* drops the reference NOLOAD took; the module stays loaded */
+    if (missing) {
+        b3.clients = NULL;
+        PyErr_SetString(PyExc_RuntimeError, "PyBullet's shared object lacks a function of its C API");
+        return NULL;
+    }
+    b3.clients = (b3Client *)(connect - connect_value + clients_value);
+    b3.n_clients = (int)(clients_size / sizeof(b3Client));
+    Py_RETURN_NONE;
+}
+
+/* The live handle of a client id, as each PyBullet function looks it up; NULL (and an exception) if none. */
+static b3Client client_handle(int client)
+{
+    if (b3.clients == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "PyBullet's C API is not bound");
+        return NULL;
+    }
+    b3Client h = client >= 0 && client < b3.n_clients ? b3.clients[client] : NULL;
+    if (h == NULL || !b3.can_submit(h)) {
+        PyErr_Format(PyExc_RuntimeError, "PyBullet client %d is not connected", client);
+        return NULL;
+    }
+    return h;
+}
+
+/* Positions and velocities of the api's joints, one state request (as getJointStates). */
+static int read_joints(Api *a, double *q, double *qd)
+{
+    b3Status status = b3.submit(a->handle, b3.state_init(a->handle, a->body));
+    int type = b3.status_type(status);
+    if (a->state_done < 0)
+        a->state_done = type;  /* attach's first request: checked against getJointStates by the caller */
+    if (type != a->state_done) {
+        PyErr_SetString(PyExc_RuntimeError, "getJointStates through the C API failed");
+        return -1;
+    }
+    for (int j = 0; j < NJ; j++) {
+        struct b3JointSensorState s;
+        if (!b3.joint_state(a->handle, status, a->joints[j], &s)) {
+            PyErr_SetString(PyExc_RuntimeError, "getJointStates through the C API failed (2)");
+            return -1;
+        }
+        q[j] = s.m_jointPosition;
+        qd[j] = s.m_jointVelocity;
+    }
+    return 0;
+}
+
+static void free_api(PyObject *capsule) { PyMem_Free(PyCapsule_GetPointer(capsule, API_CAPSULE)); }
+
+static PyObject *attach(PyObject *self, PyObject *args)
+{
+    (void)self;
+    Api a = {0};
+    PyObject *joints_o, *dofs_o;
+    if (!PyArg_ParseTuple(args, "iiOOi", &a.client, &a.body, &joints_o, &dofs_o, &a.torque_mode))
+        return NULL;
+    double joints[NJ], dofs[NJ];
+    if (read_doubles(joints_o, joints, "joints") || read_doubles(dofs_o, dofs, "dofs"))
+        return NULL;
+    for (int j = 0; j < NJ; j++) {
+        a.joints[j] = (int)joints[j];
+        a.dofs[j] = (int)dofs[j];
+    }
+    a.handle = client_handle(a.client);
+    if (a.handle == NULL)
+        return NULL;
+    a.state_done = -1;
+    double q[NJ], qd[NJ];
+    if (read_joints(&a, q, qd))
+        return NULL;
+    Api *heap = PyMem_Malloc(sizeof a);
+    if (heap == NULL)
+        return PyErr_NoMemory();
+    *heap = a;
+    PyObject *capsule = PyCapsule_New(heap, API_CAPSULE, free_api);
+    if (capsule == NULL) {
+        PyMem_Free(heap);
+        return NULL;
+    }
+    PyObject *ql = list_of(q), *qdl = list_of(qd);
+    if (ql == NULL || qdl == NULL) {
+        Py_XDECREF(ql);
+        Py_XDECREF(qdl);
+        Py_DECREF(capsule);
+        return NULL;
+    }
+    return Py_BuildValue("(NNN)", capsule, ql, qdl);
+}
+
 static PyObject *substeps(PyObject *self, PyObject *args)
 {
     (void)self;
@@ -112,18 +302,45 @@ static PyObject *substeps(PyObject *self, PyObject *args)
     int n;
     double dt;
     PyObject *lo_o, *hi_o, *qdmax_o, *qdsat_o, *gravity, *model, *data, *set_torques, *set_args;
-    PyObject *set_kwargs, *apply_force, *step_sim, *step_args, *joint_states, *state_args;
-    if (!PyArg_ParseTuple(plant, "idOOOOOOOOO!O!OOO!OO!;plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, "
+    PyObject *set_kwargs, *apply_force, *step_sim, *step_args, *joint_states, *state_args, *api_o;
+    if (!PyArg_ParseTuple(plant, "idOOOOOOOOO!O!OOO!OO!O;plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, "
                           "model, data, set_torques, set_args, set_kwargs, apply_force, step_sim, step_args, "
-                          "joint_states, state_args)",
+                          "joint_states, state_args, api)",
                           &n, &dt, &lo_o, &hi_o, &qdmax_o, &qdsat_o, &gravity, &model, &data,
                           &set_torques, &PyTuple_Type, &set_args, &PyDict_Type, &set_kwargs, &apply_force, &step_sim,
-                          &PyTuple_Type, &step_args, &joint_states, &PyTuple_Type, &state_args))
+                          &PyTuple_Type, &step_args, &joint_states, &PyTuple_Type, &state_args, &api_o))
         return NULL;
+    Api *api = NULL;
+    if (api_o != Py_None) {
+        api = PyCapsule_GetPointer(api_o, API_CAPSULE);
+        if (api == NULL)
+            return NULL;
+        /* The handle PyBullet holds for the client now: the same one, or the server is gone. */
+        b3Client live = client_handle(api->client);
+        if (live == NULL)
+            return NULL;
+        if (live != api->handle) {
+            PyErr_Format(PyExc_RuntimeError, "PyBullet client %d is another connection than the one attached",
+                         api->client);
+            return NULL;
+        }
+    }
     int loaded = force_args != Py_None;
     if (loaded && !PyTuple_Check(force_args)) {
         PyErr_SetString(PyExc_TypeError, "substeps: force_args must be a tuple or None");
         return NULL;
+    }
+    /* applyExternalForce's (body, link, force, position, flags, client), read once for the C API. */
+    int force_link = 0, force_flags = 0;
+    double force[3], point[3];
+    if (loaded && api != NULL) {
+        PyObject *force_o, *point_o;
+        int body_unused, client_unused;
+        if (!PyArg_ParseTuple(force_args, "iiOOii;force_args: (body, link, force, position, flags, client)",
+                              &body_unused, &force_link, &force_o, &point_o, &force_flags, &client_unused))
+            return NULL;
+        if (read_vector3(force_o, force, "force") || read_vector3(point_o, point, "position"))
+            return NULL;
     }
     double u[NJ], v[NJ], integral[NJ], kp[NJ], ki[NJ], lo[NJ], hi[NJ], visc[NJ], qdmax[NJ], qdsat[NJ];
     double g[NJ], tau[NJ] = {0.0}, applied[NJ], qs[NJ];
@@ -187,34 +404,50 @@ static PyObject *substeps(PyObject *self, PyObject *args)
         }
         for (int j = 0; j < NJ; j++)
             applied[j] = viscous ? tau[j] - visc[j] * v[j] : tau[j];
-        PyObject *forces = list_of(applied);
-        if (forces == NULL)
-            goto fail;
-        int set = PyDict_SetItemString(set_kwargs, "forces", forces);
-        Py_DECREF(forces);
-        if (set)
-            goto fail;
-        PyObject *r = PyObject_Call(set_torques, set_args, set_kwargs);
-        if (r == NULL)
-            goto fail;
-        Py_DECREF(r);
-        if (loaded) {
-            r = PyObject_Call(apply_force, force_args, NULL);
+        if (api != NULL) {
+            b3Client h = api->handle;
+            b3Command command = b3.control_init(h, api->body, api->torque_mode);
+            for (int j = 0; j < NJ; j++)
+                b3.set_torque(command, api->dofs[j], applied[j]);
+            b3.submit(h, command);
+            if (loaded) {
+                command = b3.force_init(h);
+                b3.force(command, api->body, force_link, force, point, force_flags);
+                b3.submit(h, command);
+            }
+            b3.submit(h, b3.step_init(h));
+            if (read_joints(api, qs, v))
+                goto fail;
+        } else {
+            PyObject *forces = list_of(applied);
+            if (forces == NULL)
+                goto fail;
+            int set = PyDict_SetItemString(set_kwargs, "forces", forces);
+            Py_DECREF(forces);
+            if (set)
+                goto fail;
+            PyObject *r = PyObject_Call(set_torques, set_args, set_kwargs);
             if (r == NULL)
                 goto fail;
             Py_DECREF(r);
+            if (loaded) {
+                r = PyObject_Call(apply_force, force_args, NULL);
+                if (r == NULL)
+                    goto fail;
+                Py_DECREF(r);
+            }
+            r = PyObject_Call(step_sim, step_args, NULL);
+            if (r == NULL)
+                goto fail;
+            Py_DECREF(r);
+            r = PyObject_Call(joint_states, state_args, NULL);
+            if (r == NULL)
+                goto fail;
+            bad = read_states(r, qs, v);
+            Py_DECREF(r);
+            if (bad)
+                goto fail;
         }
-        r = PyObject_Call(step_sim, step_args, NULL);
-        if (r == NULL)
-            goto fail;
-        Py_DECREF(r);
-        r = PyObject_Call(joint_states, state_args, NULL);
-        if (r == NULL)
-            goto fail;
-        bad = read_states(r, qs, v);
-        Py_DECREF(r);
-        if (bad)
-            goto fail;
         memcpy(q, qs, sizeof qs);
         if (!saturated)
             for (int j = 0; j < NJ; j++)
@@ -236,6 +469,8 @@ fail:
 }
 
 static PyMethodDef methods[] = {
+    {"bind", bind, METH_VARARGS, "Resolve PyBullet's C API in its loaded shared object (see the source's header)."},
+    {"attach", attach, METH_VARARGS, "The C API's handle of a plant's client, body and joints (see the source's header)."},
     {"substeps", substeps, METH_VARARGS, "The physics steps of one control period (see the source's header)."},
     {NULL, NULL, 0, NULL},
 };
