@@ -1,5 +1,7 @@
-"""The compiled physics steps and the direct unconstrained Gauss-Newton steps: the same bits as the Python paths."""
+"""The compiled physics steps, the compiled control step and the direct unconstrained Gauss-Newton steps: the same
+bits as the Python paths."""
 
+import dataclasses
 import logging
 import sysconfig
 
@@ -7,9 +9,9 @@ import numpy as np
 import pytest
 from loop_parts import SHORT, logs_equal, short_loop_parts
 
-from winding_env import servo
+from winding_env import robot, servo
 from winding_env.conditions import Conditions
-from winding_env.nmpc import codegen
+from winding_env.nmpc import TrackingNMPC, codegen
 from winding_env.plant import PlantConfig, PybulletPlant
 from winding_env.reference import TaskConfig, build_reference
 from winding_env.rollout import run_repetition
@@ -88,6 +90,88 @@ def test_the_compiled_loop_rejects_malformed_arguments(plants):
         substeps(args[:-1], *good[1:], np.empty((4, 6)))
 
 
+def test_the_physics_steps_call_pybullets_c_api_on_the_plants_own_client(plants):
+    compiled, _ = plants
+    compiled.reset(build_reference(TaskConfig(**SHORT)).q[0])
+    compiled.step(np.zeros(6))
+    assert type(compiled._compiled_args[-1]).__name__ == "PyCapsule"  # attached: not the Python objects
+
+
+def test_without_pybullets_symbol_table_the_steps_call_python_with_one_warning(monkeypatch, caplog):
+    import winding_env.servo as servo_module
+
+    monkeypatch.setattr(servo_module, "symbol_values", lambda path, names: {})  # as from a stripped object
+    servo_module._bound.cache_clear()
+    q0 = build_reference(TaskConfig(**SHORT)).q[0]
+    python, attached = PybulletPlant(PlantConfig(), TCP), None
+    try:
+        with caplog.at_level(logging.WARNING, logger="winding_env"):
+            python.reset(q0, LOADED)
+            python.step(np.full(6, 0.01), np.array([0.9, 0.2, 0.4]))
+            python.step(np.full(6, 0.01))
+        if not python.compiled:
+            pytest.skip("no C compiler or Python headers: the compiled physics steps are not built here")
+        assert python._compiled_args[-1] is None
+        assert sum("C API cannot be attached" in r.getMessage() for r in caplog.records) == 1
+        monkeypatch.undo()
+        servo_module._bound.cache_clear()
+        attached = PybulletPlant(PlantConfig(), TCP)
+        attached.reset(q0, LOADED)
+        for plant in (python, attached):
+            plant.reset(q0, LOADED)
+        for k in range(10):
+            a = attached.step(np.full(6, 0.01 * k), np.array([0.9, 0.2, 0.4]))
+            b = python.step(np.full(6, 0.01 * k), np.array([0.9, 0.2, 0.4]))
+            np.testing.assert_array_equal(a.q, b.q)
+            np.testing.assert_array_equal(a.qd, b.qd)
+        assert attached._compiled_args[-1] is not None
+    finally:
+        servo_module._bound.cache_clear()
+        python.close()
+        if attached is not None:
+            attached.close()
+
+
+def test_a_step_on_a_closed_client_raises_instead_of_touching_freed_memory():
+    import pybullet as pb
+
+    plant = PybulletPlant(PlantConfig(), TCP)
+    try:
+        plant.reset(build_reference(TaskConfig(**SHORT)).q[0])
+        plant.step(np.zeros(6))
+        if not plant.compiled or plant._compiled_args[-1] is None:
+            pytest.skip("the compiled physics steps or PyBullet's C API are not available here")
+        args = plant._compiled_args
+        pb.disconnect(physicsClientId=plant.client_id)
+        with pytest.raises(RuntimeError, match="not connected"):
+            servo.compiled_substeps()(args, np.zeros(6), np.ones(6), np.ones(6), None, None, np.zeros(6),
+                                      np.zeros(6), np.zeros(6), np.empty((4, 6)))
+        plant.reset(build_reference(TaskConfig(**SHORT)).q[0])  # a new server, a new handle
+        assert plant.step(np.zeros(6)).q.shape == (6,)
+        assert plant._compiled_args[-1] is not args[-1]
+    finally:
+        plant.close()
+
+
+def test_the_symbol_table_reader(tmp_path):
+    import pybullet as pb
+
+    from winding_env.servo.elf import ElfError, symbol_values
+
+    found = symbol_values(pb.__file__, ["b3ConnectPhysicsDirect", "no_such_symbol"])
+    assert set(found) <= {"b3ConnectPhysicsDirect"}  # exported: in the dynamic table even when stripped
+    assert "b3ConnectPhysicsDirect" in found and found["b3ConnectPhysicsDirect"][0] > 0
+    text = tmp_path / "not_elf.so"
+    text.write_bytes(b"#!/bin/sh\n" * 10)
+    with pytest.raises(ElfError, match="not a 64-bit"):
+        symbol_values(text, ["x"])
+    truncated = tmp_path / "truncated.so"
+    with open(pb.__file__, "rb") as library:
+        truncated.write_bytes(library.read(64))
+    with pytest.raises(ElfError, match="past the end"):
+        symbol_values(truncated, ["x"])
+
+
 @pytest.fixture
 def fresh_build(tmp_path, monkeypatch):
     monkeypatch.setenv("TETRAWINDING_CACHE", str(tmp_path))
@@ -139,7 +223,8 @@ def loop_parts():
 
 @pytest.mark.parametrize("weights", [(100.0, 0.01), (1e4, 1e-3)], ids=["good", "saturating"])
 def test_the_direct_unconstrained_steps_give_the_step_functions_bits(loop_parts, monkeypatch, weights):
-    ref, ctrl, plant = loop_parts
+    ref, shared, plant = loop_parts
+    ctrl = TrackingNMPC(shared.config, compiled=False)  # the backend's Python path, not the compiled control step
     q, r = np.full(3, weights[0]), np.full(6, weights[1])
     backend = ctrl._backend  # the path under test is the backend's
     direct = backend._unconstrained_steps
@@ -158,6 +243,66 @@ def test_the_direct_unconstrained_steps_give_the_step_functions_bits(loop_parts,
     assert any(taken)
     if weights[0] > 500.0:
         assert not all(taken)  # the QP ran too: the fallback to the step function was exercised
+
+
+class _Counted:
+    """The compiled control step, counting the samples it solved and those it left to the Python path."""
+
+    def __init__(self, extension):
+        self.extension, self.solved, self.left = extension, 0, 0
+
+    def unconstrained(self, *args):
+        elapsed = self.extension.unconstrained(*args)
+        if elapsed is None:
+            self.left += 1
+        else:
+            self.solved += 1
+        return elapsed
+
+
+@pytest.mark.parametrize("pose_aware", [False, True], ids=["plain", "pose-aware"])
+@pytest.mark.parametrize("weights", [(100.0, 0.01), (1e4, 1e-3)], ids=["good", "saturating"])
+def test_the_compiled_control_step_gives_the_python_paths_bits(loop_parts, weights, pose_aware):
+    ref, shared, plant = loop_parts
+    config = dataclasses.replace(shared.config, pose_aware=pose_aware)
+    compiled, python = TrackingNMPC(config), TrackingNMPC(config, compiled=False)
+    if not compiled.compiled:
+        pytest.skip("no C compiler or Python headers: the compiled control step is not built here")
+    assert not python.compiled
+    counted = _Counted(compiled._compiled_step)
+    compiled._compiled_step = counted
+    q, r = np.full(3, weights[0]), np.full(6, weights[1])
+    pose = {"axis_weight": 0.5, "posture_weight": 0.2,
+            "tool_axis_ref": np.array([robot.flange_pose(qk)[:3, 2] for qk in ref.q])} if pose_aware else {}
+    fast, abort = run_repetition(ref, compiled, plant, q, r, **pose)
+    full, abort_full = run_repetition(ref, python, plant, q, r, **pose)
+    assert abort == abort_full
+    logs_equal(fast, full)
+    assert counted.solved > 0
+    if weights[0] > 500.0:
+        assert counted.left > 0  # the QP ran too: the Python path took over from the compiled step
+
+
+def test_the_compiled_control_step_refuses_a_context_that_does_not_fit(loop_parts):
+    _, ctrl, _ = loop_parts
+    if not ctrl.compiled:
+        pytest.skip("no C compiler or Python headers: the compiled control step is not built here")
+    extension = ctrl._compiled_step
+    backend = ctrl._backend.compiled_step_parts()
+    offsets = tuple(ctrl._slices[name].start for name in ("q0", "u_prev", "p_ref", "h", "M")) + (-1, -1)
+    fields = (ctrl._params, offsets, ctrl._x0, ctrl._plan, None, None, None, None)
+    with pytest.raises(ValueError, match="do not fit"):
+        extension.context((ctrl._params, (*offsets[:3], 10**6, *offsets[4:]), *fields[2:]), backend)
+    with pytest.raises(TypeError):
+        extension.context((np.zeros(93, dtype=np.float32), *fields[1:]), backend)
+    with pytest.raises(TypeError):
+        extension.context(fields[:-1], backend)
+    with pytest.raises(TypeError, match="callable"):
+        extension.context(fields, backend)
+    with pytest.raises(ValueError):  # a read-only array cannot be written
+        frozen = ctrl._x0.copy()
+        frozen.flags.writeable = False
+        extension.context((ctrl._params, fields[1], frozen, *fields[3:]), backend)
 
 
 # ------------------------------------------------------------------------------------ the side-by-side bench

@@ -50,10 +50,13 @@ raised inside a backend is treated the same way (counted, and logged once per re
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import numbers
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 from typing import Protocol
 
 import casadi as ca
@@ -62,6 +65,7 @@ import pinocchio
 from numpy.typing import NDArray
 
 from winding_env import robot
+from winding_env.nmpc.codegen import compiled_extension
 from winding_env.nmpc.config import BACKEND_TABLE, ControllerConfig
 from winding_env.nmpc.problem import ParameterLayout
 
@@ -88,6 +92,16 @@ class Backend(Protocol):
     def solve(self, x0: FloatArray, params: FloatArray) -> tuple[bool, FloatArray, float, str]:
         """Solve from the guess ``x0``; returns (success, x, wall time in s, status)."""
         ...
+
+
+#: The unconstrained control step in C (beside this file; see :meth:`TrackingNMPC.solve`).
+CONTROL_STEP_SOURCE = Path(__file__).with_name("control_step.c")
+
+
+@functools.lru_cache(maxsize=1)
+def compiled_control_step() -> ModuleType | None:
+    """The extension of ``control_step.c``, built or loaded once per process; None (one warning) where it cannot be."""
+    return compiled_extension(CONTROL_STEP_SOURCE, "control_step", "the NMPC's unconstrained control steps")
 
 
 #: Backend name -> class, derived from :data:`~winding_env.nmpc.config.BACKEND_TABLE`.
@@ -127,9 +141,11 @@ class TrackingNMPC:
 
     Args:
         config: Structure of the problem and the backend.
+        compiled: Run the unconstrained control steps of the ``rti`` backend compiled (the same bits); False,
+            or where the extension cannot be built, in Python.
     """
 
-    def __init__(self, config: ControllerConfig) -> None:
+    def __init__(self, config: ControllerConfig, compiled: bool = True) -> None:
         self.config = config
         self._backend: Backend = BACKENDS[config.solver](config)
         self._layout = ParameterLayout(horizon=config.horizon, pose_aware=config.pose_aware)
@@ -151,8 +167,28 @@ class TrackingNMPC:
         self._qd_max = np.array(robot.joint_limits().qd_max)
         self._w_q = np.ones(3)
         self._w_r = np.ones(robot.NQ)
+        self._plan = np.zeros((config.horizon, robot.NQ))  # the last successful plan, written in place
+        self._compiled_step, self._compiled_context = self._compiled_parts(compiled)
         self.set_weights(self._w_q, self._w_r)
         self.reset()
+
+    def _compiled_parts(self, compiled: bool) -> tuple[ModuleType | None, object]:
+        """The compiled control step and its context, or (None, None) for the Python path alone."""
+        parts = getattr(self._backend, "compiled_step_parts", None)
+        extension = compiled_control_step() if compiled and parts is not None else None
+        if extension is None or parts is None:
+            return None, None
+        offsets = tuple(-1 if name not in self._slices else self._slices[name].start
+                        for name in ("q0", "u_prev", "p_ref", "h", "M", "q_ref", "z_ref"))
+        context = extension.context(
+            (self._params, offsets, self._x0, self._plan, pinocchio.crba, pinocchio.nonLinearEffects, self._pin_model,
+             self._pin_data), parts())
+        return extension, context
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the unconstrained control steps run compiled (``control_step.c``)."""
+        return self._compiled_step is not None
 
     def set_weights(self, q_diag: FloatArray, r_diag: FloatArray, *, axis_weight: float = 0.0,
                     posture_weight: float | FloatArray = 0.0) -> None:
@@ -201,8 +237,7 @@ class TrackingNMPC:
 
     def reset(self) -> None:
         """Forget the warm start (call at the start of every repetition)."""
-        n = self.config.horizon
-        self._plan = np.zeros((n, robot.NQ))
+        self._plan.fill(0.0)
         self._plan_index = 0
         self._exceptions = 0
         self._backend.reset()
@@ -233,6 +268,12 @@ class TrackingNMPC:
             self._p_z_ref[:] = np.asarray(z_ref, dtype=float).reshape(-1)
         elif q_ref is not None or z_ref is not None:
             raise ValueError("q_ref and z_ref are for a pose_aware controller only")
+        if self._compiled_step is not None and type(q0) is np.ndarray and type(qd0) is np.ndarray:
+            elapsed = self._compiled_step.unconstrained(self._compiled_context, q0, qd0, u_prev, p_ref, q_ref, z_ref,
+                                                        self._plan_index)
+            if elapsed is not None:  # every Gauss-Newton step took the unconstrained minimiser
+                self._plan_index = 0
+                return SolveResult(u=self._plan[0].copy(), solve_time_s=elapsed, failed=False)
         n = self.config.horizon
         q0 = np.asarray(q0, dtype=float)
         qd0 = np.asarray(qd0, dtype=float)
@@ -265,7 +306,7 @@ class TrackingNMPC:
                                type(exc).__name__, exc)
             ok, x, elapsed, status = False, self._x0, 0.0, f"exception {type(exc).__name__}"
         if ok:
-            self._plan = x.reshape(n, robot.NQ)
+            self._plan[:] = x.reshape(n, robot.NQ)
             self._plan_index = 0
             return SolveResult(u=self._plan[0].copy(), solve_time_s=elapsed, failed=False)
         logger.debug("NMPC solve failed (%s); applying the shifted previous plan", status)

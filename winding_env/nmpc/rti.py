@@ -302,6 +302,18 @@ class RtiBackend:
         return False, x0, elapsed, f"kkt residual {kkt:.3g}"
 
 
+    def compiled_step_parts(self) -> tuple[object, ...]:
+        """What the compiled control step (``control_step.c``) reads and writes of this backend.
+
+        The input buffers, the outputs, the unconstrained minimiser's buffers and its evaluation, and the options of
+        :meth:`_unconstrained_steps`: the compiled step is that method and :meth:`solve`'s success branch.
+        """
+        u_in, p_in, lx_in, la_in, force_qp = self._in
+        x_out, lx_out, la_out, metric = self._out
+        return (u_in, p_in, lx_in, la_in, force_qp, x_out, lx_out, la_out, metric, self._unc_u, self._unc_x,
+                self._unc_inside, self._unc_res, self._unc_eval, int(self.config.gn_iterations),
+                float(self.config.gn_step_tol), float(self.config.kkt_tol))
+
     def _unconstrained_steps(self) -> bool:
         """The step function's outputs when each of its Gauss-Newton steps takes the unconstrained minimiser.
 
