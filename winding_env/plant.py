@@ -139,6 +139,7 @@ class PybulletPlant:
         self._qd_max: list[float] = self.limits.qd_max.tolist()
         self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
         self._substeps = servo.compiled_substeps() if compiled else None
+        self._frame = None if self._substeps is None else self._substeps.__self__.frame  # type: ignore[attr-defined]
         self._viscous: list[float] | None = None
 
     def _connect(self) -> None:
@@ -251,10 +252,15 @@ class PybulletPlant:
         return self._qd.copy()
 
     def _link_state(self) -> None:
-        state = pb.getLinkState(self._body, self._flange_link, computeForwardKinematics=True,
-                                physicsClientId=self._require_client())
-        pos = np.array(state[4])
-        rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        api = None if self._compiled_args is None else self._compiled_args[-1]
+        if api is not None:  # the same request and matrix through PyBullet's C API (winding_env.servo)
+            pos, rot = np.empty(3), np.empty((3, 3))
+            self._frame(api, self._flange_link, pos, rot)
+        else:
+            state = pb.getLinkState(self._body, self._flange_link, computeForwardKinematics=True,
+                                    physicsClientId=self._require_client())
+            pos = np.array(state[4])
+            rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
         self._tcp = pos + rot @ self.tcp_offset
         self._axis = rot[:, 2].copy()
 

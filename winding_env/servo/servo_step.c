@@ -22,6 +22,8 @@
  *   indices (getJointInfo's uIndex, what setJointMotorControlArray addresses), and the joint states it
  *   reads through the C API (to compare with getJointStates before it is used).
  *
+ * frame(api, link, position, rotation) -> None
+ *   The link frame of getLinkState(..., computeForwardKinematics=True) through the C API (see its definition).
  * substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> saturated
  *
  * plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, model, data, set_torques, set_args, set_kwargs,
@@ -147,6 +149,18 @@ struct b3JointSensorState {
     double m_jointForceTorque[6];
     double m_jointMotorTorque;
 };
+struct b3LinkState {
+    double m_worldPosition[3];
+    double m_worldOrientation[4];
+    double m_localInertialPosition[3];
+    double m_localInertialOrientation[4];
+    double m_worldLinkFramePosition[3];
+    double m_worldLinkFrameOrientation[4];
+    double m_worldLinearVelocity[3];
+    double m_worldAngularVelocity[3];
+    double m_worldAABBMin[3];
+    double m_worldAABBMax[3];
+};
 static struct {
     b3Client *clients;  /* pybullet.c's handle of each client id */
     int n_clients;
@@ -160,6 +174,8 @@ static struct {
     void (*force)(b3Command, int, int, const double *, const double *, int);
     b3Command (*state_init)(b3Client, int);
     int (*joint_state)(b3Client, b3Status, int, struct b3JointSensorState *);
+    int (*compute_kinematics)(b3Command, int);
+    int (*link_state)(b3Client, b3Status, int, struct b3LinkState *);
 } b3;
 
 /* attach's handle: one plant's client, body and joints. */
@@ -195,6 +211,8 @@ static PyObject *bind(PyObject *self, PyObject *args)
         {(void **)&b3.force, "b3ApplyExternalForce"},
         {(void **)&b3.state_init, "b3RequestActualStateCommandInit"},
         {(void **)&b3.joint_state, "b3GetJointState"},
+        {(void **)&b3.compute_kinematics, "b3RequestActualStateCommandComputeForwardKinematics"},
+        {(void **)&b3.link_state, "b3GetLinkState"},
     };
     int missing = connect == NULL;
     for (size_t i = 0; i < sizeof fns / sizeof fns[0]; i++) {
@@ -292,6 +310,74 @@ static PyObject *attach(PyObject *self, PyObject *args)
     return Py_BuildValue("(NNN)", capsule, ql, qdl);
 }
 
+/* The live handle of an api capsule, or NULL (and an exception) if its server is gone or another one. */
+static Api *live_api(PyObject *api_o)
+{
+    Api *api = PyCapsule_GetPointer(api_o, API_CAPSULE);
+    if (api == NULL)
+        return NULL;
+    b3Client live = client_handle(api->client);
+    if (live == NULL)
+        return NULL;
+    if (live != api->handle) {
+        PyErr_Format(PyExc_RuntimeError, "PyBullet client %d is another connection than the one attached", api->client);
+        return NULL;
+    }
+    return api;
+}
+
+/* frame(api, link, position, rotation) -> None: the link frame's world position (3) and rotation matrix (3 x 3,
+ * row-major) as getLinkState(body, link, computeForwardKinematics=True) and getMatrixFromQuaternion give them: the
+ * same request, and the quaternion's matrix with the same double operations (pybullet.c, after btMatrix3x3). */
+static PyObject *frame(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *api_o, *pos_o, *rot_o;
+    int link;
+    if (!PyArg_ParseTuple(args, "OiOO", &api_o, &link, &pos_o, &rot_o))
+        return NULL;
+    Api *api = live_api(api_o);
+    if (api == NULL)
+        return NULL;
+    Py_buffer pv, rv;
+    if (PyObject_GetBuffer(pos_o, &pv, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
+        return NULL;
+    if (PyObject_GetBuffer(rot_o, &rv, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0) {
+        PyBuffer_Release(&pv);
+        return NULL;
+    }
+    PyObject *result = NULL;
+    if (pv.len != 3 * (Py_ssize_t)sizeof(double) || rv.len != 9 * (Py_ssize_t)sizeof(double) || pv.format == NULL
+        || rv.format == NULL || strcmp(pv.format, "d") != 0 || strcmp(rv.format, "d") != 0) {
+        PyErr_SetString(PyExc_ValueError, "frame: position and rotation must be writable float64 arrays of 3 and 3 x 3");
+        goto done;
+    }
+    b3Command command = b3.state_init(api->handle, api->body);
+    b3.compute_kinematics(command, 1);
+    b3Status status = b3.submit(api->handle, command);
+    struct b3LinkState ls;
+    if (b3.status_type(status) != api->state_done || !b3.link_state(api->handle, status, link, &ls)) {
+        PyErr_SetString(PyExc_RuntimeError, "getLinkState through the C API failed");
+        goto done;
+    }
+    double *pos = pv.buf, *m = rv.buf, *quat = ls.m_worldLinkFrameOrientation;
+    memcpy(pos, ls.m_worldLinkFramePosition, 3 * sizeof(double));
+    double d = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3];
+    double s = 2.0 / d;
+    double xs = quat[0] * s, ys = quat[1] * s, zs = quat[2] * s;
+    double wx = quat[3] * xs, wy = quat[3] * ys, wz = quat[3] * zs;
+    double xx = quat[0] * xs, xy = quat[0] * ys, xz = quat[0] * zs;
+    double yy = quat[1] * ys, yz = quat[1] * zs, zz = quat[2] * zs;
+    double r[9] = {1.0 - (yy + zz), xy - wz, xz + wy, xy + wz, 1.0 - (xx + zz), yz - wx, xz - wy, yz + wx, 1.0 - (xx + yy)};
+    memcpy(m, r, sizeof r);
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&pv);
+    PyBuffer_Release(&rv);
+    return result;
+}
+
 static PyObject *substeps(PyObject *self, PyObject *args)
 {
     (void)self;
@@ -311,20 +397,8 @@ static PyObject *substeps(PyObject *self, PyObject *args)
                           &PyTuple_Type, &step_args, &joint_states, &PyTuple_Type, &state_args, &api_o))
         return NULL;
     Api *api = NULL;
-    if (api_o != Py_None) {
-        api = PyCapsule_GetPointer(api_o, API_CAPSULE);
-        if (api == NULL)
-            return NULL;
-        /* The handle PyBullet holds for the client now: the same one, or the server is gone. */
-        b3Client live = client_handle(api->client);
-        if (live == NULL)
-            return NULL;
-        if (live != api->handle) {
-            PyErr_Format(PyExc_RuntimeError, "PyBullet client %d is another connection than the one attached",
-                         api->client);
-            return NULL;
-        }
-    }
+    if (api_o != Py_None && (api = live_api(api_o)) == NULL)  /* the server is gone, or another one */
+        return NULL;
     int loaded = force_args != Py_None;
     if (loaded && !PyTuple_Check(force_args)) {
         PyErr_SetString(PyExc_TypeError, "substeps: force_args must be a tuple or None");
@@ -471,6 +545,7 @@ fail:
 static PyMethodDef methods[] = {
     {"bind", bind, METH_VARARGS, "Resolve PyBullet's C API in its loaded shared object (see the source's header)."},
     {"attach", attach, METH_VARARGS, "The C API's handle of a plant's client, body and joints (see the source's header)."},
+    {"frame", frame, METH_VARARGS, "A link frame's world position and rotation (see the source's header)."},
     {"substeps", substeps, METH_VARARGS, "The physics steps of one control period (see the source's header)."},
     {NULL, NULL, 0, NULL},
 };
