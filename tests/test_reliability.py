@@ -170,6 +170,8 @@ def test_a_backend_that_raises_costs_counted_failures_and_one_warning_per_repeti
         return original_solve(x0, params)
 
     monkeypatch.setattr(backend, "solve", flaky_solve)
+    # every sample through the backend's solve, none through the compiled control step (which never raises)
+    monkeypatch.setattr(env.unwrapped._controller, "_compiled_step", None)
     caplog.set_level(logging.WARNING, logger="winding_env.nmpc.controller")
     infos = []
     for _ in range(2):

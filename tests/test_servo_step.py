@@ -81,7 +81,8 @@ def test_the_compiled_loop_rejects_malformed_arguments(plants):
     args = compiled._compiled_args  # the call the plant makes, with one argument broken
     gains = (np.ones(6), np.ones(6))
     good = (args, np.zeros(6), *gains, None, None, compiled.q, compiled.qd, np.zeros(6))
-    assert substeps(*good, np.empty((4, 6))) in (True, False)
+    saturated, tame = substeps(*good, np.empty((4, 6)))
+    assert saturated in (True, False) and tame is True
     with pytest.raises(ValueError, match="out must be"):
         substeps(*good, np.empty((3, 6)))
     with pytest.raises(ValueError, match="expected 6"):
@@ -143,7 +144,7 @@ def test_a_step_on_a_closed_client_raises_instead_of_touching_freed_memory():
             pytest.skip("the compiled physics steps or PyBullet's C API are not available here")
         args = plant._compiled_args
         pb.disconnect(physicsClientId=plant.client_id)
-        with pytest.raises(RuntimeError, match="not connected"):
+        with pytest.raises(pb.error, match="not connected"):  # what PyBullet raises, and the env catches
             servo.compiled_substeps()(args, np.zeros(6), np.ones(6), np.ones(6), None, None, np.zeros(6),
                                       np.zeros(6), np.zeros(6), np.empty((4, 6)))
         plant.reset(build_reference(TaskConfig(**SHORT)).q[0])  # a new server, a new handle

@@ -131,6 +131,7 @@ class PybulletPlant:
         self._qd = np.zeros(6)
         self._tcp: FloatArray | None = None
         self._axis: FloatArray | None = None
+        self._tame = False  # the compiled step's word that the state's sums are finite (see state_is_finite)
         # Pinocchio workspace of the gravity feed-forward, and the limits as Python floats (see step).
         self._pin_model = robot.pinocchio_model()
         self._pin_data = self._pin_model.createData()
@@ -240,6 +241,7 @@ class PybulletPlant:
         self._q = np.array([s[0] for s in states])
         self._qd = np.array([s[1] for s in states])
         self._tcp = None
+        self._tame = False
 
     @property
     def q(self) -> FloatArray:
@@ -321,7 +323,7 @@ class PybulletPlant:
                     servo.attach(self._substeps, cid, body, joints))
             out = np.empty((4, 6))  # q, qd, tau, integral after the control period
             force_args = None if load_point is None else (body, flange, force, load_point, pb.WORLD_FRAME, cid)
-            saturated = self._substeps(self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), self._kp,
+            saturated, self._tame = self._substeps(self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), self._kp,
                                        self._ki, viscous, force_args, self._q, self._qd, self._integral, out)
             out.flags.writeable = False  # its rows are the plant's state and the step's report: no copies
             q_now, qd_now, tau_now, self._integral = out
@@ -370,11 +372,13 @@ class PybulletPlant:
             if not saturated and any(map(ge, map(abs, qd), qd_max)):
                 saturated = True
         self._integral = np.array(integral)
-        self._q, self._qd, self._tcp = q_now, np.array(qd), None
+        self._q, self._qd, self._tcp, self._tame = q_now, np.array(qd), None, False
         return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
     def state_is_finite(self) -> bool:
         """Whether the measured joint state is finite (a diverged simulation is not)."""
+        if self._tame:  # the compiled step found no value whose sums could overflow: they are finite
+            return True
         return math.isfinite(np.add.reduce(self._q) + np.add.reduce(self._qd))  # the sums of ndarray.sum
 
     def time_physics_calls(self, steps: int) -> float:

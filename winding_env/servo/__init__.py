@@ -77,7 +77,7 @@ def _bound(substeps: Substeps) -> bool:
         reason = f"{library} has no symbol table with {_ANCHOR} and {_CLIENTS}"
     if _ANCHOR in found and _CLIENTS in found:
         try:
-            substeps.__self__.bind(library, found[_ANCHOR][0], *found[_CLIENTS])  # type: ignore[attr-defined]
+            substeps.__self__.bind(library, found[_ANCHOR][0], *found[_CLIENTS], pb.error)  # type: ignore[attr-defined]
             return True
         except RuntimeError as exc:
             reason = str(exc)
@@ -98,7 +98,7 @@ def attach(substeps: Substeps, client: int, body: int, joints: Sequence[int]) ->
     dofs = [pb.getJointInfo(body, j, physicsClientId=client)[4] for j in joints]  # uIndex: the velocity index
     try:
         api, q, qd = substeps.__self__.attach(client, body, list(joints), dofs, pb.TORQUE_CONTROL)  # type: ignore[attr-defined]
-    except RuntimeError as exc:
+    except (RuntimeError, pb.error) as exc:
         logger.warning("PyBullet's C API cannot be attached to client %d (%s): the physics steps call PyBullet's "
                        "Python functions (same results, slower)", client, exc)
         return None

@@ -12,8 +12,9 @@
  *   argument parsing and the tuples of their results (see attach below);
  * - or through their Python objects, where the C API could not be attached.
  *
- * bind(library, connect_value, clients_value, clients_size) -> None
- *   Resolves the C API in PyBullet's loaded shared object `library`. connect_value and clients_value are the
+ * bind(library, connect_value, clients_value, clients_size, error) -> None
+ *   Resolves the C API in PyBullet's loaded shared object `library`; `error` (pybullet.error) is raised where
+ *   PyBullet's functions would raise it (a client that is not connected, a failed request). connect_value and clients_value are the
  *   symbol-table values of b3ConnectPhysicsDirect (exported) and of pybullet.c's table of client handles
  *   (sPhysicsClients1, not exported), clients_size that table's size in bytes: the table's address is
  *   that of b3ConnectPhysicsDirect moved by the difference of the two values.
@@ -24,7 +25,7 @@
  *
  * frame(api, link, position, rotation) -> None
  *   The link frame of getLinkState(..., computeForwardKinematics=True) through the C API (see its definition).
- * substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> saturated
+ * substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> (saturated, tame)
  *
  * plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, model, data, set_torques, set_args, set_kwargs,
  *         apply_force, step_sim, step_args, joint_states, state_args, api): what stays fixed while the plant's
@@ -35,7 +36,8 @@
  * period (6 floats each; every vector of 6 may be a float64 array or a sequence of numbers); out: a
  * writable C-contiguous float64 array of 4 x 6 that receives q, qd, tau and the integral after it (its
  * first row is also the configuration of each gravity evaluation). tau: the last physics step's clipped
- * servo torques. saturated: as in the Python loop.
+ * servo torques. saturated: as in the Python loop; tame: every value of q and qd after it at most 1e300 in magnitude
+ * (so that their sums are finite).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -162,6 +164,7 @@ struct b3LinkState {
     double m_worldAABBMax[3];
 };
 static struct {
+    PyObject *error;  /* pybullet.error: what PyBullet's Python functions raise, raised here for the same failures */
     b3Client *clients;  /* pybullet.c's handle of each client id */
     int n_clients;
     int (*can_submit)(b3Client);
@@ -192,8 +195,13 @@ static PyObject *bind(PyObject *self, PyObject *args)
     (void)self;
     const char *library;
     unsigned long long connect_value, clients_value, clients_size;
-    if (!PyArg_ParseTuple(args, "sKKK", &library, &connect_value, &clients_value, &clients_size))
+    PyObject *error;
+    if (!PyArg_ParseTuple(args, "sKKKO", &library, &connect_value, &clients_value, &clients_size, &error))
         return NULL;
+    if (!PyExceptionClass_Check(error)) {
+        PyErr_SetString(PyExc_TypeError, "bind: error must be an exception class (pybullet.error)");
+        return NULL;
+    }
     void *lib = dlopen(library, RTLD_NOW | RTLD_NOLOAD);  /* the module Python loaded, not a second copy */
     if (lib == NULL) {
         PyErr_Format(PyExc_RuntimeError, "PyBullet's shared object is not loaded: %s", dlerror());
@@ -225,6 +233,8 @@ static PyObject *bind(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_RuntimeError, "PyBullet's shared object lacks a function of its C API");
         return NULL;
     }
+    Py_INCREF(error);
+    Py_XSETREF(b3.error, error);
     b3.clients = (b3Client *)(connect - connect_value + clients_value);
     b3.n_clients = (int)(clients_size / sizeof(b3Client));
     Py_RETURN_NONE;
@@ -239,7 +249,7 @@ static b3Client client_handle(int client)
     }
     b3Client h = client >= 0 && client < b3.n_clients ? b3.clients[client] : NULL;
     if (h == NULL || !b3.can_submit(h)) {
-        PyErr_Format(PyExc_RuntimeError, "PyBullet client %d is not connected", client);
+        PyErr_Format(b3.error, "PyBullet client %d is not connected", client);
         return NULL;
     }
     return h;
@@ -253,13 +263,13 @@ static int read_joints(Api *a, double *q, double *qd)
     if (a->state_done < 0)
         a->state_done = type;  /* attach's first request: checked against getJointStates by the caller */
     if (type != a->state_done) {
-        PyErr_SetString(PyExc_RuntimeError, "getJointStates through the C API failed");
+        PyErr_SetString(b3.error, "getJointStates through the C API failed");
         return -1;
     }
     for (int j = 0; j < NJ; j++) {
         struct b3JointSensorState s;
         if (!b3.joint_state(a->handle, status, a->joints[j], &s)) {
-            PyErr_SetString(PyExc_RuntimeError, "getJointStates through the C API failed (2)");
+            PyErr_SetString(b3.error, "getJointStates through the C API failed (2)");
             return -1;
         }
         q[j] = s.m_jointPosition;
@@ -320,7 +330,7 @@ static Api *live_api(PyObject *api_o)
     if (live == NULL)
         return NULL;
     if (live != api->handle) {
-        PyErr_Format(PyExc_RuntimeError, "PyBullet client %d is another connection than the one attached", api->client);
+        PyErr_Format(b3.error, "PyBullet client %d is another connection than the one attached", api->client);
         return NULL;
     }
     return api;
@@ -357,7 +367,7 @@ static PyObject *frame(PyObject *self, PyObject *args)
     b3Status status = b3.submit(api->handle, command);
     struct b3LinkState ls;
     if (b3.status_type(status) != api->state_done || !b3.link_state(api->handle, status, link, &ls)) {
-        PyErr_SetString(PyExc_RuntimeError, "getLinkState through the C API failed");
+        PyErr_SetString(b3.error, "getLinkState through the C API failed");
         goto done;
     }
     double *pos = pv.buf, *m = rv.buf, *quat = ls.m_worldLinkFrameOrientation;
@@ -534,8 +544,13 @@ static PyObject *substeps(PyObject *self, PyObject *args)
     memcpy(q + NJ, v, sizeof v);
     memcpy(q + 2 * NJ, tau, sizeof tau);
     memcpy(q + 3 * NJ, integral, sizeof integral);
+    /* Whether no sum of q and qd can overflow: then their sums are finite (state_is_finite without numpy). */
+    int tame = 1;
+    for (int j = 0; j < 2 * NJ; j++)
+        if (!(fabs(q[j]) <= 1e300))
+            tame = 0;
     PyBuffer_Release(&ov);
-    return PyBool_FromLong(saturated);
+    return Py_BuildValue("(NN)", PyBool_FromLong(saturated), PyBool_FromLong(tame));
 fail:
     Py_DECREF(grav_args);
     PyBuffer_Release(&ov);
