@@ -253,8 +253,24 @@ class PybulletPlant:
         """Joint velocities, rad/s (a copy)."""
         return self._qd.copy()
 
+    def _compiled_plant(self) -> tuple[object, ...]:
+        """What the compiled steps keep while this physics server lives (``servo_step.c``), built at first use."""
+        if self._compiled_args is None:
+            cid, body, joints = self._require_client(), self._body, self._joints
+            self._compiled_args = (
+                self.config.substeps, self.config.physics_dt, self._neg_tau_max, self._tau_max, self._qd_max,
+                self._qd_sat, pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data,
+                pb.setJointMotorControlArray, (body, joints, pb.TORQUE_CONTROL), {"physicsClientId": cid},
+                pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (body, joints, cid),
+                None if self._substeps is None else servo.attach(self._substeps, cid, body, joints))
+        return self._compiled_args
+
+    def _api(self) -> object | None:
+        """The handle of PyBullet's C API on this plant's client (``winding_env.servo.attach``), or None."""
+        return None if self._substeps is None else self._compiled_plant()[-1]
+
     def _link_state(self) -> None:
-        api = None if self._compiled_args is None else self._compiled_args[-1]
+        api = self._api()
         if api is not None:  # the same request and matrix through PyBullet's C API (winding_env.servo)
             pos, rot = np.empty(3), np.empty((3, 3))
             self._frame(api, self._flange_link, pos, rot)
@@ -314,17 +330,11 @@ class PybulletPlant:
         viscous = self._viscous
         body, joints, flange = self._body, self._joints, self._flange_link
         if self._substeps is not None:
-            if self._compiled_args is None:  # what stays fixed while this physics server lives
-                self._compiled_args = (
-                    self.config.substeps, self.config.physics_dt, self._neg_tau_max, self._tau_max, self._qd_max,
-                    self._qd_sat, pinocchio.computeGeneralizedGravity, self._pin_model, self._pin_data,
-                    pb.setJointMotorControlArray, (body, joints, pb.TORQUE_CONTROL), {"physicsClientId": cid},
-                    pb.applyExternalForce, pb.stepSimulation, (cid,), pb.getJointStates, (body, joints, cid),
-                    servo.attach(self._substeps, cid, body, joints))
             out = np.empty((4, 6))  # q, qd, tau, integral after the control period
             force_args = None if load_point is None else (body, flange, force, load_point, pb.WORLD_FRAME, cid)
-            saturated, self._tame = self._substeps(self._compiled_args, np.asarray(u_cmd, dtype=float).reshape(6), self._kp,
-                                       self._ki, viscous, force_args, self._q, self._qd, self._integral, out)
+            saturated, self._tame = self._substeps(self._compiled_plant(), np.asarray(u_cmd, dtype=float).reshape(6),
+                                                   self._kp, self._ki, viscous, force_args, self._q, self._qd,
+                                                   self._integral, out)
             out.flags.writeable = False  # its rows are the plant's state and the step's report: no copies
             q_now, qd_now, tau_now, self._integral = out
             self._q, self._qd, self._tcp = q_now, qd_now, None
@@ -386,7 +396,8 @@ class PybulletPlant:
 
         Each control step makes the calls :meth:`step` makes, :attr:`PlantConfig.substeps` times: the joint torques
         (the gravity torques of the present pose, held: the arm stays near it), the load force at the TCP,
-        ``stepSimulation`` and the joint states. What no change of the Python
+        ``stepSimulation`` and the joint states; through PyBullet's C API where the compiled steps use it
+        (:mod:`winding_env.servo`), else through its Python functions. What no change of the Python
         around them can go below: the floor of a repetition with this plant (the solver bench's ``--profile``
         prints it). It moves the simulated robot: :meth:`reset` before using the plant again.
 
@@ -399,6 +410,12 @@ class PybulletPlant:
         body, joints, flange = self._body, self._joints, self._flange_link
         hold = pinocchio.computeGeneralizedGravity(self._pin_model, self._pin_data, self._q).tolist()
         load, point = (0.0, 0.0, -GRAVITY), self.tcp_position().tolist()
+        api = self._api()
+        if api is not None:  # the calls as the compiled steps make them, through PyBullet's C API
+            calls = self._substeps.__self__.physics_calls  # type: ignore[union-attr]
+            start = time.perf_counter()
+            calls(api, steps * self.config.substeps, hold, load, point, flange, pb.WORLD_FRAME)
+            return time.perf_counter() - start
         set_torques, apply_force, step_sim, joint_states = (
             pb.setJointMotorControlArray, pb.applyExternalForce, pb.stepSimulation, pb.getJointStates
         )

@@ -23,6 +23,8 @@
  *   indices (getJointInfo's uIndex, what setJointMotorControlArray addresses), and the joint states it
  *   reads through the C API (to compare with getJointStates before it is used).
  *
+ * physics_calls(api, n, torques, force, position, link, flags) -> None
+ *   PyBullet's four calls of n physics steps through the C API, nothing else (the plant's floor).
  * frame(api, link, position, rotation) -> None
  *   The link frame of getLinkState(..., computeForwardKinematics=True) through the C API (see its definition).
  * substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> (saturated, tame)
@@ -388,6 +390,37 @@ done:
     return result;
 }
 
+/* physics_calls(api, n, torques, force, position, link, flags) -> None: n physics steps of PyBullet's four calls
+ * through the C API alone (the torques held, the load at `position`), as the compiled steps make them: the floor of
+ * a control step with this plant (PybulletPlant.time_physics_calls). */
+static PyObject *physics_calls(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *api_o, *torques_o, *force_o, *point_o;
+    int n, link, flags;
+    if (!PyArg_ParseTuple(args, "OiOOOii", &api_o, &n, &torques_o, &force_o, &point_o, &link, &flags))
+        return NULL;
+    Api *api = live_api(api_o);
+    double torques[NJ], force[3], point[3], q[NJ], qd[NJ];
+    if (api == NULL || read_doubles(torques_o, torques, "torques") || read_vector3(force_o, force, "force")
+        || read_vector3(point_o, point, "position"))
+        return NULL;
+    b3Client h = api->handle;
+    for (int i = 0; i < n; i++) {
+        b3Command command = b3.control_init(h, api->body, api->torque_mode);
+        for (int j = 0; j < NJ; j++)
+            b3.set_torque(command, api->dofs[j], torques[j]);
+        b3.submit(h, command);
+        command = b3.force_init(h);
+        b3.force(command, api->body, link, force, point, flags);
+        b3.submit(h, command);
+        b3.submit(h, b3.step_init(h));
+        if (read_joints(api, q, qd))
+            return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
 static PyObject *substeps(PyObject *self, PyObject *args)
 {
     (void)self;
@@ -561,6 +594,7 @@ static PyMethodDef methods[] = {
     {"bind", bind, METH_VARARGS, "Resolve PyBullet's C API in its loaded shared object (see the source's header)."},
     {"attach", attach, METH_VARARGS, "The C API's handle of a plant's client, body and joints (see the source's header)."},
     {"frame", frame, METH_VARARGS, "A link frame's world position and rotation (see the source's header)."},
+    {"physics_calls", physics_calls, METH_VARARGS, "PyBullet's four calls alone, n times (see the source's header)."},
     {"substeps", substeps, METH_VARARGS, "The physics steps of one control period (see the source's header)."},
     {NULL, NULL, 0, NULL},
 };
