@@ -421,6 +421,174 @@ static PyObject *physics_calls(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* What one control period of physics steps needs besides its command and state. */
+typedef struct {
+    int n, viscous, loaded, force_link, force_flags;
+    double dt, lo[NJ], hi[NJ], qdmax[NJ], kp[NJ], ki[NJ], visc[NJ], force[3], point[3];
+    PyObject *gravity, *grav_args;  /* computeGeneralizedGravity and (model, data, q): q's buffer is the state's q */
+    Api *api;                       /* PyBullet's C API, or NULL: its Python objects below */
+    PyObject *set_torques, *set_args, *set_kwargs, *apply_force, *force_args, *step_sim, *step_args, *joint_states,
+        *state_args;
+} Servo;
+
+/* The physics steps of one control period: q (the buffer grav_args' configuration reads), v, integral and tau are
+ * updated in place; *saturated is set as in the Python loop. 0, or -1 with an exception. */
+static int servo_period(const Servo *sv, const double *u, double *q, double *v, double *integral, double *tau,
+                        int *saturated)
+{
+    double g[NJ], applied[NJ], qs[NJ];
+    const double dt = sv->dt;
+    for (int s = 0; s < sv->n; s++) {
+        PyObject *gr = PyObject_Call(sv->gravity, sv->grav_args, NULL);
+        if (gr == NULL)
+            return -1;
+        int bad = read_doubles(gr, g, "gravity");
+        Py_DECREF(gr);
+        if (bad)
+            return -1;
+        int clipped = 0;
+        for (int j = 0; j < NJ; j++) {
+            double ei = u[j] - v[j];
+            double ii = integral[j] + ei * dt;
+            double raw = g[j] + sv->kp[j] * ei + sv->ki[j] * ii;
+            /* = min(max(raw, -tau_max), tau_max): a NaN passes through and counts as clipped. */
+            double ti = raw > sv->hi[j] ? sv->hi[j] : raw < sv->lo[j] ? sv->lo[j] : raw;
+            if (ti != raw)
+                clipped = 1;
+            integral[j] = ii;
+            tau[j] = ti;
+        }
+        if (clipped) {
+            *saturated = 1;
+            /* Anti-windup: do not integrate while the output is clipped. */
+            for (int j = 0; j < NJ; j++)
+                integral[j] = integral[j] - (u[j] - v[j]) * dt;
+        }
+        for (int j = 0; j < NJ; j++)
+            applied[j] = sv->viscous ? tau[j] - sv->visc[j] * v[j] : tau[j];
+        if (sv->api != NULL) {
+            const Api *api = sv->api;
+            b3Client h = api->handle;
+            b3Command command = b3.control_init(h, api->body, api->torque_mode);
+            for (int j = 0; j < NJ; j++)
+                b3.set_torque(command, api->dofs[j], applied[j]);
+            b3.submit(h, command);
+            if (sv->loaded) {
+                command = b3.force_init(h);
+                b3.force(command, api->body, sv->force_link, sv->force, sv->point, sv->force_flags);
+                b3.submit(h, command);
+            }
+            b3.submit(h, b3.step_init(h));
+            if (read_joints((Api *)api, qs, v))
+                return -1;
+        } else {
+            PyObject *forces = list_of(applied);
+            if (forces == NULL)
+                return -1;
+            int set = PyDict_SetItemString(sv->set_kwargs, "forces", forces);
+            Py_DECREF(forces);
+            if (set)
+                return -1;
+            PyObject *r = PyObject_Call(sv->set_torques, sv->set_args, sv->set_kwargs);
+            if (r == NULL)
+                return -1;
+            Py_DECREF(r);
+            if (sv->loaded) {
+                r = PyObject_Call(sv->apply_force, sv->force_args, NULL);
+                if (r == NULL)
+                    return -1;
+                Py_DECREF(r);
+            }
+            r = PyObject_Call(sv->step_sim, sv->step_args, NULL);
+            if (r == NULL)
+                return -1;
+            Py_DECREF(r);
+            r = PyObject_Call(sv->joint_states, sv->state_args, NULL);
+            if (r == NULL)
+                return -1;
+            bad = read_states(r, qs, v);
+            Py_DECREF(r);
+            if (bad)
+                return -1;
+        }
+        memcpy(q, qs, sizeof qs);
+        if (!*saturated)
+            for (int j = 0; j < NJ; j++)
+                if (fabs(v[j]) >= sv->qdmax[j])
+                    *saturated = 1;
+    }
+    if (sv->api == NULL) {
+        PyDict_DelItemString(sv->set_kwargs, "forces");
+        PyErr_Clear();
+    }
+    return 0;
+}
+
+/* The servo's fixed part out of the plant tuple; the api checked live. 0, or -1 with an exception. */
+static int servo_of(PyObject *plant, Servo *sv, double *qdsat)
+{
+    PyObject *lo_o, *hi_o, *qdmax_o, *qdsat_o, *model, *data, *api_o;
+    memset(sv, 0, sizeof *sv);
+    if (!PyArg_ParseTuple(plant, "idOOOOOOOOO!O!OOO!OO!O;plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, "
+                          "model, data, set_torques, set_args, set_kwargs, apply_force, step_sim, step_args, "
+                          "joint_states, state_args, api)",
+                          &sv->n, &sv->dt, &lo_o, &hi_o, &qdmax_o, &qdsat_o, &sv->gravity, &model, &data,
+                          &sv->set_torques, &PyTuple_Type, &sv->set_args, &PyDict_Type, &sv->set_kwargs,
+                          &sv->apply_force, &sv->step_sim, &PyTuple_Type, &sv->step_args, &sv->joint_states,
+                          &PyTuple_Type, &sv->state_args, &api_o))
+        return -1;
+    if (api_o != Py_None && (sv->api = live_api(api_o)) == NULL)  /* the server is gone, or another one */
+        return -1;
+    if (read_doubles(lo_o, sv->lo, "-tau_max") || read_doubles(hi_o, sv->hi, "tau_max")
+        || read_doubles(qdmax_o, sv->qdmax, "qd_max") || read_doubles(qdsat_o, qdsat, "qd_sat"))
+        return -1;
+    (void)model, (void)data;
+    return 0;
+}
+
+/* The load (applyExternalForce's arguments) into sv: None, or (body, link, force, position, flags, client). */
+static int load_of(PyObject *force_args, Servo *sv)
+{
+    sv->loaded = force_args != Py_None;
+    sv->force_args = force_args;
+    if (!sv->loaded)
+        return 0;
+    if (!PyTuple_Check(force_args)) {
+        PyErr_SetString(PyExc_TypeError, "substeps: force_args must be a tuple or None");
+        return -1;
+    }
+    PyObject *force_o, *point_o;
+    int body_unused, client_unused;
+    if (!PyArg_ParseTuple(force_args, "iiOOii;force_args: (body, link, force, position, flags, client)",
+                          &body_unused, &sv->force_link, &force_o, &point_o, &sv->force_flags, &client_unused))
+        return -1;
+    return read_vector3(force_o, sv->force, "force") || read_vector3(point_o, sv->point, "position") ? -1 : 0;
+}
+
+static int model_data_of(PyObject *plant, PyObject **model, PyObject **data)
+{
+    *model = PyTuple_GET_ITEM(plant, 7);
+    *data = PyTuple_GET_ITEM(plant, 8);
+    return 0;
+}
+
+/* Whether no sum of q and qd can overflow: then their sums are finite (state_is_finite without numpy). */
+static int tame_state(const double *q, const double *qd)
+{
+    for (int j = 0; j < NJ; j++)
+        if (!(fabs(q[j]) <= 1e300) || !(fabs(qd[j]) <= 1e300))
+            return 0;
+    return 1;
+}
+
+static int command_saturated(const double *u, const double *qdsat)
+{
+    for (int j = 0; j < NJ; j++)
+        if (fabs(u[j]) >= qdsat[j])  /* the command at a joint-velocity limit (a NaN is not) */
+            return 1;
+    return 0;
+}
+
 static PyObject *substeps(PyObject *self, PyObject *args)
 {
     (void)self;
@@ -428,44 +596,14 @@ static PyObject *substeps(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "O!OOOOOOOOO", &PyTuple_Type, &plant, &u_o, &kp_o, &ki_o, &visc_o, &force_args,
                           &q0_o, &qd0_o, &int0_o, &out_o))
         return NULL;
-    int n;
-    double dt;
-    PyObject *lo_o, *hi_o, *qdmax_o, *qdsat_o, *gravity, *model, *data, *set_torques, *set_args;
-    PyObject *set_kwargs, *apply_force, *step_sim, *step_args, *joint_states, *state_args, *api_o;
-    if (!PyArg_ParseTuple(plant, "idOOOOOOOOO!O!OOO!OO!O;plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, "
-                          "model, data, set_torques, set_args, set_kwargs, apply_force, step_sim, step_args, "
-                          "joint_states, state_args, api)",
-                          &n, &dt, &lo_o, &hi_o, &qdmax_o, &qdsat_o, &gravity, &model, &data,
-                          &set_torques, &PyTuple_Type, &set_args, &PyDict_Type, &set_kwargs, &apply_force, &step_sim,
-                          &PyTuple_Type, &step_args, &joint_states, &PyTuple_Type, &state_args, &api_o))
+    Servo sv;
+    double qdsat[NJ], u[NJ], v[NJ], integral[NJ], tau[NJ] = {0.0};
+    if (servo_of(plant, &sv, qdsat) || load_of(force_args, &sv))
         return NULL;
-    Api *api = NULL;
-    if (api_o != Py_None && (api = live_api(api_o)) == NULL)  /* the server is gone, or another one */
-        return NULL;
-    int loaded = force_args != Py_None;
-    if (loaded && !PyTuple_Check(force_args)) {
-        PyErr_SetString(PyExc_TypeError, "substeps: force_args must be a tuple or None");
-        return NULL;
-    }
-    /* applyExternalForce's (body, link, force, position, flags, client), read once for the C API. */
-    int force_link = 0, force_flags = 0;
-    double force[3], point[3];
-    if (loaded && api != NULL) {
-        PyObject *force_o, *point_o;
-        int body_unused, client_unused;
-        if (!PyArg_ParseTuple(force_args, "iiOOii;force_args: (body, link, force, position, flags, client)",
-                              &body_unused, &force_link, &force_o, &point_o, &force_flags, &client_unused))
-            return NULL;
-        if (read_vector3(force_o, force, "force") || read_vector3(point_o, point, "position"))
-            return NULL;
-    }
-    double u[NJ], v[NJ], integral[NJ], kp[NJ], ki[NJ], lo[NJ], hi[NJ], visc[NJ], qdmax[NJ], qdsat[NJ];
-    double g[NJ], tau[NJ] = {0.0}, applied[NJ], qs[NJ];
-    int viscous = visc_o != Py_None;
+    sv.viscous = visc_o != Py_None;
     if (read_doubles(u_o, u, "u") || read_doubles(qd0_o, v, "qd") || read_doubles(int0_o, integral, "integral")
-        || read_doubles(kp_o, kp, "kp") || read_doubles(ki_o, ki, "ki") || read_doubles(lo_o, lo, "-tau_max")
-        || read_doubles(hi_o, hi, "tau_max") || read_doubles(qdmax_o, qdmax, "qd_max")
-        || read_doubles(qdsat_o, qdsat, "qd_sat") || (viscous && read_doubles(visc_o, visc, "viscous")))
+        || read_doubles(kp_o, sv.kp, "kp") || read_doubles(ki_o, sv.ki, "ki")
+        || (sv.viscous && read_doubles(visc_o, sv.visc, "viscous")))
         return NULL;
     /* out: 4 x 6 float64, rows q (also the configuration of each gravity evaluation), qd, tau, integral. */
     Py_buffer ov;
@@ -481,113 +619,29 @@ static PyObject *substeps(PyObject *self, PyObject *args)
         PyBuffer_Release(&ov);
         return NULL;
     }
-    int saturated = 0;
-    for (int j = 0; j < NJ; j++)
-        if (fabs(u[j]) >= qdsat[j])  /* the command at a joint-velocity limit (a NaN is not) */
-            saturated = 1;
+    int saturated = command_saturated(u, qdsat);
     /* q as the float64 array of 6 that gravity reads: the first row of out. */
+    PyObject *model, *data;
+    model_data_of(plant, &model, &data);
     PyObject *q_row = PySequence_GetItem(out_o, 0);
-    PyObject *grav_args = q_row == NULL ? NULL : PyTuple_Pack(3, model, data, q_row);
+    sv.grav_args = q_row == NULL ? NULL : PyTuple_Pack(3, model, data, q_row);
     Py_XDECREF(q_row);
-    if (grav_args == NULL) {
+    if (sv.grav_args == NULL) {
         PyBuffer_Release(&ov);
         return NULL;
     }
-    for (int s = 0; s < n; s++) {
-        PyObject *gr = PyObject_Call(gravity, grav_args, NULL);
-        if (gr == NULL)
-            goto fail;
-        int bad = read_doubles(gr, g, "gravity");
-        Py_DECREF(gr);
-        if (bad)
-            goto fail;
-        int clipped = 0;
-        for (int j = 0; j < NJ; j++) {
-            double ei = u[j] - v[j];
-            double ii = integral[j] + ei * dt;
-            double raw = g[j] + kp[j] * ei + ki[j] * ii;
-            /* = min(max(raw, -tau_max), tau_max): a NaN passes through and counts as clipped. */
-            double ti = raw > hi[j] ? hi[j] : raw < lo[j] ? lo[j] : raw;
-            if (ti != raw)
-                clipped = 1;
-            integral[j] = ii;
-            tau[j] = ti;
-        }
-        if (clipped) {
-            saturated = 1;
-            /* Anti-windup: do not integrate while the output is clipped. */
-            for (int j = 0; j < NJ; j++)
-                integral[j] = integral[j] - (u[j] - v[j]) * dt;
-        }
-        for (int j = 0; j < NJ; j++)
-            applied[j] = viscous ? tau[j] - visc[j] * v[j] : tau[j];
-        if (api != NULL) {
-            b3Client h = api->handle;
-            b3Command command = b3.control_init(h, api->body, api->torque_mode);
-            for (int j = 0; j < NJ; j++)
-                b3.set_torque(command, api->dofs[j], applied[j]);
-            b3.submit(h, command);
-            if (loaded) {
-                command = b3.force_init(h);
-                b3.force(command, api->body, force_link, force, point, force_flags);
-                b3.submit(h, command);
-            }
-            b3.submit(h, b3.step_init(h));
-            if (read_joints(api, qs, v))
-                goto fail;
-        } else {
-            PyObject *forces = list_of(applied);
-            if (forces == NULL)
-                goto fail;
-            int set = PyDict_SetItemString(set_kwargs, "forces", forces);
-            Py_DECREF(forces);
-            if (set)
-                goto fail;
-            PyObject *r = PyObject_Call(set_torques, set_args, set_kwargs);
-            if (r == NULL)
-                goto fail;
-            Py_DECREF(r);
-            if (loaded) {
-                r = PyObject_Call(apply_force, force_args, NULL);
-                if (r == NULL)
-                    goto fail;
-                Py_DECREF(r);
-            }
-            r = PyObject_Call(step_sim, step_args, NULL);
-            if (r == NULL)
-                goto fail;
-            Py_DECREF(r);
-            r = PyObject_Call(joint_states, state_args, NULL);
-            if (r == NULL)
-                goto fail;
-            bad = read_states(r, qs, v);
-            Py_DECREF(r);
-            if (bad)
-                goto fail;
-        }
-        memcpy(q, qs, sizeof qs);
-        if (!saturated)
-            for (int j = 0; j < NJ; j++)
-                if (fabs(v[j]) >= qdmax[j])
-                    saturated = 1;
+    int bad = servo_period(&sv, u, q, v, integral, tau, &saturated);
+    Py_DECREF(sv.grav_args);
+    if (bad) {
+        PyBuffer_Release(&ov);
+        return NULL;
     }
-    Py_DECREF(grav_args);
-    PyDict_DelItemString(set_kwargs, "forces");
-    PyErr_Clear();
     memcpy(q + NJ, v, sizeof v);
     memcpy(q + 2 * NJ, tau, sizeof tau);
     memcpy(q + 3 * NJ, integral, sizeof integral);
-    /* Whether no sum of q and qd can overflow: then their sums are finite (state_is_finite without numpy). */
-    int tame = 1;
-    for (int j = 0; j < 2 * NJ; j++)
-        if (!(fabs(q[j]) <= 1e300))
-            tame = 0;
+    int tame = tame_state(q, v);
     PyBuffer_Release(&ov);
     return Py_BuildValue("(NN)", PyBool_FromLong(saturated), PyBool_FromLong(tame));
-fail:
-    Py_DECREF(grav_args);
-    PyBuffer_Release(&ov);
-    return NULL;
 }
 
 static PyMethodDef methods[] = {
