@@ -239,14 +239,46 @@ def test_a_client_that_dies_mid_repetition_is_restarted_and_the_repetition_rerun
         env.close()
 
 
-def test_a_pybullet_error_with_a_live_client_is_not_retried_forever(env, monkeypatch):
+def test_a_client_that_dies_inside_the_compiled_loop_is_restarted_and_the_repetition_rerun(caplog):
+    expected = _fresh_step_kpis(GOOD, **SHORT)
+    env = gym.make("TetraWinding-v0", **SHORT)  # no noise, no tension: the compiled loop runs the repetition
+    try:
+        env.reset(seed=0)
+        plant, controller = env.unwrapped._plant, env.unwrapped._controller
+        if plant.compiled_loop() is None:
+            pytest.skip("the compiled physics steps or PyBullet's C API are not available here")
+        original_solve = controller.solve
+        calls = {"n": 0}
+
+        def dying_solve(*args):  # the loop calls the controller between its physics steps
+            calls["n"] += 1
+            if calls["n"] == 40:
+                pb.disconnect(physicsClientId=plant.client_id)
+            return original_solve(*args)
+
+        controller.solve = dying_solve
+        caplog.set_level(logging.WARNING)
+        _, _, _, _, info = env.step(_action(env, GOOD))
+        assert calls["n"] == 40 + info["kpi"]["n_steps"]  # the repetition was run again from its start
+        assert any("PyBullet failed during a repetition" in r.getMessage() for r in caplog.records)
+        assert info["aborted"] is None and _kpis(info) == expected
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("loop", ["python", "compiled"])
+def test_a_pybullet_error_with_a_live_client_is_not_retried_forever(env, monkeypatch, loop):
     env.reset(seed=0)
     plant = env.unwrapped._plant
 
-    def broken_step(u_cmd, anchor=None):
+    def broken(*args):
         raise pb.error("simulated failure of a live server")
 
-    monkeypatch.setattr(plant, "step", broken_step)
+    if loop == "python":
+        monkeypatch.setattr(plant, "compiled_loop", lambda: None)
+        monkeypatch.setattr(plant, "step", broken)
+    else:  # raised inside the compiled loop, from the controller it calls
+        monkeypatch.setattr(env.unwrapped._controller, "solve", broken)
     with pytest.raises(PlantError, match="still connected"):
         env.step(_action(env, GOOD))
     monkeypatch.undo()

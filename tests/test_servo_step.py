@@ -284,6 +284,54 @@ def test_the_compiled_control_step_gives_the_python_paths_bits(loop_parts, weigh
         assert counted.left > 0  # the QP ran too: the Python path took over from the compiled step
 
 
+@pytest.mark.parametrize("case", ["good", "saturating", "pose-aware", "no payload", "aborts"])
+def test_the_compiled_loop_gives_the_python_loops_bits(plants, loop_parts, monkeypatch, case):
+    compiled_plant, python_plant = plants
+    ref, shared, _ = loop_parts
+    config = dataclasses.replace(shared.config, pose_aware=case == "pose-aware")
+    weights = (1e4, 1e-3) if case == "saturating" else (100.0, 0.01)
+    kwargs = {"conditions": Conditions(payload_mass=0.0)} if case == "no payload" else {}
+    if case == "aborts":
+        kwargs["abort_error"] = 2e-4  # past the bound within the first steps: the Python loop makes that check
+    if case == "pose-aware":
+        kwargs.update(axis_weight=0.5, posture_weight=0.2,
+                      tool_axis_ref=np.array([robot.flange_pose(qk)[:3, 2] for qk in ref.q]))
+    used = []
+    original = compiled_plant.compiled_loop
+    monkeypatch.setattr(compiled_plant, "compiled_loop", lambda: used.append(original()) or used[-1])
+    q, r = np.full(3, weights[0]), np.full(6, weights[1])
+    fast, abort = run_repetition(ref, TrackingNMPC(config), compiled_plant, q, r, **kwargs)
+    full, abort_full = run_repetition(ref, TrackingNMPC(config, compiled=False), python_plant, q, r, **kwargs)
+    assert used and used[0] is not None  # the compiled loop ran
+    assert abort == abort_full
+    logs_equal(fast, full)
+    np.testing.assert_array_equal(compiled_plant.q, python_plant.q)  # the plant's state after it, too
+    np.testing.assert_array_equal(compiled_plant.tcp_position(), python_plant.tcp_position())
+    np.testing.assert_array_equal(compiled_plant._integral, python_plant._integral)
+    if case == "aborts":
+        assert abort is not None and abort.reason == "tcp_error" and 0 < abort.step < 50
+    else:
+        assert abort is None
+    if case == "saturating":
+        assert fast.saturated.any()
+
+
+def test_the_compiled_loop_is_left_to_python_where_it_cannot_run(plants, loop_parts, monkeypatch):
+    compiled_plant, _ = plants
+    ref, shared, _ = loop_parts
+    used = []
+    original = compiled_plant.compiled_loop
+    monkeypatch.setattr(compiled_plant, "compiled_loop", lambda: used.append(original()) or used[-1])
+    ctrl = TrackingNMPC(shared.config)
+    anchors = np.repeat(np.array([[0.9, 0.2, 0.4]]), ref.n_samples, axis=0)
+    run_repetition(ref, ctrl, compiled_plant, np.full(3, 100.0), np.full(6, 0.01),
+                   conditions=Conditions(thread_tension=5.0), anchors=anchors)
+    run_repetition(ref, ctrl, compiled_plant, np.full(3, 100.0), np.full(6, 0.01), rng=np.random.default_rng(0),
+                   joint_noise_std=1e-5)
+    run_repetition(ref, ctrl, compiled_plant, np.full(3, 100.0), np.full(6, 0.01), on_step=lambda timing: None)
+    assert not used  # tension, noise and a timing hook: the Python loop
+
+
 def test_the_compiled_control_step_refuses_a_context_that_does_not_fit(loop_parts):
     _, ctrl, _ = loop_parts
     if not ctrl.compiled:

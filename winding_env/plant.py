@@ -47,9 +47,10 @@ import logging
 import math
 import numbers
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from operator import ge
+from typing import Any
 
 import numpy as np
 import pinocchio
@@ -140,7 +141,8 @@ class PybulletPlant:
         self._qd_max: list[float] = self.limits.qd_max.tolist()
         self._qd_sat: list[float] = (0.999 * self.limits.qd_max).tolist()
         self._substeps = servo.compiled_substeps() if compiled else None
-        self._frame = None if self._substeps is None else self._substeps.__self__.frame  # type: ignore[attr-defined]
+        extension = None if self._substeps is None else self._substeps.__self__  # type: ignore[attr-defined]
+        self._frame: Callable[..., None] | None = None if extension is None else extension.frame
         self._viscous: list[float] | None = None
 
     def _connect(self) -> None:
@@ -271,7 +273,7 @@ class PybulletPlant:
 
     def _link_state(self) -> None:
         api = self._api()
-        if api is not None:  # the same request and matrix through PyBullet's C API (winding_env.servo)
+        if api is not None and self._frame is not None:  # the same request and matrix through PyBullet's C API
             pos, rot = np.empty(3), np.empty((3, 3))
             self._frame(api, self._flange_link, pos, rot)
         else:
@@ -384,6 +386,32 @@ class PybulletPlant:
         self._integral = np.array(integral)
         self._q, self._qd, self._tcp, self._tame = q_now, np.array(qd), None, False
         return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
+
+    def compiled_loop(self) -> tuple[Any, tuple[object, ...], tuple[object, ...]] | None:
+        """What :func:`winding_env.rollout.run_repetition`'s compiled loop needs, or None where it cannot run.
+
+        ``(repetition, plant, servo)``: ``servo_step.c``'s ``repetition``, the fixed tuple of the compiled steps, and
+        the servo's gains, friction, load force and state (q, qd, integral, the TCP and its axis: copies of the
+        present state, which the loop updates; see ``repetition`` in ``servo_step.c``). None without the compiled
+        steps or PyBullet's C API. The load is the payload's weight at the TCP; the thread tension's force, which
+        numpy computes per step, is left to the Python loop (the caller's part).
+        """
+        api = self._api()
+        if api is None:
+            return None
+        payload = self._conditions.payload_mass
+        force = (0.0, 0.0, -payload * GRAVITY) if payload > 0.0 else None
+        servo = (self._kp, self._ki, self._viscous, force, self._flange_link, pb.WORLD_FRAME, self._q.copy(),
+                 self._qd.copy(), self._integral.copy(), np.empty((3, 3)), self.tcp_offset, self.tcp_position(),
+                 self.tool_axis())
+        return self._substeps.__self__.repetition, self._compiled_plant(), servo  # type: ignore[union-attr]
+
+    def adopt_loop_state(self, servo: tuple[object, ...]) -> None:
+        """Take the state the compiled loop left in ``servo`` (the tuple :meth:`compiled_loop` gave) as the plant's."""
+        q, qd, integral, _, _, tcp, axis = (np.array(a, dtype=float) for a in servo[6:])
+        for a in (q, qd):
+            a.flags.writeable = False  # as a step's report: the plant's state
+        self._q, self._qd, self._integral, self._tcp, self._axis, self._tame = q, qd, integral, tcp, axis, False
 
     def state_is_finite(self) -> bool:
         """Whether the measured joint state is finite (a diverged simulation is not)."""

@@ -239,7 +239,36 @@ def run_repetition(
         solve = timer.timed(solve, 0)
         plant_step, tcp_position, tool_axis, state_is_finite = (
             timer.timed(f, 1) for f in (plant_step, tcp_position, tool_axis, state_is_finite))
-    for k in range(n_steps):
+
+    def stop(k: int, finite: bool) -> Abort | None:
+        """Why the repetition stops after step k, or None: a non-finite state, or a TCP error past the bound."""
+        if not finite:
+            return Abort("non_finite_state", k, math.nan)
+        miss = p_meas[k + 1] - p_ref[k + 1]
+        error = math.sqrt(miss.dot(miss))  # = np.linalg.norm (sqrt of the same dot), without its wrapper
+        if not error <= abort_error:  # also catches a NaN position
+            return Abort("tcp_error", k, error)
+        return None
+
+    start = 0
+    # The compiled loop (servo_step.c's repetition): the same steps without the Python between them, where the
+    # plant has PyBullet's C API, nothing is timed, and neither the noise nor the thread tension needs numpy per step.
+    compiled = None if timer is not None or noisy or tension else plant.compiled_loop()
+    if compiled is not None:
+        repetition, plant_args, servo_args = compiled
+        start, checked, u_prev = repetition(
+            plant_args, servo_args,
+            (solve, u_prev, p_padded, q_star if pose_aware else None, z_star if pose_aware else None, horizon),
+            (p_meas, axis, q_log, qd_log, u_log, tau_log, saturated, solve_time, failed),
+            0, n_steps, np.ascontiguousarray(p_ref, dtype=float), abort_error)
+        plant.adopt_loop_state(servo_args)
+        q, qd = plant.q, plant.qd
+        if not checked:  # the last step's checks, which the compiled loop leaves where it cannot decide them exactly
+            abort = stop(start - 1, state_is_finite())
+            if abort is not None:
+                done = start
+                start = n_steps
+    for k in range(start, n_steps):
         q_seen = q + rng.normal(0.0, noise, nq) if noisy else q  # type: ignore[union-attr]
         if pose_aware:
             window = slice(k + 1, k + 1 + horizon)
@@ -255,13 +284,9 @@ def run_repetition(
         finite = state_is_finite()
         if timer is not None:
             timer.lap(k, result.solve_time_s)
-        if not finite:
-            abort, done = Abort("non_finite_state", k, math.nan), k + 1
-            break
-        miss = p_meas[k + 1] - p_ref[k + 1]
-        error = math.sqrt(miss.dot(miss))  # = np.linalg.norm (sqrt of the same dot), without its wrapper
-        if not error <= abort_error:  # also catches a NaN position
-            abort, done = Abort("tcp_error", k, error), k + 1
+        abort = stop(k, finite)
+        if abort is not None:
+            done = k + 1
             break
 
     log = RepetitionLog(

@@ -47,10 +47,10 @@ MODULE = "servo_step"
 
 __all__ = ["MODULE", "SOURCE", "Substeps", "attach", "compiled_substeps"]
 
-#: The compiled loop: ``substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> saturated``,
+#: The compiled loop: ``substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> (saturated, tame)``,
 #: with ``plant`` what stays fixed while the plant's physics server lives and ``out`` (4 x 6) receiving q, qd,
 #: tau and the servo's integral after the control period (see ``servo_step.c``).
-Substeps = Callable[..., bool]
+Substeps = Callable[..., tuple[bool, bool]]
 
 
 @functools.lru_cache(maxsize=1)

@@ -338,6 +338,46 @@ static Api *live_api(PyObject *api_o)
     return api;
 }
 
+/* The frame of a link (getLinkState with computeForwardKinematics, then getMatrixFromQuaternion's matrix with the
+ * same double operations: pybullet.c, after btMatrix3x3): position (3) and row-major rotation (9). */
+static int link_frame(Api *api, int link, double *pos, double *m)
+{
+    b3Command command = b3.state_init(api->handle, api->body);
+    b3.compute_kinematics(command, 1);
+    b3Status status = b3.submit(api->handle, command);
+    struct b3LinkState ls;
+    if (b3.status_type(status) != api->state_done || !b3.link_state(api->handle, status, link, &ls)) {
+        PyErr_SetString(b3.error, "getLinkState through the C API failed");
+        return -1;
+    }
+    const double *quat = ls.m_worldLinkFrameOrientation;
+    memcpy(pos, ls.m_worldLinkFramePosition, 3 * sizeof(double));
+    double d = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3];
+    double s = 2.0 / d;
+    double xs = quat[0] * s, ys = quat[1] * s, zs = quat[2] * s;
+    double wx = quat[3] * xs, wy = quat[3] * ys, wz = quat[3] * zs;
+    double xx = quat[0] * xs, xy = quat[0] * ys, xz = quat[0] * zs;
+    double yy = quat[1] * ys, yz = quat[1] * zs, zz = quat[2] * zs;
+    double r[9] = {1.0 - (yy + zz), xy - wz, xz + wy, xy + wz, 1.0 - (xx + zz), yz - wx, xz - wy, yz + wx, 1.0 - (xx + yy)};
+    memcpy(m, r, sizeof r);
+    return 0;
+}
+
+/* 3 float64 values out of an array (e.g. numpy's matmul result). */
+static int read_vector3_buffer(PyObject *obj, double *out)
+{
+    Py_buffer v;
+    if (PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
+        return -1;
+    int ok = v.len == 3 * (Py_ssize_t)sizeof(double) && v.format != NULL && strcmp(v.format, "d") == 0;
+    if (ok)
+        memcpy(out, v.buf, 3 * sizeof(double));
+    PyBuffer_Release(&v);
+    if (!ok)
+        PyErr_SetString(PyExc_ValueError, "expected 3 float64 values");
+    return ok ? 0 : -1;
+}
+
 /* frame(api, link, position, rotation) -> None: the link frame's world position (3) and rotation matrix (3 x 3,
  * row-major) as getLinkState(body, link, computeForwardKinematics=True) and getMatrixFromQuaternion give them: the
  * same request, and the quaternion's matrix with the same double operations (pybullet.c, after btMatrix3x3). */
@@ -364,24 +404,8 @@ static PyObject *frame(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "frame: position and rotation must be writable float64 arrays of 3 and 3 x 3");
         goto done;
     }
-    b3Command command = b3.state_init(api->handle, api->body);
-    b3.compute_kinematics(command, 1);
-    b3Status status = b3.submit(api->handle, command);
-    struct b3LinkState ls;
-    if (b3.status_type(status) != api->state_done || !b3.link_state(api->handle, status, link, &ls)) {
-        PyErr_SetString(b3.error, "getLinkState through the C API failed");
+    if (link_frame(api, link, pv.buf, rv.buf))
         goto done;
-    }
-    double *pos = pv.buf, *m = rv.buf, *quat = ls.m_worldLinkFrameOrientation;
-    memcpy(pos, ls.m_worldLinkFramePosition, 3 * sizeof(double));
-    double d = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3];
-    double s = 2.0 / d;
-    double xs = quat[0] * s, ys = quat[1] * s, zs = quat[2] * s;
-    double wx = quat[3] * xs, wy = quat[3] * ys, wz = quat[3] * zs;
-    double xx = quat[0] * xs, xy = quat[0] * ys, xz = quat[0] * zs;
-    double yy = quat[1] * ys, yz = quat[1] * zs, zz = quat[2] * zs;
-    double r[9] = {1.0 - (yy + zz), xy - wz, xz + wy, xy + wz, 1.0 - (xx + zz), yz - wx, xz - wy, yz + wx, 1.0 - (xx + yy)};
-    memcpy(m, r, sizeof r);
     result = Py_None;
     Py_INCREF(result);
 done:
@@ -644,12 +668,213 @@ static PyObject *substeps(PyObject *self, PyObject *args)
     return Py_BuildValue("(NN)", PyBool_FromLong(saturated), PyBool_FromLong(tame));
 }
 
+
+/* A writable C-contiguous float64 (or bool, with kind '?') buffer of n items; 0, or -1 with an exception. */
+static int writable(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *format, const char *what)
+{
+    if (PyObject_GetBuffer(obj, v, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
+        return -1;
+    if (v->format == NULL || strcmp(v->format, format) != 0 || v->len != n * v->itemsize) {
+        PyBuffer_Release(v);
+        PyErr_Format(PyExc_ValueError, "repetition: %s must be a writable C-contiguous %s array of %zd values", what,
+                     format, n);
+        return -1;
+    }
+    return 0;
+}
+
+enum { L_P, L_AXIS, L_Q, L_QD, L_U, L_TAU, L_SAT, L_TIME, L_FAILED, N_LOGS };
+enum { S_Q, S_QD, S_INTEGRAL, S_ROT, S_TCP, S_AXIS, N_STATE };
+
+/* repetition(plant, servo, controller, logs, k0, n_steps, p_ref, abort_error) -> (done, checked, u_prev)
+ *
+ * The control steps k0, k0 + 1, ... of winding_env.rollout.run_repetition's loop, without the Python between them:
+ * for each, the controller's solve (its Python method, which runs the compiled control step), the plant's physics
+ * steps (servo_period through the C API; the load at the TCP), the TCP's frame (frame's request, the TCP as
+ * pos + rot @ tcp_offset with numpy's own matmul), the logs, and the loop's checks.
+ *
+ * plant: PybulletPlant's compiled tuple, with an attached api;
+ * servo: (kp, ki, viscous or None, force (3) or None, link, flags, q, qd, integral, rot, tcp_offset, tcp, axis): q, qd,
+ *   integral, tcp and axis hold the state before k0 and receive it after the last step (q is the array gravity and the
+ *   controller read), rot (3 x 3) the TCP frame's rotation, tcp_offset the array numpy multiplies by it;
+ * controller: (solve, u_prev, p_padded, q_star or None, z_star or None, horizon);
+ * logs: (p_meas, axis, q, qd, u, tau, saturated, solve_time, failed), the loop's arrays.
+ *
+ * Stops after the last step, or after a step whose checks it cannot decide bit for bit like the Python loop (a state
+ * whose sums might not be finite, a TCP error within 1e-9 of the bound or over it): done is the number of the steps
+ * run, checked whether the last one's checks passed here (if not, the caller makes them), u_prev its command. */
+static PyObject *repetition(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *plant, *servo_o, *ctrl_o, *logs_o, *p_ref_o;
+    Py_ssize_t k0, n_steps;
+    double abort_error;
+    if (!PyArg_ParseTuple(args, "O!O!O!O!nnOd", &PyTuple_Type, &plant, &PyTuple_Type, &servo_o, &PyTuple_Type,
+                          &ctrl_o, &PyTuple_Type, &logs_o, &k0, &n_steps, &p_ref_o, &abort_error))
+        return NULL;
+    Servo sv;
+    double qdsat[NJ];
+    if (servo_of(plant, &sv, qdsat))
+        return NULL;
+    if (sv.api == NULL) {
+        PyErr_SetString(PyExc_ValueError, "repetition: the plant has no attached C API");
+        return NULL;
+    }
+    PyObject *kp_o, *ki_o, *visc_o, *force_o, *st[N_STATE], *offset_o;
+    int link, flags;
+    if (!PyArg_ParseTuple(servo_o, "OOOOiiOOOOOOO;servo: (kp, ki, viscous, force, link, flags, q, qd, integral, rot, "
+                          "tcp_offset, tcp, axis)", &kp_o, &ki_o, &visc_o, &force_o, &link, &flags, &st[S_Q],
+                          &st[S_QD], &st[S_INTEGRAL], &st[S_ROT], &offset_o, &st[S_TCP], &st[S_AXIS]))
+        return NULL;
+    sv.viscous = visc_o != Py_None;
+    sv.loaded = force_o != Py_None;
+    sv.force_link = link, sv.force_flags = flags;
+    if (read_doubles(kp_o, sv.kp, "kp") || read_doubles(ki_o, sv.ki, "ki")
+        || (sv.viscous && read_doubles(visc_o, sv.visc, "viscous"))
+        || (sv.loaded && read_vector3(force_o, sv.force, "force")))
+        return NULL;
+    PyObject *solve, *u_prev, *p_padded, *q_star, *z_star;
+    Py_ssize_t horizon;
+    if (!PyArg_ParseTuple(ctrl_o, "OOOOOn;controller: (solve, u_prev, p_padded, q_star, z_star, horizon)", &solve,
+                          &u_prev, &p_padded, &q_star, &z_star, &horizon))
+        return NULL;
+    int pose = q_star != Py_None;
+    PyObject *lg[N_LOGS];
+    if (!PyArg_ParseTuple(logs_o, "OOOOOOOOO;logs: (p_meas, axis, q, qd, u, tau, saturated, solve_time, failed)",
+                          &lg[L_P], &lg[L_AXIS], &lg[L_Q], &lg[L_QD], &lg[L_U], &lg[L_TAU], &lg[L_SAT], &lg[L_TIME],
+                          &lg[L_FAILED]))
+        return NULL;
+    if (k0 < 0 || k0 > n_steps || horizon < 1) {
+        PyErr_SetString(PyExc_ValueError, "repetition: k0, n_steps or horizon out of range");
+        return NULL;
+    }
+    Py_buffer sb[N_STATE], lb[N_LOGS], pr;
+    int held_s = 0, held_l = 0, held_p = 0;
+    static const Py_ssize_t state_n[N_STATE] = {NJ, NJ, NJ, 9, 3, 3};
+    static const char *state_names[N_STATE] = {"q", "qd", "integral", "rot", "tcp", "axis"};
+    const Py_ssize_t rows = n_steps + 1;
+    const Py_ssize_t log_n[N_LOGS] = {3 * rows, 3 * rows, NJ * rows, NJ * rows, NJ * n_steps, NJ * n_steps, n_steps,
+                                      n_steps, n_steps};
+    static const char *log_names[N_LOGS] = {"p_meas", "axis", "q", "qd", "u", "tau", "saturated", "solve_time",
+                                            "failed"};
+    PyObject *result = NULL, *p_win = NULL, *q_win = NULL, *z_win = NULL, *res = NULL, *u_o = NULL, *y = NULL;
+    Py_INCREF(u_prev);
+    for (; held_s < N_STATE; held_s++)
+        if (writable(st[held_s], &sb[held_s], state_n[held_s], "d", state_names[held_s]))
+            goto done;
+    for (; held_l < N_LOGS; held_l++)
+        if (writable(lg[held_l], &lb[held_l], log_n[held_l], held_l == L_SAT || held_l == L_FAILED ? "?" : "d",
+                     log_names[held_l]))
+            goto done;
+    if (PyObject_GetBuffer(p_ref_o, &pr, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
+        goto done;
+    held_p = 1;
+    if (pr.format == NULL || strcmp(pr.format, "d") != 0 || pr.len != 3 * rows * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "repetition: p_ref must be a C-contiguous float64 array of (n_steps + 1) x 3");
+        goto done;
+    }
+    double *q = sb[S_Q].buf, *v = sb[S_QD].buf, *integral = sb[S_INTEGRAL].buf, *rot = sb[S_ROT].buf;
+    double *tcp = sb[S_TCP].buf, *axis = sb[S_AXIS].buf, *p_ref = pr.buf;
+    PyObject *model = PyTuple_GET_ITEM(plant, 7), *data = PyTuple_GET_ITEM(plant, 8);
+    sv.grav_args = PyTuple_Pack(3, model, data, st[S_Q]);
+    if (sv.grav_args == NULL)
+        goto done;
+    Py_ssize_t k = k0;
+    int checked = 1;
+    for (; k < n_steps; k++) {
+        p_win = PySequence_GetSlice(p_padded, k + 1, k + 1 + horizon);
+        if (p_win == NULL)
+            goto done;
+        if (pose) {
+            q_win = PySequence_GetSlice(q_star, k + 1, k + 1 + horizon);
+            z_win = q_win == NULL ? NULL : PySequence_GetSlice(z_star, k + 1, k + 1 + horizon);
+            if (z_win == NULL)
+                goto done;
+            res = PyObject_CallFunctionObjArgs(solve, st[S_Q], st[S_QD], u_prev, p_win, q_win, z_win, NULL);
+            Py_CLEAR(q_win);
+            Py_CLEAR(z_win);
+        } else {
+            res = PyObject_CallFunctionObjArgs(solve, st[S_Q], st[S_QD], u_prev, p_win, NULL);
+        }
+        Py_CLEAR(p_win);
+        if (res == NULL || live_api(PyTuple_GET_ITEM(plant, 17)) == NULL)  /* solve may have run anything */
+            goto done;
+        u_o = PyObject_GetAttrString(res, "u");
+        PyObject *time_o = PyObject_GetAttrString(res, "solve_time_s");
+        PyObject *failed_o = PyObject_GetAttrString(res, "failed");
+        Py_CLEAR(res);
+        double u[NJ], tau[NJ] = {0.0};
+        double solve_time = time_o == NULL ? -1.0 : PyFloat_AsDouble(time_o);
+        int failed = failed_o == NULL ? -1 : PyObject_IsTrue(failed_o);
+        Py_XDECREF(time_o);
+        Py_XDECREF(failed_o);
+        if (u_o == NULL || PyErr_Occurred() || failed < 0 || read_doubles(u_o, u, "u"))
+            goto done;
+        /* The plant's step: the load at the TCP of the state before it. */
+        memcpy(sv.point, tcp, sizeof sv.point);
+        int saturated = command_saturated(u, qdsat);
+        if (servo_period(&sv, u, q, v, integral, tau, &saturated))
+            goto done;
+        memcpy((double *)lb[L_U].buf + NJ * k, u, sizeof u);
+        memcpy((double *)lb[L_TAU].buf + NJ * k, tau, sizeof tau);
+        ((char *)lb[L_SAT].buf)[k] = (char)saturated;
+        ((double *)lb[L_TIME].buf)[k] = solve_time;
+        ((char *)lb[L_FAILED].buf)[k] = (char)failed;
+        /* The TCP frame after it: tcp = pos + rot @ tcp_offset, the matmul numpy's own (as the plant computes it). */
+        double pos[3];
+        if (link_frame(sv.api, link, pos, rot))
+            goto done;
+        y = PyNumber_MatrixMultiply(st[S_ROT], offset_o);
+        double yv[3];
+        if (y == NULL || read_vector3_buffer(y, yv))
+            goto done;
+        Py_CLEAR(y);
+        for (int i = 0; i < 3; i++) {
+            tcp[i] = pos[i] + yv[i];
+            axis[i] = rot[3 * i + 2];
+        }
+        memcpy((double *)lb[L_P].buf + 3 * (k + 1), tcp, 3 * sizeof(double));
+        memcpy((double *)lb[L_AXIS].buf + 3 * (k + 1), axis, 3 * sizeof(double));
+        memcpy((double *)lb[L_Q].buf + NJ * (k + 1), q, NJ * sizeof(double));
+        memcpy((double *)lb[L_QD].buf + NJ * (k + 1), v, NJ * sizeof(double));
+        Py_SETREF(u_prev, u_o);
+        u_o = NULL;
+        /* The loop's checks, where their outcome is certain: a finite state, a TCP error clearly inside the bound. */
+        const double *ref = p_ref + 3 * (k + 1);
+        double m0 = tcp[0] - ref[0], m1 = tcp[1] - ref[1], m2 = tcp[2] - ref[2];
+        double error = sqrt(m0 * m0 + m1 * m1 + m2 * m2);
+        if (!tame_state(q, v) || !(error < abort_error * (1.0 - 1e-9))) {
+            checked = 0;
+            k++;
+            break;
+        }
+    }
+    result = Py_BuildValue("(nNO)", k, PyBool_FromLong(checked), u_prev);
+done:
+    Py_XDECREF(sv.grav_args);
+    Py_XDECREF(p_win);
+    Py_XDECREF(q_win);
+    Py_XDECREF(z_win);
+    Py_XDECREF(res);
+    Py_XDECREF(u_o);
+    Py_XDECREF(y);
+    Py_DECREF(u_prev);
+    for (int i = 0; i < held_s; i++)
+        PyBuffer_Release(&sb[i]);
+    for (int i = 0; i < held_l; i++)
+        PyBuffer_Release(&lb[i]);
+    if (held_p)
+        PyBuffer_Release(&pr);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"bind", bind, METH_VARARGS, "Resolve PyBullet's C API in its loaded shared object (see the source's header)."},
     {"attach", attach, METH_VARARGS, "The C API's handle of a plant's client, body and joints (see the source's header)."},
     {"frame", frame, METH_VARARGS, "A link frame's world position and rotation (see the source's header)."},
     {"physics_calls", physics_calls, METH_VARARGS, "PyBullet's four calls alone, n times (see the source's header)."},
     {"substeps", substeps, METH_VARARGS, "The physics steps of one control period (see the source's header)."},
+    {"repetition", repetition, METH_VARARGS, "Control steps of a repetition (see its definition)."},
     {NULL, NULL, 0, NULL},
 };
 
