@@ -1,4 +1,14 @@
-"""One closed-loop repetition: the tracking NMPC driving the plant along the reference."""
+"""One closed-loop repetition: the tracking NMPC driving the plant along the reference.
+
+:func:`run_repetition` is written once, as a Python loop. Where the plant's compiled steps can run the
+repetition's control steps themselves (:meth:`~winding_env.plant.PybulletPlant.compiled_loop`: PyBullet's C API
+attached, no measurement noise, no thread tension, no timing hook), ``servo_step.c``'s ``repetition`` runs them
+instead, without the Python between them: the controller's ``solve`` (its Python method), the physics steps, the
+TCP, the logs and the loop's checks. It makes the same calls in the same order with the same double operations
+(the TCP's matmul is numpy's own), so its logs are the Python loop's to the bit (``tests/test_servo_step.py``).
+A check it cannot decide exactly (a state whose sums could overflow, a TCP error near or past the bound) it
+leaves to the Python loop, which goes on from that step.
+"""
 
 from __future__ import annotations
 

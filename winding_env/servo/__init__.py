@@ -19,6 +19,9 @@ step here (``python scripts/solver_bench.py --profile`` prints the calls' time).
 (a stripped or different shared object) or the states it reads differ from ``getJointStates``', one warning is
 logged and the calls go through PyBullet's Python objects (same results, slower).
 
+The extension also holds the rollout's compiled loop (``repetition``; :mod:`winding_env.rollout`): a repetition's
+control steps, each the controller's ``solve``, the physics steps and the TCP, without the Python between them.
+
 The extension is built on first use with the C compiler against the running interpreter's headers and cached
 like the NMPC's compiled functions (:func:`winding_env.nmpc.codegen.compiled_library`: keyed by the source,
 the interpreter and the compiler command; locked; written atomically; pruned). Without a compiler or the
