@@ -1,4 +1,5 @@
-/* The substeps of one control period of winding_env.plant.PybulletPlant.step, compiled.
+/* The substeps of one control period of winding_env.plant.PybulletPlant.step, compiled, and the rollout's loop of
+ * control steps around them.
  *
  * The same simulator commands as the Python loop of the plant, in the same order and with the same
  * values (pinocchio's computeGeneralizedGravity; PyBullet's setJointMotorControlArray, applyExternalForce,
@@ -14,8 +15,8 @@
  *
  * bind(library, connect_value, clients_value, clients_size, error) -> None
  *   Resolves the C API in PyBullet's loaded shared object `library`; `error` (pybullet.error) is raised where
- *   PyBullet's functions would raise it (a client that is not connected, a failed request). connect_value and clients_value are the
- *   symbol-table values of b3ConnectPhysicsDirect (exported) and of pybullet.c's table of client handles
+ *   PyBullet's functions would raise it (a client that is not connected, a failed request). connect_value and
+ *   clients_value are the symbol-table values of b3ConnectPhysicsDirect (exported) and of pybullet.c's table of client handles
  *   (sPhysicsClients1, not exported), clients_size that table's size in bytes: the table's address is
  *   that of b3ConnectPhysicsDirect moved by the difference of the two values.
  * attach(client, body, joints, dofs, torque_mode) -> (api, q, qd)
@@ -27,6 +28,8 @@
  *   PyBullet's four calls of n physics steps through the C API, nothing else (the plant's floor).
  * frame(api, link, position, rotation) -> None
  *   The link frame of getLinkState(..., computeForwardKinematics=True) through the C API (see its definition).
+ * repetition(plant, servo, controller, logs, k0, n_steps, p_ref, abort_error) -> (done, checked, u_prev)
+ *   The rollout's control steps without the Python between them (see its definition).
  * substeps(plant, u, kp, ki, viscous, force_args, q, qd, integral, out) -> (saturated, tame)
  *
  * plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, model, data, set_torques, set_args, set_kwargs,
@@ -445,6 +448,11 @@ static PyObject *physics_calls(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* Items of the plant tuple (see the header), once servo_of has checked it. */
+#define PLANT_MODEL(plant) PyTuple_GET_ITEM(plant, 7)
+#define PLANT_DATA(plant) PyTuple_GET_ITEM(plant, 8)
+#define PLANT_API(plant) PyTuple_GET_ITEM(plant, 17)
+
 /* What one control period of physics steps needs besides its command and state. */
 typedef struct {
     int n, viscous, loaded, force_link, force_flags;
@@ -551,7 +559,7 @@ static int servo_period(const Servo *sv, const double *u, double *q, double *v, 
 /* The servo's fixed part out of the plant tuple; the api checked live. 0, or -1 with an exception. */
 static int servo_of(PyObject *plant, Servo *sv, double *qdsat)
 {
-    PyObject *lo_o, *hi_o, *qdmax_o, *qdsat_o, *model, *data, *api_o;
+    PyObject *lo_o, *hi_o, *qdmax_o, *qdsat_o, *model, *data, *api_o;  /* model, data: PLANT_MODEL, PLANT_DATA */
     memset(sv, 0, sizeof *sv);
     if (!PyArg_ParseTuple(plant, "idOOOOOOOOO!O!OOO!OO!O;plant: (n, dt, -tau_max, tau_max, qd_max, qd_sat, gravity, "
                           "model, data, set_torques, set_args, set_kwargs, apply_force, step_sim, step_args, "
@@ -566,7 +574,6 @@ static int servo_of(PyObject *plant, Servo *sv, double *qdsat)
     if (read_doubles(lo_o, sv->lo, "-tau_max") || read_doubles(hi_o, sv->hi, "tau_max")
         || read_doubles(qdmax_o, sv->qdmax, "qd_max") || read_doubles(qdsat_o, qdsat, "qd_sat"))
         return -1;
-    (void)model, (void)data;
     return 0;
 }
 
@@ -587,13 +594,6 @@ static int load_of(PyObject *force_args, Servo *sv)
                           &body_unused, &sv->force_link, &force_o, &point_o, &sv->force_flags, &client_unused))
         return -1;
     return read_vector3(force_o, sv->force, "force") || read_vector3(point_o, sv->point, "position") ? -1 : 0;
-}
-
-static int model_data_of(PyObject *plant, PyObject **model, PyObject **data)
-{
-    *model = PyTuple_GET_ITEM(plant, 7);
-    *data = PyTuple_GET_ITEM(plant, 8);
-    return 0;
 }
 
 /* Whether no sum of q and qd can overflow: then their sums are finite (state_is_finite without numpy). */
@@ -645,10 +645,8 @@ static PyObject *substeps(PyObject *self, PyObject *args)
     }
     int saturated = command_saturated(u, qdsat);
     /* q as the float64 array of 6 that gravity reads: the first row of out. */
-    PyObject *model, *data;
-    model_data_of(plant, &model, &data);
     PyObject *q_row = PySequence_GetItem(out_o, 0);
-    sv.grav_args = q_row == NULL ? NULL : PyTuple_Pack(3, model, data, q_row);
+    sv.grav_args = q_row == NULL ? NULL : PyTuple_Pack(3, PLANT_MODEL(plant), PLANT_DATA(plant), q_row);
     Py_XDECREF(q_row);
     if (sv.grav_args == NULL) {
         PyBuffer_Release(&ov);
@@ -775,8 +773,7 @@ static PyObject *repetition(PyObject *self, PyObject *args)
     }
     double *q = sb[S_Q].buf, *v = sb[S_QD].buf, *integral = sb[S_INTEGRAL].buf, *rot = sb[S_ROT].buf;
     double *tcp = sb[S_TCP].buf, *axis = sb[S_AXIS].buf, *p_ref = pr.buf;
-    PyObject *model = PyTuple_GET_ITEM(plant, 7), *data = PyTuple_GET_ITEM(plant, 8);
-    sv.grav_args = PyTuple_Pack(3, model, data, st[S_Q]);
+    sv.grav_args = PyTuple_Pack(3, PLANT_MODEL(plant), PLANT_DATA(plant), st[S_Q]);
     if (sv.grav_args == NULL)
         goto done;
     Py_ssize_t k = k0;
@@ -797,7 +794,7 @@ static PyObject *repetition(PyObject *self, PyObject *args)
             res = PyObject_CallFunctionObjArgs(solve, st[S_Q], st[S_QD], u_prev, p_win, NULL);
         }
         Py_CLEAR(p_win);
-        if (res == NULL || live_api(PyTuple_GET_ITEM(plant, 17)) == NULL)  /* solve may have run anything */
+        if (res == NULL || live_api(PLANT_API(plant)) == NULL)  /* solve may have run anything */
             goto done;
         u_o = PyObject_GetAttrString(res, "u");
         PyObject *time_o = PyObject_GetAttrString(res, "solve_time_s");
