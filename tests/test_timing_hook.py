@@ -95,7 +95,7 @@ def test_solver_bench_profile_splits_one_repetition(capsys):
     assert "NMPC parameters (M, h, warm start)" in profile_text(profile)
     assert len(profile["rtf_all"]) == 2 and profile["rtf"] == pytest.approx(sum(profile["rtf_all"]) / 2)
     assert min(profile["rtf_all"]) > 0.0
-    assert "real-time factor without the timing hook: median" in profile_text(profile)
+    assert "real-time factor without the timing hook (the compiled loop where it runs): median" in profile_text(profile)
     # the floor: PyBullet's calls alone take part of the plant's time, so their ceiling is above the factor
     assert 0.0 < profile["physics_floor_s"] < profile["seconds"]["plant"]
     assert profile["rtf_ceiling"] > profile["rtf"]

@@ -317,15 +317,16 @@ def profile_text(profile: dict[str, Any]) -> str:
     m = profile["machine"]
     lines = [f"profile: one repetition of {profile['backend']} on {profile.get('env_id', DEFAULT_ENV_ID)} "
              f"({profile['setting']}: Q={profile['Q']:g}, R={profile['R']:g}; layers={profile['layers']}): "
-             f"{steps} control steps, {total:.3f} s",
+             f"{steps} control steps, {total:.3f} s (the rollout's Python loop: a timing hook turns its compiled "
+             f"loop off)",
              f"{'part':<38} {'s':>8} {'share':>7} {'ms/step':>8}"]
     for part in PROFILE_PARTS:
         sec = profile["seconds"][part]
         lines.append(f"{labels[part]:<38} {sec:8.3f} {100 * sec / total:6.1f}% {1e3 * sec / max(steps, 1):8.4f}")
     if "rtf" in profile:
         rtf = profile["rtf_all"]
-        lines.append(f"real-time factor without the timing hook: median {profile['rtf']:.1f} of {len(rtf)} "
-                     f"repetitions (min {min(rtf):.1f}, max {max(rtf):.1f})")
+        lines.append(f"real-time factor without the timing hook (the compiled loop where it runs): median "
+                     f"{profile['rtf']:.1f} of {len(rtf)} repetitions (min {min(rtf):.1f}, max {max(rtf):.1f})")
     if "physics_floor_s" in profile:
         floor = profile["physics_floor_s"]
         lines.append(f"PyBullet's own calls alone: {floor:.3f} s, {1e3 * floor / max(steps, 1):.4f} ms/step: "
