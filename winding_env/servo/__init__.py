@@ -14,8 +14,9 @@ other, ``tests/test_digest.py`` the KPIs).
 PyBullet's four calls a physics step go through PyBullet's C API where it can be attached (:func:`attach`): the b3
 functions its shared object exports, on the client handle of the plant's own connection, found through the
 object's symbol table (:mod:`winding_env.servo.elf`). They submit the commands PyBullet's Python functions build,
-with the same values, without those functions' argument parsing and result tuples: about 5 us less a physics
-step here (``python scripts/solver_bench.py --profile`` prints the calls' time). Where the handle cannot be found
+with the same values, without those functions' argument parsing and result tuples: PyBullet's own calls of a
+control step (8 physics steps) take 0.11 ms here against 0.13-0.15 ms through its Python functions (the floors
+that ``python scripts/solver_bench.py --against`` prints for a checkout without this, docs/results/performance.md). Where the handle cannot be found
 (a stripped or different shared object) or the states it reads differ from ``getJointStates``', one warning is
 logged and the calls go through PyBullet's Python objects (same results, slower).
 
