@@ -417,6 +417,26 @@ done:
     return result;
 }
 
+/* One physics step through the C API: the joint torques, the load (force NULL: none) at `point`, the step, and the
+ * joint states read into q and qd: setJointMotorControlArray, applyExternalForce, stepSimulation and getJointStates'
+ * commands. 0, or -1 with an exception. */
+static int physics_step(Api *api, const double *torques, const double *force, int link, const double *point,
+                        int flags, double *q, double *qd)
+{
+    b3Client h = api->handle;
+    b3Command command = b3.control_init(h, api->body, api->torque_mode);
+    for (int j = 0; j < NJ; j++)
+        b3.set_torque(command, api->dofs[j], torques[j]);
+    b3.submit(h, command);
+    if (force != NULL) {
+        command = b3.force_init(h);
+        b3.force(command, api->body, link, force, point, flags);
+        b3.submit(h, command);
+    }
+    b3.submit(h, b3.step_init(h));
+    return read_joints(api, q, qd);
+}
+
 /* physics_calls(api, n, torques, force, position, link, flags) -> None: n physics steps of PyBullet's four calls
  * through the C API alone (the torques held, the load at `position`), as the compiled steps make them: the floor of
  * a control step with this plant (PybulletPlant.time_physics_calls). */
@@ -432,19 +452,9 @@ static PyObject *physics_calls(PyObject *self, PyObject *args)
     if (api == NULL || read_doubles(torques_o, torques, "torques") || read_vector3(force_o, force, "force")
         || read_vector3(point_o, point, "position"))
         return NULL;
-    b3Client h = api->handle;
-    for (int i = 0; i < n; i++) {
-        b3Command command = b3.control_init(h, api->body, api->torque_mode);
-        for (int j = 0; j < NJ; j++)
-            b3.set_torque(command, api->dofs[j], torques[j]);
-        b3.submit(h, command);
-        command = b3.force_init(h);
-        b3.force(command, api->body, link, force, point, flags);
-        b3.submit(h, command);
-        b3.submit(h, b3.step_init(h));
-        if (read_joints(api, q, qd))
+    for (int i = 0; i < n; i++)
+        if (physics_step(api, torques, force, link, point, flags, q, qd))
             return NULL;
-    }
     Py_RETURN_NONE;
 }
 
@@ -499,19 +509,8 @@ static int servo_period(const Servo *sv, const double *u, double *q, double *v, 
         for (int j = 0; j < NJ; j++)
             applied[j] = sv->viscous ? tau[j] - sv->visc[j] * v[j] : tau[j];
         if (sv->api != NULL) {
-            const Api *api = sv->api;
-            b3Client h = api->handle;
-            b3Command command = b3.control_init(h, api->body, api->torque_mode);
-            for (int j = 0; j < NJ; j++)
-                b3.set_torque(command, api->dofs[j], applied[j]);
-            b3.submit(h, command);
-            if (sv->loaded) {
-                command = b3.force_init(h);
-                b3.force(command, api->body, sv->force_link, sv->force, sv->point, sv->force_flags);
-                b3.submit(h, command);
-            }
-            b3.submit(h, b3.step_init(h));
-            if (read_joints((Api *)api, qs, v))
+            if (physics_step(sv->api, applied, sv->loaded ? sv->force : NULL, sv->force_link, sv->point,
+                             sv->force_flags, qs, v))
                 return -1;
         } else {
             PyObject *forces = list_of(applied);
