@@ -3,8 +3,8 @@
 :meth:`winding_env.plant.PybulletPlant.step` runs :attr:`~winding_env.plant.PlantConfig.substeps` physics
 steps per control period; in each, the servo law of :mod:`winding_env.plant` (gravity feed-forward, PI, clip,
 anti-windup, viscous friction) and four simulator calls. In Python that loop costs more than the simulator
-calls themselves. ``servo_step.c`` (beside this file) is the same loop as a CPython extension: it calls the
-same Python objects (pinocchio's ``computeGeneralizedGravity``, PyBullet's ``setJointMotorControlArray``,
+calls themselves. ``servo_step.c`` (beside this file) is the same loop as a CPython extension: it makes the
+same calls (pinocchio's ``computeGeneralizedGravity``, PyBullet's ``setJointMotorControlArray``,
 ``applyExternalForce``, ``stepSimulation``, ``getJointStates``) with the same arguments in the same order,
 and evaluates the servo law with the same double operations in the same order. Built with
 ``-ffp-contract=off`` (no fused multiply-add) and without ``-ffast-math``, its results are IEEE-identical to
@@ -14,11 +14,12 @@ other, ``tests/test_digest.py`` the KPIs).
 PyBullet's four calls a physics step go through PyBullet's C API where it can be attached (:func:`attach`): the b3
 functions its shared object exports, on the client handle of the plant's own connection, found through the
 object's symbol table (:mod:`winding_env.servo.elf`). They submit the commands PyBullet's Python functions build,
-with the same values, without those functions' argument parsing and result tuples: PyBullet's own calls of a
-control step (8 physics steps) take 0.11 ms here against 0.13-0.15 ms through its Python functions (the floors
-that ``python scripts/solver_bench.py --against`` prints for a checkout without this, docs/results/performance.md). Where the handle cannot be found
-(a stripped or different shared object) or the states it reads differ from ``getJointStates``', one warning is
-logged and the calls go through PyBullet's Python objects (same results, slower).
+with the same values, without those functions' argument parsing and result tuples. PyBullet's own calls of a
+control step (8 physics steps) take 0.10-0.12 ms here this way, against 0.13-0.14 ms through its Python
+functions (the floors ``python scripts/solver_bench.py --against`` prints for this checkout and one without it:
+docs/results/performance.md). Where the handle cannot be found (a stripped or different shared object) or the
+states it reads differ from ``getJointStates``', one warning is logged and the calls go through PyBullet's
+Python functions (same results, slower).
 
 The extension also holds the rollout's compiled loop (``repetition``; :mod:`winding_env.rollout`): a repetition's
 control steps, each the controller's ``solve``, the physics steps and the TCP, without the Python between them.
