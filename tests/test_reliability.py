@@ -225,6 +225,7 @@ def test_a_client_that_dies_mid_repetition_is_restarted_and_the_repetition_rerun
             return original_step(u_cmd, anchor)
 
         plant.step = dying_step
+        plant.compiled_loop = lambda *args: None  # the Python loop's steps (the compiled loop: the test below)
         caplog.set_level(logging.WARNING)
         _, _, _, _, info = env.step(_action(env, GOOD))
         assert calls["n"] == 40 + info["kpi"]["n_steps"]  # the repetition was run again from its start
@@ -241,7 +242,7 @@ def test_a_client_that_dies_mid_repetition_is_restarted_and_the_repetition_rerun
 
 def test_a_client_that_dies_inside_the_compiled_loop_is_restarted_and_the_repetition_rerun(caplog):
     expected = _fresh_step_kpis(GOOD, **SHORT)
-    env = gym.make("TetraWinding-v0", **SHORT)  # no noise, no tension: the compiled loop runs the repetition
+    env = gym.make("TetraWinding-v0", **SHORT)  # the compiled loop runs the repetition
     try:
         env.reset(seed=0)
         plant, controller = env.unwrapped._plant, env.unwrapped._controller
@@ -275,7 +276,7 @@ def test_a_pybullet_error_with_a_live_client_is_not_retried_forever(env, monkeyp
         raise pb.error("simulated failure of a live server")
 
     if loop == "python":
-        monkeypatch.setattr(plant, "compiled_loop", lambda: None)
+        monkeypatch.setattr(plant, "compiled_loop", lambda *args: None)
         monkeypatch.setattr(plant, "step", broken)
     else:  # raised inside the compiled loop, from the controller it calls
         monkeypatch.setattr(env.unwrapped._controller, "solve", broken)

@@ -284,13 +284,19 @@ def test_the_compiled_control_step_gives_the_python_paths_bits(loop_parts, weigh
         assert counted.left > 0  # the QP ran too: the Python path took over from the compiled step
 
 
-@pytest.mark.parametrize("case", ["good", "saturating", "pose-aware", "no payload", "aborts"])
+@pytest.mark.parametrize("case", ["good", "saturating", "pose-aware", "no payload", "loaded", "tension alone", "noise",
+                                  "aborts"])
 def test_the_compiled_loop_gives_the_python_loops_bits(plants, loop_parts, monkeypatch, case):
     compiled_plant, python_plant = plants
     ref, shared, _ = loop_parts
     config = dataclasses.replace(shared.config, pose_aware=case == "pose-aware")
     weights = (1e4, 1e-3) if case == "saturating" else (100.0, 0.01)
-    kwargs = {"conditions": Conditions(payload_mass=0.0)} if case == "no payload" else {}
+    kwargs: dict = {"conditions": Conditions(payload_mass=0.0)} if case == "no payload" else {}
+    if case in ("loaded", "tension alone"):  # every load, friction and clip; or the thread's pull without a payload
+        conditions = LOADED if case == "loaded" else Conditions(payload_mass=0.0, thread_tension=8.0)
+        kwargs.update(conditions=conditions, anchors=np.repeat(np.array([[0.9, 0.2, 0.4]]), ref.n_samples, axis=0))
+    if case == "noise":  # each run draws from a generator of its own, seeded alike
+        kwargs["joint_noise_std"] = 1e-4
     if case == "aborts":
         kwargs["abort_error"] = 2e-4  # past the bound within the first steps: the Python loop makes that check
     if case == "pose-aware":
@@ -298,10 +304,13 @@ def test_the_compiled_loop_gives_the_python_loops_bits(plants, loop_parts, monke
                       tool_axis_ref=np.array([robot.flange_pose(qk)[:3, 2] for qk in ref.q]))
     used = []
     original = compiled_plant.compiled_loop
-    monkeypatch.setattr(compiled_plant, "compiled_loop", lambda: used.append(original()) or used[-1])
+    monkeypatch.setattr(compiled_plant, "compiled_loop", lambda *args: used.append(original(*args)) or used[-1])
     q, r = np.full(3, weights[0]), np.full(6, weights[1])
-    fast, abort = run_repetition(ref, TrackingNMPC(config), compiled_plant, q, r, **kwargs)
-    full, abort_full = run_repetition(ref, TrackingNMPC(config, compiled=False), python_plant, q, r, **kwargs)
+    rngs = [np.random.default_rng(11), np.random.default_rng(11)]
+    fast, abort = run_repetition(ref, TrackingNMPC(config), compiled_plant, q, r, rng=rngs[0], **kwargs)
+    full, abort_full = run_repetition(ref, TrackingNMPC(config, compiled=False), python_plant, q, r, rng=rngs[1],
+                                      **kwargs)
+    assert rngs[0].random() == rngs[1].random()  # the same draws were made
     assert used and used[0] is not None  # the compiled loop ran
     assert abort == abort_full
     logs_equal(fast, full)
@@ -316,20 +325,15 @@ def test_the_compiled_loop_gives_the_python_loops_bits(plants, loop_parts, monke
         assert fast.saturated.any()
 
 
-def test_the_compiled_loop_is_left_to_python_where_it_cannot_run(plants, loop_parts, monkeypatch):
+def test_a_timed_repetition_runs_the_python_loop(plants, loop_parts, monkeypatch):
     compiled_plant, _ = plants
     ref, shared, _ = loop_parts
     used = []
-    original = compiled_plant.compiled_loop
-    monkeypatch.setattr(compiled_plant, "compiled_loop", lambda: used.append(original()) or used[-1])
-    ctrl = TrackingNMPC(shared.config)
-    anchors = np.repeat(np.array([[0.9, 0.2, 0.4]]), ref.n_samples, axis=0)
-    run_repetition(ref, ctrl, compiled_plant, np.full(3, 100.0), np.full(6, 0.01),
-                   conditions=Conditions(thread_tension=5.0), anchors=anchors)
-    run_repetition(ref, ctrl, compiled_plant, np.full(3, 100.0), np.full(6, 0.01), rng=np.random.default_rng(0),
-                   joint_noise_std=1e-5)
-    run_repetition(ref, ctrl, compiled_plant, np.full(3, 100.0), np.full(6, 0.01), on_step=lambda timing: None)
-    assert not used  # tension, noise and a timing hook: the Python loop
+    monkeypatch.setattr(compiled_plant, "compiled_loop", lambda *args: used.append(args))
+    steps = []
+    run_repetition(ref, TrackingNMPC(shared.config), compiled_plant, np.full(3, 100.0), np.full(6, 0.01),
+                   on_step=steps.append)
+    assert not used and len(steps) == ref.n_samples - 1  # the hook saw every step of the Python loop
 
 
 def test_the_compiled_control_step_refuses_a_context_that_does_not_fit(loop_parts):

@@ -387,28 +387,29 @@ class PybulletPlant:
         self._q, self._qd, self._tcp, self._tame = q_now, np.array(qd), None, False
         return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
-    def compiled_loop(self) -> tuple[Any, tuple[object, ...], tuple[object, ...]] | None:
+    def compiled_loop(self, anchors: FloatArray | None = None) -> tuple[Any, tuple[object, ...], tuple[object, ...]] | None:
         """What :func:`winding_env.rollout.run_repetition`'s compiled loop needs, or None where it cannot run.
 
         ``(repetition, plant, servo)``: ``servo_step.c``'s ``repetition``, the fixed tuple of the compiled steps, and
-        the servo's gains, friction, load force and state (q, qd, integral, the TCP and its axis: copies of the
-        present state, which the loop updates; see ``repetition`` in ``servo_step.c``). None without the compiled
-        steps or PyBullet's C API. The load is the payload's weight at the TCP; the thread tension's force, which
-        numpy computes per step, is left to the Python loop (the caller's part).
+        the servo's gains, friction and loads (the payload, and the thread tension toward ``anchors``, (K, 3), one per
+        sample: None for no pull, as :meth:`step` without an anchor) and its state (q, qd, integral, the TCP and its
+        axis: copies of the present state, which the loop updates; see ``repetition`` in ``servo_step.c``). None
+        without the compiled steps or PyBullet's C API.
         """
         api = self._api()
         if api is None:
             return None
-        payload = self._conditions.payload_mass
-        force = (0.0, 0.0, -payload * GRAVITY) if payload > 0.0 else None
-        servo = (self._kp, self._ki, self._viscous, force, self._flange_link, pb.WORLD_FRAME, self._q.copy(),
-                 self._qd.copy(), self._integral.copy(), np.empty((3, 3)), self.tcp_offset, self.tcp_position(),
-                 self.tool_axis())
+        cond = self._conditions
+        pulled = anchors is not None and cond.thread_tension > 0.0
+        servo = (self._kp, self._ki, self._viscous, cond.payload_mass, GRAVITY, cond.thread_tension if pulled else 0.0,
+                 np.ascontiguousarray(anchors, dtype=float) if pulled else None, np.linalg.norm, np.empty(3),
+                 self._flange_link, pb.WORLD_FRAME, self._q.copy(), self._qd.copy(), self._integral.copy(),
+                 np.empty((3, 3)), self.tcp_offset, self.tcp_position(), self.tool_axis())
         return self._substeps.__self__.repetition, self._compiled_plant(), servo  # type: ignore[union-attr]
 
     def adopt_loop_state(self, servo: tuple[object, ...]) -> None:
         """Take the state the compiled loop left in ``servo`` (the tuple :meth:`compiled_loop` gave) as the plant's."""
-        q, qd, integral, _, _, tcp, axis = (np.array(a, dtype=float) for a in servo[6:])
+        q, qd, integral, _, _, tcp, axis = (np.array(a, dtype=float) for a in servo[11:])
         for a in (q, qd):
             a.flags.writeable = False  # as a step's report: the plant's state
         self._q, self._qd, self._integral, self._tcp, self._axis, self._tame = q, qd, integral, tcp, axis, False

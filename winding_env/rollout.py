@@ -2,10 +2,11 @@
 
 :func:`run_repetition` is written once, as a Python loop. Where the plant's compiled steps can run the
 repetition's control steps themselves (:meth:`~winding_env.plant.PybulletPlant.compiled_loop`: PyBullet's C API
-attached, no measurement noise, no thread tension, no timing hook), ``servo_step.c``'s ``repetition`` runs them
-instead, without the Python between them: the controller's ``solve`` (its Python method), the physics steps, the
-TCP, the logs and the loop's checks. It makes the same calls in the same order with the same double operations
-(the TCP's matmul is numpy's own), so its logs are the Python loop's to the bit (``tests/test_servo_step.py``).
+attached, no timing hook), ``servo_step.c``'s ``repetition`` runs them instead, without the Python between them:
+the measurement noise (the generator's own draws), the controller's ``solve`` (its Python method), the loads, the
+physics steps, the TCP, the logs and the loop's checks. It makes the same calls in the same order with the same
+double operations (the TCP's matmul and the thread's norm are numpy's own), so its logs are the Python loop's to
+the bit (``tests/test_servo_step.py``).
 A check it cannot decide exactly (a state whose sums could overflow, a TCP error near or past the bound) it
 leaves to the Python loop, which goes on from that step.
 """
@@ -262,13 +263,14 @@ def run_repetition(
 
     start = 0
     # The compiled loop (servo_step.c's repetition): the same steps without the Python between them, where the
-    # plant has PyBullet's C API, nothing is timed, and neither the noise nor the thread tension needs numpy per step.
-    compiled = None if timer is not None or noisy or tension else plant.compiled_loop()
+    # plant has PyBullet's C API and nothing is timed.
+    compiled = None if timer is not None else plant.compiled_loop(anchors if tension else None)
     if compiled is not None:
         repetition, plant_args, servo_args = compiled
         start, checked, u_prev = repetition(
             plant_args, servo_args,
-            (solve, u_prev, p_padded, q_star if pose_aware else None, z_star if pose_aware else None, horizon),
+            (solve, u_prev, p_padded, q_star if pose_aware else None, z_star if pose_aware else None, horizon,
+             noise, rng.normal if noisy else None, np.empty(nq) if noisy else None),  # type: ignore[union-attr]
             (p_meas, axis, q_log, qd_log, u_log, tau_log, saturated, solve_time, failed),
             0, n_steps, np.ascontiguousarray(p_ref, dtype=float), abort_error)
         plant.adopt_loop_state(servo_args)

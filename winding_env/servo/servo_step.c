@@ -681,7 +681,7 @@ static int writable(PyObject *obj, Py_buffer *v, Py_ssize_t n, const char *forma
 }
 
 enum { L_P, L_AXIS, L_Q, L_QD, L_U, L_TAU, L_SAT, L_TIME, L_FAILED, N_LOGS };
-enum { S_Q, S_QD, S_INTEGRAL, S_ROT, S_TCP, S_AXIS, N_STATE };
+enum { S_Q, S_QD, S_INTEGRAL, S_ROT, S_TCP, S_AXIS, S_SPAN, S_SEEN, N_STATE };
 
 /* repetition(plant, servo, controller, logs, k0, n_steps, p_ref, abort_error) -> (done, checked, u_prev)
  *
@@ -691,10 +691,13 @@ enum { S_Q, S_QD, S_INTEGRAL, S_ROT, S_TCP, S_AXIS, N_STATE };
  * pos + rot @ tcp_offset with numpy's own matmul), the logs, and the loop's checks.
  *
  * plant: PybulletPlant's compiled tuple, with an attached api;
- * servo: (kp, ki, viscous or None, force (3) or None, link, flags, q, qd, integral, rot, tcp_offset, tcp, axis): q, qd,
- *   integral, tcp and axis hold the state before k0 and receive it after the last step (q is the array gravity and the
- *   controller read), rot (3 x 3) the TCP frame's rotation, tcp_offset the array numpy multiplies by it;
- * controller: (solve, u_prev, p_padded, q_star or None, z_star or None, horizon);
+ * servo: (kp, ki, viscous or None, payload, gravity, tension, anchors or None, norm, span, link, flags, q, qd,
+ *   integral, rot, tcp_offset, tcp, axis): the load's mass and g; the thread tension with the anchors ((n_steps + 1)
+ *   x 3) it pulls toward and numpy's norm for its direction (None: no pull), span (3) the array the norm reads; q,
+ *   qd, integral, tcp and axis hold the state before k0 and receive it after the last step (q is the array gravity
+ *   reads), rot (3 x 3) the TCP frame's rotation, tcp_offset the array numpy multiplies by it;
+ * controller: (solve, u_prev, p_padded, q_star or None, z_star or None, horizon, noise, normal or None, q_seen): with
+ *   the generator's normal, the controller sees q_seen = q + normal(0.0, noise, 6) (q itself without it);
  * logs: (p_meas, axis, q, qd, u, tau, saturated, solve_time, failed), the loop's arrays.
  *
  * Stops after the last step, or after a step whose checks it cannot decide bit for bit like the Python loop (a state
@@ -717,25 +720,38 @@ static PyObject *repetition(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "repetition: the plant has no attached C API");
         return NULL;
     }
-    PyObject *kp_o, *ki_o, *visc_o, *force_o, *st[N_STATE], *offset_o;
+    PyObject *kp_o, *ki_o, *visc_o, *anchors_o, *norm, *st[N_STATE], *offset_o;
+    double payload, gravity, tension;
     int link, flags;
-    if (!PyArg_ParseTuple(servo_o, "OOOOiiOOOOOOO;servo: (kp, ki, viscous, force, link, flags, q, qd, integral, rot, "
-                          "tcp_offset, tcp, axis)", &kp_o, &ki_o, &visc_o, &force_o, &link, &flags, &st[S_Q],
+    if (!PyArg_ParseTuple(servo_o, "OOOdddOOOiiOOOOOOO;servo: (kp, ki, viscous, payload, gravity, tension, anchors, "
+                          "norm, span, link, flags, q, qd, integral, rot, tcp_offset, tcp, axis)", &kp_o, &ki_o, &visc_o,
+                          &payload, &gravity, &tension, &anchors_o, &norm, &st[S_SPAN], &link, &flags, &st[S_Q],
                           &st[S_QD], &st[S_INTEGRAL], &st[S_ROT], &offset_o, &st[S_TCP], &st[S_AXIS]))
         return NULL;
+    int pulled = anchors_o != Py_None;  /* the thread tension pulls the TCP toward the anchor of each step */
     sv.viscous = visc_o != Py_None;
-    sv.loaded = force_o != Py_None;
+    sv.loaded = payload > 0.0 || (pulled && tension > 0.0);
     sv.force_link = link, sv.force_flags = flags;
     if (read_doubles(kp_o, sv.kp, "kp") || read_doubles(ki_o, sv.ki, "ki")
-        || (sv.viscous && read_doubles(visc_o, sv.visc, "viscous"))
-        || (sv.loaded && read_vector3(force_o, sv.force, "force")))
+        || (sv.viscous && read_doubles(visc_o, sv.visc, "viscous")))
         return NULL;
-    PyObject *solve, *u_prev, *p_padded, *q_star, *z_star;
+    if (pulled && (!(tension > 0.0) || !PyCallable_Check(norm))) {
+        PyErr_SetString(PyExc_ValueError, "repetition: anchors need a positive tension and a callable norm");
+        return NULL;
+    }
+    PyObject *solve, *u_prev, *p_padded, *q_star, *z_star, *normal, *seen_o;
     Py_ssize_t horizon;
-    if (!PyArg_ParseTuple(ctrl_o, "OOOOOn;controller: (solve, u_prev, p_padded, q_star, z_star, horizon)", &solve,
-                          &u_prev, &p_padded, &q_star, &z_star, &horizon))
+    double noise;
+    if (!PyArg_ParseTuple(ctrl_o, "OOOOOndOO;controller: (solve, u_prev, p_padded, q_star, z_star, horizon, noise, "
+                          "normal, q_seen)", &solve, &u_prev, &p_padded, &q_star, &z_star, &horizon, &noise, &normal,
+                          &seen_o))
         return NULL;
-    int pose = q_star != Py_None;
+    int pose = q_star != Py_None, noisy = normal != Py_None;
+    if (noisy && !PyCallable_Check(normal)) {
+        PyErr_SetString(PyExc_TypeError, "repetition: normal must be callable (the generator's normal) or None");
+        return NULL;
+    }
+    st[S_SEEN] = noisy ? seen_o : st[S_Q];  /* what the controller sees: q, or q plus the noise of the step */
     PyObject *lg[N_LOGS];
     if (!PyArg_ParseTuple(logs_o, "OOOOOOOOO;logs: (p_meas, axis, q, qd, u, tau, saturated, solve_time, failed)",
                           &lg[L_P], &lg[L_AXIS], &lg[L_Q], &lg[L_QD], &lg[L_U], &lg[L_TAU], &lg[L_SAT], &lg[L_TIME],
@@ -745,10 +761,10 @@ static PyObject *repetition(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "repetition: k0, n_steps or horizon out of range");
         return NULL;
     }
-    Py_buffer sb[N_STATE], lb[N_LOGS], pr;
-    int held_s = 0, held_l = 0, held_p = 0;
-    static const Py_ssize_t state_n[N_STATE] = {NJ, NJ, NJ, 9, 3, 3};
-    static const char *state_names[N_STATE] = {"q", "qd", "integral", "rot", "tcp", "axis"};
+    Py_buffer sb[N_STATE], lb[N_LOGS], pr, an;
+    int held_s = 0, held_l = 0, held_p = 0, held_a = 0;
+    static const Py_ssize_t state_n[N_STATE] = {NJ, NJ, NJ, 9, 3, 3, 3, NJ};
+    static const char *state_names[N_STATE] = {"q", "qd", "integral", "rot", "tcp", "axis", "span", "q_seen"};
     const Py_ssize_t rows = n_steps + 1;
     const Py_ssize_t log_n[N_LOGS] = {3 * rows, 3 * rows, NJ * rows, NJ * rows, NJ * n_steps, NJ * n_steps, n_steps,
                                       n_steps, n_steps};
@@ -770,14 +786,35 @@ static PyObject *repetition(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "repetition: p_ref must be a C-contiguous float64 array of (n_steps + 1) x 3");
         goto done;
     }
+    if (pulled) {
+        if (PyObject_GetBuffer(anchors_o, &an, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
+            goto done;
+        held_a = 1;
+        if (an.format == NULL || strcmp(an.format, "d") != 0 || an.len != 3 * rows * (Py_ssize_t)sizeof(double)) {
+            PyErr_SetString(PyExc_ValueError, "repetition: anchors must be a C-contiguous float64 array of "
+                            "(n_steps + 1) x 3");
+            goto done;
+        }
+    }
     double *q = sb[S_Q].buf, *v = sb[S_QD].buf, *integral = sb[S_INTEGRAL].buf, *rot = sb[S_ROT].buf;
-    double *tcp = sb[S_TCP].buf, *axis = sb[S_AXIS].buf, *p_ref = pr.buf;
+    double *tcp = sb[S_TCP].buf, *axis = sb[S_AXIS].buf, *p_ref = pr.buf, *span = sb[S_SPAN].buf;
+    double *seen = sb[S_SEEN].buf;
     sv.grav_args = PyTuple_Pack(3, PLANT_MODEL(plant), PLANT_DATA(plant), st[S_Q]);
     if (sv.grav_args == NULL)
         goto done;
     Py_ssize_t k = k0;
     int checked = 1;
     for (; k < n_steps; k++) {
+        if (noisy) {  /* q_seen = q + rng.normal(0.0, noise, nq), numpy's draw and elementwise sum */
+            PyObject *draw = PyObject_CallFunction(normal, "ddn", 0.0, noise, (Py_ssize_t)NJ);
+            double d[NJ];
+            int bad = draw == NULL || read_doubles(draw, d, "normal");
+            Py_XDECREF(draw);
+            if (bad)
+                goto done;
+            for (int j = 0; j < NJ; j++)
+                seen[j] = q[j] + d[j];
+        }
         p_win = PySequence_GetSlice(p_padded, k + 1, k + 1 + horizon);
         if (p_win == NULL)
             goto done;
@@ -786,11 +823,11 @@ static PyObject *repetition(PyObject *self, PyObject *args)
             z_win = q_win == NULL ? NULL : PySequence_GetSlice(z_star, k + 1, k + 1 + horizon);
             if (z_win == NULL)
                 goto done;
-            res = PyObject_CallFunctionObjArgs(solve, st[S_Q], st[S_QD], u_prev, p_win, q_win, z_win, NULL);
+            res = PyObject_CallFunctionObjArgs(solve, st[S_SEEN], st[S_QD], u_prev, p_win, q_win, z_win, NULL);
             Py_CLEAR(q_win);
             Py_CLEAR(z_win);
         } else {
-            res = PyObject_CallFunctionObjArgs(solve, st[S_Q], st[S_QD], u_prev, p_win, NULL);
+            res = PyObject_CallFunctionObjArgs(solve, st[S_SEEN], st[S_QD], u_prev, p_win, NULL);
         }
         Py_CLEAR(p_win);
         if (res == NULL || live_api(PLANT_API(plant)) == NULL)  /* solve may have run anything */
@@ -806,8 +843,24 @@ static PyObject *repetition(PyObject *self, PyObject *args)
         Py_XDECREF(failed_o);
         if (u_o == NULL || PyErr_Occurred() || failed < 0 || read_doubles(u_o, u, "u"))
             goto done;
-        /* The plant's step: the load at the TCP of the state before it. */
+        /* The plant's step: the load at the TCP of the state before it, the payload's weight and the thread's pull
+         * toward the step's anchor (PybulletPlant.step: its direction from numpy's norm, the rest elementwise). */
         memcpy(sv.point, tcp, sizeof sv.point);
+        sv.force[0] = 0.0, sv.force[1] = 0.0, sv.force[2] = -payload * gravity;
+        if (pulled) {
+            const double *anchor = (const double *)an.buf + 3 * k;
+            for (int i = 0; i < 3; i++)
+                span[i] = anchor[i] - tcp[i];
+            PyObject *len_o = PyObject_CallOneArg(norm, st[S_SPAN]);
+            double length = len_o == NULL ? -1.0 : PyFloat_AsDouble(len_o);
+            Py_XDECREF(len_o);
+            if (len_o == NULL || PyErr_Occurred())
+                goto done;
+            if (length > 1e-9) {
+                double f = tension / length;
+                sv.force[0] = f * span[0], sv.force[1] = f * span[1], sv.force[2] = f * span[2] - payload * gravity;
+            }
+        }
         int saturated = command_saturated(u, qdsat);
         if (servo_period(&sv, u, q, v, integral, tau, &saturated))
             goto done;
@@ -861,6 +914,8 @@ done:
         PyBuffer_Release(&lb[i]);
     if (held_p)
         PyBuffer_Release(&pr);
+    if (held_a)
+        PyBuffer_Release(&an);
     return result;
 }
 
