@@ -387,7 +387,8 @@ class PybulletPlant:
         self._q, self._qd, self._tcp, self._tame = q_now, np.array(qd), None, False
         return PlantStep(q=self._q.copy(), qd=self._qd.copy(), tau=np.array(tau), saturated=saturated)
 
-    def compiled_loop(self, anchors: FloatArray | None = None) -> tuple[Any, tuple[object, ...], tuple[object, ...]] | None:
+    def compiled_loop(self, anchors: FloatArray | None = None
+                      ) -> tuple[Any, tuple[object, ...], tuple[object, ...]] | None:
         """What :func:`winding_env.rollout.run_repetition`'s compiled loop needs, or None where it cannot run.
 
         ``(repetition, plant, servo)``: ``servo_step.c``'s ``repetition``, the fixed tuple of the compiled steps, and
