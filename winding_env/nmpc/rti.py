@@ -301,7 +301,6 @@ class RtiBackend:
             return True, x_out.copy(), elapsed, "ok"
         return False, x0, elapsed, f"kkt residual {kkt:.3g}"
 
-
     def compiled_step_parts(self) -> tuple[object, ...]:
         """What the compiled control step (``control_step.c``) reads and writes of this backend.
 

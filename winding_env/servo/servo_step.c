@@ -52,15 +52,14 @@
 
 #define NJ 6
 
-/* n doubles out of a float64 buffer or a sequence of numbers. */
-static int read_doubles(PyObject *obj, double *out, const char *what)
+/* n doubles out of a float64 buffer or a sequence of numbers (as PyBullet reads them: PyFloat_AsDouble). */
+static int read_values(PyObject *obj, double *out, Py_ssize_t n, const char *what)
 {
     Py_buffer view;
     if (PyObject_CheckBuffer(obj) && PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
-        int ok = view.len == (Py_ssize_t)(NJ * sizeof(double)) && view.format != NULL
-                 && strcmp(view.format, "d") == 0;
+        int ok = view.len == n * (Py_ssize_t)sizeof(double) && view.format != NULL && strcmp(view.format, "d") == 0;
         if (ok)
-            memcpy(out, view.buf, NJ * sizeof(double));
+            memcpy(out, view.buf, n * sizeof(double));
         PyBuffer_Release(&view);
         if (ok)
             return 0;
@@ -69,13 +68,13 @@ static int read_doubles(PyObject *obj, double *out, const char *what)
     PyObject *seq = PySequence_Fast(obj, what);
     if (seq == NULL)
         return -1;
-    if (PySequence_Fast_GET_SIZE(seq) != NJ) {
+    if (PySequence_Fast_GET_SIZE(seq) != n) {
         Py_DECREF(seq);
-        PyErr_Format(PyExc_ValueError, "%s: expected %d values", what, NJ);
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd values", what, n);
         return -1;
     }
     PyObject **items = PySequence_Fast_ITEMS(seq);
-    for (int j = 0; j < NJ; j++) {
+    for (Py_ssize_t j = 0; j < n; j++) {
         out[j] = PyFloat_AsDouble(items[j]);
         if (out[j] == -1.0 && PyErr_Occurred()) {
             Py_DECREF(seq);
@@ -86,22 +85,9 @@ static int read_doubles(PyObject *obj, double *out, const char *what)
     return 0;
 }
 
-/* 3 doubles out of a sequence of numbers (as PyBullet reads a force or a position). */
-static int read_vector3(PyObject *obj, double *out, const char *what)
-{
-    PyObject *seq = PySequence_Fast(obj, what);
-    if (seq == NULL)
-        return -1;
-    if (PySequence_Fast_GET_SIZE(seq) != 3) {
-        Py_DECREF(seq);
-        PyErr_Format(PyExc_ValueError, "%s: expected 3 values", what);
-        return -1;
-    }
-    for (int i = 0; i < 3; i++)
-        out[i] = PyFloat_AsDouble(PySequence_Fast_ITEMS(seq)[i]);
-    Py_DECREF(seq);
-    return PyErr_Occurred() ? -1 : 0;
-}
+/* One value per joint, or the 3 of a vector. */
+static int read_doubles(PyObject *obj, double *out, const char *what) { return read_values(obj, out, NJ, what); }
+static int read_vector3(PyObject *obj, double *out, const char *what) { return read_values(obj, out, 3, what); }
 
 static PyObject *list_of(const double *v)
 {
@@ -364,21 +350,6 @@ static int link_frame(Api *api, int link, double *pos, double *m)
     double r[9] = {1.0 - (yy + zz), xy - wz, xz + wy, xy + wz, 1.0 - (xx + zz), yz - wx, xz - wy, yz + wx, 1.0 - (xx + yy)};
     memcpy(m, r, sizeof r);
     return 0;
-}
-
-/* 3 float64 values out of an array (e.g. numpy's matmul result). */
-static int read_vector3_buffer(PyObject *obj, double *out)
-{
-    Py_buffer v;
-    if (PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0)
-        return -1;
-    int ok = v.len == 3 * (Py_ssize_t)sizeof(double) && v.format != NULL && strcmp(v.format, "d") == 0;
-    if (ok)
-        memcpy(out, v.buf, 3 * sizeof(double));
-    PyBuffer_Release(&v);
-    if (!ok)
-        PyErr_SetString(PyExc_ValueError, "expected 3 float64 values");
-    return ok ? 0 : -1;
 }
 
 /* frame(api, link, position, rotation) -> None: the link frame's world position (3) and rotation matrix (3 x 3,
@@ -875,7 +846,7 @@ static PyObject *repetition(PyObject *self, PyObject *args)
             goto done;
         y = PyNumber_MatrixMultiply(st[S_ROT], offset_o);
         double yv[3];
-        if (y == NULL || read_vector3_buffer(y, yv))
+        if (y == NULL || read_vector3(y, yv, "tcp_offset's image"))
             goto done;
         Py_CLEAR(y);
         for (int i = 0; i < 3; i++) {
